@@ -1,0 +1,5 @@
+"""msotool: multi-robot map building from field recordings by the MSO method (Lu et al., 2021)."""
+
+__version__ = "0.1.0"
+
+__all__ = ["__version__"]

@@ -1,0 +1,284 @@
+"""Settings: one frozen tree with defaults for everything, loaded from YAML and ``--set`` overrides.
+
+Unknown keys are an error naming the key and the nearest valid one. :func:`settings_hash` is a stable
+hash of the whole tree, recorded in every report and used to key batch runs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import json
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import yaml
+
+from .errors import SettingsError
+
+
+@dataclass(frozen=True)
+class ScanMatchSettings:
+    """Point-to-line ICP between consecutive scans (laser odometry)."""
+
+    max_iterations: int = 30
+    max_correspondence_m: float = 0.3
+    min_inliers: int = 40
+    min_inlier_ratio: float = 0.3
+    keyframe_distance_m: float = 0.3
+    keyframe_angle_rad: float = 0.3
+    failure_std_m: float = 10.0  # std assigned to a failed match: a large covariance, not a wrong pose
+    std_xy_m: float = 0.02
+    std_yaw_rad: float = 0.01
+
+
+@dataclass(frozen=True)
+class EkfSettings:
+    """EKF over (x, y, yaw, v, w): predict from wheel odometry, correct with laser odometry."""
+
+    process_std_xy_m: float = 0.02
+    process_std_yaw_rad: float = 0.02
+    process_std_v: float = 0.1
+    process_std_w: float = 0.2
+    odom_std_v: float = 0.05
+    odom_std_w: float = 0.1
+    gate_chi2: float = 16.0  # Mahalanobis gate on the laser correction
+
+
+@dataclass(frozen=True)
+class MappingSettings:
+    """Log-odds occupancy mapping."""
+
+    logodds_hit: float = 0.85
+    logodds_miss: float = -0.4
+    logodds_min: float = -2.0
+    logodds_max: float = 3.5
+    occupied_above: float = 0.65  # probability
+    free_below: float = 0.25
+
+
+@dataclass(frozen=True)
+class AcquisitionSettings:
+    resolution_m: float = 0.05
+    window_m: float = 6.0  # side of the square local window sent each tick
+    map_source: Literal["auto", "scans", "recorded"] = "auto"
+    laser_odometry: Literal["scanmatch", "recorded"] = "scanmatch"
+    scanmatch: ScanMatchSettings = field(default_factory=ScanMatchSettings)
+    ekf: EkfSettings = field(default_factory=EkfSettings)
+    mapping: MappingSettings = field(default_factory=MappingSettings)
+
+
+@dataclass(frozen=True)
+class TransmissionSettings:
+    topology: Literal["dsct", "static", "ideal"] = "dsct"
+    period_s: float = 1.0  # explorers send their window this often
+    broadcast_period_s: float = 2.0  # the master broadcasts the global map this often
+    heartbeat_timeout_s: float = 3.0  # silence after which a robot (or the master) is taken as gone
+    latency_s: float = 0.05
+    bandwidth_bps: float | None = None  # None: unlimited
+
+
+@dataclass(frozen=True)
+class LayerSettings:
+    """MLIF's four layers (paper §3.4, rules 1-4), each switchable."""
+
+    connectivity: bool = True
+    path_clearing: bool = True
+    voting: bool = True
+    smoothing: bool = True
+    path_clearing_radius_m: float = 0.15
+    smoothing_kernel_cells: int = 3
+
+
+@dataclass(frozen=True)
+class MergingSettings:
+    frames: Literal["auto", "known", "estimated"] = "auto"  # auto: known where given, else estimated
+    estimation_confidence: float = 1.0  # UIPM's acceptance threshold (m-explore's default)
+    min_acceptance: float = 0.7  # MSO frame estimation: agr / (agr + dis) needed to place a robot
+    layers: LayerSettings = field(default_factory=LayerSettings)
+
+
+@dataclass(frozen=True)
+class MetricsSettings:
+    tegm_fraction: float = 0.99
+    rpe_delta_m: float = 1.0
+    precision_tolerance_cells: int = 1
+
+
+@dataclass(frozen=True)
+class TopicOverrides:
+    scan: str | None = None
+    odom: str | None = None
+    map: str | None = None
+    ground_truth: str | None = None
+    laser_odom: str | None = None
+
+
+@dataclass(frozen=True)
+class RobotSettings:
+    number: int | None = None  # DSCT number; default: order of sorted names
+    topics: TopicOverrides = field(default_factory=TopicOverrides)
+    initial_pose: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Settings:
+    method: Literal["mso", "kipm", "uipm"] = "mso"
+    seed: int = 0
+    acquisition: AcquisitionSettings = field(default_factory=AcquisitionSettings)
+    transmission: TransmissionSettings = field(default_factory=TransmissionSettings)
+    merging: MergingSettings = field(default_factory=MergingSettings)
+    metrics: MetricsSettings = field(default_factory=MetricsSettings)
+    robots: dict[str, RobotSettings] = field(default_factory=dict)
+
+
+def _convert(tp: Any, value: Any, key: str) -> Any:
+    """Check and convert one YAML value to the annotated type ``tp``."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise SettingsError(f"{key}: expected a mapping, got {value!r}")
+        return _build(tp, value, key + ".")  # type: ignore[arg-type]
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _convert(arg, value, key)
+            except SettingsError as exc:
+                errors.append(str(exc))
+        raise SettingsError(errors[0] if errors else f"{key}: invalid value {value!r}")
+    if origin is Literal:
+        choices = typing.get_args(tp)
+        if value not in choices:
+            raise SettingsError(f"{key}: {value!r} is not one of {', '.join(map(str, choices))}")
+        return value
+    if origin is dict:
+        _, vtp = typing.get_args(tp)
+        if not isinstance(value, dict):
+            raise SettingsError(f"{key}: expected a mapping, got {value!r}")
+        return {str(k): _convert(vtp, v, f"{key}.{k}") for k, v in value.items()}
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)) or len(value) != len(args):
+            raise SettingsError(f"{key}: expected a list of {len(args)} values, got {value!r}")
+        return tuple(_convert(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise SettingsError(f"{key}: expected true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise SettingsError(f"{key}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SettingsError(f"{key}: expected a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise SettingsError(f"{key}: expected a string, got {value!r}")
+        return value
+    raise SettingsError(f"{key}: unsupported setting type {tp!r}")  # pragma: no cover
+
+
+def _build(cls: type, data: dict[str, Any], prefix: str = "") -> Any:
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    for k in data:
+        if k not in names:
+            near = difflib.get_close_matches(str(k), names, n=1)
+            hint = f" (did you mean {prefix}{near[0]}?)" if near else ""
+            raise SettingsError(f"unknown setting {prefix}{k}{hint}")
+    kwargs = {k: _convert(hints[k], v, prefix + k) for k, v in data.items()}
+    return cls(**kwargs)
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def to_dict(settings: Any) -> Any:
+    """The settings as plain JSON/YAML data (tuples become lists)."""
+    if dataclasses.is_dataclass(settings) and not isinstance(settings, type):
+        return {f.name: to_dict(getattr(settings, f.name)) for f in dataclasses.fields(settings)}
+    if isinstance(settings, dict):
+        return {k: to_dict(v) for k, v in settings.items()}
+    if isinstance(settings, (list, tuple)):
+        return [to_dict(v) for v in settings]
+    return settings
+
+
+def from_dict(data: dict[str, Any] | None) -> Settings:
+    """Settings from a (partial) mapping; missing keys take their defaults."""
+    return _build(Settings, data or {})  # type: ignore[no-any-return]
+
+
+def parse_override(text: str) -> dict[str, Any]:
+    """``a.b.c=value`` (value in YAML syntax) as a nested mapping."""
+    if "=" not in text:
+        raise SettingsError(f"--set {text}: expected key.path=value")
+    key, raw = text.split("=", 1)
+    parts = [p for p in key.strip().split(".") if p]
+    if not parts:
+        raise SettingsError(f"--set {text}: empty key")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError as exc:
+        raise SettingsError(f"--set {text}: value is not valid YAML ({exc})") from None
+    out: dict[str, Any] = {parts[-1]: value}
+    for p in reversed(parts[:-1]):
+        out = {p: out}
+    return out
+
+
+def load_yaml(path: str) -> dict[str, Any]:
+    """A settings file as a mapping (errors name the file)."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = yaml.safe_load(fh)
+    except OSError as exc:
+        raise SettingsError(f"cannot read settings: {exc.strerror}", path) from None
+    except yaml.YAMLError as exc:
+        raise SettingsError(f"not valid YAML: {exc}", path) from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise SettingsError("settings must be a mapping at the top level", path)
+    return data
+
+
+def load(
+    files: list[str] | tuple[str, ...] = (),
+    overrides: list[str] | tuple[str, ...] = (),
+    base: dict[str, Any] | None = None,
+) -> Settings:
+    """Defaults, then ``base``, then each file in order, then each ``--set`` override."""
+    data: dict[str, Any] = dict(base or {})
+    for f in files:
+        try:
+            from_dict(load_yaml(f))  # validate the file alone so its errors name it
+        except SettingsError as exc:
+            if exc.path is None:
+                raise SettingsError(exc.message, f) from None
+            raise
+        data = _merge(data, load_yaml(f))
+    for o in overrides:
+        data = _merge(data, parse_override(o))
+    return from_dict(data)
+
+
+def settings_hash(settings: Settings) -> str:
+    """A stable sha256 (hex) of the whole settings tree."""
+    blob = json.dumps(to_dict(settings), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(blob.encode()).hexdigest()

@@ -1,0 +1,37 @@
+"""Exception classes; the CLI maps them to exit codes (DESIGN.md §3)."""
+
+from __future__ import annotations
+
+
+class MsoError(Exception):
+    """Base of msotool's errors. ``path`` names the file the problem is about, if any."""
+
+    exit_code = 1
+
+    def __init__(self, message: str, path: str | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.path = path
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.message}" if self.path else self.message
+
+
+class UsageError(MsoError):
+    """Bad command line or settings (exit 2)."""
+
+    exit_code = 2
+
+
+class SettingsError(UsageError):
+    """A settings file or --set value that is not valid (exit 2)."""
+
+
+class InputError(MsoError):
+    """Input data that cannot be used (exit 3)."""
+
+    exit_code = 3
+
+
+class RecordingError(InputError):
+    """A recording that cannot be read at all (exit 3)."""

@@ -1,0 +1,317 @@
+"""The data that flows between the stages: small frozen dataclasses over numpy arrays.
+
+Conventions used everywhere in msotool:
+
+- times: ``stamps`` are ``header.stamp`` in float64 seconds (absolute, as recorded); ``log_ns`` are the
+  recording's log times in int64 nanoseconds, kept for ordering and delivery;
+- poses are planar ``(x m, y m, yaw rad)``; yaw is wrapped to [-pi, pi);
+- a :class:`Grid` follows nav_msgs/OccupancyGrid: int8 cells, -1 unknown, 0..100 occupancy in percent,
+  row 0 is the row at the origin's y (the *bottom* of a picture), ``origin`` is the pose of the lower-left
+  corner of cell (0, 0).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+UNKNOWN = -1
+FREE = 0
+OCCUPIED = 100
+
+Pose2D = tuple[float, float, float]
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray:
+    """Wrap angles (rad) to [-pi, pi)."""
+    return (np.asarray(a, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@dataclass(frozen=True)
+class Grid:
+    """An occupancy grid (nav_msgs/OccupancyGrid semantics)."""
+
+    cells: np.ndarray  # int8 [height, width]
+    resolution: float  # m per cell
+    origin: Pose2D = (0.0, 0.0, 0.0)  # pose of the lower-left corner of cell (0, 0)
+
+    @property
+    def height(self) -> int:
+        return int(self.cells.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.cells.shape[1])
+
+    @property
+    def known_cells(self) -> int:
+        return int(np.count_nonzero(self.cells >= 0))
+
+    def world_to_cell(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(row, col) integer indices of world points (origin yaw is honoured); may be out of bounds."""
+        ox, oy, oyaw = self.origin
+        dx, dy = np.asarray(x) - ox, np.asarray(y) - oy
+        c, s = np.cos(-oyaw), np.sin(-oyaw)
+        lx, ly = c * dx - s * dy, s * dx + c * dy
+        return (
+            np.floor(ly / self.resolution).astype(np.int64),
+            np.floor(lx / self.resolution).astype(np.int64),
+        )
+
+
+@dataclass(frozen=True)
+class Scans:
+    """LaserScan messages of one topic, as arrays. Beams per REP 117 (+inf: no return; NaN: no info)."""
+
+    stamps: np.ndarray  # float64 [N] s
+    log_ns: np.ndarray  # int64 [N]
+    ranges: np.ndarray  # float32 [N, beams]
+    angle_min: float
+    angle_increment: float
+    range_min: float
+    range_max: float
+    frame_id: str = ""
+
+    def __len__(self) -> int:
+        return int(self.stamps.shape[0])
+
+    @property
+    def angles(self) -> np.ndarray:
+        return self.angle_min + self.angle_increment * np.arange(self.ranges.shape[1])
+
+
+@dataclass(frozen=True)
+class Odometry:
+    """nav_msgs/Odometry messages of one topic, as arrays (planar part only)."""
+
+    stamps: np.ndarray  # float64 [N] s
+    log_ns: np.ndarray  # int64 [N]
+    x: np.ndarray  # float64 [N] m
+    y: np.ndarray
+    yaw: np.ndarray  # rad
+    vx: np.ndarray  # m/s, body frame
+    wz: np.ndarray  # rad/s
+    pose_cov: np.ndarray  # float64 [N, 3, 3] over (x, y, yaw)
+    twist_cov: np.ndarray  # float64 [N, 2, 2] over (vx, wz)
+    frame_id: str = ""
+    child_frame_id: str = ""
+
+    def __len__(self) -> int:
+        return int(self.stamps.shape[0])
+
+    def trajectory(self) -> Trajectory:
+        return Trajectory(self.stamps, self.x, self.y, self.yaw)
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """A planar trajectory: stamps (s) and poses."""
+
+    stamps: np.ndarray  # float64 [N]
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.stamps.shape[0])
+
+    @property
+    def xy(self) -> np.ndarray:
+        return np.column_stack([self.x, self.y])
+
+    def path_length_m(self) -> float:
+        if len(self) < 2:
+            return 0.0
+        return float(np.sum(np.hypot(np.diff(self.x), np.diff(self.y))))
+
+
+@dataclass(frozen=True)
+class RecordedMap:
+    """One nav_msgs/OccupancyGrid message of a robot's own SLAM map."""
+
+    stamp: float
+    log_ns: int
+    grid: Grid
+
+
+@dataclass(frozen=True)
+class Transform2D:
+    """A planar transform parent -> child, e.g. from /tf_static."""
+
+    parent: str
+    child: str
+    x: float
+    y: float
+    yaw: float
+
+
+@dataclass(frozen=True)
+class RobotTopics:
+    """The topics found for one robot (None where absent)."""
+
+    scan: str | None = None
+    odom: str | None = None
+    map: str | None = None
+    ground_truth: str | None = None
+    laser_odom: str | None = None
+
+
+@dataclass(frozen=True)
+class RobotLog:
+    """Everything msotool uses of one robot's recording, already converted to arrays."""
+
+    name: str
+    topics: RobotTopics
+    scans: Scans | None = None
+    odom: Odometry | None = None
+    ground_truth: Odometry | None = None
+    laser_odom: Odometry | None = None
+    maps: tuple[RecordedMap, ...] = ()
+    static_tf: tuple[Transform2D, ...] = ()
+    start_ns: int = 0  # first log time of any of this robot's messages
+    end_ns: int = 0  # last log time
+    warnings: Counter[str] = field(default_factory=Counter)
+
+
+@dataclass(frozen=True)
+class RecordingInfo:
+    """One input recording (file or rosbag2 directory)."""
+
+    path: str
+    format: str  # "mcap" | "rosbag2" | "rosbag1"
+    start_ns: int
+    end_ns: int
+    messages: int
+    robots: tuple[str, ...]
+    warnings: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class LinkOutage:
+    robot: str
+    start_s: float  # seconds from session start
+    end_s: float
+
+
+@dataclass(frozen=True)
+class NetworkEvents:
+    """What the network did (dropouts.yaml): times in seconds from the session start."""
+
+    outages: tuple[LinkOutage, ...] = ()
+    failures: dict[str, float] = field(default_factory=dict)  # robot -> time it left for good
+    joins: dict[str, float] = field(default_factory=dict)  # robot -> time it entered
+
+
+@dataclass(frozen=True)
+class Session:
+    """A whole multi-robot session: recordings, robots and the sidecars found next to them."""
+
+    recordings: tuple[RecordingInfo, ...]
+    robots: dict[str, RobotLog]
+    start_ns: int  # earliest log time of all recordings: t = 0 of dropouts.yaml
+    end_ns: int
+    initial_poses: dict[str, Pose2D] | None = None
+    network: NetworkEvents | None = None
+    reference: Grid | None = None
+    settings_file: str | None = None  # a session folder's msotool.yaml
+
+    @property
+    def duration_s(self) -> float:
+        return (self.end_ns - self.start_ns) * 1e-9
+
+
+@dataclass(frozen=True)
+class Window:
+    """A local map a robot sends: its grid cropped around its pose at one transmission tick."""
+
+    robot: str
+    t_s: float  # seconds from session start
+    grid: Grid  # in the robot's own map frame
+    pose: Pose2D  # the robot's fused pose in its map frame at t_s
+    nbytes: int  # size of the window as a message
+    full_map_nbytes: int  # size the robot's whole map would have had at t_s
+
+
+class MapMerger(Protocol):
+    """What the transmission stage needs of the master's global map (implemented by merging)."""
+
+    def merge(self, window: Window) -> None:
+        """Fold one delivered window into the global map."""
+
+    def copy(self) -> MapMerger:
+        """An independent snapshot (what a broadcast hands to the other robots)."""
+
+    def known_cells(self) -> int:
+        """Number of cells of the global map that are known."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A robot's map frame in the world: where its map's (0, 0, 0) lies."""
+
+    pose: Pose2D
+    source: str  # "known" | "estimated" | "unplaced"
+    confidence: float  # 1.0 for known poses; the acceptance index for estimated ones
+
+
+@dataclass(frozen=True)
+class RobotResult:
+    """What the run made of one robot."""
+
+    name: str
+    ekf: Trajectory  # fused poses, in the robot's map frame
+    grid: Grid  # the robot's own map, in its map frame
+    frame: Frame
+    odom: Trajectory | None = None  # wheel odometry, in the robot's map frame
+    laser: Trajectory | None = None  # laser odometry, in the robot's map frame
+    ground_truth: Trajectory | None = None  # in the world frame
+    scans: int = 0
+    warnings: Counter[str] = field(default_factory=Counter)
+
+
+@dataclass(frozen=True)
+class LayerChange:
+    """What one MLIF layer did."""
+
+    name: str
+    cells_changed: int
+    changed: np.ndarray  # bool mask over the global grid's cells
+
+
+@dataclass(frozen=True)
+class TransmissionSummary:
+    """The DSCT replay, as the report needs it."""
+
+    events: tuple[dict[str, object], ...]  # events.jsonl rows, in time order
+    sent: int
+    delivered: int
+    dropped: int
+    bytes_sent: int
+    bytes_full_maps: int
+    master_changes: tuple[dict[str, object], ...]  # {"t_s", "from", "to"}
+    joins: tuple[dict[str, object], ...]  # {"t_s", "robot"}
+    exits: tuple[dict[str, object], ...]  # {"t_s", "robot"}
+    coverage_t_s: np.ndarray  # float64 [K] times from session start
+    coverage_cells: np.ndarray  # int64 [K] known cells of the master's global map at those times
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Everything ``msotool run`` produced, before it is written out."""
+
+    method: str
+    settings: dict[str, object]  # config.to_dict(settings)
+    settings_hash: str
+    inputs: tuple[dict[str, str], ...]  # {"path", "sha256"}
+    robots: dict[str, RobotResult]
+    global_grid: Grid  # world frame
+    transmission: TransmissionSummary
+    layers: tuple[LayerChange, ...] = ()
+    reference: Grid | None = None
+    metrics: dict[str, float | None] = field(default_factory=dict)
+    timings_s: dict[str, float] = field(default_factory=dict)
+    warnings: Counter[str] = field(default_factory=Counter)
+    session_duration_s: float = 0.0
