@@ -39,7 +39,8 @@ def handle_errors(func: F) -> F:
         except Exception as exc:  # a bug: say so, and how to see the traceback
             if debug:
                 traceback.print_exc()
-            _fail(f"internal error: {type(exc).__name__}: {exc} (a bug; rerun with --debug for the traceback)", 1)
+            hint = "a bug; rerun with --debug for the traceback"
+            _fail(f"internal error: {type(exc).__name__}: {exc} ({hint})", 1)
 
     return wrapper  # type: ignore[return-value]
 

@@ -21,6 +21,10 @@ import numpy as np
 UNKNOWN = -1
 FREE = 0
 OCCUPIED = 100
+# Trinary classes of a cell (nav2 map_io: free_thresh 0.196 → ≤ 25 %, occupied_thresh 0.65 → ≥ 65 %);
+# the one definition every module uses.
+FREE_MAX_PCT = 25
+OCCUPIED_MIN_PCT = 65
 
 Pose2D = tuple[float, float, float]
 

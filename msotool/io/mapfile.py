@@ -1,0 +1,185 @@
+"""nav2 map_server maps: PGM image + YAML, by the rules of navigation2's ``nav2_map_server/src/map_io.cpp``.
+
+Saving is trinary: unknown (-1) → 205, occupancy ≤ 25 → 254, ≥ 65 → 0, anything between → 205. The YAML
+says ``free_thresh: 0.196`` (not map_saver's 0.25): 205 is ``occ = 1 - 205/255 = 0.196``, which 0.25 would
+reload as free. Loading follows map_io for all three modes (trinary, scale, raw), including ``negate``.
+Image row 0 is the top of the map, i.e. the grid's last row.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+
+from ..errors import InputError
+from ..model import Grid
+from .atomic import write_bytes, write_text
+
+SAVE_FREE_MAX = 25  # occupancy ≤ this is saved as free (254)
+SAVE_OCCUPIED_MIN = 65  # occupancy ≥ this is saved as occupied (0)
+YAML_FREE_THRESH = 0.196
+YAML_OCCUPIED_THRESH = 0.65
+
+
+def grid_to_pgm_pixels(cells: np.ndarray) -> np.ndarray:
+    """Trinary pixels (uint8, image orientation: row 0 = top) of int8 grid cells."""
+    c = cells.astype(np.int16)
+    px = np.full(c.shape, 205, dtype=np.uint8)
+    known = (c >= 0) & (c <= 100)
+    px[known & (c <= SAVE_FREE_MAX)] = 254
+    px[known & (c >= SAVE_OCCUPIED_MIN)] = 0
+    return np.ascontiguousarray(px[::-1])
+
+
+def encode_pgm(pixels: np.ndarray) -> bytes:
+    """Binary PGM (P5, maxval 255) of a uint8 image."""
+    h, w = pixels.shape
+    return f"P5\n{w} {h}\n255\n".encode("ascii") + np.ascontiguousarray(pixels, dtype=np.uint8).tobytes()
+
+
+def save_map(grid: Grid, yaml_path: str | Path, image_name: str | None = None) -> None:
+    """Write ``grid`` as ``<stem>.pgm`` + ``yaml_path`` in nav2 trinary format, each file atomically."""
+    yaml_path = Path(yaml_path)
+    image_name = image_name or yaml_path.with_suffix(".pgm").name
+    write_bytes(yaml_path.parent / image_name, encode_pgm(grid_to_pgm_pixels(grid.cells)))
+    write_text(yaml_path, map_yaml_text(grid, image_name))
+
+
+def _num(v: float) -> str:
+    return repr(round(float(v), 9) + 0.0)
+
+
+def _read_pnm(data: bytes, path: Path) -> np.ndarray:
+    """Grey levels in [0, 1] of a P5/P2 PGM, image orientation."""
+    tokens: list[bytes] = []
+    pos = 0
+    # header: magic, width, height, maxval, with '#' comments, then one whitespace byte
+    while len(tokens) < 4:
+        while pos < len(data) and data[pos : pos + 1].isspace():
+            pos += 1
+        if pos < len(data) and data[pos : pos + 1] == b"#":
+            while pos < len(data) and data[pos : pos + 1] not in (b"\n", b"\r"):
+                pos += 1
+            continue
+        start = pos
+        while pos < len(data) and not data[pos : pos + 1].isspace() and data[pos : pos + 1] != b"#":
+            pos += 1
+        if start == pos:
+            raise InputError("truncated PGM header", str(path))
+        tokens.append(data[start:pos])
+    magic = tokens[0]
+    try:
+        w, h, maxval = int(tokens[1]), int(tokens[2]), int(tokens[3])
+    except ValueError:
+        raise InputError("bad PGM header", str(path)) from None
+    if w <= 0 or h <= 0 or not 0 < maxval < 65536:
+        raise InputError(f"bad PGM size {w}x{h} maxval {maxval}", str(path))
+    if magic == b"P5":
+        pos += 1
+        dtype = np.dtype(">u2") if maxval > 255 else np.dtype(np.uint8)
+        need = w * h * dtype.itemsize
+        if len(data) - pos < need:
+            raise InputError(f"PGM pixel data truncated ({len(data) - pos} of {need} bytes)", str(path))
+        px = np.frombuffer(data, dtype=dtype, count=w * h, offset=pos).reshape(h, w)
+    elif magic == b"P2":
+        values = data[pos:].split()
+        if len(values) < w * h:
+            raise InputError("PGM pixel data truncated", str(path))
+        px = np.array([int(v) for v in values[: w * h]], dtype=np.int64).reshape(h, w)
+    else:
+        raise InputError(f"not a PGM image (magic {magic[:2]!r})", str(path))
+    return px.astype(np.float64) / maxval
+
+
+def _read_image(path: Path, mode: str) -> tuple[np.ndarray, np.ndarray | None]:
+    """(shade in [0, 1], alpha in [0, 1] or None) of an image, as map_io computes the shade."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise InputError(f"cannot read map image: {exc.strerror}", str(path)) from None
+    if data[:2] in (b"P5", b"P2"):
+        return _read_pnm(data, path), None
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError("cannot decode map image", str(path))
+    scale = 65535.0 if img.dtype == np.uint16 else 255.0
+    img = img.astype(np.float64) / scale
+    if img.ndim == 2:
+        return img, None
+    colour = img[:, :, :3]
+    alpha = img[:, :, 3] if img.shape[2] == 4 else None
+    if mode == "trinary" and alpha is not None:
+        # map_io averages the inverted alpha in with the colour channels in trinary mode
+        return (colour.sum(axis=2) + (1.0 - alpha)) / 4.0, alpha
+    return colour.mean(axis=2), alpha
+
+
+def _field(doc: dict[str, Any], key: str, path: Path) -> Any:
+    if key not in doc:
+        raise InputError(f"map YAML has no '{key}'", str(path))
+    return doc[key]
+
+
+def load_map(yaml_path: str | Path) -> Grid:
+    """Load a nav2 map (YAML + image) into a :class:`Grid`, following map_io's rules for every mode."""
+    yaml_path = Path(yaml_path)
+    try:
+        doc = yaml.safe_load(yaml_path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise InputError(f"cannot read map: {exc.strerror}", str(yaml_path)) from None
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise InputError(f"map YAML is not valid: {exc}", str(yaml_path)) from None
+    if not isinstance(doc, dict):
+        raise InputError("map YAML must be a mapping", str(yaml_path))
+    try:
+        resolution = float(_field(doc, "resolution", yaml_path))
+        origin = [float(v) for v in _field(doc, "origin", yaml_path)]
+        negate = int(doc.get("negate", 0))
+        occupied_thresh = float(doc.get("occupied_thresh", 0.65))
+        free_thresh = float(doc.get("free_thresh", 0.25))
+    except (TypeError, ValueError):
+        raise InputError("map YAML has a non-numeric field", str(yaml_path)) from None
+    mode = str(doc.get("mode", "trinary")).lower()
+    if mode not in ("trinary", "scale", "raw"):
+        raise InputError(f"unknown map mode {mode!r}", str(yaml_path))
+    if len(origin) != 3 or not all(math.isfinite(v) for v in origin) or not resolution > 0:
+        raise InputError("map YAML needs resolution > 0 and origin [x, y, yaw]", str(yaml_path))
+    image = Path(str(_field(doc, "image", yaml_path)))
+    if not image.is_absolute():
+        image = yaml_path.parent / image
+    shade, alpha = _read_image(image, mode)
+    occ = shade if negate else 1.0 - shade
+    cells = np.full(shade.shape, -1, dtype=np.int8)
+    if mode == "trinary":
+        cells[occ < free_thresh] = 0
+        cells[occupied_thresh < occ] = 100
+    elif mode == "scale":
+        scaled = np.rint((occ - free_thresh) / (occupied_thresh - free_thresh) * 100.0)
+        cells = np.clip(scaled, -1, 100).astype(np.int8)
+        cells[occ < free_thresh] = 0
+        cells[occupied_thresh < occ] = 100
+        if alpha is not None:
+            cells[alpha < 1.0] = -1
+    else:
+        pct = np.round(shade * 255.0)
+        cells[(pct >= 0) & (pct <= 100)] = pct[(pct >= 0) & (pct <= 100)].astype(np.int8)
+    return Grid(np.ascontiguousarray(cells[::-1]), resolution, (origin[0], origin[1], origin[2]))
+
+
+def map_yaml_text(grid: Grid, image_name: str) -> str:
+    """The YAML :func:`save_map` writes, as text (for exports that bundle it)."""
+    ox, oy, oyaw = (float(v) for v in grid.origin)
+    return (
+        f"image: {image_name}\n"
+        "mode: trinary\n"
+        f"resolution: {_num(grid.resolution)}\n"
+        f"origin: [{_num(ox)}, {_num(oy)}, {_num(oyaw)}]\n"
+        "negate: 0\n"
+        f"occupied_thresh: {YAML_OCCUPIED_THRESH}\n"
+        f"free_thresh: {YAML_FREE_THRESH}\n"
+    )
