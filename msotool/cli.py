@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import sys
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any, TypeVar
 
 import click
@@ -80,6 +82,91 @@ def inspect(ctx: click.Context, paths: tuple[str, ...], as_json: bool) -> None:
         from .report.console import print_inspect
 
         print_inspect(report)
+
+
+def _session_settings_files(paths: tuple[str, ...]) -> list[str]:
+    """A session folder's ``msotool.yaml`` (used unless flags override its keys)."""
+    return [str(Path(p) / "msotool.yaml") for p in paths if (Path(p) / "msotool.yaml").is_file()]
+
+
+@main.command()
+@click.argument("paths", nargs=-1, required=True)
+@click.option("-o", "--out", "out", required=True, type=click.Path(path_type=Path), help="Output folder.")
+@click.option("-c", "--config", "config_file", type=click.Path(), help="Settings YAML.")
+@click.option("--method", type=click.Choice(["mso", "kipm", "uipm"]), help="Merge method (default: mso).")
+@click.option("--initial-poses", type=click.Path(), help="initial_poses.yaml (overrides the session's).")
+@click.option("--dropouts", type=click.Path(), help="dropouts.yaml (overrides the session's).")
+@click.option("--reference", type=click.Path(), help="Reference map YAML for StS, SSIM, coverage.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override one setting.")
+@click.option("--seed", type=int, help="Random seed.")
+@click.option("--force", is_flag=True, help="Replace an existing output folder.")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@click.pass_context
+@handle_errors
+def run(
+    ctx: click.Context,
+    paths: tuple[str, ...],
+    out: Path,
+    config_file: str | None,
+    method: str | None,
+    initial_poses: str | None,
+    dropouts: str | None,
+    reference: str | None,
+    overrides: tuple[str, ...],
+    seed: int | None,
+    force: bool,
+    as_json: bool,
+) -> None:
+    """Build the global map of a session's recordings and write maps, trajectories and reports to OUT."""
+    from dataclasses import replace
+
+    from . import config, pipeline
+    from .io.mapfile import load_map
+    from .io.recordings import open_session
+    from .io.sidecars import load_dropouts, load_initial_poses
+    from .report import report_dict
+
+    if out.exists() and not force:
+        raise UsageError("output folder exists (use --force to replace it)", str(out))
+    files = _session_settings_files(paths) + ([config_file] if config_file else [])
+    flags = [f"method={method}"] * bool(method) + [f"seed={seed}"] * (seed is not None)
+    settings = config.load(files, list(overrides) + flags)
+    with _stage_status(ctx, "reading recordings") as status:
+        session = open_session(list(paths), settings)
+        if dropouts:
+            session = replace(session, network=load_dropouts(dropouts))
+        if reference:
+            session = replace(session, reference=load_map(reference))
+        poses = load_initial_poses(initial_poses) if initial_poses else None
+        result = pipeline.run(session, settings, poses, progress=status)
+        status("writing outputs")
+        pipeline.write_run(result, out, force=force)
+    report = report_dict(result)
+    if as_json:
+        _print_json(report)
+    elif not ctx.find_root().obj.get("quiet"):
+        _print_run_summary(report, out)
+
+
+@contextlib.contextmanager
+def _stage_status(ctx: click.Context, first: str) -> Iterator[Callable[[str], None]]:
+    """A spinner on stderr naming the current stage (only when stderr is a terminal)."""
+    if not _progress_enabled(ctx):
+        yield lambda _stage: None
+        return
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    with console.status(first) as status:
+        yield lambda stage: status.update(stage)
+
+
+def _print_run_summary(report: dict[str, Any], out: Path) -> None:
+    m = report.get("metrics", {})
+    shown = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in m.items())
+    click.echo(f"wrote {out}/ ({report.get('method')}): {shown}")
+    for w in report.get("warnings", [])[:10]:
+        click.echo(f"warning: {w}", err=True)
 
 
 if __name__ == "__main__":  # pragma: no cover

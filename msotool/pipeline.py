@@ -1,0 +1,244 @@
+"""The one place that wires the stages: read → acquisition → transmission → merging → metrics.
+
+``run`` is pure computation over a :class:`Session` and returns a :class:`RunResult`; ``write_run``
+writes it into an output folder atomically (a killed run leaves no half-written folder).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import time
+from collections import Counter
+from collections.abc import Callable, Mapping
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from . import config
+from .acquisition import Acquired, acquire
+from .config import Settings
+from .errors import InputError, UsageError
+from .merging import EvidenceMap, apply_mlif, kipm, resolve_frames, uipm
+from .metrics import compute_run_metrics
+from .model import Frame, Pose2D, RobotResult, RunResult, Session, Trajectory
+from .transmission import replay
+
+Progress = Callable[[str], None]
+
+
+def robot_order(names: list[str], settings: Settings) -> list[str]:
+    """DSCT numbering: the settings' numbers first (ascending), then the remaining names sorted."""
+    numbered = sorted(
+        (r.number, n) for n, r in settings.robots.items() if n in names and r.number is not None
+    )
+    rest = sorted(n for n in names if n not in {n for _, n in numbered})
+    return [n for _, n in numbered] + rest
+
+
+def known_poses(
+    session: Session, settings: Settings, override: Mapping[str, Pose2D] | None
+) -> dict[str, Pose2D]:
+    """Initial poses by precedence: settings < session sidecar < --initial-poses."""
+    poses: dict[str, Pose2D] = {
+        n: r.initial_pose for n, r in settings.robots.items() if r.initial_pose is not None
+    }
+    poses.update(session.initial_poses or {})
+    poses.update(override or {})
+    return {n: p for n, p in poses.items() if n in session.robots}
+
+
+def to_world(traj: Trajectory, pose: Pose2D) -> Trajectory:
+    """A trajectory in a robot's map frame, expressed in the world by that frame's pose."""
+    x0, y0, th = pose
+    c, s = np.cos(th), np.sin(th)
+    return Trajectory(
+        traj.stamps,
+        x0 + c * traj.x - s * traj.y,
+        y0 + s * traj.x + c * traj.y,
+        (traj.yaw + th + np.pi) % (2 * np.pi) - np.pi,
+    )
+
+
+def _inputs_hashes(session: Session) -> tuple[dict[str, str], ...]:
+    out = []
+    for rec in session.recordings:
+        out.append({"path": rec.path, "sha256": file_sha256(Path(rec.path))})
+    return tuple(out)
+
+
+def file_sha256(path: Path) -> str:
+    """sha256 of a file, or of a directory's files (sorted by name)."""
+    h = hashlib.sha256()
+    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    for f in files:
+        if path.is_dir():
+            h.update(f.relative_to(path).as_posix().encode() + b"\0")
+        with f.open("rb") as fh:
+            for block in iter(lambda fh=fh: fh.read(1 << 20), b""):  # type: ignore[misc]
+                h.update(block)
+    return h.hexdigest()
+
+
+def run(
+    session: Session,
+    settings: Settings,
+    initial_poses: Mapping[str, Pose2D] | None = None,
+    progress: Progress | None = None,
+) -> RunResult:
+    """Run the method of ``settings.method`` on a session."""
+    say = progress or (lambda _stage: None)
+    timings: dict[str, float] = {}
+    warnings: Counter[str] = Counter()
+    t_start = time.perf_counter()
+    if not session.robots:
+        raise InputError("no robot found in the recordings", ",".join(r.path for r in session.recordings))
+
+    t0_s = session.start_ns * 1e-9
+    duration_s = session.duration_s
+    period = settings.transmission.period_s
+    ticks = np.arange(0.0, duration_s + 1e-9, period) if period > 0 else np.array([duration_s])
+
+    say("acquisition")
+    t = time.perf_counter()
+    acquired: dict[str, Acquired] = {}
+    for name in sorted(session.robots):
+        acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, t0_s)
+        warnings.update({f"{name}: {k}": v for k, v in acquired[name].warnings.items()})
+    timings["acquisition"] = time.perf_counter() - t
+
+    say("merging: frames")
+    t = time.perf_counter()
+    grids = {n: a.grid for n, a in acquired.items()}
+    known = known_poses(session, settings, initial_poses)
+    if settings.merging.frames == "estimated":
+        known = {}
+    elif settings.merging.frames == "known":
+        missing = sorted(set(grids) - set(known))
+        if missing:
+            raise UsageError(f"merging.frames is 'known' but no initial pose for {', '.join(missing)}")
+    if settings.method == "uipm":
+        baseline_grid, frames = uipm(grids, settings.merging)
+    else:
+        frames = resolve_frames(grids, known, settings.merging)
+    placed = {n: f.pose for n, f in frames.items() if f.source != "unplaced"}
+    for n, f in frames.items():
+        if f.source == "unplaced":
+            warnings[f"{n}: could not be placed in the world; left out of the global map"] += 1
+    timings["frames"] = time.perf_counter() - t
+
+    say("transmission")
+    t = time.perf_counter()
+    order = robot_order(sorted(session.robots), settings)
+    spans = {
+        n: ((log.start_ns - session.start_ns) * 1e-9, (log.end_ns - session.start_ns) * 1e-9)
+        for n, log in session.robots.items()
+    }
+    resolution = settings.acquisition.resolution_m
+    windows = {n: a.windows for n, a in acquired.items() if n in placed}
+    rep = replay(
+        windows,
+        session.network,
+        {n: s for n, s in spans.items() if n in placed},
+        [n for n in order if n in placed],
+        settings.transmission,
+        lambda: EvidenceMap(resolution, placed),
+    )
+    timings["transmission"] = time.perf_counter() - t
+
+    say("merging")
+    t = time.perf_counter()
+    paths_world = {n: to_world(acquired[n].ekf, placed[n]).xy for n in placed}
+    layers: tuple = ()
+    if settings.method == "mso":
+        global_grid, layers = apply_mlif(rep.global_map, paths_world, settings.merging.layers)  # type: ignore[arg-type]
+    elif settings.method == "kipm":
+        global_grid = kipm(grids, frames)
+    else:
+        global_grid = baseline_grid
+    timings["merging"] = time.perf_counter() - t
+
+    robots: dict[str, RobotResult] = {}
+    for n, a in acquired.items():
+        log = session.robots[n]
+        frame = frames.get(n, Frame((0.0, 0.0, 0.0), "unplaced", 0.0))
+        gt = log.ground_truth.trajectory() if log.ground_truth is not None and len(log.ground_truth) else None
+        robots[n] = RobotResult(
+            name=n,
+            ekf=a.ekf,
+            grid=a.grid,
+            frame=frame,
+            odom=a.odom,
+            laser=a.laser,
+            ground_truth=gt,
+            scans=a.scans,
+            warnings=a.warnings,
+        )
+
+    say("metrics")
+    t = time.perf_counter()
+    result = RunResult(
+        method=settings.method,
+        settings=config.to_dict(settings),
+        settings_hash=config.settings_hash(settings),
+        inputs=_inputs_hashes(session),
+        robots=robots,
+        global_grid=global_grid,
+        transmission=rep.summary,
+        layers=tuple(layers),
+        reference=session.reference,
+        warnings=warnings,
+        session_duration_s=duration_s,
+    )
+    metrics = compute_run_metrics(result, paths_world, settings.metrics)
+    timings["metrics"] = time.perf_counter() - t
+    timings["total"] = time.perf_counter() - t_start
+    return replace(result, metrics=metrics, timings_s=timings)
+
+
+def frames_yaml(frames: Mapping[str, Frame]) -> str:
+    """``frames.yaml`` in initial_poses.yaml's format, with each frame's source and confidence as comments."""
+    lines = ["robots:"]
+    for n in sorted(frames):
+        f = frames[n]
+        if f.source == "unplaced":
+            lines.append(f"  # {n}: could not be placed")
+            continue
+        x, y, th = (round(float(v), 6) + 0.0 for v in f.pose)
+        lines.append(
+            f"  {n}: {{initial_pose: [{x}, {y}, {th}]}}  # {f.source}, confidence {f.confidence:.3f}"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_run(result: RunResult, out: Path, force: bool = False) -> None:
+    """Write every output of a run into ``out``: built in a temporary folder, then moved into place."""
+    from .io import atomic
+    from .io.mapfile import save_map
+    from .io.tum import save_tum
+    from .report import write_outputs
+
+    out = Path(out)
+    if out.exists() and not force:
+        raise UsageError("output folder exists (use --force to replace it)", str(out))
+    tmp = out.parent / f".{out.name}.partial"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    save_map(result.global_grid, tmp / "map.yaml")
+    events = "".join(json.dumps(e, sort_keys=True) + "\n" for e in result.transmission.events)
+    atomic.write_text(tmp / "events.jsonl", events)
+    atomic.write_text(tmp / "frames.yaml", frames_yaml({n: r.frame for n, r in result.robots.items()}))
+    for n, r in result.robots.items():
+        d = tmp / "robots" / n
+        d.mkdir(parents=True, exist_ok=True)
+        save_map(r.grid, d / "map.yaml")
+        for label, traj in (("odom", r.odom), ("laser", r.laser), ("ekf", r.ekf)):
+            if traj is not None and len(traj):
+                save_tum(d / f"{label}.tum", traj)
+    write_outputs(result, tmp)
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
