@@ -148,6 +148,28 @@ def run(
         _print_run_summary(report, out)
 
 
+@main.command()
+@click.argument("sweep", type=click.Path())
+@click.option("-o", "--out", "out", required=True, type=click.Path(path_type=Path), help="Output folder.")
+@click.option("--workers", type=int, default=2, show_default=True, help="LocalCluster worker processes.")
+@click.option("--scheduler", metavar="ADDRESS", help="An existing Dask scheduler, e.g. tcp://host:8786.")
+@click.option("--resume/--no-resume", default=True, show_default=True, help="Skip runs already complete.")
+@click.pass_context
+@handle_errors
+def batch(
+    ctx: click.Context, sweep: str, out: Path, workers: int, scheduler: str | None, resume: bool
+) -> None:
+    """Sweep settings over many recordings (SWEEP.yaml, DESIGN.md §7) on a Dask cluster."""
+    from .batch import run_sweep
+
+    if workers < 1:
+        raise UsageError("--workers must be at least 1")
+    rows = run_sweep(sweep, out, workers=workers, scheduler=scheduler, resume=resume)
+    failed = sum(r["status"] != "ok" for r in rows)
+    if not ctx.find_root().obj.get("quiet"):
+        click.echo(f"{len(rows)} runs, {failed} failed: {out}/results.csv, {out}/summary.md")
+
+
 @contextlib.contextmanager
 def _stage_status(ctx: click.Context, first: str) -> Iterator[Callable[[str], None]]:
     """A spinner on stderr naming the current stage (only when stderr is a terminal)."""
