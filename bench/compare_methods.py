@@ -1,0 +1,91 @@
+"""Session × method table of StS, FPR, SSIM and people's traces, with issue 6's targets checked.
+
+    python3 bench/compare_methods.py                      # the sample sessions
+    python3 bench/compare_methods.py --seeds 11 12        # plus fresh simulated office3 sessions
+
+People's traces: occupied cells of the built map farther than 2 cells from any occupied cell of the reference
+(the walls); the reference never holds people, so what remains there is dynamic clutter or noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from msotool import config, pipeline  # noqa: E402
+from msotool.io.recordings import open_session  # noqa: E402
+from msotool.metrics.maps import resample  # noqa: E402
+from msotool.model import Grid  # noqa: E402
+
+
+def traces_off_walls(built: Grid, reference: Grid, tolerance_cells: int = 2) -> int:
+    """Occupied cells of ``built`` (resampled onto the reference) farther than the tolerance from a wall."""
+    cells = resample(built, reference)
+    walls = reference.cells >= 65
+    dist = ndimage.distance_transform_edt(~walls)
+    return int(np.count_nonzero((cells >= 65) & (dist > tolerance_cells)))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("sessions", nargs="*", type=Path)
+    ap.add_argument("--methods", nargs="+", default=["mso", "kipm", "uipm"])
+    ap.add_argument("--seeds", nargs="*", type=int, default=[], help="also simulate office3 with these seeds")
+    args = ap.parse_args()
+    sessions = list(args.sessions) or sorted(p for p in (ROOT / "sample_logs").iterdir() if p.is_dir())
+    tmp = Path(tempfile.mkdtemp(prefix="msotool-compare-"))
+    for seed in args.seeds:
+        d = tmp / f"office3-seed{seed}"
+        cmd = [sys.executable, "-m", "msotool", "simulate", "office", "-o", str(d), "--robots", "3"]
+        subprocess.run([*cmd, "--seed", str(seed)], check=True)
+        sessions.append(d)
+
+    print("| session | method | StS | FPR | SSIM | traces off walls | TEGM s | run s |")
+    print("|---|---|---|---|---|---|---|---|")
+    failures = []
+    for s in sessions:
+        row: dict[str, dict[str, float]] = {}
+        for method in args.methods:
+            settings = config.load(overrides=[f"method={method}"])
+            session = open_session([str(s)], settings)
+            t = time.perf_counter()
+            result = pipeline.run(session, settings)
+            dt = time.perf_counter() - t
+            m = result.metrics
+            ref = session.reference
+            traces = traces_off_walls(result.global_grid, ref) if ref is not None else -1
+            row[method] = {"sts": m.get("sts") or 0.0, "fpr": m.get("fpr") or 0.0, "traces": traces}
+
+            def f(v: object) -> str:
+                return f"{v:.4f}" if isinstance(v, float) else str(v)
+
+            print(
+                f"| {s.name} | {method} | {f(m.get('sts'))} | {f(m.get('fpr'))} | {f(m.get('ssim'))} | "
+                f"{traces} | {f(m.get('tegm_s'))} | {dt:.1f} |",
+                flush=True,
+            )
+        if {"mso", "kipm", "uipm"} <= set(row):
+            mso, kipm, uipm = row["mso"], row["kipm"], row["uipm"]
+            checks = {
+                "StS(MSO) >= StS(KIPM) + 0.05": mso["sts"] >= kipm["sts"] + 0.05,
+                "StS(MSO) >= StS(UIPM)": mso["sts"] >= uipm["sts"],
+                "FPR(MSO) <= FPR(KIPM) / 2": mso["fpr"] <= kipm["fpr"] / 2,
+                "traces(MSO) < traces(KIPM)": mso["traces"] < kipm["traces"],
+            }
+            failures += [f"{s.name}: {k}" for k, ok in checks.items() if not ok]
+    print()
+    print("targets: all hold" if not failures else "targets missed:\n  " + "\n  ".join(failures))
+
+
+if __name__ == "__main__":
+    main()
