@@ -17,15 +17,14 @@ import time
 from pathlib import Path
 
 import numpy as np
+from msotool.io.recordings import open_session
 from scipy import ndimage
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from msotool import config, pipeline
+from msotool.metrics.maps import resample
+from msotool.model import Grid
 
-from msotool import config, pipeline  # noqa: E402
-from msotool.io.recordings import open_session  # noqa: E402
-from msotool.metrics.maps import resample  # noqa: E402
-from msotool.model import Grid  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def traces_off_walls(built: Grid, reference: Grid, tolerance_cells: int = 2) -> int:
