@@ -84,6 +84,76 @@ def inspect(ctx: click.Context, paths: tuple[str, ...], as_json: bool) -> None:
         print_inspect(report)
 
 
+@main.command()
+@click.argument("map_yaml", type=click.Path())
+@click.option("--reference", "reference", required=True, type=click.Path(), help="Reference map YAML.")
+@click.option("--align", is_flag=True, help="Estimate the built map's pose in the reference first.")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+@click.pass_context
+@handle_errors
+def evaluate(ctx: click.Context, map_yaml: str, reference: str, align: bool, as_json: bool) -> None:
+    """Score any nav2 map (MAP.yaml) against a reference map: StS, SSIM, coverage, wall precision/recall."""
+    from .io.mapfile import load_map
+    from .metrics import evaluate_maps
+
+    result = evaluate_maps(load_map(map_yaml), load_map(reference), align=align)
+    result = {"map": map_yaml, "reference_map": reference, **result}
+    if as_json:
+        _print_json(result)
+        return
+    al = result["alignment"]
+    if isinstance(al, dict):
+        if al.get("found"):
+            x, y, th = al["correction"]
+            click.echo(
+                f"alignment: moved by x {x:.3f} m, y {y:.3f} m, yaw {th:.4f} rad "
+                f"(acceptance {al['acceptance']:.3f})"
+            )
+        else:
+            click.echo("alignment: not found; scored as placed by the origins")
+    metrics: dict[str, float | None] = result["metrics"]  # type: ignore[assignment]
+    for key, value in metrics.items():
+        click.echo(f"{key:20s} {'null' if value is None else f'{value:.4f}'}")
+
+
+@main.command()
+@click.argument("scenario")
+@click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False), help="Folder.")
+@click.option("--robots", type=int, default=None, help="Number of robots (default: the scenario's).")
+@click.option("--seed", type=int, default=None, help="Random seed (default: the scenario's).")
+@click.option("--format", "fmt", type=click.Choice(["mcap", "rosbag2", "rosbag1"]), default="mcap")
+@click.option("--duration", "duration_s", type=float, default=None, help="Seconds (default: the scenario's).")
+@click.option("--force", is_flag=True, help="Write into an existing, non-empty folder.")
+@click.pass_context
+@handle_errors
+def simulate(
+    ctx: click.Context,
+    scenario: str,
+    out_dir: str,
+    robots: int | None,
+    seed: int | None,
+    fmt: str,
+    duration_s: float | None,
+    force: bool,
+) -> None:
+    """Simulate a multi-robot session (office3, office5, building7, office, building) into a folder."""
+    import time
+
+    from .io.writer import write_session
+    from .sim.scenario import simulate as run_simulation
+
+    quiet = bool(ctx.find_root().obj.get("quiet"))
+    t = time.monotonic()
+    sess = run_simulation(scenario, robots=robots, seed=seed, duration_s=duration_s)
+    paths = write_session(sess, out_dir, fmt=fmt, force=force)
+    if not quiet:
+        click.echo(
+            f"{scenario}: {len(paths)} robots, {sess.duration_s:g} s, seed {sess.seed}, {fmt} -> {out_dir} "
+            f"({time.monotonic() - t:.1f} s)",
+            err=True,
+        )
+
+
 def _session_settings_files(paths: tuple[str, ...]) -> list[str]:
     """A session folder's ``msotool.yaml`` (used unless flags override its keys)."""
     return [str(Path(p) / "msotool.yaml") for p in paths if (Path(p) / "msotool.yaml").is_file()]

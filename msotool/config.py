@@ -31,8 +31,9 @@ class ScanMatchSettings:
     keyframe_distance_m: float = 0.3
     keyframe_angle_rad: float = 0.3
     failure_std_m: float = 10.0  # std assigned to a failed match: a large covariance, not a wrong pose
-    std_xy_m: float = 0.02
-    std_yaw_rad: float = 0.01
+    std_xy_m: float = 0.002  # floor of a match's std (added to the ICP covariance)
+    std_yaw_rad: float = 0.001
+    covariance_scale: float = 10.0  # the ICP covariance sigma^2 H^-1 is this much too confident
 
 
 @dataclass(frozen=True)
@@ -46,6 +47,8 @@ class EkfSettings:
     odom_std_v: float = 0.05
     odom_std_w: float = 0.1
     gate_chi2: float = 16.0  # Mahalanobis gate on the laser correction
+    calibrate_odometry: bool = True  # fit wheel scale and yaw model online against laser odometry
+    calibration_memory_s: float = 30.0  # forgetting time constant of that fit
 
 
 @dataclass(frozen=True)
@@ -79,6 +82,7 @@ class TransmissionSettings:
     heartbeat_timeout_s: float = 3.0  # silence after which a robot (or the master) is taken as gone
     latency_s: float = 0.05
     bandwidth_bps: float | None = None  # None: unlimited
+    startup_s: float = 1.0  # robots joining this soon after the first one form the initial network
 
 
 @dataclass(frozen=True)
@@ -91,6 +95,7 @@ class LayerSettings:
     smoothing: bool = True
     path_clearing_radius_m: float = 0.15
     smoothing_kernel_cells: int = 3
+    smoothing_max_hole_m2: float = 4.0  # smoothing fills unknown holes enclosed by obstacles up to this area
 
 
 @dataclass(frozen=True)
@@ -98,6 +103,10 @@ class MergingSettings:
     frames: Literal["auto", "known", "estimated"] = "auto"  # auto: known where given, else estimated
     estimation_confidence: float = 1.0  # UIPM's acceptance threshold (m-explore's default)
     min_acceptance: float = 0.7  # MSO frame estimation: agr / (agr + dis) needed to place a robot
+    min_overlap_cells: int = 400  # MSO frame estimation: cells both maps must know to place a robot
+    min_wall_fit: float = 0.6  # MSO frame estimation: share of a robot's walls that must meet placed walls
+    hypotheses_per_rotation: int = 3  # translations tried per candidate heading
+    refine_hypotheses: int = 8  # best raw hypotheses refined by ICP and verified
     layers: LayerSettings = field(default_factory=LayerSettings)
 
 

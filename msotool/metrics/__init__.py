@@ -1,1 +1,120 @@
-"""metrics stage."""
+"""metrics stage: maps (maps.py), exploration efficiency (exploration.py), trajectories (trajectory.py)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from ..config import MetricsSettings
+from ..model import Grid, RunResult
+from . import exploration, maps
+
+
+def compute_map_metrics(
+    grid: Grid,
+    reference: Grid | None,
+    seeds_xy: np.ndarray,
+    coverage_t_s: np.ndarray,
+    coverage_cells: np.ndarray,
+    settings: MetricsSettings | None = None,
+    duration_s: float | None = None,
+) -> dict[str, float | None]:
+    """``RunResult.metrics``: DESIGN.md §4's metrics block (plus extras).
+
+    ``seeds_xy``: the robots' fused paths in the world frame, stacked [N, 2] (FPR's seeds).
+    ``sts``, ``ssim``, ``coverage`` and the occupied precision/recall only with a ``reference``;
+    ``duration_s``: the exploration time for AER (default: the coverage timeline's span).
+    """
+    s = settings or MetricsSettings()
+    out: dict[str, float | None] = {}
+    if reference is not None:
+        out["sts"] = maps.sts(grid, reference)
+    out["fpr"] = maps.fpr(grid, seeds_xy)
+    if reference is not None:
+        out["ssim"] = maps.ssim(grid, reference)
+        out["coverage"] = maps.coverage(grid, reference)
+        p, r = maps.occupied_precision_recall(grid, reference, s.precision_tolerance_cells)
+        out["occupied_precision"] = p
+        out["occupied_recall"] = r
+    out["tegm_s"] = exploration.tegm_s(coverage_t_s, coverage_cells, s.tegm_fraction)
+    out["aer_cells_per_s"] = exploration.aer_cells_per_s(coverage_t_s, coverage_cells, duration_s)
+    return out
+
+
+def evaluate_maps(
+    built: Grid, reference: Grid, align: bool = False, tolerance_cells: int = 1
+) -> dict[str, object]:
+    """``msotool evaluate``: the map metrics of any built map against a reference, placed by their origins.
+
+    ``align``: first estimate the pose of the built map's frame in the reference's (merging's frame
+    estimation: rotation from Hough spectra, translation by correlation, ICP, acceptance index) and
+    score the built map placed there. FPR needs the robots' paths and is not part of this.
+    """
+    alignment: dict[str, object] | None = None
+    placed = built
+    if align:
+        from ..config import MergingSettings
+        from ..merging.frames import estimate_pose
+        from ..merging.geometry import compose, invert
+
+        # the built cells in a frame of their own (origin at their lower-left corner): the estimated pose
+        # of that frame in the reference's world is the built grid's origin there
+        p = estimate_pose(Grid(built.cells, built.resolution, (0.0, 0.0, 0.0)), reference, MergingSettings())
+        if p is None:
+            alignment = {"found": False}
+        else:
+            placed = Grid(built.cells, built.resolution, p.pose)
+            alignment = {
+                "found": True,
+                "origin": [float(v) for v in p.pose],
+                "correction": [float(v) for v in compose(p.pose, invert(built.origin))],
+                "acceptance": float(p.acceptance),
+                "overlap_cells": int(p.overlap_cells),
+            }
+    prec, rec = maps.occupied_precision_recall(placed, reference, tolerance_cells)
+    return {
+        "built": _grid_info(built),
+        "reference": _grid_info(reference),
+        "alignment": alignment,
+        "metrics": {
+            "sts": maps.sts(placed, reference),
+            "ssim": maps.ssim(placed, reference),
+            "coverage": maps.coverage(placed, reference),
+            "occupied_precision": prec,
+            "occupied_recall": rec,
+        },
+    }
+
+
+def _grid_info(grid: Grid) -> dict[str, object]:
+    return {
+        "width": grid.width,
+        "height": grid.height,
+        "resolution": grid.resolution,
+        "origin": [float(v) for v in grid.origin],
+        **maps.cell_counts(grid),
+    }
+
+
+def compute_run_metrics(
+    result: RunResult, paths_world: Mapping[str, np.ndarray], settings: MetricsSettings | None = None
+) -> dict[str, float | None]:
+    """:func:`compute_map_metrics` of a run: its global grid, reference, fused world paths and coverage.
+
+    AER's duration is the session's (``result.session_duration_s``) when known, else the timeline's span.
+    """
+    seeds = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in paths_world.values()]
+    tx = result.transmission
+    return compute_map_metrics(
+        result.global_grid,
+        result.reference,
+        np.vstack(seeds) if seeds else np.zeros((0, 2)),
+        tx.coverage_t_s,
+        tx.coverage_cells,
+        settings,
+        result.session_duration_s if result.session_duration_s > 0 else None,
+    )
+
+
+__all__ = ["compute_map_metrics", "compute_run_metrics", "evaluate_maps", "exploration", "maps"]

@@ -1,0 +1,164 @@
+"""Log-odds occupancy mapping from laser scans at fused poses (REP 117 beams), on a grid that grows.
+
+The free space a scan observes is its visibility polygon (sensor position, then every beam's end point in
+angle order), filled in one call with ``cv2.fillPoly`` in 1/16-cell fixed point: all beams' cells at once,
+each cell updated at most once per scan, with hits taking precedence over misses. Beams without
+information (NaN, -inf, outside [range_min, range_max]) put their vertex at the sensor, so the polygon
+leaves their wedge untouched; +inf beams are free up to range_max and hit nothing.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+
+from ..config import MappingSettings
+from ..model import Grid, Pose2D
+
+GROW_MARGIN_M = 4.0  # the grid grows by at least this much on a side, so it is reallocated rarely
+_SHIFT = 4  # cv2.fillPoly fractional bits: vertices in 1/16 cell
+
+
+def beam_endpoints(
+    ranges_m: np.ndarray, range_min_m: float, range_max_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """REP 117 per beam: (free length m, hit mask). Invalid beams get length 0 and no hit."""
+    r = np.asarray(ranges_m, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(r) & (r >= range_min_m) & (r <= range_max_m)
+    no_return = np.isposinf(r)
+    length = np.where(valid, r, np.where(no_return, range_max_m, 0.0))
+    return length, valid
+
+
+class LogOddsMap:
+    """A growing log-odds grid (float32, row 0 at the origin's y) in one robot's map frame."""
+
+    def __init__(self, resolution_m: float, settings: MappingSettings) -> None:
+        self.resolution_m = float(resolution_m)
+        self.settings = settings
+        self.logodds = np.zeros((0, 0), dtype=np.float32)
+        self.origin_xy = (0.0, 0.0)
+        self.scans = 0
+
+    # -- geometry -------------------------------------------------------------------------------------
+    def _ensure(self, xmin: float, ymin: float, xmax: float, ymax: float) -> None:
+        """Grow the array (with a margin) so the world box [xmin, xmax] x [ymin, ymax] is inside."""
+        res = self.resolution_m
+        h, w = self.logodds.shape
+        ox, oy = self.origin_xy
+        if h and w and xmin >= ox and ymin >= oy and xmax < ox + w * res and ymax < oy + h * res:
+            return
+        if not (h and w):
+            nox = math.floor((xmin - GROW_MARGIN_M) / res) * res
+            noy = math.floor((ymin - GROW_MARGIN_M) / res) * res
+            nw = int(math.ceil((xmax + GROW_MARGIN_M - nox) / res))
+            nh = int(math.ceil((ymax + GROW_MARGIN_M - noy) / res))
+            self.logodds = np.zeros((nh, nw), dtype=np.float32)
+            self.origin_xy = (nox, noy)
+            return
+        left = max(0, int(math.ceil((ox - xmin) / res)))
+        bottom = max(0, int(math.ceil((oy - ymin) / res)))
+        right = max(0, int(math.ceil((xmax - (ox + w * res)) / res)) + 1)
+        top = max(0, int(math.ceil((ymax - (oy + h * res)) / res)) + 1)
+        margin = int(math.ceil(GROW_MARGIN_M / res))
+        left, bottom, right, top = (m + margin if m else 0 for m in (left, bottom, right, top))
+        self.logodds = np.pad(self.logodds, ((bottom, top), (left, right)))
+        self.origin_xy = (ox - left * res, oy - bottom * res)
+
+    # -- update ---------------------------------------------------------------------------------------
+    def integrate(
+        self,
+        sensor_pose: Pose2D,
+        ranges_m: np.ndarray,
+        angles_rad: np.ndarray,
+        range_min_m: float,
+        range_max_m: float,
+    ) -> None:
+        """Fold one scan taken at ``sensor_pose`` (the sensor's pose in the map frame) into the grid."""
+        length, hit = beam_endpoints(ranges_m, range_min_m, range_max_m)
+        sx, sy, syaw = sensor_pose
+        a = angles_rad + syaw
+        ex = sx + np.cos(a) * length
+        ey = sy + np.sin(a) * length
+        self._ensure(min(float(ex.min()), sx), min(float(ey.min()), sy), max(float(ex.max()), sx),
+                     max(float(ey.max()), sy))
+        res = self.resolution_m
+        ox, oy = self.origin_xy
+        # endpoints in cell units of the grid
+        cu = (ex - ox) / res
+        cv = (ey - oy) / res
+        su, sv = (sx - ox) / res, (sy - oy) / res
+        u0 = int(min(cu.min(), su))
+        v0 = int(min(cv.min(), sv))
+        u1 = int(max(cu.max(), su)) + 1
+        v1 = int(max(cv.max(), sv)) + 1
+        st = self.settings
+        delta = np.zeros((v1 - v0, u1 - u0), dtype=np.float32)
+        pts = np.empty((len(a) + 1, 2), dtype=np.int32)
+        # fillPoly samples pixel centres at integer coordinates: shift by half a cell
+        pts[0, 0] = int((su - u0 - 0.5) * 16.0)
+        pts[0, 1] = int((sv - v0 - 0.5) * 16.0)
+        pts[1:, 0] = ((cu - u0 - 0.5) * 16.0).astype(np.int32)
+        pts[1:, 1] = ((cv - v0 - 0.5) * 16.0).astype(np.int32)
+        cv2.fillPoly(delta, [pts], float(st.logodds_miss), cv2.LINE_8, _SHIFT)
+        delta[(cv[hit] - v0).astype(np.intp), (cu[hit] - u0).astype(np.intp)] = st.logodds_hit
+        box = self.logodds[v0:v1, u0:u1]
+        box += delta
+        np.clip(box, st.logodds_min, st.logodds_max, out=box)
+        self.scans += 1
+
+    # -- output ---------------------------------------------------------------------------------------
+    def cells(self, logodds: np.ndarray | None = None) -> np.ndarray:
+        """int8 occupancy (-1 unknown, 0 free, 100 occupied, percent in between) of log-odds values."""
+        lo = self.logodds if logodds is None else logodds
+        st = self.settings
+        p = 1.0 - 1.0 / (1.0 + np.exp(lo.astype(np.float64)))
+        out = np.rint(p * 100.0).astype(np.int8)
+        out[p > st.occupied_above] = 100
+        out[p < st.free_below] = 0
+        out[lo == 0.0] = -1
+        return out
+
+    def grid(self) -> Grid:
+        """The whole map as a Grid."""
+        ox, oy = self.origin_xy
+        return Grid(self.cells(), self.resolution_m, (float(ox), float(oy), 0.0))
+
+    def crop(self, x_m: float, y_m: float, side_m: float) -> Grid:
+        """The square of side ``side_m`` centred at (x_m, y_m), clipped to the grid (at least 1 cell)."""
+        res = self.resolution_m
+        ox, oy = self.origin_xy
+        h, w = self.logodds.shape
+        half = 0.5 * side_m
+        c0 = int(np.clip(math.floor((x_m - half - ox) / res), 0, max(w - 1, 0)))
+        r0 = int(np.clip(math.floor((y_m - half - oy) / res), 0, max(h - 1, 0)))
+        c1 = int(np.clip(math.ceil((x_m + half - ox) / res), c0 + 1, max(w, c0 + 1)))
+        r1 = int(np.clip(math.ceil((y_m + half - oy) / res), r0 + 1, max(h, r0 + 1)))
+        if h == 0 or w == 0:
+            return Grid(np.full((1, 1), -1, dtype=np.int8), res, (float(x_m), float(y_m), 0.0))
+        return Grid(self.cells(self.logodds[r0:r1, c0:c1]), res, (ox + c0 * res, oy + r0 * res, 0.0))
+
+
+def crop_grid(grid: Grid, x_m: float, y_m: float, side_m: float) -> Grid:
+    """A recorded Grid cropped to the square of side ``side_m`` around (x_m, y_m) (origin yaw honoured)."""
+    res = grid.resolution
+    half = 0.5 * side_m
+    corners_x = np.array([x_m - half, x_m + half, x_m - half, x_m + half])
+    corners_y = np.array([y_m - half, y_m - half, y_m + half, y_m + half])
+    rows, cols = grid.world_to_cell(corners_x, corners_y)
+    h, w = grid.height, grid.width
+    r0 = int(np.clip(rows.min(), 0, max(h - 1, 0)))
+    c0 = int(np.clip(cols.min(), 0, max(w - 1, 0)))
+    r1 = int(np.clip(rows.max() + 1, r0 + 1, max(h, r0 + 1)))
+    c1 = int(np.clip(cols.max() + 1, c0 + 1, max(w, c0 + 1)))
+    ox, oy, oyaw = grid.origin
+    c, s = math.cos(oyaw), math.sin(oyaw)
+    dx, dy = c0 * res, r0 * res
+    origin = (ox + c * dx - s * dy, oy + s * dx + c * dy, oyaw)
+    cells = grid.cells[r0:r1, c0:c1]
+    if cells.size == 0:
+        cells = np.full((1, 1), -1, dtype=np.int8)
+    return Grid(np.ascontiguousarray(cells), res, origin)

@@ -1,0 +1,339 @@
+"""Laser odometry: point-to-line ICP of each scan against a keyframe, seeded by the wheel odometry.
+
+Scans are turned into points in the robot's base frame (the sensor's mounting offset from /tf_static is
+applied), voxel-thinned, and matched with a vectorised Gauss-Newton point-to-line ICP over a
+``scipy.spatial.cKDTree`` of the keyframe. A match with too few inliers fails (its covariance becomes
+``failure_std_m``), and directions the scene does not constrain (a corridor's axis, found from the
+eigenvalues of the Hessian) are neither updated nor trusted: their variance is the failure one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import ScanMatchSettings
+from ..model import Pose2D, Scans, Transform2D, wrap_angle
+
+NORMAL_RADIUS_M = 0.3  # a line fitted to neighbouring returns spread wider than this is no line
+HUBER_M = 0.05
+DEGENERATE_RATIO = 0.01  # Hessian eigenvalue / largest eigenvalue below this: unconstrained direction
+CONVERGED_STEP = 1e-4
+BASE_FRAMES = ("base_link", "base_footprint")
+
+
+# -- SE(2) helpers -------------------------------------------------------------------------------------
+def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a ⊕ b for poses [..., 3]."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    return np.stack(
+        [a[..., 0] + c * b[..., 0] - s * b[..., 1], a[..., 1] + s * b[..., 0] + c * b[..., 1],
+         wrap_angle(a[..., 2] + b[..., 2])],
+        axis=-1,
+    )
+
+
+def inverse(a: np.ndarray) -> np.ndarray:
+    """⊖a for poses [..., 3]."""
+    a = np.asarray(a, dtype=np.float64)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    return np.stack(
+        [-c * a[..., 0] - s * a[..., 1], s * a[..., 0] - c * a[..., 1], wrap_angle(-a[..., 2])], axis=-1
+    )
+
+
+def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """⊖a ⊕ b: b expressed in a's frame."""
+    return compose(inverse(a), b)
+
+
+def transform_points(pose: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
+    out = np.empty_like(pts)
+    out[:, 0] = c * pts[:, 0] - s * pts[:, 1] + pose[0]
+    out[:, 1] = s * pts[:, 0] + c * pts[:, 1] + pose[1]
+    return out
+
+
+# -- mounting offset ----------------------------------------------------------------------------------
+def _norm_frame(name: str) -> str:
+    return name.strip().lstrip("/")
+
+
+def sensor_offset(
+    static_tf: Sequence[Transform2D], sensor_frame: str, base_frame: str | None = None
+) -> Pose2D | None:
+    """The sensor's pose in the base frame from static transforms (planar), or None if not connected.
+
+    The base frame is ``base_frame`` if given and present, else base_link or base_footprint, matched also
+    with a robot namespace prefix (``tb3_0/base_link``).
+    """
+    sensor = _norm_frame(sensor_frame)
+    edges: dict[str, list[tuple[str, np.ndarray]]] = {}
+    for t in static_tf:
+        p, c = _norm_frame(t.parent), _norm_frame(t.child)
+        pose = np.array([t.x, t.y, t.yaw])
+        edges.setdefault(p, []).append((c, pose))
+        edges.setdefault(c, []).append((p, inverse(pose)))
+    if sensor not in edges:
+        return None
+    # search outward from the sensor: the first base frame reached gives sensor-in-base by inversion
+    wanted = [_norm_frame(base_frame)] if base_frame else []
+    wanted += [f for f in edges if f.split("/")[-1] in BASE_FRAMES]
+    seen = {sensor: np.zeros(3)}
+    queue = [sensor]
+    while queue:
+        f = queue.pop(0)
+        for g, pose in edges.get(f, []):
+            if g not in seen:
+                seen[g] = compose(seen[f], pose)  # pose of g in the sensor frame
+                queue.append(g)
+    for f in wanted:
+        if f in seen:
+            off = inverse(seen[f])
+            return (float(off[0]), float(off[1]), float(off[2]))
+    return None
+
+
+# -- points -------------------------------------------------------------------------------------------
+MAX_MATCH_BEAMS = 400  # denser scans are thinned by a beam stride for matching
+SEARCH_BEAMS = 3  # projective association looks this many beams either side
+NORMAL_HALF_WINDOW = 2  # normals from a line fitted to 2 * this + 1 neighbouring beams
+
+
+def beam_points(
+    ranges_m: np.ndarray, angles_rad: np.ndarray, range_min_m: float, range_max_m: float, offset: Pose2D
+) -> np.ndarray:
+    """Every beam's return as a point [B, 2] in the base frame (NaN where there is none)."""
+    r = np.asarray(ranges_m, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(r) & (r >= range_min_m) & (r <= range_max_m)
+    rr = np.where(ok, r, np.nan)
+    a = angles_rad + offset[2]
+    return np.column_stack([offset[0] + rr * np.cos(a), offset[1] + rr * np.sin(a)])
+
+
+def scan_points(
+    ranges_m: np.ndarray, angles_rad: np.ndarray, range_min_m: float, range_max_m: float, offset: Pose2D
+) -> np.ndarray:
+    """Valid returns of one scan as points [N, 2] in the base frame, thinned to ~MAX_MATCH_BEAMS."""
+    pts = beam_points(ranges_m, angles_rad, range_min_m, range_max_m, offset)
+    stride = max(1, int(math.ceil(len(pts) / MAX_MATCH_BEAMS)))
+    pts = pts[::stride]
+    return pts[np.isfinite(pts[:, 0])]
+
+
+@dataclass
+class Keyframe:
+    """A reference scan in polar order: points and line normals per beam (NaN where unusable)."""
+
+    points: np.ndarray  # [B, 2] base frame
+    normals: np.ndarray  # [B, 2]
+    offset: Pose2D  # the sensor in the base frame (for the projective association)
+    angle_min: float
+    angle_increment: float
+    wraps: bool  # the scan covers the full circle
+    count: int  # usable beams
+
+
+def make_keyframe(
+    ranges_m: np.ndarray, angles_rad: np.ndarray, range_min_m: float, range_max_m: float, offset: Pose2D
+) -> Keyframe:
+    """A keyframe with PCA normals over neighbouring beams (vectorised)."""
+    pts = beam_points(ranges_m, angles_rad, range_min_m, range_max_m, offset)
+    n = len(pts)
+    inc = float(angles_rad[1] - angles_rad[0]) if n > 1 else 1.0
+    wraps = n * abs(inc) >= 2 * np.pi - 1.5 * abs(inc)
+    h = NORMAL_HALF_WINDOW
+    shifts = np.arange(-h, h + 1)
+    idx = np.arange(n)[:, None] + shifts[None, :]
+    idx = idx % n if wraps else np.clip(idx, 0, n - 1)
+    nb = pts[idx]  # [B, 2h+1, 2]
+    mean = nb.mean(axis=1, keepdims=True)
+    q = nb - mean
+    cxx = (q[..., 0] ** 2).mean(axis=1)
+    cyy = (q[..., 1] ** 2).mean(axis=1)
+    cxy = (q[..., 0] * q[..., 1]).mean(axis=1)
+    theta = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)  # direction of the largest spread
+    tr = cxx + cyy
+    disc = np.sqrt(np.maximum(0.25 * (cxx - cyy) ** 2 + cxy**2, 0.0))
+    lmin, lmax = 0.5 * tr - disc, 0.5 * tr + disc
+    with np.errstate(invalid="ignore"):
+        spread = np.sqrt(lmax)
+        usable = (lmin < 0.05 * lmax) & (spread < NORMAL_RADIUS_M) & np.isfinite(lmin)
+    normals = np.column_stack([-np.sin(theta), np.cos(theta)])
+    normals[~usable] = np.nan
+    return Keyframe(pts, normals, offset, float(angles_rad[0]), inc, bool(wraps), int(usable.sum()))
+
+
+@dataclass(frozen=True)
+class Match:
+    pose: np.ndarray  # [3] pose of the scan in the keyframe's base frame
+    cov: np.ndarray  # [3, 3]
+    ok: bool
+    inliers: int
+    degenerate: bool
+
+
+def _associate(kf: Keyframe, px: np.ndarray, py: np.ndarray, max_d: float) -> tuple[np.ndarray, np.ndarray]:
+    """Projective association: each point's nearest keyframe return among the beams around its bearing
+    from the keyframe's sensor. Returns (point indices, keyframe beam indices) of pairs within max_d."""
+    ox, oy, oyaw = kf.offset
+    bearing = np.arctan2(py - oy, px - ox) - oyaw
+    b = np.rint(wrap_angle(bearing - kf.angle_min) / kf.angle_increment).astype(np.int64)
+    n = len(kf.points)
+    cand = b[:, None] + np.arange(-SEARCH_BEAMS, SEARCH_BEAMS + 1)[None, :]
+    cand = cand % n if kf.wraps else np.clip(cand, 0, n - 1)
+    q = kf.points[cand]  # [N, C, 2]
+    d2 = (q[..., 0] - px[:, None]) ** 2 + (q[..., 1] - py[:, None]) ** 2
+    d2 = np.where(np.isfinite(kf.normals[cand, 0]), d2, np.inf)
+    best = np.argmin(d2, axis=1)
+    rows = np.arange(len(px))
+    ok = d2[rows, best] <= max_d * max_d
+    return rows[ok], cand[rows, best][ok]
+
+
+def icp(kf: Keyframe, src: np.ndarray, init: np.ndarray, settings: ScanMatchSettings) -> Match:
+    """Point-to-line ICP of ``src`` (base frame points) against ``kf``, from the pose guess ``init``."""
+    x = np.array(init, dtype=np.float64)
+    n_src = len(src)
+    fail_var = settings.failure_std_m**2
+    fail_cov = np.diag([fail_var, fail_var, fail_var])
+    if n_src < settings.min_inliers or kf.count < settings.min_inliers:
+        return Match(x, fail_cov, False, 0, False)
+    max_d = settings.max_correspondence_m
+    H = np.zeros((3, 3))
+    inl = 0
+    for it in range(settings.max_iterations):
+        c, s = math.cos(x[2]), math.sin(x[2])
+        px = c * src[:, 0] - s * src[:, 1] + x[0]
+        py = s * src[:, 0] + c * src[:, 1] + x[1]
+        i_src, i_kf = _associate(kf, px, py, max_d)
+        inl = len(i_src)
+        if inl < settings.min_inliers:
+            return Match(x, fail_cov, False, inl, False)
+        nrm = kf.normals[i_kf]
+        q = kf.points[i_kf]
+        pxm, pym = px[i_src], py[i_src]
+        r = nrm[:, 0] * (pxm - q[:, 0]) + nrm[:, 1] * (pym - q[:, 1])
+        # d(R p)/dtheta = [-(py - ty), (px - tx)]
+        jt = nrm[:, 1] * (pxm - x[0]) - nrm[:, 0] * (pym - x[1])
+        J = np.column_stack([nrm[:, 0], nrm[:, 1], jt])
+        # Huber weights keep the few wrong correspondences from pulling
+        ar = np.abs(r)
+        w = np.where(ar <= HUBER_M, 1.0, HUBER_M / np.maximum(ar, 1e-12))
+        Jw = J * w[:, None]
+        H = Jw.T @ J
+        g = Jw.T @ r
+        evals, evecs = np.linalg.eigh(H)
+        keep = evals > DEGENERATE_RATIO * evals[-1]
+        good = evecs[:, keep]
+        # solution remapping: step only along the directions the scene constrains
+        step = -(good @ ((good.T @ g) / evals[keep]))
+        x = x + step
+        x[2] = float(wrap_angle(x[2]))
+        if abs(step[0]) + abs(step[1]) < CONVERGED_STEP and abs(step[2]) < CONVERGED_STEP:
+            break
+        if it == 3:
+            max_d = max(0.5 * settings.max_correspondence_m, 0.1)
+    if inl < settings.min_inliers or inl / n_src < settings.min_inlier_ratio:
+        return Match(x, fail_cov, False, inl, False)
+    evals, evecs = np.linalg.eigh(H)
+    keep = evals > DEGENERATE_RATIO * evals[-1]
+    # the classic ICP covariance (residual variance times the inverse Hessian), scaled up because
+    # neighbouring residuals are correlated, plus the settings' floor; unconstrained eigen-directions get
+    # the failure variance
+    sigma2 = float(np.sum(w * r * r) / max(np.sum(w), 1e-12))
+    cov = np.diag([settings.std_xy_m**2, settings.std_xy_m**2, settings.std_yaw_rad**2])
+    for j in range(3):
+        v = evecs[:, j]
+        var = settings.covariance_scale * sigma2 / evals[j] if keep[j] else fail_var
+        cov = cov + var * np.outer(v, v)
+    return Match(x, cov, True, inl, bool((~keep).any()))
+
+
+# -- laser odometry over a whole scan topic -----------------------------------------------------------
+@dataclass(frozen=True)
+class LaserOdometry:
+    """Per scan: its keyframe index, pose relative to the keyframe, covariance, and the chained poses."""
+
+    stamps: np.ndarray  # [N]
+    keyframe: np.ndarray  # int [N] index of the scan this one was matched against (itself for the first)
+    relative: np.ndarray  # [N, 3] pose in the keyframe's base frame
+    cov: np.ndarray  # [N, 3, 3]
+    ok: np.ndarray  # bool [N]
+    poses: np.ndarray  # [N, 3] chained base poses, first = (0, 0, 0)
+
+
+def laser_odometry(
+    scans: Scans,
+    order: np.ndarray,
+    offset: Pose2D,
+    settings: ScanMatchSettings,
+    seed_motion: np.ndarray | None,
+    warnings: Counter[str],
+) -> LaserOdometry:
+    """Match the scans ``order`` (indices, time order) each against the current keyframe.
+
+    ``seed_motion`` [len(order), 3]: the wheel-odometry base pose at each scan (any frame) to seed the
+    match with its motion; None: constant velocity from the previous matches.
+    """
+    n = len(order)
+    angles = scans.angles
+    poses = np.zeros((n, 3))
+    rel = np.zeros((n, 3))
+    cov = np.zeros((n, 3, 3))
+    ok = np.zeros(n, dtype=bool)
+    kf_index = np.zeros(n, dtype=np.int64)
+    stamps = scans.stamps[order]
+    kf: Keyframe | None = None
+    kf_i = 0
+    velocity = np.zeros(3)  # per second, in the base frame, for the constant-velocity seed
+    fail_var = settings.failure_std_m**2
+    for j, si in enumerate(order):
+        pts = scan_points(scans.ranges[si], angles, scans.range_min, scans.range_max, offset)
+        if kf is None:
+            if len(pts) >= settings.min_inliers:
+                kf = make_keyframe(scans.ranges[si], angles, scans.range_min, scans.range_max, offset)
+                kf_i = j
+            kf_index[j] = j
+            ok[j] = kf is not None
+            cov[j] = np.diag([fail_var] * 3) if kf is None else np.zeros((3, 3))
+            continue
+        # the guess of this scan's pose: previous pose plus the seed motion
+        if seed_motion is not None:
+            motion = between(seed_motion[j - 1], seed_motion[j])
+        else:
+            motion = velocity * float(stamps[j] - stamps[j - 1])
+        guess = compose(poses[j - 1], motion)
+        init = between(poses[kf_i], guess)
+        m = icp(kf, pts, init, settings)
+        kf_index[j] = kf_i
+        if m.ok:
+            rel[j] = m.pose
+            poses[j] = compose(poses[kf_i], m.pose)
+            ok[j] = True
+            if m.degenerate:
+                warnings["scanmatch: degenerate geometry"] += 1
+        else:
+            rel[j] = init
+            poses[j] = guess
+            warnings["scanmatch: match failed"] += 1
+        cov[j] = m.cov
+        dt = float(stamps[j] - stamps[j - 1])
+        if dt > 0:
+            velocity = between(poses[j - 1], poses[j]) / dt
+        # a new keyframe once far enough from the old one (a failed scan only if nothing else is left)
+        far = np.hypot(rel[j, 0], rel[j, 1]) > settings.keyframe_distance_m or abs(rel[j, 2]) > (
+            settings.keyframe_angle_rad
+        )
+        if far and len(pts) >= settings.min_inliers and (m.ok or not ok[j]):
+            kf = make_keyframe(scans.ranges[si], angles, scans.range_min, scans.range_max, offset)
+            kf_i = j
+    return LaserOdometry(stamps, kf_index, rel, cov, ok, poses)

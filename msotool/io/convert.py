@@ -1,0 +1,307 @@
+"""Message → numpy rows, as messages are read: per-topic accumulators that never keep message objects."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from typing import Any
+
+import numpy as np
+
+from ..model import Grid, Odometry, RecordedMap, Scans, Transform2D
+from .topics import GRID, ODOM, SCAN
+
+# Covariance entries kept from the 6x6 ROS row-major matrices, over (x, y, yaw) and (vx, wz).
+_POSE_IDX = np.array([0, 1, 5, 6, 7, 11, 30, 31, 35])
+_TWIST_IDX = np.array([0, 5, 30, 35])
+_ODOM_COLS = 6 + 9 + 4  # stamp, x, y, yaw, vx, wz, pose cov, twist cov
+
+
+def yaw_of(q: Any) -> float:
+    """Yaw (rad) of a geometry_msgs/Quaternion."""
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+def stamp_s(header: Any) -> float:
+    return float(header.stamp.sec) + float(header.stamp.nanosec) * 1e-9
+
+
+class Rows:
+    """A growable 2-D array: append rows, read the filled part; doubles its capacity when full."""
+
+    def __init__(self, width: int, dtype: type | np.dtype[Any]) -> None:
+        self.data = np.empty((64, width), dtype=dtype)
+        self.n = 0
+
+    def append(self, row: Any) -> None:
+        if self.n == self.data.shape[0]:
+            grown = np.empty((self.data.shape[0] * 2, self.data.shape[1]), dtype=self.data.dtype)
+            grown[: self.n] = self.data[: self.n]
+            self.data = grown
+        self.data[self.n] = row
+        self.n += 1
+
+    def array(self) -> np.ndarray:
+        return self.data[: self.n]
+
+
+def order_stamps(stamps: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """Indices that put rows in stamp order without repeated stamps; (index, n backwards, n repeated)."""
+    backwards = int(np.count_nonzero(np.diff(stamps) < 0)) if stamps.size > 1 else 0
+    idx = np.argsort(stamps, kind="stable") if backwards else np.arange(stamps.size)
+    sorted_stamps = stamps[idx]
+    keep = np.ones(idx.size, dtype=bool)
+    if idx.size > 1:
+        keep[1:] = np.diff(sorted_stamps) > 0
+    return idx[keep], backwards, int(idx.size - np.count_nonzero(keep))
+
+
+class Accumulator:
+    """Base: counts messages and log-time span of one topic."""
+
+    def __init__(self, topic: str) -> None:
+        self.topic = topic
+        self.count = 0
+        self.first_ns: int | None = None
+        self.last_ns: int | None = None
+        self.warnings: Counter[str] = Counter()
+
+    def _seen(self, log_ns: int) -> None:
+        self.count += 1
+        if self.first_ns is None or log_ns < self.first_ns:
+            self.first_ns = log_ns
+        if self.last_ns is None or log_ns > self.last_ns:
+            self.last_ns = log_ns
+
+    def _stamp(self, msg: Any, log_ns: int) -> float:
+        stamp = stamp_s(msg.header)
+        if stamp <= 0.0:  # unset header stamp: the log time is the best we know
+            self.warnings["stamp_zero_used_log_time"] += 1
+            return log_ns * 1e-9
+        return stamp
+
+    def add(self, log_ns: int, msg: Any) -> None:
+        raise NotImplementedError
+
+
+class ScanAcc(Accumulator):
+    """sensor_msgs/LaserScan → stamps, log_ns, float32 ranges [N, beams] and the scan geometry."""
+
+    def __init__(self, topic: str) -> None:
+        super().__init__(topic)
+        self.stamps: list[float] = []
+        self.log_ns: list[int] = []
+        self.geom: list[tuple[float, float, float, float]] = []
+        self.consistent: list[bool] = []
+        self.ranges: Rows | None = None
+        self.frame_id = ""
+
+    def add(self, log_ns: int, msg: Any) -> None:
+        self._seen(log_ns)
+        ranges = msg.ranges
+        n = len(ranges)
+        if n == 0:
+            self.warnings["empty_dropped"] += 1
+            return
+        if self.ranges is None:
+            self.ranges = Rows(n, np.float32)
+            self.frame_id = str(msg.header.frame_id).lstrip("/")
+        elif n != self.ranges.data.shape[1]:
+            self.warnings["beams_changed_dropped"] += 1
+            return
+        amin, amax, inc = float(msg.angle_min), float(msg.angle_max), float(msg.angle_increment)
+        span = (amax - amin) / inc if inc != 0.0 and math.isfinite(inc) else math.nan
+        expected = round(span) + 1 if math.isfinite(span) else -1
+        self.consistent.append(abs(n - expected) <= 1)
+        self.stamps.append(self._stamp(msg, log_ns))
+        self.log_ns.append(int(log_ns))
+        self.geom.append((amin, inc, float(msg.range_min), float(msg.range_max)))
+        self.ranges.append(ranges)
+
+    def result(self) -> Scans | None:
+        if self.ranges is None or not self.stamps:
+            return None
+        ok = np.asarray(self.consistent, dtype=bool)
+        ranges = self.ranges.array()
+        geom = np.asarray(self.geom, dtype=np.float64)
+        if ok.any():
+            if not ok.all():
+                self.warnings["beams_mismatch_dropped"] += int(np.count_nonzero(~ok))
+            first = int(np.argmax(ok))
+            angle_min, inc, rmin, rmax = geom[first]
+        else:
+            # every scan disagrees the same way: trust the beam count, spread it over the declared span
+            self.warnings["angles_inconsistent"] += int(ok.size)
+            ok[:] = True
+            angle_min, inc, rmin, rmax = geom[0]
+        stamps = np.asarray(self.stamps, dtype=np.float64)[ok]
+        log_ns = np.asarray(self.log_ns, dtype=np.int64)[ok]
+        ranges = ranges[ok]
+        idx, back, rep = order_stamps(stamps)
+        if back:
+            self.warnings["stamps_reordered"] += back
+        if rep:
+            self.warnings["stamps_repeated_dropped"] += rep
+        return Scans(
+            stamps=stamps[idx],
+            log_ns=log_ns[idx],
+            ranges=np.ascontiguousarray(ranges[idx]),
+            angle_min=float(angle_min),
+            angle_increment=float(inc),
+            range_min=float(rmin),
+            range_max=float(rmax),
+            frame_id=self.frame_id,
+        )
+
+
+class OdomAcc(Accumulator):
+    """nav_msgs/Odometry → planar pose, body velocities and their covariances."""
+
+    def __init__(self, topic: str) -> None:
+        super().__init__(topic)
+        self.log_ns: list[int] = []
+        self.rows = Rows(_ODOM_COLS, np.float64)
+        self.frame_id = ""
+        self.child_frame_id = ""
+
+    def add(self, log_ns: int, msg: Any) -> None:
+        self._seen(log_ns)
+        if not self.log_ns:
+            self.frame_id = str(msg.header.frame_id).lstrip("/")
+            self.child_frame_id = str(msg.child_frame_id).lstrip("/")
+        pose, twist = msg.pose.pose, msg.twist.twist
+        row = np.empty(_ODOM_COLS, dtype=np.float64)
+        row[:6] = (
+            self._stamp(msg, log_ns),
+            pose.position.x,
+            pose.position.y,
+            yaw_of(pose.orientation),
+            twist.linear.x,
+            twist.angular.z,
+        )
+        row[6:15] = np.asarray(msg.pose.covariance, dtype=np.float64)[_POSE_IDX]
+        row[15:] = np.asarray(msg.twist.covariance, dtype=np.float64)[_TWIST_IDX]
+        self.rows.append(row)
+        self.log_ns.append(int(log_ns))
+
+    def result(self) -> Odometry | None:
+        rows = self.rows.array()
+        log_ns = np.asarray(self.log_ns, dtype=np.int64)
+        finite = np.isfinite(rows[:, :6]).all(axis=1)
+        if not finite.all():
+            self.warnings["nonfinite_dropped"] += int(np.count_nonzero(~finite))
+            rows, log_ns = rows[finite], log_ns[finite]
+        if rows.shape[0] == 0:
+            return None
+        idx, back, rep = order_stamps(rows[:, 0])
+        if back:
+            self.warnings["stamps_reordered"] += back
+        if rep:
+            self.warnings["stamps_repeated_dropped"] += rep
+        rows, log_ns = rows[idx], log_ns[idx]
+        return Odometry(
+            stamps=rows[:, 0].copy(),
+            log_ns=log_ns,
+            x=rows[:, 1].copy(),
+            y=rows[:, 2].copy(),
+            yaw=rows[:, 3].copy(),
+            vx=rows[:, 4].copy(),
+            wz=rows[:, 5].copy(),
+            pose_cov=rows[:, 6:15].reshape(-1, 3, 3).copy(),
+            twist_cov=rows[:, 15:].reshape(-1, 2, 2).copy(),
+            frame_id=self.frame_id,
+            child_frame_id=self.child_frame_id,
+        )
+
+
+class MapAcc(Accumulator):
+    """nav_msgs/OccupancyGrid → RecordedMap per message."""
+
+    def __init__(self, topic: str) -> None:
+        super().__init__(topic)
+        self.maps: list[RecordedMap] = []
+
+    def add(self, log_ns: int, msg: Any) -> None:
+        self._seen(log_ns)
+        info = msg.info
+        w, h, res = int(info.width), int(info.height), float(info.resolution)
+        data = np.asarray(msg.data)
+        if w * h != data.size or w * h == 0 or not (math.isfinite(res) and res > 0):
+            self.warnings["invalid_dropped"] += 1
+            return
+        origin = info.origin
+        cells = data.astype(np.int8, copy=True).reshape(h, w)
+        if self.maps:
+            prev = self.maps[-1].grid.cells
+            if prev.shape == cells.shape and np.array_equal(prev, cells):
+                cells = prev  # SLAM nodes republish unchanged maps: share one array, not one per message
+        grid = Grid(
+            cells, res, (float(origin.position.x), float(origin.position.y), yaw_of(origin.orientation))
+        )
+        self.maps.append(RecordedMap(self._stamp(msg, log_ns), int(log_ns), grid))
+
+    def result(self) -> tuple[RecordedMap, ...]:
+        stamps = np.array([m.stamp for m in self.maps], dtype=np.float64)
+        idx, back, rep = order_stamps(stamps)
+        if back:
+            self.warnings["stamps_reordered"] += back
+        if rep:
+            self.warnings["stamps_repeated_dropped"] += rep
+        return tuple(self.maps[i] for i in idx)
+
+
+class TfStaticAcc(Accumulator):
+    """tf2_msgs/TFMessage on /tf_static → planar transforms, the last one per (parent, child)."""
+
+    def __init__(self, topic: str) -> None:
+        super().__init__(topic)
+        self.transforms: dict[tuple[str, str], Transform2D] = {}
+
+    def add(self, log_ns: int, msg: Any) -> None:
+        self._seen(log_ns)
+        for tr in msg.transforms:
+            parent = str(tr.header.frame_id).lstrip("/")
+            child = str(tr.child_frame_id).lstrip("/")
+            t = tr.transform
+            vals = (float(t.translation.x), float(t.translation.y), yaw_of(t.rotation))
+            if not all(math.isfinite(v) for v in vals):
+                self.warnings["nonfinite_dropped"] += 1
+                continue
+            self.transforms[(parent, child)] = Transform2D(parent, child, *vals)
+
+
+def make_accumulator(topic: str, kind: str) -> Accumulator:
+    if kind == SCAN:
+        return ScanAcc(topic)
+    if kind == ODOM:
+        return OdomAcc(topic)
+    if kind == GRID:
+        return MapAcc(topic)
+    return TfStaticAcc(topic)
+
+
+def compose(a: Transform2D, b: Transform2D) -> Transform2D:
+    """a ∘ b: the transform a.parent → b.child."""
+    c, s = math.cos(a.yaw), math.sin(a.yaw)
+    yaw = float(np.asarray((a.yaw + b.yaw + math.pi) % (2 * math.pi) - math.pi))
+    return Transform2D(a.parent, b.child, a.x + c * b.x - s * b.y, a.y + s * b.x + c * b.y, yaw)
+
+
+def sensor_mount(
+    transforms: list[Transform2D], sensor_frame: str, base_frames: tuple[str, ...]
+) -> Transform2D | None:
+    """The planar transform base → sensor, composed along the static tf chain; None if not connected."""
+    parent_of = {t.child: t for t in transforms}
+    chain: Transform2D | None = None
+    frame = sensor_frame
+    seen: set[str] = set()
+    while frame in parent_of and frame not in seen:
+        if frame.split("/")[-1] in base_frames or frame in base_frames:
+            break
+        seen.add(frame)
+        t = parent_of[frame]
+        chain = t if chain is None else compose(t, chain)
+        frame = t.parent
+    if chain is None or not (frame in base_frames or frame.split("/")[-1] in base_frames):
+        return None
+    return chain

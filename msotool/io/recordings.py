@@ -1,0 +1,690 @@
+"""Open any recording of DESIGN.md §2 (MCAP, rosbag2, rosbag1, session folders) into a :class:`Session`.
+
+Reading goes through rosbags' AnyReader. Where rosbags refuses a damaged file, the reader falls back to
+scanning it itself: mcap's non-seeking stream reader for a cut-off MCAP, a record scan for a ROS 1 bag
+with a missing or broken index. Messages are turned into numpy rows as they are read (``convert.py``);
+no decoded message is kept.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import Settings
+from ..errors import InputError
+from ..model import (
+    Odometry,
+    RecordedMap,
+    RecordingInfo,
+    RobotLog,
+    RobotTopics,
+    Scans,
+    Session,
+    Transform2D,
+)
+from . import convert
+from . import topics as tp
+from .mcap_recover import StreamState, has_end_magic, is_mcap, stream_messages
+from .rosbag1_recover import BagFormatError, ScanState, scan_bag
+
+RECORDING_SUFFIXES = (".mcap", ".bag", ".db3")
+SQLITE_MAGIC = b"SQLite format 3\x00"
+BASE_FRAMES = ("base_link", "base_footprint")
+
+
+@dataclass
+class Target:
+    """One recording to read: a file or a rosbag2 directory, and the session folder it came from."""
+
+    path: Path
+    format: str  # "mcap" | "rosbag2" | "rosbag1"
+    folder: Path | None = None
+
+
+@dataclass
+class Collected:
+    """Everything read from one recording, per topic, before robots are assigned."""
+
+    types: dict[str, str] = field(default_factory=dict)  # topic -> message type (as written)
+    accs: dict[str, convert.Accumulator] = field(default_factory=dict)
+    messages: int = 0
+    start_ns: int | None = None
+    end_ns: int | None = None
+    warnings: list[str] = field(default_factory=list)
+    undecodable: Counter[str] = field(default_factory=Counter)
+
+    def add(self, topic: str, log_ns: int, msg: Any) -> None:
+        acc = self.accs.get(topic)
+        if acc is None:
+            acc = convert.make_accumulator(topic, tp.normalize_type(self.types[topic]))
+            self.accs[topic] = acc
+        try:
+            acc.add(log_ns, msg)
+        except (AttributeError, TypeError, ValueError):  # a message that does not fit its declared type
+            self.undecodable[topic] += 1
+
+    def span(self, log_ns: int) -> None:
+        if self.start_ns is None or log_ns < self.start_ns:
+            self.start_ns = log_ns
+        if self.end_ns is None or log_ns > self.end_ns:
+            self.end_ns = log_ns
+
+
+# ---------------------------------------------------------------------------------------------- paths
+
+
+def _is_rosbag2_dir(path: Path) -> bool:
+    return path.is_dir() and (path / "metadata.yaml").is_file()
+
+
+def _target_of_file(path: Path, folder: Path | None) -> Target:
+    suffix = path.suffix.lower()
+    if suffix == ".mcap":
+        return Target(path, "mcap", folder)
+    if suffix == ".bag":
+        return Target(path, "rosbag1", folder)
+    if suffix == ".db3":
+        return Target(path, "rosbag2", folder)
+    raise InputError("not a recording (expected .mcap, .bag, .db3 or a rosbag2 directory)", str(path))
+
+
+def resolve_paths(paths: list[str]) -> list[Target]:
+    """Expand PATHs into recordings; session folders contribute each recording they hold."""
+    if not paths:
+        raise InputError("no PATH given")
+    targets: list[Target] = []
+    for raw in paths:
+        path = Path(raw)
+        if not path.exists():
+            raise InputError("no such file or directory", raw)
+        if path.is_file() and path.name == "metadata.yaml":
+            path = path.parent
+        if _is_rosbag2_dir(path):
+            targets.append(Target(path, "rosbag2", None))
+        elif path.is_file():
+            if path.suffix.lower() == ".db3" and _is_rosbag2_dir(path.parent):
+                targets.append(Target(path.parent, "rosbag2", None))
+            else:
+                targets.append(_target_of_file(path, None))
+        else:
+            found = []
+            for child in sorted(path.iterdir()):
+                if _is_rosbag2_dir(child):
+                    found.append(Target(child, "rosbag2", path))
+                elif child.is_file() and child.suffix.lower() in RECORDING_SUFFIXES:
+                    found.append(_target_of_file(child, path))
+            if not found:
+                raise InputError(
+                    "no recording found (expected .mcap, .bag, .db3 files or rosbag2 directories)", raw
+                )
+            targets.extend(found)
+    unique: dict[Path, Target] = {}
+    for t in targets:
+        unique.setdefault(t.path.resolve(), t)
+    return list(unique.values())
+
+
+# ---------------------------------------------------------------------------------------------- reading
+
+
+def _typestore(name: str) -> Any:
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS1_NOETIC if name == "ros1" else Stores.ROS2_HUMBLE)
+
+
+def _check_file(target: Target) -> None:
+    """Refuse files that are empty or not of their suffix's format, with a one-line reason."""
+    path = target.path
+    files = [path] if path.is_file() else []
+    for f in files:
+        size = f.stat().st_size
+        if size == 0:
+            raise InputError("empty file", str(f))
+        with open(f, "rb") as fh:
+            head = fh.read(16)
+        suffix = f.suffix.lower()
+        if suffix == ".mcap" and not is_mcap(f):
+            raise InputError("not an MCAP file (bad magic bytes)", str(f))
+        if suffix == ".bag" and not head.startswith(b"#ROSBAG V2.0"):
+            raise InputError("not a ROS 1 bag v2.0 (bad magic bytes)", str(f))
+        if suffix == ".db3" and not head.startswith(SQLITE_MAGIC):
+            raise InputError("not a rosbag2 SQLite file (bad magic bytes)", str(f))
+
+
+def _read_anyreader(target: Target, out: Collected) -> None:
+    """Read through rosbags' AnyReader; raises whatever rosbags raises on a damaged file."""
+    from rosbags.highlevel import AnyReader
+
+    default = _typestore("ros1" if target.format == "rosbag1" else "ros2")
+    with AnyReader([target.path], default_typestore=default) as reader:
+        for conn in reader.connections:
+            out.types.setdefault(conn.topic, conn.msgtype)
+        wanted = set(tp.wanted_topics(out.types))
+        conns = [c for c in reader.connections if c.topic in wanted]
+        out.messages = int(reader.message_count)
+        if out.messages:
+            out.start_ns, out.end_ns = int(reader.start_time), int(reader.end_time)
+            # rosbag2's end_time is one past the last message; keep the last message's time
+            if target.format != "rosbag1" and out.end_ns > out.start_ns:
+                out.end_ns -= 1
+        if not conns:
+            return
+        for conn, log_ns, raw in reader.messages(connections=conns):
+            try:
+                msg = reader.deserialize(raw, conn.msgtype)
+            except Exception:
+                out.undecodable[conn.topic] += 1
+                continue
+            out.add(conn.topic, log_ns, msg)
+
+
+class _Decoder:
+    """Deserializes raw messages with types taken from the file's own definitions, else a typestore."""
+
+    def __init__(self, ros1: bool) -> None:
+        from rosbags.typesys import Stores, get_typestore
+
+        self.ros1 = ros1
+        self.store = get_typestore(Stores.EMPTY)
+        self.fallback = _typestore("ros1" if ros1 else "ros2")
+        self.registered: dict[str, Any] = {}
+
+    def register(self, msgtype: str, msgdef: str) -> None:
+        if msgtype in self.registered:
+            return
+        from rosbags.typesys import get_types_from_msg
+
+        store = self.fallback
+        if msgdef.strip():
+            try:
+                types = get_types_from_msg(msgdef, msgtype)
+                # pre-2011 ROS 1 bags define the header as roslib/Header; "Header" means std_msgs/Header
+                if "roslib/msg/Header" in types:
+                    types.setdefault("std_msgs/msg/Header", types["roslib/msg/Header"])
+                self.store.register(types)
+                store = self.store
+            except Exception:
+                store = self.fallback
+        self.registered[msgtype] = store
+
+    def decode(self, raw: Any, msgtype: str) -> Any:
+        store = self.registered.get(msgtype, self.fallback)
+        try:
+            return store.deserialize_ros1(raw, msgtype) if self.ros1 else store.deserialize_cdr(raw, msgtype)
+        except Exception:
+            if store is self.fallback:
+                raise
+            # the file's own definition is unusable (e.g. refers to a type it does not define)
+            self.registered[msgtype] = self.fallback
+            return self.decode(raw, msgtype)
+
+
+def _ros2_type(msgtype: str) -> str:
+    """``pkg/Type`` → ``pkg/msg/Type`` (rosbags' type names)."""
+    parts = msgtype.split("/")
+    return f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else msgtype
+
+
+def _read_mcap_stream(path: Path, out: Collected) -> StreamState:
+    """Read an MCAP front to back with mcap's stream reader (survives a cut-off end)."""
+    state = StreamState()
+    decoders: dict[bool, _Decoder] = {}
+    wanted_cache: dict[int, bool] = {}
+    for channel, schema, message in stream_messages(path, state):
+        out.messages += 1
+        out.span(int(message.log_time))
+        cid = channel.id
+        if cid not in wanted_cache:
+            msgtype = _ros2_type(schema.name) if schema is not None else ""
+            out.types.setdefault(channel.topic, msgtype)
+            wanted_cache[cid] = bool(msgtype) and channel.topic in tp.wanted_topics({channel.topic: msgtype})
+            if wanted_cache[cid] and schema is not None:
+                ros1 = channel.message_encoding == "ros1"
+                dec = decoders.setdefault(ros1, _Decoder(ros1))
+                dec.register(
+                    msgtype, schema.data.decode(errors="replace") if schema.encoding.endswith("msg") else ""
+                )
+        if not wanted_cache[cid] or schema is None:
+            continue
+        dec = decoders[channel.message_encoding == "ros1"]
+        msgtype = _ros2_type(schema.name)
+        try:
+            msg = dec.decode(message.data, msgtype)
+        except Exception:
+            out.undecodable[channel.topic] += 1
+            continue
+        out.add(channel.topic, int(message.log_time), msg)
+    return state
+
+
+def _read_bag_scan(path: Path, out: Collected) -> ScanState:
+    """Read a ROS 1 bag by scanning its records (no index needed)."""
+    state = ScanState()
+    dec = _Decoder(ros1=True)
+    known: dict[int, str | None] = {}
+    for conn, log_ns, raw in scan_bag(path, state):
+        out.messages += 1
+        out.span(log_ns)
+        if conn.conn_id not in known:
+            msgtype = _ros2_type(conn.msgtype)
+            out.types.setdefault(conn.topic, msgtype)
+            ok = conn.topic in tp.wanted_topics({conn.topic: msgtype})
+            known[conn.conn_id] = msgtype if ok else None
+            if ok:
+                dec.register(msgtype, conn.msgdef)
+        msgtype_or_none = known[conn.conn_id]
+        if msgtype_or_none is None:
+            continue
+        try:
+            msg = dec.decode(raw, msgtype_or_none)
+        except Exception:
+            out.undecodable[conn.topic] += 1
+            continue
+        out.add(conn.topic, log_ns, msg)
+    # connections seen after the last message (the index section) still name topics
+    for conn in state.connections.values():
+        out.types.setdefault(conn.topic, _ros2_type(conn.msgtype))
+    return state
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def _rosbag2_mcap_files(path: Path) -> list[Path]:
+    import yaml
+
+    try:
+        meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        if meta.get("storage_identifier") != "mcap":
+            return []
+        return [path / Path(p).name for p in meta.get("relative_file_paths", [])]
+    except Exception:
+        return sorted(path.glob("*.mcap"))
+
+
+def read_recording(target: Target) -> Collected:
+    """Read one recording into per-topic arrays, recovering what a damaged file still holds."""
+    _check_file(target)
+    path = target.path
+    out = Collected()
+    try:
+        if target.format == "mcap" and not has_end_magic(path):
+            raise EOFError("no MCAP footer (file cut off)")
+        _read_anyreader(target, out)
+        return out
+    except InputError:
+        raise
+    except Exception as exc:
+        first_error = exc
+
+    out = Collected()
+    if target.format == "rosbag1":
+        try:
+            state = _read_bag_scan(path, out)
+        except BagFormatError as exc:
+            raise InputError(str(exc), str(path)) from None
+        msg = f"index unreadable ({_reason(first_error)}): recovered {state.messages} messages"
+        msg += " by scanning chunks"
+        if state.truncated_at is not None:
+            msg += f", file truncated at byte {state.size} (incomplete from byte {state.truncated_at})"
+        if state.skipped_chunks:
+            msg += f", {state.skipped_chunks} damaged chunks skipped"
+        out.warnings.append(msg)
+        if state.messages == 0:
+            raise InputError(f"no readable message ({_reason(first_error)})", str(path))
+        return out
+
+    mcaps = [path] if target.format == "mcap" else _rosbag2_mcap_files(path)
+    if not mcaps or not all(p.is_file() for p in mcaps):
+        raise InputError(f"cannot read recording ({_reason(first_error)})", str(path))
+    for file in mcaps:
+        stream = _read_mcap_stream(file, out)
+        if stream.messages == 0 and not stream.complete:
+            raise InputError(f"no readable message ({stream.error or _reason(first_error)})", str(file))
+        if not stream.complete:
+            out.warnings.append(
+                f"{file.name}: recovered {stream.messages} messages, file truncated at byte {stream.size}"
+            )
+        else:
+            out.warnings.append(f"{file.name}: read by streaming ({_reason(first_error)})")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- robots
+
+
+def _stem(target: Target) -> str:
+    return target.path.name if target.path.is_dir() else target.path.stem
+
+
+def _overrides(settings: Settings | None) -> dict[str, dict[str, str | None]]:
+    if settings is None:
+        return {}
+    return {name: {r: getattr(rs.topics, r) for r in tp.ROLES} for name, rs in settings.robots.items()}
+
+
+def _static_tf_for(robot: str, robots: list[str], accs: list[convert.Accumulator]) -> list[Transform2D]:
+    """Static transforms of one robot: its own namespace's, and global ones not prefixed for another robot."""
+    others = [r for r in robots if r != robot]
+    out: dict[tuple[str, str], Transform2D] = {}
+    for acc in accs:
+        if not isinstance(acc, convert.TfStaticAcc):
+            continue
+        for key, t in acc.transforms.items():
+            prefix = t.child.split("/")[0] if "/" in t.child else None
+            if prefix is not None and prefix in others:
+                continue
+            out[key] = t
+    return list(out.values())
+
+
+@dataclass
+class _Part:
+    """One robot's data out of one recording."""
+
+    name: str
+    topics: RobotTopics
+    scans: Scans | None
+    odom: Odometry | None
+    ground_truth: Odometry | None
+    laser_odom: Odometry | None
+    maps: tuple[RecordedMap, ...]
+    static_tf: list[Transform2D]
+    start_ns: int
+    end_ns: int
+    warnings: Counter[str]
+
+
+def _parts(target: Target, got: Collected, settings: Settings | None) -> list[_Part]:
+    found = tp.discover(got.types, _stem(target), _overrides(settings), str(target.path))
+    if not found.robots:
+        listed = ", ".join(sorted(got.types)) or "none"
+        raise InputError(
+            f"no sensor_msgs/LaserScan or nav_msgs/Odometry topic (topics: {listed})", str(target.path)
+        )
+    names = sorted(found.robots)
+    parts = []
+    for name in names:
+        topics = found.robots[name]
+        warnings: Counter[str] = Counter()
+        results: dict[str, Any] = {}
+        spans: list[int] = []
+        for role, topic in tp.roles_of(topics):
+            acc = got.accs.get(topic)
+            if acc is None:
+                results[role] = None
+                continue
+            results[role] = acc.result()  # type: ignore[attr-defined]
+            if acc.first_ns is not None and acc.last_ns is not None:
+                spans += [acc.first_ns, acc.last_ns]
+            for kind, n in acc.warnings.items():
+                warnings[f"{role}_{kind}"] += n
+            if got.undecodable.get(topic):
+                warnings[f"{role}_undecodable_dropped"] += got.undecodable[topic]
+        tf_accs = [got.accs[t] for t in found.static_tf.get(name, []) if t in got.accs]
+        static = _static_tf_for(name, names, tf_accs)
+        scans = results.get("scan")
+        odom = results.get("odom")
+        if scans is not None and scans.frame_id:
+            bases = tuple(b for b in ((odom.child_frame_id if odom else ""),) if b) + BASE_FRAMES
+            mount = convert.sensor_mount(static, scans.frame_id, bases)
+            if mount is not None:
+                static = [mount] + [t for t in static if t.child != mount.child]
+        parts.append(
+            _Part(
+                name=name,
+                topics=topics,
+                scans=scans,
+                odom=odom,
+                ground_truth=results.get("ground_truth"),
+                laser_odom=results.get("laser_odom"),
+                maps=results.get("map") or (),
+                static_tf=static,
+                start_ns=min(spans) if spans else int(got.start_ns or 0),
+                end_ns=max(spans) if spans else int(got.end_ns or 0),
+                warnings=warnings,
+            )
+        )
+    return parts
+
+
+def _cat_scans(a: Scans | None, b: Scans | None, warnings: Counter[str]) -> Scans | None:
+    if a is None or b is None:
+        return a if b is None else b
+    if a.ranges.shape[1] != b.ranges.shape[1]:
+        warnings["scan_beams_changed_dropped"] += len(b)
+        return a
+    stamps = np.concatenate([a.stamps, b.stamps])
+    idx, _back, rep = convert.order_stamps(stamps)
+    if rep:
+        warnings["scan_stamps_repeated_dropped"] += rep
+    return replace(
+        a,
+        stamps=stamps[idx],
+        log_ns=np.concatenate([a.log_ns, b.log_ns])[idx],
+        ranges=np.concatenate([a.ranges, b.ranges])[idx],
+    )
+
+
+def _cat_odom(a: Odometry | None, b: Odometry | None, role: str, warnings: Counter[str]) -> Odometry | None:
+    if a is None or b is None:
+        return a if b is None else b
+    stamps = np.concatenate([a.stamps, b.stamps])
+    idx, _back, rep = convert.order_stamps(stamps)
+    if rep:
+        warnings[f"{role}_stamps_repeated_dropped"] += rep
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(a, name), getattr(b, name)])[idx]
+
+    return replace(
+        a,
+        stamps=stamps[idx],
+        log_ns=cat("log_ns"),
+        x=cat("x"),
+        y=cat("y"),
+        yaw=cat("yaw"),
+        vx=cat("vx"),
+        wz=cat("wz"),
+        pose_cov=cat("pose_cov"),
+        twist_cov=cat("twist_cov"),
+    )
+
+
+def _merge_parts(parts: list[_Part]) -> dict[str, RobotLog]:
+    """One RobotLog per robot name: a robot's data split over several recordings is joined in time order."""
+    merged: dict[str, _Part] = {}
+    for p in sorted(parts, key=lambda p: (p.name, p.start_ns)):
+        have = merged.get(p.name)
+        if have is None:
+            merged[p.name] = replace(p, warnings=Counter(p.warnings), static_tf=list(p.static_tf))
+            continue
+        have.warnings.update(p.warnings)
+        have.scans = _cat_scans(have.scans, p.scans, have.warnings)
+        have.odom = _cat_odom(have.odom, p.odom, "odom", have.warnings)
+        have.ground_truth = _cat_odom(have.ground_truth, p.ground_truth, "ground_truth", have.warnings)
+        have.laser_odom = _cat_odom(have.laser_odom, p.laser_odom, "laser_odom", have.warnings)
+        have.maps = tuple(sorted(have.maps + p.maps, key=lambda m: m.stamp))
+        known = {(t.parent, t.child) for t in have.static_tf}
+        have.static_tf += [t for t in p.static_tf if (t.parent, t.child) not in known]
+        have.topics = RobotTopics(**{r: getattr(have.topics, r) or getattr(p.topics, r) for r in tp.ROLES})
+        have.start_ns, have.end_ns = min(have.start_ns, p.start_ns), max(have.end_ns, p.end_ns)
+    return {
+        name: RobotLog(
+            name=name,
+            topics=p.topics,
+            scans=p.scans,
+            odom=p.odom,
+            ground_truth=p.ground_truth,
+            laser_odom=p.laser_odom,
+            maps=p.maps,
+            static_tf=tuple(p.static_tf),
+            start_ns=p.start_ns,
+            end_ns=p.end_ns,
+            warnings=p.warnings,
+        )
+        for name, p in sorted(merged.items())
+    }
+
+
+def _recording_warnings(got: Collected, parts: list[_Part]) -> tuple[str, ...]:
+    lines = list(got.warnings)
+    for p in parts:
+        for kind, n in sorted(p.warnings.items()):
+            lines.append(f"{p.name}: {n} {kind.replace('_', ' ')}")
+    return tuple(lines)
+
+
+@dataclass
+class _Read:
+    target: Target
+    info: RecordingInfo
+    parts: list[_Part]
+
+
+def _read_all(paths: list[str], settings: Settings | None) -> tuple[list[Target], list[_Read]]:
+    targets = resolve_paths(paths)
+    reads = []
+    for target in targets:
+        got = read_recording(target)
+        parts = _parts(target, got, settings)
+        if not any(p.scans is not None or p.odom is not None or p.laser_odom is not None for p in parts):
+            raise InputError("no LaserScan or Odometry message could be read", str(target.path))
+        info = RecordingInfo(
+            path=str(target.path),
+            format=target.format,
+            start_ns=int(got.start_ns or 0),
+            end_ns=int(got.end_ns or 0),
+            messages=int(got.messages),
+            robots=tuple(p.name for p in parts),
+            warnings=_recording_warnings(got, parts),
+        )
+        reads.append(_Read(target, info, parts))
+    return targets, reads
+
+
+def _sidecars(folders: list[Path]) -> dict[str, Any]:
+    from . import sidecars
+
+    found: dict[str, Any] = {}
+    for folder in folders:
+        if (p := folder / "initial_poses.yaml").is_file():
+            found["initial_poses"] = sidecars.load_initial_poses(p)
+        if (p := folder / "dropouts.yaml").is_file():
+            found["network"] = sidecars.load_dropouts(p)
+        if (p := folder / "reference.yaml").is_file():
+            from .mapfile import load_map
+
+            found["reference"] = load_map(p)
+        if (p := folder / "msotool.yaml").is_file():
+            found["settings_file"] = str(p)
+    return found
+
+
+def open_session(paths: list[str], settings: Settings | None = None) -> Session:
+    """Read every recording of the PATHs (files, rosbag2 dirs, session folders) and the folders' sidecars."""
+    targets, reads = _read_all(list(paths), settings)
+    robots = _merge_parts([p for r in reads for p in r.parts])
+    folders = list(dict.fromkeys(t.folder for t in targets if t.folder is not None))
+    starts = [r.info.start_ns for r in reads if r.info.messages]
+    ends = [r.info.end_ns for r in reads if r.info.messages]
+    return Session(
+        recordings=tuple(r.info for r in reads),
+        robots=robots,
+        start_ns=min(starts) if starts else 0,
+        end_ns=max(ends) if ends else 0,
+        **_sidecars(folders),
+    )
+
+
+# ---------------------------------------------------------------------------------------------- inspect
+
+
+def _rate_hz(stamps: np.ndarray) -> float | None:
+    if stamps.size < 2 or not stamps[-1] > stamps[0]:
+        return None
+    return round(float((stamps.size - 1) / (stamps[-1] - stamps[0])), 3)
+
+
+def _gaps(log_ns: np.ndarray, t0_ns: int, role: str) -> list[dict[str, Any]]:
+    """Silences on a topic longer than max(1 s, 5 median periods), session-relative."""
+    if log_ns.size < 3:
+        return []
+    dt = np.diff(log_ns) * 1e-9
+    limit = max(1.0, 5.0 * float(np.median(dt)))
+    out = []
+    for i in np.flatnonzero(dt > limit):
+        out.append(
+            {
+                "topic": role,
+                "start_s": round((int(log_ns[i]) - t0_ns) * 1e-9, 3),
+                "duration_s": round(float(dt[i]), 3),
+            }
+        )
+    return out
+
+
+def inspect_session(session: Session) -> dict[str, Any]:
+    """The JSON of DESIGN.md §3 for an opened session (plus per-robot ``gaps`` and ``warnings``)."""
+    recordings = [
+        {
+            "path": r.path,
+            "format": r.format,
+            "start_ns": r.start_ns,
+            "end_ns": r.end_ns,
+            "messages": r.messages,
+            "robots": list(r.robots),
+            "warnings": list(r.warnings),
+        }
+        for r in session.recordings
+    ]
+    robots: dict[str, Any] = {}
+    for name, log in session.robots.items():
+        series: dict[str, Any] = {
+            "scan": log.scans,
+            "odom": log.odom,
+            "ground_truth": log.ground_truth,
+            "laser_odom": log.laser_odom,
+        }
+        counts = {role: len(s) for role, s in series.items() if s is not None}
+        if log.topics.map:
+            counts["map"] = len(log.maps)
+        rates = {
+            role: rate
+            for role, s in series.items()
+            if s is not None and (rate := _rate_hz(s.stamps)) is not None
+        }
+        if log.maps:
+            map_rate = _rate_hz(np.array([m.stamp for m in log.maps]))
+            if map_rate is not None:
+                rates["map"] = map_rate
+        gaps: list[dict[str, Any]] = []
+        for role in ("scan", "odom"):
+            s = series[role]
+            if s is not None:
+                gaps += _gaps(np.sort(s.log_ns), session.start_ns, role)
+        robots[name] = {
+            "topics": {role: getattr(log.topics, role) for role in tp.ROLES},
+            "counts": counts,
+            "duration_s": round((log.end_ns - log.start_ns) * 1e-9, 3),
+            "rate_hz": rates,
+            "gaps": gaps,
+            "warnings": dict(sorted(log.warnings.items())),
+        }
+    return {"recordings": recordings, "robots": robots}
+
+
+def inspect_paths(paths: list[str]) -> dict[str, Any]:
+    """``msotool inspect --json``: what the PATHs hold (DESIGN.md §3)."""
+    return inspect_session(open_session(list(paths)))
+
+
+__all__ = ["inspect_paths", "inspect_session", "open_session", "read_recording", "resolve_paths"]

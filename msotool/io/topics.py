@@ -1,0 +1,153 @@
+"""Robot discovery and topic roles (DESIGN.md §2): pure functions over (topic, message type) pairs."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+from ..errors import InputError
+from ..model import RobotTopics
+
+SCAN = "sensor_msgs/LaserScan"
+ODOM = "nav_msgs/Odometry"
+GRID = "nav_msgs/OccupancyGrid"
+TF = "tf2_msgs/TFMessage"
+KNOWN_TYPES = (SCAN, ODOM, GRID, TF)
+
+GROUND_TRUTH_NAMES = ("ground_truth", "odom_gt", "base_pose_ground_truth", "groundtruth", "gt")
+LASER_ODOM_NAMES = ("laser_odom", "odom_rf2o", "scan_odom", "rf2o", "icp_odom")
+ROLES = ("scan", "odom", "map", "ground_truth", "laser_odom")
+
+
+def normalize_type(msgtype: str) -> str:
+    """ROS 2 ``sensor_msgs/msg/LaserScan`` and ROS 1 ``sensor_msgs/LaserScan`` → ``sensor_msgs/LaserScan``."""
+    parts = [p for p in msgtype.strip().split("/") if p]
+    if len(parts) == 3 and parts[1] == "msg":
+        parts = [parts[0], parts[2]]
+    return "/".join(parts)
+
+
+def split_namespace(topic: str) -> tuple[str | None, str]:
+    """``/tb3_0/scan`` → (``tb3_0``, ``scan``); ``/scan`` → (None, ``scan``)."""
+    parts = [p for p in topic.split("/") if p]
+    if len(parts) < 2:
+        return None, "/".join(parts)
+    return parts[0], "/".join(parts[1:])
+
+
+def is_static_tf(topic: str) -> bool:
+    return split_namespace(topic)[1] == "tf_static"
+
+
+def _odom_kind(leaf: str) -> str:
+    """Which Odometry role a topic name suggests: ground truth, laser odometry, or wheel odometry."""
+    flat = leaf.replace("/", "_").lower()
+    tokens = set(flat.split("_"))
+    if any(name in flat for name in GROUND_TRUTH_NAMES[:4]) or "gt" in tokens:
+        return "ground_truth"
+    if any(name in flat for name in LASER_ODOM_NAMES):
+        return "laser_odom"
+    return "odom"
+
+
+def _prefer(candidates: list[str], best_leaf: str) -> str:
+    """Pick one topic: the one whose leaf is exactly ``best_leaf``, else the shortest name."""
+    exact = [t for t in candidates if split_namespace(t)[1] == best_leaf or t.strip("/") == best_leaf]
+    pool = exact or candidates
+    return sorted(pool, key=lambda t: (len(t), t))[0]
+
+
+@dataclass
+class Discovery:
+    """The robots found in one recording: robot → topics; plus the static-tf topics each robot may use."""
+
+    robots: dict[str, RobotTopics]
+    static_tf: dict[str, list[str]] = field(default_factory=dict)
+
+
+def discover(
+    topics: Mapping[str, str],
+    stem: str,
+    overrides: Mapping[str, Mapping[str, str | None]] | None = None,
+    path: str | None = None,
+) -> Discovery:
+    """Find robots and their topics.
+
+    ``topics`` maps topic → message type (either ROS spelling). Topics with a namespace belong to the robot
+    of that namespace; un-namespaced ones to a robot named ``stem``. A namespace is a robot only if it has a
+    LaserScan or Odometry topic. ``overrides`` (robot → role → topic) win over any guess.
+    """
+    by_robot: dict[str, dict[str, list[str]]] = {}
+    tf_by_ns: dict[str | None, list[str]] = {}
+    for topic, msgtype in topics.items():
+        kind = normalize_type(msgtype)
+        ns, leaf = split_namespace(topic)
+        if kind == TF:
+            if is_static_tf(topic):
+                tf_by_ns.setdefault(ns, []).append(topic)
+            continue
+        if kind not in (SCAN, ODOM, GRID):
+            continue
+        robot = ns if ns is not None else stem
+        roles = by_robot.setdefault(robot, {r: [] for r in ROLES})
+        if kind == SCAN:
+            roles["scan"].append(topic)
+        elif kind == GRID:
+            roles["map"].append(topic)
+        else:
+            roles[_odom_kind(leaf)].append(topic)
+
+    robots: dict[str, RobotTopics] = {}
+    for robot, roles in by_robot.items():
+        if not roles["scan"] and not roles["odom"] and not roles["laser_odom"]:
+            continue  # e.g. a namespace holding only a map server or a ground-truth publisher
+        chosen = {
+            "scan": _prefer(roles["scan"], "scan") if roles["scan"] else None,
+            "odom": _prefer(roles["odom"], "odom") if roles["odom"] else None,
+            "map": _prefer(roles["map"], "map") if roles["map"] else None,
+            "ground_truth": _prefer(roles["ground_truth"], "ground_truth") if roles["ground_truth"] else None,
+            "laser_odom": _prefer(roles["laser_odom"], "laser_odom") if roles["laser_odom"] else None,
+        }
+        robots[robot] = RobotTopics(**chosen)
+
+    for robot, roles_override in (overrides or {}).items():
+        given = {k: v for k, v in roles_override.items() if v}
+        if not given:
+            continue
+        for role, topic in given.items():
+            if topic not in topics:
+                continue  # the override names a topic of another recording of the session
+            want = {"scan": SCAN, "map": GRID}.get(role, ODOM)
+            if normalize_type(topics[topic]) != want:
+                raise InputError(
+                    f"robots.{robot}.topics.{role}: topic {topic} has type {topics[topic]}, expected {want}",
+                    path,
+                )
+        present = {k: v for k, v in given.items() if v in topics}
+        if not present:
+            continue
+        base = robots.get(robot, RobotTopics())
+        robots[robot] = RobotTopics(**{r: present.get(r, getattr(base, r)) for r in ROLES})
+
+    static_tf: dict[str, list[str]] = {}
+    for robot in robots:
+        static_tf[robot] = tf_by_ns.get(robot, []) + tf_by_ns.get(None, [])
+    return Discovery(robots=robots, static_tf=static_tf)
+
+
+def wanted_topics(topics: Mapping[str, str]) -> list[str]:
+    """The topics worth decoding: every LaserScan, Odometry and OccupancyGrid topic, and static tf."""
+    out = []
+    for topic, msgtype in topics.items():
+        kind = normalize_type(msgtype)
+        if kind in (SCAN, ODOM, GRID) or (kind == TF and is_static_tf(topic)):
+            out.append(topic)
+    return out
+
+
+def roles_of(topics: RobotTopics) -> Iterable[tuple[str, str]]:
+    """(role, topic) pairs that are set."""
+    for role in ROLES:
+        topic = getattr(topics, role)
+        if topic:
+            yield role, topic

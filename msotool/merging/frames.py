@@ -1,0 +1,322 @@
+"""Each robot's map frame in the world: known where given, estimated from the maps otherwise.
+
+Estimation (better than m-explore's single AKAZE + RANSAC guess that silently falls back):
+
+1. the *anchor* fixes the world: a robot with a known pose (its frame is that pose), else the robot with
+   the largest map (its frame is the identity);
+2. the other robots are placed one at a time against the merged map of those already placed, best first,
+   so a robot that overlaps only a later one still gets placed;
+3. for each, several hypotheses: rotations from the Hough spectra of the two maps' occupied cells (Carpin's
+   method: the circular cross-correlation of the spectra peaks at the relative heading, modulo 180°, and in
+   a rectilinear building modulo 90°, so each peak is tried at +0/90/180/270°), each with its translations
+   from an FFT correlation of walls-on-walls minus walls-on-free; plus SIFT feature + RANSAC guesses;
+4. the best hypotheses are refined by ICP on occupied cells and verified by the acceptance index
+   ω = agr / (agr + dis) (Birk & Carpin: cells both maps know, agreeing / disagreeing on free vs
+   occupied). A robot is placed only if ω ≥ ``min_acceptance`` and the maps overlap by at least
+   ``min_overlap_cells`` and its walls meet the placed walls (``min_wall_fit``, since free-on-free
+   agreement dominates ω, a map of noise would pass on ω alone); otherwise its frame is
+   ``source="unplaced"`` and it is reported, never merged.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ..config import MergingSettings
+from ..model import Frame, Grid, Pose2D
+from .baselines import max_merge
+from .evidence import FREE_MAX, OCCUPIED_MIN
+from .geometry import (
+    compose,
+    grid_box,
+    grid_pixel_matrix,
+    invert,
+    matrix_pose,
+    place_grid,
+    pose_matrix,
+    warp_cells,
+)
+
+_HOUGH_BINS = 360  # 0.5° steps over [0, 180°)
+
+
+@dataclass(frozen=True)
+class Placement:
+    """One verified hypothesis: the pose of a robot's map frame in the world and how well it fits."""
+
+    pose: Pose2D
+    acceptance: float  # agr / (agr + dis)
+    overlap_cells: int  # agr + dis
+    score: float  # what ranks hypotheses: occupied-on-occupied agreements minus disagreements
+    wall_fit: float = 0.0  # share of the source's walls over known target cells that lie on target walls
+
+
+def resolve_frames(
+    grids: Mapping[str, Grid], known: Mapping[str, Pose2D], settings: MergingSettings
+) -> dict[str, Frame]:
+    """Frames for every robot of ``grids``: known (confidence 1), estimated (confidence ω) or unplaced.
+
+    ``settings.frames``: ``known`` uses only known poses (others unplaced), ``estimated`` estimates all but
+    the anchor (whose known pose, if any, ties the estimate to the world), ``auto`` estimates only where no
+    pose is known.
+    """
+    names = sorted(grids)
+    frames: dict[str, Frame] = {}
+    given: dict[str, Pose2D] = {
+        r: (float(known[r][0]), float(known[r][1]), float(known[r][2])) for r in names if r in known
+    }
+    if settings.frames == "known":
+        for r in names:
+            frames[r] = (
+                Frame(given[r], "known", 1.0) if r in given else Frame((0.0, 0.0, 0.0), "unplaced", 0.0)
+            )
+        return frames
+    if settings.frames == "auto":
+        for r, pose in given.items():
+            frames[r] = Frame(pose, "known", 1.0)
+    if not frames:
+        with_pose = [r for r in names if r in given and grids[r].known_cells > 0]
+        if with_pose:
+            anchor = with_pose[0]
+            frames[anchor] = Frame(given[anchor], "known", 1.0)
+        else:
+            anchor = max(names, key=lambda r: (grids[r].known_cells, -names.index(r)))
+            frames[anchor] = Frame((0.0, 0.0, 0.0), "estimated", 1.0)
+    todo = [r for r in names if r not in frames]
+    best_seen: dict[str, float] = dict.fromkeys(todo, 0.0)
+    while todo:
+        target = max_merge([(grids[r], f.pose) for r, f in frames.items() if f.source != "unplaced"])
+        results = {r: estimate_pose(grids[r], target, settings) for r in todo}
+        for r, p in results.items():
+            if p is not None:
+                best_seen[r] = max(best_seen[r], p.acceptance)
+        ok = {r: p for r, p in results.items() if p is not None and _passes(p, settings)}
+        if not ok:
+            break
+        r = max(ok, key=lambda k: (ok[k].score, k))
+        frames[r] = Frame(ok[r].pose, "estimated", round(ok[r].acceptance, 4))
+        todo.remove(r)
+    for r in todo:
+        frames[r] = Frame((0.0, 0.0, 0.0), "unplaced", round(best_seen[r], 4))
+    return {r: frames[r] for r in names}
+
+
+def _passes(p: Placement, settings: MergingSettings) -> bool:
+    return (
+        p.acceptance >= settings.min_acceptance
+        and p.overlap_cells >= settings.min_overlap_cells
+        and p.wall_fit >= settings.min_wall_fit
+    )
+
+
+def frame_errors(
+    frames: Mapping[str, Frame], truth: Mapping[str, Pose2D], anchor: str
+) -> dict[str, tuple[float, float]]:
+    """Per placed robot: (position error m, heading error deg) of its frame relative to ``anchor``'s."""
+    out: dict[str, tuple[float, float]] = {}
+    if anchor not in frames or anchor not in truth or frames[anchor].source == "unplaced":
+        return out
+    fa, ta = frames[anchor].pose, truth[anchor]
+    for r, f in frames.items():
+        if f.source == "unplaced" or r not in truth:
+            continue
+        d = compose(invert(compose(invert(ta), truth[r])), compose(invert(fa), f.pose))
+        out[r] = (math.hypot(d[0], d[1]), abs(math.degrees(d[2])))
+    return out
+
+
+# --- estimation of one robot against the placed world -----------------------------------------------
+def estimate_pose(source: Grid, target: Grid, settings: MergingSettings) -> Placement | None:
+    """The best verified pose of ``source``'s map frame in ``target``'s (axis-aligned world) grid."""
+    src_pts = occupied_points(source)
+    tgt_pts = occupied_points(target)
+    if len(src_pts) < 10 or len(tgt_pts) < 10:
+        return None
+    hyps: list[tuple[float, Pose2D]] = []
+    for yaw in rotation_candidates(src_pts, tgt_pts, source.resolution):
+        hyps.extend(translation_candidates(source, target, yaw, settings.hypotheses_per_rotation))
+    hyps.extend((0.0, p) for p in feature_candidates(source, target))
+    if not hyps:
+        return None
+    # rank the raw guesses by how they verify, then refine only the most promising
+    tree = cKDTree(tgt_pts)
+    checked = [(verify(source, target, p), p) for _, p in hyps]
+    checked.sort(key=lambda v: -v[0].score)
+    best: Placement | None = None
+    for _, pose in checked[: settings.refine_hypotheses]:
+        refined = icp(src_pts, tree, tgt_pts, pose)
+        v = verify(source, target, refined)
+        if best is None or v.score > best.score:
+            best = v
+    return best
+
+
+def occupied_points(grid: Grid) -> np.ndarray:
+    """Occupied cell centres [N, 2] in the grid's frame (m)."""
+    rows, cols = np.nonzero(grid.cells >= OCCUPIED_MIN)
+    pix = np.vstack([cols, rows, np.ones_like(cols)]).astype(np.float64)
+    return (grid_pixel_matrix(grid) @ pix)[:2].T
+
+
+def hough_spectrum(points: np.ndarray, rho_step_m: float) -> np.ndarray:
+    """Carpin's Hough spectrum: for each line direction θ in [0, 180°), Σ_ρ votes(θ, ρ)²."""
+    theta = np.arange(_HOUGH_BINS) * (math.pi / _HOUGH_BINS)
+    rho = points[:, :1] * np.cos(theta) + points[:, 1:2] * np.sin(theta)  # [N, bins]
+    q = np.floor((rho - rho.min()) / rho_step_m).astype(np.int64)
+    n_rho = int(q.max()) + 1
+    flat = q + n_rho * np.arange(_HOUGH_BINS)
+    votes = np.bincount(flat.ravel(), minlength=n_rho * _HOUGH_BINS).reshape(_HOUGH_BINS, n_rho)
+    spec = (votes.astype(np.float64) ** 2).sum(axis=1)
+    return spec / (np.linalg.norm(spec) + 1e-12)
+
+
+def rotation_candidates(
+    src_pts: np.ndarray, tgt_pts: np.ndarray, rho_step_m: float, peaks: int = 3
+) -> list[float]:
+    """Relative headings (rad) suggested by the spectra's circular cross-correlation (each +0/90/180/270°)."""
+    s, t = hough_spectrum(src_pts, rho_step_m), hough_spectrum(tgt_pts, rho_step_m)
+    # target = R(a)·source shifts line directions by a: c(k) = Σ t(θ) s(θ - k) peaks at k = a (mod 180°)
+    c = np.real(np.fft.ifft(np.fft.fft(t) * np.conj(np.fft.fft(s))))
+    is_peak = (c >= np.roll(c, 1)) & (c >= np.roll(c, -1))
+    order = [int(k) for k in np.argsort(-c) if is_peak[k]][:peaks]
+    out: list[float] = []
+    for k in order:
+        base = k * math.pi / _HOUGH_BINS
+        for extra in (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi):
+            a = (base + extra + math.pi) % (2 * math.pi) - math.pi
+            if all(abs((a - b + math.pi) % (2 * math.pi) - math.pi) > math.radians(3) for b in out):
+                out.append(a)
+    return out
+
+
+def _states(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    occ = cells >= OCCUPIED_MIN
+    free = (cells >= 0) & (cells <= FREE_MAX)
+    return occ, free
+
+
+def translation_candidates(source: Grid, target: Grid, yaw: float, k: int) -> list[tuple[float, Pose2D]]:
+    """The ``k`` best translations for heading ``yaw`` by FFT correlation (walls on walls − walls on free)."""
+    rot = place_grid(source, (0.0, 0.0, yaw), target.resolution)
+    sb, tb = grid_box(rot), grid_box(target)
+    s_occ, s_free = (a.astype(np.float32) for a in _states(rot.cells))
+    t_occ, t_free = (a.astype(np.float32) for a in _states(target.cells))
+    t_soft = cv2.GaussianBlur(t_occ, (0, 0), 1.0)  # a one-cell miss still counts for most of a hit
+    shape = (t_occ.shape[0] + s_occ.shape[0], t_occ.shape[1] + s_occ.shape[1])
+    f = np.fft.rfft2
+    spec = f(t_soft - 0.5 * t_free, shape) * np.conj(f(s_occ, shape)) - 0.5 * f(t_occ, shape) * np.conj(
+        f(s_free, shape)
+    )
+    corr = np.fft.irfft2(spec, shape)
+    out: list[tuple[float, Pose2D]] = []
+    work = corr.copy()
+    for _ in range(k):
+        idx = int(np.argmax(work))
+        oi, oj = np.unravel_index(idx, work.shape)
+        val = float(work[oi, oj])
+        if val <= 0:
+            break
+        # suppress this peak's neighbourhood so the next one is a different alignment
+        r = 5
+        rr = np.arange(oi - r, oi + r + 1) % shape[0]
+        cc = np.arange(oj - r, oj + r + 1) % shape[1]
+        work[np.ix_(rr, cc)] = -np.inf
+        di = oi if oi < t_occ.shape[0] else oi - shape[0]
+        dj = oj if oj < t_occ.shape[1] else oj - shape[1]
+        res = target.resolution
+        tx = (tb.j0 - sb.j0 + dj) * res
+        ty = (tb.i0 - sb.i0 + di) * res
+        out.append((val, (tx, ty, yaw)))
+    return out
+
+
+def _feature_image(grid: Grid) -> np.ndarray:
+    img = np.full(grid.cells.shape, 128, np.uint8)
+    occ, free = _states(grid.cells)
+    img[free] = 255
+    img[occ] = 0
+    return img
+
+
+def feature_candidates(source: Grid, target: Grid) -> list[Pose2D]:
+    """SIFT + ratio test + RANSAC similarity guesses (the scale is dropped; ICP refines)."""
+    if not math.isclose(source.resolution, target.resolution, rel_tol=0.01):
+        return []
+    sift = cv2.SIFT.create()
+    out: list[Pose2D] = []
+    ks, ds = sift.detectAndCompute(_feature_image(source), None)
+    kt, dt = sift.detectAndCompute(_feature_image(target), None)
+    if ds is None or dt is None or len(ks) < 3 or len(kt) < 3:
+        return out
+    matcher = cv2.BFMatcher(cv2.NORM_L2)
+    good = [
+        m[0] for m in matcher.knnMatch(ds, dt, k=2) if len(m) == 2 and m[0].distance < 0.8 * m[1].distance
+    ]
+    if len(good) < 3:
+        return out
+    p_s = np.array([ks[m.queryIdx].pt for m in good], dtype=np.float32)
+    p_t = np.array([kt[m.trainIdx].pt for m in good], dtype=np.float32)
+    cv2.setRNGSeed(0)
+    h, _ = cv2.estimateAffinePartial2D(p_s, p_t, method=cv2.RANSAC, ransacReprojThreshold=3.0)
+    if h is None:
+        return out
+    m = grid_pixel_matrix(target) @ np.vstack([h, [0, 0, 1]]) @ np.linalg.inv(grid_pixel_matrix(source))
+    out.append(matrix_pose(m))
+    return out
+
+
+def icp(
+    src_pts: np.ndarray,
+    tree: cKDTree,
+    tgt_pts: np.ndarray,
+    pose: Pose2D,
+    iterations: int = 40,
+    max_dist_m: tuple[float, float] = (0.6, 0.1),
+) -> Pose2D:
+    """Point-to-point ICP with a shrinking correspondence gate (partial overlap: far points are ignored)."""
+    m = pose_matrix(pose)
+    gates = np.geomspace(max_dist_m[0], max_dist_m[1], iterations)
+    for gate in gates:
+        p = src_pts @ m[:2, :2].T + m[:2, 2]
+        d, j = tree.query(p, distance_upper_bound=gate)
+        ok = np.isfinite(d)
+        if np.count_nonzero(ok) < 10:
+            break
+        a, b = p[ok], tgt_pts[j[ok]]
+        ca, cb = a.mean(axis=0), b.mean(axis=0)
+        h = (a - ca).T @ (b - cb)
+        ang = math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
+        c, s = math.cos(ang), math.sin(ang)
+        rot = np.array([[c, -s], [s, c]])
+        step = np.eye(3)
+        step[:2, :2] = rot
+        step[:2, 2] = cb - rot @ ca
+        m = step @ m
+        if abs(ang) < 1e-6 and np.hypot(*step[:2, 2]) < 1e-5 and gate <= max_dist_m[1] * 1.01:
+            break
+    return matrix_pose(m)
+
+
+def verify(source: Grid, target: Grid, pose: Pose2D) -> Placement:
+    """Birk & Carpin's acceptance index of ``source`` placed at ``pose`` over ``target``."""
+    tb = grid_box(target)
+    warped = warp_cells(source, pose, tb)
+    s_occ, s_free = _states(warped)
+    t_occ, t_free = _states(target.cells)
+    agr_occ = int(np.count_nonzero(s_occ & t_occ))
+    agr = agr_occ + int(np.count_nonzero(s_free & t_free))
+    dis = int(np.count_nonzero(s_occ & t_free) + np.count_nonzero(s_free & t_occ))
+    total = agr + dis
+    acc = agr / total if total else 0.0
+    # free-on-free dominates ω, so also ask that the walls meet walls (within a cell) where both maps know
+    near = cv2.dilate(t_occ.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    s_seen = s_occ & (t_occ | t_free | near)
+    walls = int(np.count_nonzero(s_seen))
+    fit = int(np.count_nonzero(s_seen & near)) / walls if walls else 0.0
+    return Placement(pose, acc, total, float(agr_occ - dis), fit)

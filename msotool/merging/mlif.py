@@ -1,0 +1,204 @@
+"""MLIF: the multi-layer integration filter of the paper's §3.4 (rules 1-4, eqs. 8-10).
+
+The layers run in the paper's order on the plain merged map (occupied wins, see
+:meth:`EvidenceMap.to_grid`), each switchable by ``merging.layers.<name>`` and each reporting the cells
+it changed:
+
+1. ``connectivity`` (rule 1, eq. 8): free cells outside the free region connected to the robots become
+   unknown (rays that leaked through walls). The region is 4-connected: an obstacle line drawn as an
+   8-connected (Bresenham) wall has diagonal steps, and 8-connected free cells would leak through them;
+   4-connected free regions are sealed by any 8-connected wall (digital-topology duality).
+2. ``path_clearing`` (rule 2, eq. 9): occupied cells within ``path_clearing_radius_m`` of any robot's
+   path become free: a robot drove there, so what was seen there was a person or another robot.
+3. ``voting`` (rule 3, eq. 10): among the cells still known and not decided by layers 1-2, each cell
+   takes the majority of the robots' judgments (each robot's judgment is the majority of its own counts,
+   i.e. eq. 10 over its updates; a robot whose counts tie abstains). A tie between robots falls back to
+   eq. 10 over *all* updates pooled; only if that ties too does occupied win, because a navigation map
+   that calls an obstacle free is the worse error.
+4. ``smoothing`` (rule 4): morphological closing of the obstacles (fills gaps and notches narrower than
+   the kernel, but never on a robot's path; and, as the closing's large-kernel limit, unknown holes of at
+   most ``smoothing_max_hole_m2`` enclosed by obstacles alone: the unseen inside of a table or pillar),
+   then an erosion that only removes specks: obstacle components (8-connected) that fit inside the
+   kernel. A plain erosion would thin 1-cell walls away;
+   here a wall survives because it is longer than the kernel, while an isolated speck does not.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import cv2
+import numpy as np
+
+from ..config import LayerSettings
+from ..model import FREE, OCCUPIED, UNKNOWN, Grid, LayerChange
+from .evidence import EvidenceMap, plain_cells, robot_judgments
+from .geometry import WorldBox, world_points_to_cells
+
+_MAX_STEP_M = 0.5  # path gaps longer than this are not joined (a jump, not a drive: don't draw through walls)
+
+
+def apply_mlif(
+    evidence: EvidenceMap, paths_world: Mapping[str, np.ndarray], settings: LayerSettings
+) -> tuple[Grid, tuple[LayerChange, ...]]:
+    """The filtered global map and what each enabled layer changed (paths: [N, 2] world xy per robot)."""
+    box, counts = evidence.counts()
+    cells = plain_cells(counts)
+    path = rasterize_paths(paths_world.values(), box)
+    decided = np.zeros(cells.shape, dtype=bool)  # cells set by layers 1-2: voting must not undo them
+    changes: list[LayerChange] = []
+
+    def record(name: str, new: np.ndarray) -> np.ndarray:
+        changed = new != cells
+        changes.append(LayerChange(name, int(np.count_nonzero(changed)), changed))
+        return new
+
+    if settings.connectivity:
+        new = connectivity_layer(cells, path)
+        decided |= new != cells
+        cells = record("connectivity", new)
+    if settings.path_clearing:
+        new = path_clearing_layer(cells, path, settings.path_clearing_radius_m / box.resolution)
+        decided |= new != cells
+        cells = record("path_clearing", new)
+    if settings.voting:
+        cells = record("voting", voting_layer(cells, counts, decided))
+    if settings.smoothing:
+        has_free = np.asarray((counts[:, 0] > 0).any(axis=0))
+        holes = int(settings.smoothing_max_hole_m2 / box.resolution**2)
+        cells = record(
+            "smoothing", smoothing_layer(cells, settings.smoothing_kernel_cells, path, has_free, holes)
+        )
+    return Grid(cells, box.resolution, box.origin), tuple(changes)
+
+
+def rasterize_paths(paths: object, box: WorldBox) -> np.ndarray:
+    """Bool mask over ``box`` of the cells the robots' paths pass through (gaps ≤ 0.5 m joined)."""
+    mask = np.zeros((box.height, box.width), dtype=bool)
+    step = 0.5 * box.resolution
+    for p in paths:  # type: ignore[attr-defined]
+        xy = np.asarray(p, dtype=np.float64).reshape(-1, 2)
+        xy = xy[np.isfinite(xy).all(axis=1)]
+        if len(xy) == 0:
+            continue
+        pts = [xy]
+        if len(xy) > 1:
+            d = np.hypot(*np.diff(xy, axis=0).T)
+            for i in np.flatnonzero((d > step) & (d <= _MAX_STEP_M)):
+                n = int(np.ceil(d[i] / step))
+                t = np.linspace(0.0, 1.0, n + 1)[1:-1, None]
+                pts.append(xy[i] + t * (xy[i + 1] - xy[i]))
+        rows, cols = world_points_to_cells(np.concatenate(pts), box)
+        ok = (rows >= 0) & (rows < box.height) & (cols >= 0) & (cols < box.width)
+        mask[rows[ok], cols[ok]] = True
+    return mask
+
+
+def connectivity_layer(cells: np.ndarray, path: np.ndarray) -> np.ndarray:
+    """Rule 1: free cells not 4-connected to a robot's path become unknown.
+
+    Unknown pinholes among free cells (sparse far rays) are bridged, so that a room seen through a sparse
+    fan of rays is not cut into pieces; obstacles and frontiers (unknown cells mostly next to unknown) are
+    never bridged.
+    If no path cell touches the passable region, the layer cannot judge and changes nothing.
+    """
+    free = cells == FREE
+    kernel = np.ones((3, 3), np.uint8)
+    # an unknown cell with at least 5 free neighbours (of 8) is a pinhole, not a frontier
+    free_nb = cv2.filter2D(free.astype(np.uint8), -1, kernel, borderType=cv2.BORDER_CONSTANT) - free
+    passable = free | ((free_nb >= 5) & (cells == UNKNOWN))
+    _, labels = cv2.connectedComponents(passable.astype(np.uint8), connectivity=4)
+    # a path point may sit on an obstacle cell (a person, a graze): seed from its 3x3 neighbourhood
+    seeds = cv2.dilate(path.astype(np.uint8), kernel).astype(bool) & passable
+    keep = np.unique(labels[seeds])
+    keep = keep[keep > 0]
+    out = cells.copy()
+    if keep.size == 0:
+        return out
+    out[free & ~np.isin(labels, keep)] = UNKNOWN
+    return out
+
+
+def path_clearing_layer(cells: np.ndarray, path: np.ndarray, radius_cells: float) -> np.ndarray:
+    """Rule 2: occupied cells whose centre is within ``radius_cells`` of a path cell's centre become free."""
+    out = cells.copy()
+    if not path.any() or radius_cells <= 0:
+        return out
+    # distance (in cells) from every cell to the nearest path cell
+    dist = cv2.distanceTransform((~path).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    out[(cells == OCCUPIED) & (dist <= radius_cells)] = FREE
+    return out
+
+
+def voting_layer(cells: np.ndarray, counts: np.ndarray, decided: np.ndarray) -> np.ndarray:
+    """Rule 3 (eq. 10): known cells not decided by earlier layers take the robots' majority judgment."""
+    votes = robot_judgments(counts)
+    n_occ = np.count_nonzero(votes == 1, axis=0)
+    n_free = np.count_nonzero(votes == 0, axis=0)
+    pooled_occ = counts[:, 1].astype(np.int64).sum(axis=0)
+    pooled_free = counts[:, 0].astype(np.int64).sum(axis=0)
+    occupied = (n_occ > n_free) | ((n_occ == n_free) & (pooled_occ >= pooled_free))
+    state = np.where(occupied, OCCUPIED, FREE).astype(np.int8)
+    out = cells.copy()
+    sel = (cells != UNKNOWN) & ~decided
+    out[sel] = state[sel]
+    return out
+
+
+def smoothing_layer(
+    cells: np.ndarray,
+    kernel_cells: int,
+    path: np.ndarray,
+    has_free: np.ndarray,
+    max_hole_cells: int = 0,
+    close_free: bool = True,
+) -> np.ndarray:
+    """Rule 4: closing of obstacles (not on robot paths), then removal of specks that fit in the kernel.
+
+    Closing fills gaps and notches narrower than the kernel (onto unknown cells, and onto free ones too if
+    ``close_free``). Holes: unknown regions of at most ``max_hole_cells`` enclosed by obstacles alone (no
+    free cell next to them, not at the map's edge) are the never-seen insides of solid obstacles (a table,
+    a pillar) and become occupied; this is the closing's limit for a large kernel, bounded in size so an
+    unexplored closed room is never filled. A removed speck cell becomes free if some robot judged it free
+    or most of its neighbours are free, else unknown.
+    """
+    out = cells.copy()
+    k = int(kernel_cells)
+    if k < 2:
+        return out
+    occ = (cells == OCCUPIED).astype(np.uint8)
+    kernel = np.ones((k, k), np.uint8)
+    # pad with free space: OpenCV's default border would let the closing fill between obstacles and the edge
+    padded = cv2.copyMakeBorder(occ, k, k, k, k, cv2.BORDER_CONSTANT, value=0)
+    closed = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kernel)[k:-k, k:-k].astype(bool)
+    allowed = (cells == UNKNOWN) | (cells == FREE) if close_free else cells == UNKNOWN
+    closed &= occ.astype(bool) | (allowed & ~path)
+    if max_hole_cells > 0:
+        closed |= enclosed_holes(np.where(closed, OCCUPIED, cells).astype(np.int8), max_hole_cells)
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(closed.astype(np.uint8), connectivity=8)
+    small = (stats[:, cv2.CC_STAT_WIDTH] <= k) & (stats[:, cv2.CC_STAT_HEIGHT] <= k)
+    small[0] = False  # label 0 is the background
+    speck = small[labels]
+    out[closed] = OCCUPIED
+    # a removed speck inside free space is free space; elsewhere (a frontier) nobody knows
+    free_nb = cv2.filter2D((cells == FREE).astype(np.uint8), -1, np.ones((3, 3), np.uint8))
+    to_free = has_free | (free_nb >= 5)
+    out[speck] = np.where(to_free[speck], FREE, UNKNOWN).astype(np.int8)
+    return out
+
+
+def enclosed_holes(cells: np.ndarray, max_cells: int) -> np.ndarray:
+    """Unknown 4-connected regions of ≤ ``max_cells`` touching neither a free cell nor the map's edge."""
+    unknown = (cells == UNKNOWN).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(unknown, connectivity=4)
+    if n <= 1:
+        return np.zeros(cells.shape, dtype=bool)
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    near_free = cv2.dilate((cells == FREE).astype(np.uint8), cross).astype(bool)
+    open_ = np.zeros(n, dtype=bool)
+    open_[np.unique(labels[near_free & (unknown > 0)])] = True
+    for edge in (labels[0], labels[-1], labels[:, 0], labels[:, -1]):
+        open_[np.unique(edge)] = True
+    open_ |= stats[:, cv2.CC_STAT_AREA] > max_cells
+    open_[0] = True  # label 0: not unknown
+    return ~open_[labels]

@@ -1,0 +1,151 @@
+"""report.json (DESIGN.md §4): stable keys, extras added freely, never renamed."""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..config import MetricsSettings, from_dict
+from ..errors import MsoError
+from ..metrics import compute_run_metrics
+from ..metrics.maps import cell_counts
+from ..model import RobotResult, RunResult, Trajectory
+
+TRAJECTORY_SOURCES = ("odom", "laser", "ekf")
+
+
+def jsonable(value: Any) -> Any:
+    """Plain JSON data: numpy scalars and arrays become Python numbers and lists; NaN and ±inf become null."""
+    if isinstance(value, Mapping):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        f = float(value)
+        return f if math.isfinite(f) else None
+    return value
+
+
+def _metrics_settings(result: RunResult) -> MetricsSettings:
+    try:
+        return from_dict(result.settings).metrics  # type: ignore[arg-type]
+    except MsoError:
+        return MetricsSettings()
+
+
+def _trajectory_errors(robot: RobotResult, rpe_delta_m: float) -> tuple[dict[str, Any], dict[str, Any]]:
+    """ATE and RPE (m) of each trajectory source against ground truth; {} without ground truth."""
+    gt = robot.ground_truth
+    if gt is None or len(gt) < 2:
+        return {}, {}
+    from ..metrics.trajectory import ate_m, rpe_m
+
+    ate: dict[str, Any] = {}
+    rpe: dict[str, Any] = {}
+    for src in TRAJECTORY_SOURCES:
+        traj: Trajectory | None = getattr(robot, src)
+        if traj is None or len(traj) < 2:
+            continue
+        try:
+            ate[src] = ate_m(traj, gt)
+        except (ValueError, MsoError):  # too few stamps in common: not computable
+            ate[src] = None
+        try:
+            rpe[src] = rpe_m(traj, gt, rpe_delta_m)
+        except (ValueError, MsoError):
+            rpe[src] = None
+    return ate, rpe
+
+
+def robots_block(result: RunResult, rpe_delta_m: float) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name in sorted(result.robots):
+        r = result.robots[name]
+        ate, rpe = _trajectory_errors(r, rpe_delta_m)
+        entry: dict[str, Any] = {"scans": r.scans, "path_length_m": r.ekf.path_length_m()}
+        if r.ground_truth is not None:
+            entry["ate_m"] = ate
+            entry["rpe_m"] = rpe
+        entry["ground_truth"] = r.ground_truth is not None
+        entry["map"] = {"width": r.grid.width, "height": r.grid.height, **cell_counts(r.grid)}
+        entry["warnings"] = dict(sorted(r.warnings.items()))
+        out[name] = entry
+    return out
+
+
+def report_dict(result: RunResult) -> dict[str, Any]:
+    """The report of a run as JSON data, with DESIGN.md §4's keys (and a few extras)."""
+    ms = _metrics_settings(result)
+    tx = result.transmission
+    metrics = dict(result.metrics) if result.metrics else compute_run_metrics(result, {}, ms)
+    for key in ("fpr", "tegm_s", "aer_cells_per_s"):
+        metrics.setdefault(key, None)
+    g = result.global_grid
+    report: dict[str, Any] = {
+        "msotool_version": __version__,
+        "method": result.method,
+        "settings": result.settings,
+        "settings_hash": result.settings_hash,
+        "inputs": list(result.inputs),
+        "robots": robots_block(result, ms.rpe_delta_m),
+        "transmission": {
+            "sent": tx.sent,
+            "delivered": tx.delivered,
+            "dropped": tx.dropped,
+            "bytes_sent": tx.bytes_sent,
+            "bytes_full_maps": tx.bytes_full_maps,
+            "master_changes": list(tx.master_changes),
+            "joins": list(tx.joins),
+            "exits": list(tx.exits),
+            "events": len(tx.events),
+        },
+        "merging": {
+            "frames": {
+                n: {
+                    "pose": list(result.robots[n].frame.pose),
+                    "source": result.robots[n].frame.source,
+                    "confidence": result.robots[n].frame.confidence,
+                }
+                for n in sorted(result.robots)
+            },
+            "layers": {lc.name: {"cells_changed": lc.cells_changed} for lc in result.layers},
+        },
+        "map": {
+            "width": g.width,
+            "height": g.height,
+            "resolution": g.resolution,
+            "origin": list(g.origin),
+            **cell_counts(g),
+            "known_cells": g.known_cells,
+        },
+        "metrics": metrics,
+        "timings_s": dict(result.timings_s),
+        "session_duration_s": result.session_duration_s,
+        "warnings": dict(sorted(result.warnings.items())),
+    }
+    if result.reference is not None:
+        ref = result.reference
+        report["reference"] = {
+            "width": ref.width,
+            "height": ref.height,
+            "resolution": ref.resolution,
+            "origin": list(ref.origin),
+            **cell_counts(ref),
+        }
+    return jsonable(report)  # type: ignore[no-any-return]
+
+
+def dumps(report: Mapping[str, Any]) -> str:
+    """report.json's text: indented, keys in the contract's order, a final newline."""
+    return json.dumps(report, indent=2, allow_nan=False) + "\n"

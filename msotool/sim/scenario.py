@@ -1,0 +1,319 @@
+"""Top-level simulation: robots exploring a world with people walking and a network that fails.
+
+``simulate(...)`` returns a :class:`SimSession` of arrays; ``msotool.io.writer`` turns it into recordings.
+Times inside the session are seconds from its start ``t0_ns`` (the first message of all recordings).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import UsageError
+from ..model import Grid, LinkOutage, NetworkEvents, Pose2D
+from . import robot as rb
+from .explore import plan_to_frontier
+from .lidar import LidarSpec, cast_rays, measure
+from .mapping import LogOddsGrid
+from .people import PERSON_RADIUS_M, make_walkers
+from .worlds import WORLDS, World
+
+EPOCH_NS = 1_700_000_000 * 10**9
+DT_S = 0.04  # 25 Hz: odometry, ground truth and tf rate
+SCAN_EVERY = 5  # 5 Hz lidar
+MAP_EVERY = 25  # 1 Hz map
+ROBOT_DISC_M = 0.09  # what other robots' lidars see of a robot
+REPLAN_S = 2.0
+
+
+@dataclass(frozen=True)
+class Preset:
+    world: str
+    robots: int
+    duration_s: float
+    seed: int
+
+
+PRESETS: dict[str, Preset] = {
+    "office3": Preset("office", 3, 180.0, 3),
+    "office5": Preset("office", 5, 180.0, 5),
+    "building7": Preset("building", 7, 300.0, 7),
+    "office": Preset("office", 3, 180.0, 0),
+    "building": Preset("building", 7, 300.0, 0),
+}
+
+
+@dataclass
+class SimRobot:
+    """One robot's recorded streams. Rows of ``odom``/``gt``: x, y, yaw, vx, wz at ``odom_t`` (s)."""
+
+    name: str
+    index: int
+    profile: rb.DriftProfile
+    initial_pose: Pose2D  # world frame
+    start_s: float
+    end_s: float  # last message time
+    odom_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    odom: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    gt: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    scan_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    scans: np.ndarray = field(default_factory=lambda: np.zeros((0, 360), dtype=np.float32))
+    maps: list[tuple[float, Grid]] = field(default_factory=list)
+    slips: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+
+
+@dataclass
+class SimSession:
+    scenario: str
+    world: World
+    seed: int
+    duration_s: float
+    t0_ns: int
+    lidar: LidarSpec
+    robots: dict[str, SimRobot]
+    network: NetworkEvents
+    reference: Grid
+    initial_poses: dict[str, Pose2D]
+
+
+@dataclass
+class _Robot:
+    """A robot's state during the simulation."""
+
+    i: int
+    rng: np.random.Generator
+    start_s: float
+    end_s: float
+    profile: rb.DriftProfile
+    pose: list[float]  # true pose, world frame
+    slips: np.ndarray
+    explore: LogOddsGrid  # from true poses, world frame: drives exploration decisions
+    slam: LogOddsGrid  # from SLAM-like poses, the robot's map frame: recorded on /<ns>/map
+    odom: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    v: float = 0.0  # true velocities
+    w: float = 0.0
+    vc: float = 0.0  # wheel (commanded) velocities
+    wc: float = 0.0
+    meas: tuple[float, float] = (0.0, 0.0)  # velocities the encoders reported over the last step
+    slam_err: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    path: np.ndarray | None = None
+    idx: int = 0
+    next_plan: float = 0.0
+    blocked: list[tuple[float, float]] = field(default_factory=list)
+    stopped_s: float = 0.0
+    goal_since: float = 0.0
+    best_d: float = np.inf
+    done: bool = False
+    rows_t: list[float] = field(default_factory=list)
+    rows_o: list[tuple[float, ...]] = field(default_factory=list)
+    rows_g: list[tuple[float, ...]] = field(default_factory=list)
+    scan_t: list[float] = field(default_factory=list)
+    scans: list[np.ndarray] = field(default_factory=list)
+    maps: list[tuple[float, Grid]] = field(default_factory=list)
+
+
+def plan_network(names: list[str], duration_s: float) -> NetworkEvents:
+    """Link outages, the master's failure (the least-numbered robot, at 60%), one explorer failure and, with
+    four or more robots, a late join."""
+    n, d = len(names), duration_s
+    outages = []
+    if n >= 2:
+        outages.append(LinkOutage(names[1], round(0.25 * d, 1), round(0.33 * d, 1)))
+    if n >= 3:
+        outages.append(LinkOutage(names[2], round(0.45 * d, 1), round(0.51 * d, 1)))
+    if n >= 5:
+        outages.append(LinkOutage(names[3], round(0.70 * d, 1), round(0.78 * d, 1)))
+    failures: dict[str, float] = {}
+    joins: dict[str, float] = {}
+    if n >= 2:
+        failures[names[0]] = round(0.6 * d, 1)
+    if n >= 4:
+        failures[names[n - 2]] = round(0.8 * d, 1)
+        joins[names[n - 1]] = round(0.15 * d, 1)
+    elif n == 3:
+        failures[names[2]] = round(0.85 * d, 1)
+    return NetworkEvents(tuple(outages), failures, joins)
+
+
+def _controller(x: float, y: float, yaw: float, path: np.ndarray, idx: int) -> tuple[float, float, int, bool]:
+    """Pure pursuit: (v, w, new progress index, goal reached)."""
+    k = min(idx + 25, len(path))
+    d = np.hypot(path[idx:k, 0] - x, path[idx:k, 1] - y)
+    idx = idx + int(np.argmin(d))
+    if math.hypot(path[-1, 0] - x, path[-1, 1] - y) < 0.25:
+        return 0.0, 0.0, idx, True
+    ahead = np.hypot(path[idx:, 0] - x, path[idx:, 1] - y)
+    far = np.flatnonzero(ahead > 0.35)
+    tx, ty = path[idx + int(far[0])] if far.size else path[-1]
+    e = (math.atan2(ty - y, tx - x) - yaw + math.pi) % (2 * math.pi) - math.pi
+    w = max(-1.8, min(1.8, 2.5 * e))
+    v = 0.0 if abs(e) > 0.6 else rb.V_MAX_MPS * (1.0 - abs(e) / 0.8)
+    return v, w, idx, False
+
+
+def simulate(
+    scenario: str, robots: int | None = None, seed: int | None = None, duration_s: float | None = None
+) -> SimSession:
+    """Simulate SCENARIO (a preset like ``office3``, or a world name) and return every robot's streams."""
+    if scenario not in PRESETS:
+        raise UsageError(f"unknown scenario {scenario!r}; choose one of {', '.join(PRESETS)}")
+    pre = PRESETS[scenario]
+    world = WORLDS[pre.world]()
+    n = pre.robots if robots is None else robots
+    seed = pre.seed if seed is None else seed
+    dur = pre.duration_s if duration_s is None else float(duration_s)
+    if not 1 <= n <= len(world.starts):
+        raise UsageError(f"--robots must be 1..{len(world.starts)} for world {world.name!r}")
+    if dur <= 0:
+        raise UsageError("--duration must be positive")
+    lidar = LidarSpec()
+    names = [f"tb3_{i}" for i in range(n)]
+    net = plan_network(names, dur)
+    seqs = np.random.SeedSequence(seed).spawn(n + 1)
+    walkers = make_walkers(world.routes, np.random.default_rng(seqs[n]))
+    steps = round(dur / DT_S)
+    angles = lidar.angles
+    reach = max(world.width_m, world.height_m) + 4.0
+
+    states: list[_Robot] = []
+    out: dict[str, SimRobot] = {}
+    for i, name in enumerate(names):
+        rng = np.random.default_rng(seqs[i])
+        start_s, end_s = net.joins.get(name, 0.0), net.failures.get(name, dur)
+        profile = rb.profile_for(i)
+        s = _Robot(
+            i=i,
+            rng=rng,
+            start_s=start_s,
+            end_s=end_s,
+            profile=profile,
+            pose=list(world.starts[i]),
+            slips=rb.slip_intervals(profile, start_s, end_s, rng),
+            explore=LogOddsGrid(-1.0, -1.0, world.width_m + 2, world.height_m + 2, 0.1),
+            slam=LogOddsGrid(-reach, -reach, 2 * reach, 2 * reach, 0.05),
+        )
+        states.append(s)
+        out[name] = SimRobot(name, i, s.profile, world.starts[i], s.start_s, s.end_s)
+
+    tau, sig_xy, sig_yaw = 5.0, 0.02, 0.004  # SLAM pose error: Ornstein-Uhlenbeck, ~2 cm, ~0.2 deg
+    a_ou = math.exp(-DT_S / tau)
+    b_ou = math.sqrt(1 - a_ou * a_ou)
+
+    for k in range(steps + 1):
+        t = round(k * DT_S, 6)
+        present = [s for s in states if s.start_s <= t]
+        active = [s for s in present if t <= s.end_s]
+        people = np.array([w.position(t) for w in walkers]).reshape(-1, 2)
+        for s in active:
+            x, y, yaw = s.pose
+            # record the state at t (velocities: those of the last step)
+            s.rows_t.append(t)
+            s.rows_o.append((*s.odom, *s.meas))
+            s.rows_g.append((x, y, yaw, s.v, s.w))
+            err = s.slam_err
+            err *= a_ou
+            err += b_ou * np.array([sig_xy, sig_xy, sig_yaw]) * s.rng.standard_normal(3)
+            if k % SCAN_EVERY == 0:
+                sx = x + lidar.offset_x_m * math.cos(yaw)
+                sy = y + lidar.offset_x_m * math.sin(yaw)
+                others = [o for o in present if o is not s]
+                discs = np.vstack([people, np.array([o.pose[:2] for o in others]).reshape(-1, 2)])
+                radii = np.concatenate(
+                    [np.full(len(people), PERSON_RADIUS_M), np.full(len(others), ROBOT_DISC_M)]
+                )
+                dirs = np.column_stack([np.cos(yaw + angles), np.sin(yaw + angles)])
+                true_r = cast_rays(np.array([sx, sy]), dirs, world.boxes, discs, radii, lidar.range_max_m)
+                meas = measure(true_r, lidar, s.rng)
+                s.scan_t.append(t)
+                s.scans.append(meas)
+                # exploration decisions use the robot's map built from its true poses (a stand-in for a
+                # well-tuned SLAM); the recorded /map uses SLAM-like noisy poses in the robot's own frame
+                s.explore.integrate(sx, sy, yaw, angles, meas, lidar.range_max_m)
+                x0, y0, yaw0 = world.starts[s.i]
+                c0, s0 = math.cos(-yaw0), math.sin(-yaw0)
+                mx = c0 * (sx - x0) - s0 * (sy - y0) + err[0]
+                my = s0 * (sx - x0) + c0 * (sy - y0) + err[1]
+                s.slam.integrate(mx, my, yaw - yaw0 + err[2], angles, meas, lidar.range_max_m)
+                if k % MAP_EVERY == 0:
+                    s.maps.append((t, s.slam.to_grid()))
+                if not s.done and (s.path is None or t >= s.next_plan or s.stopped_s > 2.0):
+                    claimed = [
+                        (float(o.path[-1, 0]), float(o.path[-1, 1]))
+                        for o in active
+                        if o is not s and o.path is not None
+                    ]
+                    s.path = plan_to_frontier(s.explore, x, y, s.blocked, claimed)
+                    s.idx = 0
+                    s.next_plan = t + REPLAN_S
+                    s.stopped_s = 0.0
+                    if s.path is None:
+                        s.next_plan = t + 5.0  # people may have hidden a frontier: look again later
+                    else:
+                        gd = float(np.hypot(*(s.path[-1] - (x, y))))
+                        if gd < s.best_d - 0.2:
+                            s.best_d, s.goal_since = gd, t
+                        elif t - s.goal_since > 12.0:  # no progress towards frontiers: give this one up
+                            s.blocked.append((float(s.path[-1, 0]), float(s.path[-1, 1])))
+                            s.path, s.best_d, s.goal_since = None, np.inf, t
+            if t >= s.end_s or k == steps:
+                continue
+            v_cmd = w_cmd = 0.0
+            if s.path is not None:
+                v_cmd, w_cmd, s.idx, reached = _controller(x, y, yaw, s.path, s.idx)
+                if reached:
+                    s.path, s.best_d = None, np.inf
+            # stop for people and robots in front
+            obst = np.vstack([people, np.array([o.pose[:2] for o in present if o is not s]).reshape(-1, 2)])
+            if obst.shape[0] and v_cmd > 0:
+                rel = obst - (x, y)
+                dist = np.hypot(rel[:, 0], rel[:, 1])
+                bearing = (np.arctan2(rel[:, 1], rel[:, 0]) - yaw + np.pi) % (2 * np.pi) - np.pi
+                if np.any((dist < 0.55) & (np.abs(bearing) < 0.9)):
+                    v_cmd = 0.0
+                    s.stopped_s += DT_S
+            v = max(s.vc - 0.02, min(s.vc + 0.02, v_cmd))  # acceleration limits
+            w = max(s.wc - 0.15, min(s.wc + 0.15, w_cmd))
+            v = max(-rb.V_MAX_MPS, min(rb.V_MAX_MPS, v))
+            w = max(-rb.W_MAX_RPS, min(rb.W_MAX_RPS, w))
+            ds_w, dyaw_w = v * DT_S, w * DT_S
+            slipping = bool(np.any((s.slips[:, 0] <= t) & (t < s.slips[:, 1])))
+            nx, ny, nyaw = rb.integrate(x, y, yaw, ds_w, dyaw_w)
+            if world.clearance_m(np.array([[nx, ny]]))[0] < rb.RADIUS_M:
+                v, ds_w, nx, ny = 0.0, 0.0, x, y  # bumper: the motors stop
+            mds, mdyaw = rb.odom_increment(s.profile, ds_w, dyaw_w, DT_S, s.rng)
+            s.vc, s.wc = v, w
+            if slipping:  # the wheels turn, the robot stays
+                s.v, s.w = 0.0, 0.0
+            else:
+                s.pose = [nx, ny, nyaw]
+                s.v, s.w = v, w
+            s.odom = list(rb.integrate(s.odom[0], s.odom[1], s.odom[2], mds, mdyaw))
+            s.meas = (mds / DT_S, mdyaw / DT_S)
+        if all(t > s.end_s for s in states):
+            break
+
+    for s in states:
+        r = out[names[s.i]]
+        r.odom_t = np.array(s.rows_t, dtype=np.float64)
+        r.odom = np.array(s.rows_o, dtype=np.float64).reshape(-1, 5)
+        r.gt = np.array(s.rows_g, dtype=np.float64).reshape(-1, 5)
+        r.scan_t = np.array(s.scan_t, dtype=np.float64)
+        r.scans = np.array(s.scans, dtype=np.float32).reshape(-1, lidar.beams)
+        r.maps = s.maps
+        r.slips = s.slips
+        r.end_s = float(r.odom_t[-1]) if r.odom_t.size else r.start_s
+    poses = {name: tuple(float(v) for v in world.starts[i]) for i, name in enumerate(names)}
+    return SimSession(
+        scenario,
+        world,
+        seed,
+        dur,
+        EPOCH_NS,
+        lidar,
+        out,
+        net,
+        world.reference(0.05),
+        poses,  # type: ignore[arg-type]
+    )

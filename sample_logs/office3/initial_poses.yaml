@@ -1,0 +1,4 @@
+robots:
+  tb3_0: {initial_pose: [1.0, 4.0, 0.0]}
+  tb3_1: {initial_pose: [11.0, 4.0, 2.9]}
+  tb3_2: {initial_pose: [6.0, 2.6, 1.5708]}

@@ -1,0 +1,434 @@
+"""The recording reader on files written here with rosbags' writers, and on the real shared recordings."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from io_helpers import (
+    GRID_T,
+    ODOM_T,
+    SCAN_T,
+    STRING_T,
+    T0_NS,
+    Rec,
+    grid_msg,
+    odom_msg,
+    ranges_for,
+    robot_recs,
+    scan_msg,
+    string_msg,
+    write,
+)
+
+from msotool.config import RobotSettings, Settings, TopicOverrides
+from msotool.errors import InputError
+from msotool.io import inspect_paths, open_session
+from msotool.io.mapfile import save_map
+from msotool.io.sidecars import save_dropouts, save_initial_poses
+from msotool.model import Grid, LinkOutage, NetworkEvents
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+REAL = SHARED / "data" / "real"
+FORMATS = ["rosbag2", "rosbag2-mcap", "rosbag1", "mcap"]
+
+
+def _name(fmt: str) -> str:
+    return {"rosbag2": "bag_sql", "rosbag2-mcap": "bag_mcap", "rosbag1": "run.bag", "mcap": "run.mcap"}[fmt]
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "msotool", *args], capture_output=True, text=True, timeout=60, check=False
+    )
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_one_robot_round_trip(tmp_path: Path, fmt: str) -> None:
+    ros1 = fmt == "rosbag1"
+    path = write(tmp_path / _name(fmt), fmt, robot_recs("", ros1=ros1, scans=20, odoms=50, beams=90))
+    session = open_session([str(path)])
+    stem = path.stem if path.is_file() else path.name
+    assert list(session.robots) == [stem]
+    log = session.robots[stem]
+    assert log.topics.scan == "/scan" and log.topics.odom == "/odom"
+    assert log.scans is not None and log.odom is not None
+    assert log.scans.ranges.shape == (20, 90) and log.scans.ranges.dtype == np.float32
+    expected = np.stack([ranges_for(i, 90) for i in range(20)])
+    np.testing.assert_array_equal(log.scans.ranges, expected)  # NaN == NaN position-wise here
+    np.testing.assert_allclose(log.scans.stamps, (T0_NS + 1_000_000 + np.arange(20) * 100_000_000) * 1e-9)
+    assert log.scans.angle_min == pytest.approx(-math.pi / 2)
+    assert log.scans.angle_increment == pytest.approx(math.pi / 89)
+    assert log.scans.frame_id == "laser"
+    i = np.arange(50)
+    np.testing.assert_allclose(log.odom.x, 0.1 * i)
+    np.testing.assert_allclose(log.odom.y, -0.05 * i)
+    np.testing.assert_allclose(log.odom.yaw, 0.01 * i, atol=1e-12)
+    np.testing.assert_allclose(log.odom.vx, 0.5)
+    np.testing.assert_allclose(log.odom.wz, 0.1)
+    np.testing.assert_allclose(log.odom.pose_cov[0], np.diag([0.01, 0.02, 0.03]))
+    np.testing.assert_allclose(log.odom.twist_cov[0], np.diag([0.01, 0.03]))
+    assert log.odom.child_frame_id == "base_link"
+    # the scan mount, composed along base_link -> mount -> laser
+    mount = [t for t in log.static_tf if t.child == "laser"]
+    assert len(mount) == 1 and mount[0].parent == "base_link"
+    assert (mount[0].x, mount[0].y, mount[0].yaw) == pytest.approx((0.15, 0.02, math.pi / 2))
+    assert session.start_ns == T0_NS
+    assert log.start_ns == T0_NS + 1_000_000  # first scan (tf_static is not a data topic)
+    assert session.recordings[0].format == fmt.split("-")[0]
+    assert session.recordings[0].messages == 1 + 20 + 50
+    assert not log.warnings
+
+
+def test_rosbag1_three_namespaced_robots(tmp_path: Path) -> None:
+    recs: list[Rec] = []
+    for k in (1, 2, 3):
+        recs += robot_recs(
+            f"robot{k}", ros1=True, scans=5 + k, odoms=10, beams=30, extra_odom=("base_pose_ground_truth",)
+        )
+    path = write(tmp_path / "three.bag", "rosbag1", recs)
+    report = inspect_paths([str(path)])
+    assert sorted(report["robots"]) == ["robot1", "robot2", "robot3"]
+    assert report["recordings"][0]["robots"] == ["robot1", "robot2", "robot3"]
+    for k in (1, 2, 3):
+        r = report["robots"][f"robot{k}"]
+        assert r["topics"]["scan"] == f"/robot{k}/scan"
+        assert r["topics"]["odom"] == f"/robot{k}/odom"
+        assert r["topics"]["ground_truth"] == f"/robot{k}/base_pose_ground_truth"
+        assert r["counts"] == {"scan": 5 + k, "odom": 10, "ground_truth": 10}
+        assert r["rate_hz"]["scan"] == pytest.approx(10.0)
+        assert r["rate_hz"]["odom"] == pytest.approx(25.0)
+    session = open_session([str(path)])
+    # each robot keeps only its own prefixed static transforms
+    assert {t.child for t in session.robots["robot2"].static_tf} == {"robot2/laser", "robot2/mount"}
+
+
+def test_session_folder_of_three_mcaps_with_sidecars(tmp_path: Path) -> None:
+    folder = tmp_path / "session"
+    folder.mkdir()
+    for k in range(3):
+        write(
+            folder / f"tb3_{k}.mcap",
+            "mcap",
+            robot_recs("", t0_ns=T0_NS + k * 10**9, scans=8, odoms=12, beams=40),
+        )
+    (folder / "notes.txt").write_text("not a recording")
+    save_initial_poses(
+        folder / "initial_poses.yaml", {"tb3_0": (0.0, 0.0, 0.0), "tb3_1": (2.0, 4.0, -1.5708)}
+    )
+    save_dropouts(
+        folder / "dropouts.yaml", NetworkEvents((LinkOutage("tb3_1", 3.0, 4.5),), {"tb3_0": 6.0}, {})
+    )
+    (folder / "msotool.yaml").write_text("seed: 3\n")
+    ref_cells = np.full((6, 8), -1, dtype=np.int8)
+    ref_cells[2:4, 1:7] = 0
+    ref_cells[0, :] = 100
+    save_map(Grid(ref_cells, 0.1, (-0.4, -0.3, 0.0)), folder / "reference.yaml")
+    session = open_session([str(folder)])
+    assert session.reference is not None
+    np.testing.assert_array_equal(session.reference.cells, ref_cells)
+    assert session.reference.origin[:2] == pytest.approx((-0.4, -0.3))
+    assert sorted(session.robots) == ["tb3_0", "tb3_1", "tb3_2"]
+    assert session.start_ns == T0_NS
+    assert session.robots["tb3_2"].start_ns == T0_NS + 2 * 10**9 + 1_000_000
+    assert session.initial_poses == {"tb3_0": (0.0, 0.0, 0.0), "tb3_1": (2.0, 4.0, -1.5708)}
+    assert session.network is not None and session.network.outages[0].robot == "tb3_1"
+    assert session.network.failures == {"tb3_0": 6.0}
+    assert session.settings_file == str(folder / "msotool.yaml")
+    out = _cli("inspect", "--json", str(folder))
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    assert sorted(report["robots"]) == ["tb3_0", "tb3_1", "tb3_2"]
+    assert [r["format"] for r in report["recordings"]] == ["mcap"] * 3
+    assert all(r["counts"] == {"scan": 8, "odom": 12} for r in report["robots"].values())
+    table = _cli("inspect", str(folder))
+    assert table.returncode == 0 and "tb3_1" in table.stdout and "Robots" in table.stdout
+
+
+def test_roles_by_name_and_recorded_map(tmp_path: Path) -> None:
+    recs = robot_recs("tb3_0", scans=6, odoms=10, beams=20, extra_odom=("odom_rf2o", "ground_truth"))
+    cells = np.full((4, 5), -1, dtype=np.int8)
+    cells[1, 2], cells[3, 4] = 0, 100
+    for j in range(3):
+        t = T0_NS + 10_000_000 + j * 500_000_000
+        recs.append(Rec("/tb3_0/map", GRID_T, t, grid_msg(t, cells, 0.05, (-1.0, 2.0))))
+    path = write(tmp_path / "roles", "rosbag2", recs)
+    log = open_session([str(path)]).robots["tb3_0"]
+    assert log.topics.laser_odom == "/tb3_0/odom_rf2o"
+    assert log.topics.ground_truth == "/tb3_0/ground_truth"
+    assert log.topics.map == "/tb3_0/map"
+    assert log.laser_odom is not None and len(log.laser_odom) == 10
+    assert len(log.maps) == 3
+    grid = log.maps[0].grid
+    np.testing.assert_array_equal(grid.cells, cells)
+    assert grid.resolution == pytest.approx(0.05) and grid.origin[:2] == pytest.approx((-1.0, 2.0))
+
+
+def test_settings_override_topics(tmp_path: Path) -> None:
+    recs = robot_recs("", scans=5, odoms=5, beams=20)
+    for i in range(4):
+        t = T0_NS + 5_000_000 + i * 10**8
+        recs.append(Rec("/front/scan_raw", SCAN_T, t, scan_msg(t, ranges_for(i, 33))))
+    path = write(tmp_path / "bot.mcap", "mcap", recs)
+    assert open_session([str(path)]).robots["bot"].scans.ranges.shape == (5, 20)  # type: ignore[union-attr]
+    settings = Settings(robots={"bot": RobotSettings(topics=TopicOverrides(scan="/front/scan_raw"))})
+    log = open_session([str(path)], settings).robots["bot"]
+    assert log.topics.scan == "/front/scan_raw"
+    assert log.scans is not None and log.scans.ranges.shape == (4, 33)
+    bad = Settings(robots={"bot": RobotSettings(topics=TopicOverrides(odom="/front/scan_raw"))})
+    with pytest.raises(InputError, match="expected nav_msgs/Odometry"):
+        open_session([str(path)], bad)
+
+
+def test_damaged_rows_are_dropped_reordered_and_counted(tmp_path: Path) -> None:
+    recs = []
+    stamps_ms = [0, 100, 200, 150, 300, 300, 400, 500]  # one backwards, one repeated
+    for i, ms in enumerate(stamps_ms):
+        t = T0_NS + ms * 1_000_000
+        recs.append(Rec("/scan", SCAN_T, T0_NS + i * 10**8, scan_msg(t, ranges_for(i, 50))))
+    t_bad = T0_NS + 600_000_000
+    # ranges disagree with the declared angles (50 beams declared, 40 given)
+    recs.append(
+        Rec(
+            "/scan",
+            SCAN_T,
+            t_bad,
+            scan_msg(t_bad, ranges_for(9, 40), beams_declared=50, angle_increment=math.pi / 49),
+        )
+    )
+    for i in range(10):
+        t = T0_NS + i * 50_000_000
+        x = math.nan if i == 3 else (math.inf if i == 7 else 0.1 * i)
+        recs.append(Rec("/odom", ODOM_T, t, odom_msg(t, x, 0.0, 0.0)))
+    path = write(
+        tmp_path / "damaged.bag", "rosbag1", [Rec(r.topic, r.msgtype, r.log_ns, _to_ros1(r)) for r in recs]
+    )
+    log = open_session([str(path)]).robots["damaged"]
+    assert log.scans is not None and log.odom is not None
+    assert len(log.scans) == 7  # 8 good-shaped scans, one repeated stamp dropped; the 40-beam one dropped
+    assert np.all(np.diff(log.scans.stamps) > 0)
+    assert len(log.odom) == 8 and np.isfinite(log.odom.x).all()
+    assert log.warnings["scan_stamps_reordered"] == 1
+    assert log.warnings["scan_stamps_repeated_dropped"] == 1
+    assert log.warnings["scan_beams_changed_dropped"] == 1
+    assert log.warnings["odom_nonfinite_dropped"] == 2
+    report = inspect_paths([str(path)])
+    assert report["robots"]["damaged"]["warnings"]["odom_nonfinite_dropped"] == 2
+    assert any("nonfinite" in w for w in report["recordings"][0]["warnings"])
+
+
+def test_scan_angles_disagreeing_with_length_are_dropped(tmp_path: Path) -> None:
+    recs = []
+    for i in range(6):
+        t = T0_NS + i * 10**8
+        declared = 61 if i == 2 else 50  # same length, angles that describe 61 beams
+        recs.append(
+            Rec(
+                "/scan",
+                SCAN_T,
+                t,
+                scan_msg(t, ranges_for(i, 50), beams_declared=declared, angle_increment=math.pi / 49),
+            )
+        )
+    path = write(tmp_path / "angles.mcap", "mcap", recs)
+    log = open_session([str(path)]).robots["angles"]
+    assert log.scans is not None and len(log.scans) == 5
+    assert log.warnings["scan_beams_mismatch_dropped"] == 1
+    assert 2 * 10**8 + T0_NS not in set(log.scans.log_ns.tolist())
+
+
+def _to_ros1(rec: Rec) -> object:
+    """Rebuild a ROS 2 test message with the ROS 1 typestore (header seq)."""
+    from io_helpers import NOETIC
+    from io_helpers import odom_msg as om
+    from io_helpers import scan_msg as sm
+
+    m = rec.msg
+    stamp = m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+    if rec.msgtype == SCAN_T:
+        return sm(
+            stamp,
+            m.ranges,
+            ros1=True,
+            angle_min=m.angle_min,
+            angle_increment=m.angle_increment,
+            beams_declared=round((m.angle_max - m.angle_min) / m.angle_increment) + 1,
+        )
+    p = m.pose.pose
+    _ = NOETIC
+    return om(stamp, p.position.x, p.position.y, 0.0, ros1=True)
+
+
+@pytest.mark.parametrize("fmt", ["mcap", "rosbag2-mcap"])
+def test_truncated_mcap_yields_complete_messages(tmp_path: Path, fmt: str) -> None:
+    # ~3.3 MB of scans: rosbags closes a chunk every MiB, so a cut keeps the first chunks whole
+    recs = robot_recs("", scans=400, odoms=0, beams=2000)
+    path = write(tmp_path / ("cut.mcap" if fmt == "mcap" else "cut"), fmt, recs)
+    file = path if path.is_file() else next(path.glob("*.mcap"))
+    data = file.read_bytes()
+    file.write_bytes(data[: int(len(data) * 0.7)])
+    session = open_session([str(path)])
+    log = session.robots["cut"]
+    assert log.scans is not None
+    n = len(log.scans)
+    assert 100 < n < 400
+    # exactly the first n scans, intact
+    np.testing.assert_array_equal(log.scans.ranges, np.stack([ranges_for(i, 2000) for i in range(n)]))
+    (warning,) = session.recordings[0].warnings
+    assert f"recovered {n + 1} messages" in warning  # + the tf_static message
+    assert f"file truncated at byte {int(len(data) * 0.7)}" in warning
+
+
+@pytest.mark.parametrize("compression", [None, "bz2", "lz4"])
+def test_truncated_rosbag1_is_recovered_by_chunk_scan(tmp_path: Path, compression: str | None) -> None:
+    recs = robot_recs("", ros1=True, scans=300, odoms=300, beams=1000)
+    path = write(tmp_path / "cut.bag", "rosbag1", recs, compression=compression)
+    data = path.read_bytes()
+    path.write_bytes(data[: int(len(data) * 0.8)])
+    session = open_session([str(path)])
+    log = session.robots["cut"]
+    assert log.scans is not None and 0 < len(log.scans) < 300
+    np.testing.assert_array_equal(log.scans.ranges[-1], ranges_for(len(log.scans) - 1, 1000))
+    assert "by scanning chunks" in session.recordings[0].warnings[0]
+
+
+def _bad_inputs(tmp: Path) -> dict[str, Path]:
+    rng = np.random.default_rng(0)
+    out: dict[str, Path] = {}
+    for name in ("empty.mcap", "empty.bag", "empty.db3"):
+        (tmp / name).write_bytes(b"")
+        out[name] = tmp / name
+    for name in ("random.mcap", "random.bag", "random.db3"):
+        (tmp / name).write_bytes(rng.bytes(5000))
+        out[name] = tmp / name
+    (tmp / "text.bag").write_text("this is a text file\n" * 20)
+    out["text.bag"] = tmp / "text.bag"
+    (tmp / "nothing").mkdir()
+    (tmp / "nothing" / "readme.txt").write_text("no recordings here")
+    out["nothing"] = tmp / "nothing"
+    out["strings.mcap"] = write(
+        tmp / "strings.mcap", "mcap", [Rec("/chatter", STRING_T, T0_NS, string_msg("hi"))]
+    )
+    out["missing.mcap"] = tmp / "missing.mcap"
+    (tmp / "magic_then_junk.mcap").write_bytes(b"\x89MCAP0\r\n" + rng.bytes(3000))
+    out["magic_then_junk.mcap"] = tmp / "magic_then_junk.mcap"
+    (tmp / "magic_then_junk.bag").write_bytes(b"#ROSBAG V2.0\n" + rng.bytes(3000))
+    out["magic_then_junk.bag"] = tmp / "magic_then_junk.bag"
+    (tmp / "badmeta").mkdir()
+    (tmp / "badmeta" / "metadata.yaml").write_text("rosbag2_bagfile_information: [not, a, mapping]\n")
+    out["badmeta"] = tmp / "badmeta"
+    (tmp / "notes.yaml").write_text("a: 1\n")
+    out["notes.yaml"] = tmp / "notes.yaml"
+    return out
+
+
+def test_bad_inputs_exit_3_with_one_line(tmp_path: Path) -> None:
+    for name, path in _bad_inputs(tmp_path).items():
+        res = _cli("inspect", str(path))
+        lines = res.stderr.strip().splitlines()
+        assert res.returncode == 3, (name, res.stderr)
+        assert len(lines) == 1 and lines[0].startswith("error: ") and str(path) in lines[0], (
+            name,
+            res.stderr,
+        )
+        assert res.stdout == ""
+        with pytest.raises(InputError):
+            open_session([str(path)])
+
+
+@pytest.fixture
+def turtlebot4() -> Path:
+    path = REAL / "olin_mac_turtlebot4" / "macfirst_floor_take_2"
+    if not path.is_dir():
+        pytest.skip(f"real recordings absent ({path} not found; they live in ../shared in CI)")
+    return path
+
+
+@pytest.fixture
+def demo_bag() -> Path:
+    path = REAL / "laser_scan_matcher_demo" / "demo.bag"
+    if not path.is_file():
+        pytest.skip(f"real recordings absent ({path} not found; they live in ../shared in CI)")
+    return path
+
+
+def test_real_turtlebot4_rosbag2_v4(turtlebot4: Path) -> None:
+    out = _cli("inspect", "--json", str(turtlebot4))
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    (name,) = report["robots"]
+    robot = report["robots"][name]
+    assert robot["counts"] == {"scan": 357, "odom": 920}
+    assert report["recordings"][0]["messages"] == 2425
+    log = open_session([str(turtlebot4)]).robots[name]
+    assert log.scans is not None and log.scans.ranges.shape == (357, 720)
+    assert log.scans.frame_id == "rplidar_link"
+    mount = next(t for t in log.static_tf if t.child == "rplidar_link")
+    assert mount.parent == "base_link" and mount.yaw == pytest.approx(math.pi / 2)
+    assert log.odom is not None and abs(log.odom.x[0]) > 1.0  # odometry does not start at the origin
+    assert log.scans.range_max == pytest.approx(12.0)
+
+
+def test_real_demo_bag_with_bad_index(demo_bag: Path) -> None:
+    session = open_session([str(demo_bag)])
+    log = session.robots["demo"]
+    assert log.scans is not None and log.scans.ranges.shape == (360, 681)
+    assert log.odom is None
+    assert np.all(np.diff(log.scans.stamps) > 0)
+    assert "recovered 360 messages" in session.recordings[0].warnings[0]
+    assert log.scans.angle_increment * 680 == pytest.approx(math.radians(239.0), abs=0.01)
+
+
+def test_bad_sidecar_in_session_folder_exits_3_naming_it(tmp_path: Path) -> None:
+    folder = tmp_path / "session"
+    folder.mkdir()
+    write(folder / "tb3_0.mcap", "mcap", robot_recs("", scans=3, odoms=3, beams=10))
+    (folder / "dropouts.yaml").write_text("links:\n  - {robot: tb3_0, start: 9, end: 1}\n")
+    res = _cli("inspect", str(folder))
+    assert res.returncode == 3
+    (line,) = res.stderr.strip().splitlines()
+    assert line.startswith("error: ") and str(folder / "dropouts.yaml") in line and "start <= end" in line
+
+
+def test_db3_file_and_metadata_paths_open_their_rosbag2_dir(tmp_path: Path) -> None:
+    bag = write(tmp_path / "bag", "rosbag2", robot_recs("", scans=4, odoms=6, beams=12))
+    (db3,) = bag.glob("*.db3")
+    for p in (db3, bag / "metadata.yaml", bag):
+        session = open_session([str(p)])
+        assert list(session.robots) == ["bag"] and len(session.robots["bag"].scans or ()) == 4
+        assert session.recordings[0].path == str(bag)
+
+
+def test_robot_split_over_two_bags_is_joined_in_time_order(tmp_path: Path) -> None:
+    recs = robot_recs("tb3_0", ros1=True, scans=20, odoms=30, beams=16)
+    first = [r for r in recs if r.log_ns < T0_NS + 10**9]
+    second = [r for r in recs if r.log_ns >= T0_NS + 10**9]
+    a = write(tmp_path / "part_b.bag", "rosbag1", first)  # names sort opposite to time order
+    b = write(tmp_path / "part_a.bag", "rosbag1", second)
+    session = open_session([str(b), str(a)])
+    log = session.robots["tb3_0"]
+    assert log.scans is not None and log.odom is not None
+    assert len(log.scans) == 20 and len(log.odom) == 30
+    assert np.all(np.diff(log.scans.stamps) > 0) and np.all(np.diff(log.odom.stamps) > 0)
+    np.testing.assert_array_equal(log.scans.ranges, np.stack([ranges_for(i, 16) for i in range(20)]))
+    assert [r.robots for r in session.recordings] == [("tb3_0",), ("tb3_0",)]
+    assert session.start_ns == T0_NS
+
+
+def test_unindexed_rosbag1_is_read_by_scanning(tmp_path: Path) -> None:
+    """A bag whose recorder died before writing the index (index_pos 0 in the bag header)."""
+    path = write(tmp_path / "crash.bag", "rosbag1", robot_recs("", ros1=True, scans=12, odoms=20, beams=30))
+    data = bytearray(path.read_bytes())
+    at = data.index(b"index_pos=") + len(b"index_pos=")
+    data[at : at + 8] = bytes(8)
+    path.write_bytes(bytes(data))
+    session = open_session([str(path)])
+    log = session.robots["crash"]
+    assert log.scans is not None and len(log.scans) == 12
+    assert log.odom is not None and len(log.odom) == 20
+    assert "recovered 33 messages by scanning chunks" in session.recordings[0].warnings[0]

@@ -1,0 +1,335 @@
+"""Merging stage: geometry, evidence, the four MLIF layers, KIPM/UIPM and frame estimation."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from merging_helpers import office_plan, robot_map
+
+from msotool.config import LayerSettings, MergingSettings
+from msotool.merging import (
+    EvidenceMap,
+    apply_mlif,
+    frame_errors,
+    kipm,
+    place_grid,
+    resolve_frames,
+    uipm,
+)
+from msotool.merging.geometry import box_of, compose, invert
+from msotool.model import FREE, OCCUPIED, UNKNOWN, Frame, Grid, Window
+
+RES = 0.05
+ALL_OFF = LayerSettings(connectivity=False, path_clearing=False, voting=False, smoothing=False)
+
+
+def grid_from(
+    rows: list[str], res: float = RES, origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+) -> Grid:
+    """A grid from text drawn as a picture (first line = top row): '#' occupied, '.' free, ' ' unknown."""
+    table = {"#": OCCUPIED, ".": FREE, " ": UNKNOWN, "?": 50}
+    cells = np.array([[table[ch] for ch in line] for line in reversed(rows)], dtype=np.int8)
+    return Grid(cells, res, origin)
+
+
+def window(robot: str, grid: Grid, t_s: float = 0.0) -> Window:
+    return Window(robot, t_s, grid, (0.0, 0.0, 0.0), grid.cells.size, grid.cells.size)
+
+
+def cell_value(g: Grid, x: float, y: float) -> int:
+    r, c = g.world_to_cell(np.array(x), np.array(y))
+    return int(g.cells[int(r), int(c)])
+
+
+# --- geometry -------------------------------------------------------------------------------------------
+def test_place_grid_rotates_about_the_frame_and_lands_in_metres() -> None:
+    cells = np.full((10, 20), FREE, np.int8)
+    cells[2, 15] = OCCUPIED  # robot-frame centre: x = 15.5·0.05 = 0.775, y = 2.5·0.05 = 0.125
+    g = Grid(cells, RES, (0.0, 0.0, 0.0))
+    placed = place_grid(g, (1.0, 2.0, math.pi / 2))
+    # R(90°)·(0.775, 0.125) + (1, 2) = (0.875, 2.775)
+    assert cell_value(placed, 0.875, 2.775) == OCCUPIED
+    assert int(np.count_nonzero(placed.cells == OCCUPIED)) == 1
+    assert placed.cells.shape == (20, 10)  # width and height swap
+    assert placed.origin[0] == pytest.approx(0.5) and placed.origin[1] == pytest.approx(2.0)
+
+
+def test_place_grid_whole_cell_shift_is_exact_and_origin_is_on_the_lattice() -> None:
+    rng = np.random.default_rng(0)
+    cells = rng.choice(np.array([UNKNOWN, FREE, OCCUPIED], np.int8), size=(7, 9))
+    g = Grid(cells, RES, (0.10, -0.20, 0.0))
+    placed = place_grid(g, (0.35, 0.05, 0.0))
+    assert np.array_equal(placed.cells, cells)
+    assert placed.origin[0] == pytest.approx(0.45) and placed.origin[1] == pytest.approx(-0.15)
+    off = place_grid(g, (0.012, 0.0, 0.0))  # off-lattice: one extra column, same cells resampled
+    assert off.origin[0] / RES == pytest.approx(round(off.origin[0] / RES))
+
+
+def test_compose_and_invert_round_trip() -> None:
+    a, b = (1.0, -2.0, 0.7), (0.3, 0.4, -2.0)
+    c = compose(invert(a), compose(a, b))
+    assert c == pytest.approx(b)
+
+
+# --- evidence -------------------------------------------------------------------------------------------
+def test_evidence_counts_judgments_and_copy_is_independent() -> None:
+    g = grid_from(["#..", "?. "])
+    ev = EvidenceMap(RES, {"a": (0.0, 0.0, 0.0), "b": (0.0, 0.0, 0.0)})
+    ev.merge(window("a", g))
+    ev.merge(window("a", g))
+    ev.merge(window("b", grid_from(["...", ".. "])))
+    assert ev.known_cells() == 5  # '?' (50 %) and ' ' are no judgment
+    _, counts = ev.counts()
+    assert counts.shape == (2, 2, 2, 3)
+    assert counts[0, 1, 1, 0] == 2 and counts[0, 0, 1, 0] == 0  # a: top-left occupied twice
+    assert counts[1, 0, 1, 0] == 1  # b: top-left free once
+    snap = ev.copy()
+    ev.merge(window("b", grid_from(["###", "###"])))
+    assert snap.counts()[1][1, 1].sum() == 0 and ev.counts()[1][1, 1].sum() == 6
+    assert snap.known_cells() == 5 and ev.known_cells() == 6
+    plain = ev.to_grid()
+    assert plain.cells[1, 0] == OCCUPIED and plain.cells[1, 1] == OCCUPIED  # occupied wins
+
+
+def test_evidence_grows_by_padding_and_keeps_world_cells() -> None:
+    ev = EvidenceMap(RES, {"a": (0.0, 0.0, 0.0)})
+    g = grid_from(["#."])
+    ev.merge(window("a", g))
+    far = Grid(g.cells.copy(), RES, (-20.0, 15.0, 0.0))  # 25 m away: beyond any margin
+    ev.merge(window("a", far))
+    plain = ev.to_grid()
+    assert cell_value(plain, 0.025, 0.025) == OCCUPIED and cell_value(plain, 0.075, 0.025) == FREE
+    assert cell_value(plain, -19.975, 15.025) == OCCUPIED
+    assert ev.known_cells() == 4
+    assert plain.origin[0] == pytest.approx(-20.0) and plain.origin[1] == pytest.approx(0.0)
+
+
+def test_evidence_places_windows_by_the_robot_frame_and_skips_unplaced_robots() -> None:
+    ev = EvidenceMap(RES, {"a": (1.0, 1.0, math.pi / 2)})
+    ev.merge(window("a", grid_from(["#."])))  # cells at robot x = 0.025 (#), 0.075 (.)
+    ev.merge(window("ghost", grid_from(["##"])))
+    plain = ev.to_grid()
+    assert cell_value(plain, 0.975, 1.025) == OCCUPIED  # R(90°)(0.025, 0.025) + (1, 1)
+    assert cell_value(plain, 0.975, 1.075) == FREE
+    assert ev.skipped["ghost"] == 1 and ev.known_cells() == 2
+
+
+# --- MLIF -----------------------------------------------------------------------------------------------
+ROOM = [
+    "############",
+    "#....#.....#",
+    "#....#.....#",
+    "#....#.....#",
+    "############",
+]
+
+
+def evidence_of(*maps: tuple[str, Grid]) -> EvidenceMap:
+    ev = EvidenceMap(RES, {name: (0.0, 0.0, 0.0) for name, _ in maps})
+    for name, g in maps:
+        ev.merge(window(name, g))
+    return ev
+
+
+def xy_of(col: int, row: int) -> tuple[float, float]:
+    return ((col + 0.5) * RES, (row + 0.5) * RES)
+
+
+def test_connectivity_turns_free_cells_behind_a_wall_unknown() -> None:
+    ev = evidence_of(("a", grid_from(ROOM)))
+    path = {"a": np.array([xy_of(2, 2), xy_of(3, 2)])}
+    grid, changes = apply_mlif(ev, path, LayerSettings(path_clearing=False, voting=False, smoothing=False))
+    assert [c.name for c in changes] == ["connectivity"]
+    assert changes[0].cells_changed == 15  # the 5x3 free room on the right, behind the wall
+    assert (grid.cells[1:4, 6:11] == UNKNOWN).all() and (grid.cells[1:4, 1:5] == FREE).all()
+    assert changes[0].changed[1:4, 6:11].all() and not changes[0].changed[:, :6].any()
+
+
+def test_connectivity_is_4_connected_so_a_diagonal_wall_seals() -> None:
+    rows = [
+        "      ",
+        "..#...",
+        ".#....",
+        "#.....",
+    ]
+    # left-bottom pocket (0,2),(0,1),(1,2)... and the rest are 8-connected through the diagonal wall
+    ev = evidence_of(("a", grid_from(rows)))
+    grid, ch = apply_mlif(
+        ev, {"a": np.array([xy_of(5, 0)])}, LayerSettings(path_clearing=False, voting=False, smoothing=False)
+    )
+    assert ch[0].cells_changed == 3  # (row2,col0), (row2,col1), (row1,col0) behind the diagonal
+    assert grid.cells[2, 0] == UNKNOWN and grid.cells[1, 0] == UNKNOWN and grid.cells[2, 1] == UNKNOWN
+    assert grid.cells[0, 5] == FREE
+
+
+def test_path_clearing_removes_a_persons_trace_on_the_path() -> None:
+    rows = [
+        "##########",
+        "#........#",
+        "#...##...#",
+        "#........#",
+        "##########",
+    ]
+    ev = evidence_of(("a", grid_from(rows)))
+    path = {"a": np.array([xy_of(2, 2), xy_of(7, 2)])}  # drove straight through where the 'person' was
+    only = LayerSettings(connectivity=False, voting=False, smoothing=False, path_clearing_radius_m=0.05)
+    grid, ch = apply_mlif(ev, path, only)
+    assert ch[0].name == "path_clearing" and ch[0].cells_changed == 2
+    assert grid.cells[2, 4] == FREE and grid.cells[2, 5] == FREE
+    assert (grid.cells[0] == OCCUPIED).all() and (grid.cells[4] == OCCUPIED).all()  # walls 2 cells away stay
+
+
+def test_voting_two_against_one() -> None:
+    free = grid_from(["....", "...."])
+    trace = grid_from(["....", ".#.."])
+    ev = evidence_of(("a", free), ("b", free), ("c", trace))
+    plain, _ = apply_mlif(ev, {}, ALL_OFF)
+    assert plain.cells[0, 1] == OCCUPIED  # without voting: occupied wins
+    grid, ch = apply_mlif(ev, {}, LayerSettings(connectivity=False, path_clearing=False, smoothing=False))
+    assert grid.cells[0, 1] == FREE and ch[0].cells_changed == 1
+    ev2 = evidence_of(("a", trace), ("b", trace), ("c", free))
+    grid2, ch2 = apply_mlif(ev2, {}, LayerSettings(connectivity=False, path_clearing=False, smoothing=False))
+    assert grid2.cells[0, 1] == OCCUPIED and ch2[0].cells_changed == 0
+
+
+def test_voting_robot_majority_over_its_own_updates_and_pooled_tie_break() -> None:
+    free, occ = grid_from(["."]), grid_from(["#"])
+    ev = EvidenceMap(RES, {"a": (0.0, 0.0, 0.0), "b": (0.0, 0.0, 0.0)})
+    for g in (occ, free, free):  # a: free 2 of 3 updates
+        ev.merge(window("a", g))
+    ev.merge(window("b", occ))  # b: occupied once → 1 vs 1 robots; pooled 2 free vs 2 occupied → occupied
+    voting = LayerSettings(connectivity=False, path_clearing=False, smoothing=False)
+    assert apply_mlif(ev, {}, voting)[0].cells[0, 0] == OCCUPIED
+    ev.merge(window("a", free))  # pooled 3 free vs 2 occupied → free
+    assert apply_mlif(ev, {}, voting)[0].cells[0, 0] == FREE
+
+
+def test_smoothing_keeps_thin_walls_removes_specks_and_fills_gaps() -> None:
+    rows = [
+        "..............",
+        "..............",
+        "######.#######",  # a 1-cell wall with a 1-cell gap
+        "..............",
+        "..............",
+        "..............",
+        "..........#...",  # a speck (far enough from the wall that closing does not join them)
+        "..............",
+    ]
+    ev = evidence_of(("a", grid_from(rows)))
+    grid, ch = apply_mlif(ev, {}, LayerSettings(connectivity=False, path_clearing=False, voting=False))
+    wall_row = 5
+    assert (grid.cells[wall_row] == OCCUPIED).all()  # wall kept and its gap closed
+    assert grid.cells[1, 10] == FREE  # the speck is gone (it was seen free around it)
+    assert ch[0].cells_changed == 2
+    assert int(np.count_nonzero(grid.cells == OCCUPIED)) == 14
+
+
+def test_smoothing_fills_the_unseen_inside_of_an_obstacle_but_not_an_unexplored_room() -> None:
+    table = [
+        "...........",
+        "..#######..",
+        "..#     #..",
+        "..#     #..",
+        "..#     #..",
+        "..#######..",
+        "...........",
+    ]
+    ev = evidence_of(("a", grid_from(table)))
+    grid, ch = apply_mlif(ev, {}, LayerSettings(connectivity=False, path_clearing=False, voting=False))
+    assert (grid.cells[2:5, 3:8] == OCCUPIED).all() and ch[0].cells_changed == 15
+    small = LayerSettings(
+        connectivity=False, path_clearing=False, voting=False, smoothing_max_hole_m2=14 * RES * RES
+    )
+    grid2, ch2 = apply_mlif(ev, {}, small)  # the hole (15 cells) is larger than allowed: a room, kept unknown
+    assert (grid2.cells[2:5, 3:8] == UNKNOWN).all() and ch2[0].cells_changed == 0
+    # the same outline open towards free space: the unknown inside is a frontier, not a hole
+    frontier = [*table[:2], "..#     ...", "..#     ...", "..#     ...", *table[5:]]
+    grid3, _ = apply_mlif(
+        evidence_of(("a", grid_from(frontier))), {}, replace(small, smoothing_max_hole_m2=1.0)
+    )
+    assert (grid3.cells[2:5, 3:8] == UNKNOWN).all()
+
+
+def test_smoothing_does_not_close_a_gap_a_robot_drove_through() -> None:
+    rows = ["............", "#####.######", "............"]
+    ev = evidence_of(("a", grid_from(rows)))
+    path = {"a": np.array([xy_of(5, 0), xy_of(5, 2)])}
+    grid, _ = apply_mlif(ev, path, LayerSettings(connectivity=False, path_clearing=False, voting=False))
+    assert grid.cells[1, 5] == FREE and grid.cells[1, 4] == OCCUPIED
+
+
+# --- baselines ------------------------------------------------------------------------------------------
+def test_kipm_is_cellwise_max_placed_in_metres_with_rotation() -> None:
+    a = grid_from(["...", "..#"])
+    b = grid_from(["  .", "#.."])
+    frames = {
+        "a": Frame((0.0, 0.0, 0.0), "known", 1.0),
+        "b": Frame((0.0, 0.0, 0.0), "known", 1.0),
+        "c": Frame((0.0, 0.0, 0.0), "unplaced", 0.0),
+    }
+    m = kipm({"a": a, "b": b, "c": grid_from(["###"])}, frames)
+    assert np.array_equal(m.cells, np.maximum(a.cells, b.cells))
+    # b turned by 90° about (1 m, 0): its cell at robot (0.025, 0.025) lands at world (0.975, 0.025)
+    rot = {"a": Frame((0.0, 0.0, 0.0), "known", 1.0), "b": Frame((1.0, 0.0, math.pi / 2), "known", 1.0)}
+    m2 = kipm({"a": a, "b": b}, rot)
+    assert cell_value(m2, 0.975, 0.025) == OCCUPIED
+    assert cell_value(m2, 0.125, 0.025) == OCCUPIED  # a's own occupied cell
+    assert m2.resolution == RES and m2.origin[0] == pytest.approx(0.0)
+
+
+def test_uipm_falls_back_to_the_first_map_and_reports_the_others_unplaced() -> None:
+    plan = office_plan()
+    a = robot_map(plan, (0.0, 0.0, 0.0), 0.4, 0.4, 6.0, 6.0)
+    rng = np.random.default_rng(3)
+    noise = Grid(rng.choice(np.array([FREE, OCCUPIED], np.int8), size=(40, 40), p=[0.9, 0.1]), RES)
+    merged, frames = uipm({"a": a, "b": noise}, MergingSettings())
+    assert frames["a"].source == "estimated" and frames["a"].pose == (0.0, 0.0, 0.0)
+    assert frames["b"].source == "unplaced"
+    assert np.array_equal(merged.cells, place_grid(a, (0.0, 0.0, 0.0)).cells)
+
+
+# --- frames ---------------------------------------------------------------------------------------------
+def test_known_frames_are_known_with_confidence_one() -> None:
+    g = grid_from(["#."])
+    fr = resolve_frames({"a": g, "b": g}, {"a": (1.0, 2.0, 0.5)}, MergingSettings(frames="known"))
+    assert fr["a"] == Frame((1.0, 2.0, 0.5), "known", 1.0)
+    assert fr["b"].source == "unplaced"
+
+
+@pytest.mark.parametrize("yaw_deg", [90.0, 37.0])
+def test_frame_estimation_recovers_rotation_and_translation(yaw_deg: float) -> None:
+    plan = office_plan()
+    truth = {"a": (1.0, 1.0, 0.0), "b": (8.5, 6.3, math.radians(yaw_deg))}
+    grids = {
+        "a": robot_map(plan, truth["a"], 0.4, 0.4, 9.5, 11.6),
+        "b": robot_map(plan, truth["b"], 5.0, 4.0, 15.6, 11.6),
+    }
+    # anchor a's known pose ties the estimate to the world; b is estimated
+    fr = resolve_frames(grids, {"a": truth["a"]}, MergingSettings(frames="auto"))
+    assert fr["a"].source == "known" and fr["b"].source == "estimated"
+    err_m, err_deg = frame_errors(fr, truth, "a")["b"]
+    assert err_m < 0.1 and err_deg < 2.0
+    assert fr["b"].confidence >= MergingSettings().min_acceptance
+    assert fr["b"].pose[:2] == pytest.approx(truth["b"][:2], abs=0.1)
+
+
+def test_frame_estimation_reports_a_robot_it_cannot_place() -> None:
+    plan = office_plan()
+    a = robot_map(plan, (0.0, 0.0, 0.0), 0.4, 0.4, 7.0, 11.6)
+    rng = np.random.default_rng(1)
+    cells = np.full((120, 120), FREE, np.int8)
+    cells[rng.random((120, 120)) < 0.05] = OCCUPIED  # no structure: nothing to align
+    fr = resolve_frames({"a": a, "z": Grid(cells, RES)}, {}, MergingSettings())
+    assert fr["z"].source == "unplaced" and fr["z"].confidence < 1.0
+    assert fr["a"].source == "estimated" and fr["a"].pose == (0.0, 0.0, 0.0)
+
+
+def test_box_of_covers_the_rotated_grid() -> None:
+    g = Grid(np.zeros((10, 20), np.int8), RES)
+    b = box_of(g, (0.0, 0.0, math.radians(30)), RES)
+    diag = math.hypot(1.0, 0.5)
+    assert b.width * RES <= diag + 2 * RES and b.height * RES <= diag + 2 * RES
+    assert b.width * RES >= math.cos(math.radians(30)) * 1.0

@@ -1,0 +1,135 @@
+"""report.json keys (DESIGN.md §4), write_outputs' files, the page's self-containment, determinism."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from report_helpers import make_run_result
+
+from msotool.metrics.maps import free_mask, occupied_mask
+from msotool.metrics.trajectory import ate_m
+from msotool.report import report_dict, write_outputs
+
+TOP_KEYS = {
+    "msotool_version",
+    "method",
+    "settings",
+    "settings_hash",
+    "inputs",
+    "robots",
+    "transmission",
+    "merging",
+    "map",
+    "metrics",
+    "timings_s",
+}
+
+
+@pytest.fixture(scope="module")
+def result():  # type: ignore[no-untyped-def]
+    return make_run_result()
+
+
+@pytest.fixture(scope="module")
+def out_dir(result, tmp_path_factory) -> Path:  # type: ignore[no-untyped-def]
+    d = tmp_path_factory.mktemp("report")
+    write_outputs(result, d)
+    return d
+
+
+def test_report_dict_has_the_contract_keys(result) -> None:  # type: ignore[no-untyped-def]
+    rep = report_dict(result)
+    assert set(rep) >= TOP_KEYS
+    assert {"sts", "fpr", "ssim", "coverage", "tegm_s", "aer_cells_per_s"} <= set(rep["metrics"])
+    assert set(rep["transmission"]) >= {
+        "sent", "delivered", "dropped", "bytes_sent", "bytes_full_maps", "master_changes", "joins", "exits",
+    }  # fmt: skip
+    assert set(rep["merging"]) >= {"frames", "layers"}
+    assert set(rep["merging"]["layers"]) == {"connectivity", "path_clearing", "voting", "smoothing"}
+    for f in rep["merging"]["frames"].values():
+        assert set(f) >= {"pose", "source", "confidence"}
+    assert set(rep["map"]) >= {
+        "width", "height", "resolution", "origin", "free_cells", "occupied_cells", "unknown_cells",
+    }  # fmt: skip
+    json.dumps(rep, allow_nan=False)  # plain JSON, no NaN
+
+
+def test_report_values_come_from_the_result(result) -> None:  # type: ignore[no-untyped-def]
+    rep = report_dict(result)
+    g = result.global_grid
+    assert rep["map"]["free_cells"] == int(free_mask(g.cells).sum())
+    assert rep["map"]["occupied_cells"] == int(occupied_mask(g.cells).sum())
+    assert (
+        rep["map"]["free_cells"] + rep["map"]["occupied_cells"] + rep["map"]["unknown_cells"] == g.cells.size
+    )
+    assert rep["map"]["width"] == g.width and rep["map"]["height"] == g.height
+    assert rep["metrics"]["sts"] == pytest.approx(result.metrics["sts"])
+    assert rep["transmission"]["dropped"] == result.transmission.dropped
+    assert rep["transmission"]["master_changes"] == [{"t_s": 48.0, "from": "tb3_0", "to": "tb3_1"}]
+    assert rep["merging"]["layers"]["smoothing"]["cells_changed"] == result.layers[3].cells_changed
+    assert rep["merging"]["frames"]["tb3_1"]["source"] == "estimated"
+    for name, r in result.robots.items():
+        entry = rep["robots"][name]
+        assert entry["scans"] == r.scans
+        assert entry["path_length_m"] == pytest.approx(
+            float(np.sum(np.hypot(np.diff(r.ekf.x), np.diff(r.ekf.y))))
+        )
+        assert set(entry["ate_m"]) == {"odom", "laser", "ekf"}
+        assert entry["ate_m"]["odom"] == pytest.approx(ate_m(r.odom, r.ground_truth))
+        assert entry["ate_m"]["ekf"] == pytest.approx(ate_m(r.ekf, r.ground_truth))
+        # the helper's wheel odometry drifts most: the ordering proves the sources are not swapped
+        assert entry["ate_m"]["ekf"] < entry["ate_m"]["laser"] < entry["ate_m"]["odom"]
+
+
+def test_no_reference_no_truth_means_absent_keys_and_nulls() -> None:
+    result = make_run_result(with_reference=False, with_truth=False)
+    rep = report_dict(result)
+    assert "sts" not in rep["metrics"] and "ssim" not in rep["metrics"] and "coverage" not in rep["metrics"]
+    assert {"fpr", "tegm_s", "aer_cells_per_s"} <= set(rep["metrics"])
+    assert all("ate_m" not in r for r in rep["robots"].values())
+    # a metric that cannot be computed is null, never 0
+    empty = replace(result, metrics={"fpr": None, "tegm_s": float("nan"), "aer_cells_per_s": None})
+    rep = report_dict(empty)
+    assert rep["metrics"]["fpr"] is None and rep["metrics"]["tegm_s"] is None
+    assert '"fpr": null' in json.dumps(rep)
+
+
+def test_write_outputs_files(out_dir: Path) -> None:
+    names = {p.name for p in out_dir.iterdir()}
+    assert {"report.json", "report.html", "session.mcap", "figures"} <= names
+    figs = sorted(p.name for p in (out_dir / "figures").iterdir())
+    assert figs == sorted(
+        ["maps.png", "trajectories.png", "robots.png", "coverage.png", "timeline.png", "layers.png"]
+    )
+    for p in (out_dir / "figures").iterdir():
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rep = json.loads((out_dir / "report.json").read_text())
+    assert set(rep) >= TOP_KEYS
+    assert not [p for p in out_dir.rglob("*.tmp")]  # atomic writes leave no temporaries
+
+
+def test_html_is_self_contained_and_embeds_the_figures(out_dir: Path) -> None:
+    page = (out_dir / "report.html").read_text(encoding="utf-8")
+    srcs = re.findall(r'\bsrc="([^"]*)"', page)
+    assert len(srcs) == len(list((out_dir / "figures").iterdir()))
+    embedded = {base64.b64decode(s.split(",", 1)[1]) for s in srcs if s.startswith("data:image/png;base64,")}
+    on_disk = {p.read_bytes() for p in (out_dir / "figures").iterdir()}
+    assert embedded == on_disk  # the same figures, byte for byte
+    assert not re.search(r'(src|href)="(https?:)?//', page)
+    assert "<script" not in page.lower()
+    assert "@import" not in page and "url(" not in page
+    for word in ("StS", "FPR", "TEGM", "AER", "DSCT timeline", "MLIF", "tb3_0", "tb3_1", "settings used"):
+        assert word in page
+
+
+def test_outputs_are_deterministic(result, out_dir: Path, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    write_outputs(result, tmp_path)
+    for p in sorted(out_dir.rglob("*")):
+        if p.is_file():
+            assert (tmp_path / p.relative_to(out_dir)).read_bytes() == p.read_bytes(), p.name
