@@ -3,7 +3,7 @@
     python3 bench/bench_read.py [PATH ...]
 
 Default PATHs: the real TurtleBot4 rosbag2 and ROS 1 demo bag (``../shared/data/real``, if present) and
-``sample_logs/*``. For each PATH it prints messages/s and MB/s (file bytes over wall time, best of 3) for:
+``sample_logs/*``. For each PATH it prints messages/s and MB/s (file bytes over CPU time, best of 5) for:
 
 - ``msotool``: ``open_session`` — read, deserialize the scan/odometry/map/tf_static topics, build arrays;
 - ``rosbags same topics``: AnyReader + ``deserialize`` of the same topics, nothing kept;
@@ -22,6 +22,7 @@ from pathlib import Path
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
+from msotool.errors import MsoError
 from msotool.io import open_session
 from msotool.io.recordings import Collected, _read_mcap_stream, resolve_paths
 from msotool.io.topics import wanted_topics
@@ -39,12 +40,13 @@ def _size(path: Path) -> int:
     )
 
 
-def _best(fn: Callable[[], int], repeats: int = 3) -> tuple[float, int]:
+def _best(fn: Callable[[], int], repeats: int = 5) -> tuple[float, int]:
     best, n = float("inf"), 0
     for _ in range(repeats):
-        t = time.perf_counter()
+        # CPU time of this process: the machine is shared, and wall time mostly measures the neighbours
+        t = time.process_time()
         n = fn()
-        best = min(best, time.perf_counter() - t)
+        best = min(best, time.process_time() - t)
     return best, n
 
 
@@ -143,9 +145,12 @@ def main(argv: list[str]) -> None:
         ]
         paths = [p for p in paths if p.exists()]
         paths += sorted(p for p in (ROOT / "sample_logs").glob("*") if p.is_dir())
-    print("msg/s and MB/s: all messages and bytes of the recording over wall time (best of 3)")
+    print("msg/s and MB/s: all messages and bytes of the recording over CPU time (best of 5)")
     for p in paths:
-        bench(p)
+        try:
+            bench(p)
+        except MsoError as exc:  # e.g. a sample log being rewritten by the simulator meanwhile
+            print(f"{p}: skipped ({exc})")
 
 
 if __name__ == "__main__":

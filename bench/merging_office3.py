@@ -89,7 +89,7 @@ def main(session_dir: str) -> None:
     rows.append(("mso", mso))
     for name in ("connectivity", "path_clearing", "voting", "smoothing"):
         rows.append((f"mso -{name}", apply_mlif(ev, paths, replace(LayerSettings(), **{name: False}))[0]))
-    merged_u, fu = uipm(grids, MergingSettings())
+    merged_u, fu = uipm(grids, MergingSettings(), known=truth)
     rows.append(("uipm", merged_u))
     print(f"mlif {t_mlif * 1e3:.0f} ms; layers: " + ", ".join(f"{c.name} {c.cells_changed}" for c in changes))
     print("uipm frames: " + ", ".join(f"{r} {f.source}" for r, f in fu.items()))

@@ -37,9 +37,13 @@ def main() -> None:
     period = settings.transmission.period_s
     ticks = np.arange(0.0, session.duration_s + 1e-9, period)
     t = time.perf_counter()
-    acquired = {n: acquire(session.robots[n], settings.acquisition, ticks, t0_s) for n in sorted(session.robots)}
-    print(f"session {args.session.name}: {len(acquired)} robots, {session.duration_s:.1f} s; "
-          f"acquisition {time.perf_counter() - t:.1f} s")  # fmt: skip
+    acquired = {
+        n: acquire(log, settings.acquisition, ticks, t0_s) for n, log in sorted(session.robots.items())
+    }
+    took = time.perf_counter() - t
+    print(
+        f"session {args.session.name}: {len(acquired)} robots, {session.duration_s:.1f} s; acq. {took:.1f} s"
+    )
     grids = {n: a.grid for n, a in acquired.items()}
     frames = resolve_frames(grids, pipeline.known_poses(session, settings, None), settings.merging)
     placed = {n: f.pose for n, f in frames.items() if f.source != "unplaced"}

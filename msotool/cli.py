@@ -75,7 +75,8 @@ def inspect(ctx: click.Context, paths: tuple[str, ...], as_json: bool) -> None:
     """Say what is in recordings: robots, topics, counts, rates, gaps, warnings."""
     from .io.recordings import inspect_paths
 
-    report = inspect_paths(list(paths))
+    with _stage_status(ctx, "reading recordings"):
+        report = inspect_paths(list(paths))
     if as_json:
         _print_json(report)
     else:
@@ -107,7 +108,7 @@ def evaluate(ctx: click.Context, map_yaml: str, reference: str, align: bool, as_
             x, y, th = al["correction"]
             click.echo(
                 f"alignment: moved by x {x:.3f} m, y {y:.3f} m, yaw {th:.4f} rad "
-                f"(acceptance {al['acceptance']:.3f})"
+                f"(StS there {al['sts']:.3f})"
             )
         else:
             click.echo("alignment: not found; scored as placed by the origins")

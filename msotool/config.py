@@ -34,6 +34,11 @@ class ScanMatchSettings:
     std_xy_m: float = 0.002  # floor of a match's std (added to the ICP covariance)
     std_yaw_rad: float = 0.001
     covariance_scale: float = 10.0  # the ICP covariance sigma^2 H^-1 is this much too confident
+    match_range_max_m: float = 8.0  # returns farther than this are not used for matching
+    degenerate_std_m: float = (
+        0.05  # a match direction predicted less precise than this keeps the seed's motion
+    )
+    degenerate_ratio: float = 0.1  # ... and so does one measured by less than this share of the inliers
 
 
 @dataclass(frozen=True)
@@ -44,11 +49,13 @@ class EkfSettings:
     process_std_yaw_rad: float = 0.02
     process_std_v: float = 0.1
     process_std_w: float = 0.2
-    odom_std_v: float = 0.05
-    odom_std_w: float = 0.1
+    odom_std_v: float = 0.2  # m/s; used where the message's twist covariance is not sane
+    odom_std_w: float = 0.4  # rad/s
     gate_chi2: float = 16.0  # Mahalanobis gate on the laser correction
     calibrate_odometry: bool = True  # fit wheel scale and yaw model online against laser odometry
     calibration_memory_s: float = 30.0  # forgetting time constant of that fit
+    adaptive_noise: bool = True  # wheel increment noise estimated online from its disagreement with laser
+    laser_measurement: Literal["chain", "keyframe"] = "chain"  # laser pose = chained pose, or fused kf ⊕ match
 
 
 @dataclass(frozen=True)

@@ -127,7 +127,7 @@ def synthetic_robot(
     stamps = stamps + t_start
     t0_ns = int(t_start * 1e9)
     angles = -np.pi + (2 * np.pi / beams) * np.arange(beams)
-    every = int(round(20.0 / scan_hz))
+    every = round(20.0 / scan_hz)
     scan_idx = np.arange(0, len(stamps), every)
     ranges = np.empty((len(scan_idx), beams), dtype=np.float32)
     for k, i in enumerate(scan_idx):

@@ -255,3 +255,26 @@ def write(path: Path, fmt: str, recs: list[Rec], compression: str | None = None)
                 conns[r.topic] = w.add_connection(r.topic, r.msgtype, typestore=HUMBLE)
             w.write(conns[r.topic], r.log_ns, HUMBLE.serialize_cdr(r.msg, r.msgtype))
     return path
+
+
+def downgrade_to_v4(bag: Path) -> None:
+    """Turn a rosbag2 sqlite3 bag into the version-4 layout (Foxy): no embedded message definitions."""
+    import sqlite3
+
+    import yaml
+
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())
+    info = meta["rosbag2_bagfile_information"]
+    for key in ("files", "custom_data", "ros_distro"):
+        info.pop(key, None)
+    for topic in info["topics_with_message_count"]:
+        topic["topic_metadata"].pop("type_description_hash", None)
+    info["version"] = 4
+    (bag / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    for db in bag.glob("*.db3"):
+        con = sqlite3.connect(db)
+        for table in ("schema", "metadata", "message_definitions"):
+            con.execute(f"DROP TABLE IF EXISTS {table}")
+        con.execute("ALTER TABLE topics DROP COLUMN type_description_hash")
+        con.commit()
+        con.close()

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 from io_helpers import (
     GRID_T,
     ODOM_T,
@@ -17,6 +18,7 @@ from io_helpers import (
     STRING_T,
     T0_NS,
     Rec,
+    downgrade_to_v4,
     grid_msg,
     odom_msg,
     ranges_for,
@@ -26,6 +28,7 @@ from io_helpers import (
     write,
 )
 
+from msotool.cli import main
 from msotool.config import RobotSettings, Settings, TopicOverrides
 from msotool.errors import InputError
 from msotool.io import inspect_paths, open_session
@@ -82,6 +85,8 @@ def test_one_robot_round_trip(tmp_path: Path, fmt: str) -> None:
     assert log.start_ns == T0_NS + 1_000_000  # first scan (tf_static is not a data topic)
     assert session.recordings[0].format == fmt.split("-")[0]
     assert session.recordings[0].messages == 1 + 20 + 50
+    assert session.recordings[0].end_ns == T0_NS + 2_000_000 + 49 * 40_000_000  # the last odometry message
+    assert session.end_ns == session.recordings[0].end_ns
     assert not log.warnings
 
 
@@ -164,6 +169,7 @@ def test_roles_by_name_and_recorded_map(tmp_path: Path) -> None:
     assert log.topics.map == "/tb3_0/map"
     assert log.laser_odom is not None and len(log.laser_odom) == 10
     assert len(log.maps) == 3
+    assert log.maps[0].grid.cells is log.maps[2].grid.cells  # unchanged maps share one array
     grid = log.maps[0].grid
     np.testing.assert_array_equal(grid.cells, cells)
     assert grid.resolution == pytest.approx(0.05) and grid.origin[:2] == pytest.approx((-1.0, 2.0))
@@ -177,9 +183,16 @@ def test_settings_override_topics(tmp_path: Path) -> None:
     path = write(tmp_path / "bot.mcap", "mcap", recs)
     assert open_session([str(path)]).robots["bot"].scans.ranges.shape == (5, 20)  # type: ignore[union-attr]
     settings = Settings(robots={"bot": RobotSettings(topics=TopicOverrides(scan="/front/scan_raw"))})
-    log = open_session([str(path)], settings).robots["bot"]
+    session = open_session([str(path)], settings)
+    assert list(session.robots) == ["bot"]  # /front/scan_raw alone made a robot "front"; now it is bot's
+    log = session.robots["bot"]
     assert log.topics.scan == "/front/scan_raw"
     assert log.scans is not None and log.scans.ranges.shape == (4, 33)
+    # settings naming the robot differently take over the recording's robot
+    renamed = Settings(robots={"alpha": RobotSettings(topics=TopicOverrides(scan="/scan"))})
+    session = open_session([str(path)], renamed)
+    assert sorted(session.robots) == ["alpha", "front"]  # "bot" is now "alpha"; /front/ is its own namespace
+    assert session.robots["alpha"].topics.odom == "/odom"
     bad = Settings(robots={"bot": RobotSettings(topics=TopicOverrides(odom="/front/scan_raw"))})
     with pytest.raises(InputError, match="expected nav_msgs/Odometry"):
         open_session([str(path)], bad)
@@ -328,10 +341,11 @@ def _bad_inputs(tmp: Path) -> dict[str, Path]:
 
 
 def test_bad_inputs_exit_3_with_one_line(tmp_path: Path) -> None:
+    runner = CliRunner()
     for name, path in _bad_inputs(tmp_path).items():
-        res = _cli("inspect", str(path))
+        res = runner.invoke(main, ["inspect", str(path)])
         lines = res.stderr.strip().splitlines()
-        assert res.returncode == 3, (name, res.stderr)
+        assert res.exit_code == 3, (name, res.stderr, res.exception)
         assert len(lines) == 1 and lines[0].startswith("error: ") and str(path) in lines[0], (
             name,
             res.stderr,
@@ -339,6 +353,13 @@ def test_bad_inputs_exit_3_with_one_line(tmp_path: Path) -> None:
         assert res.stdout == ""
         with pytest.raises(InputError):
             open_session([str(path)])
+    # and once through a real process, as a user runs it
+    for name in ("empty.mcap", "text.bag"):
+        path = tmp_path / name
+        res = _cli("inspect", "--json", str(path))
+        lines = res.stderr.strip().splitlines()
+        assert res.returncode == 3 and len(lines) == 1 and lines[0].startswith(f"error: {path}: "), res.stderr
+        assert res.stdout == ""
 
 
 @pytest.fixture
@@ -432,3 +453,33 @@ def test_unindexed_rosbag1_is_read_by_scanning(tmp_path: Path) -> None:
     assert log.scans is not None and len(log.scans) == 12
     assert log.odom is not None and len(log.odom) == 20
     assert "recovered 33 messages by scanning chunks" in session.recordings[0].warnings[0]
+
+
+def test_rosbag2_version_4_without_message_definitions(tmp_path: Path) -> None:
+    bag = write(tmp_path / "foxy", "rosbag2", robot_recs("", scans=5, odoms=7, beams=10))
+    downgrade_to_v4(bag)
+    from rosbags.highlevel import AnyReader
+    from rosbags.highlevel.anyreader import AnyReaderError
+
+    with pytest.raises(AnyReaderError, match="no type definitions"):  # rosbags alone needs a typestore
+        AnyReader([bag]).open()
+    log = open_session([str(bag)]).robots["foxy"]
+    assert log.scans is not None and log.scans.ranges.shape == (5, 10)
+    np.testing.assert_array_equal(log.scans.ranges[4], ranges_for(4, 10))
+    assert log.odom is not None and log.odom.x[6] == pytest.approx(0.6)
+
+
+def test_inspect_reports_gaps_and_rates(tmp_path: Path) -> None:
+    recs = []
+    times_s = [0.1 * i for i in range(30)] + [6.0 + 0.1 * i for i in range(30)]  # silent from 2.9 s to 6.0 s
+    for i, ts in enumerate(times_s):
+        t = T0_NS + round(ts * 1e9)
+        recs.append(Rec("/scan", SCAN_T, t, scan_msg(t, ranges_for(i, 20))))
+    path = write(tmp_path / "gappy.mcap", "mcap", recs)
+    robot = inspect_paths([str(path)])["robots"]["gappy"]
+    (gap,) = robot["gaps"]
+    assert gap["topic"] == "scan"
+    assert gap["start_s"] == pytest.approx(2.9) and gap["duration_s"] == pytest.approx(3.1)
+    assert robot["duration_s"] == pytest.approx(8.9)
+    assert robot["rate_hz"]["scan"] == pytest.approx(59 / 8.9, rel=1e-3)
+    assert robot["counts"] == {"scan": 60}

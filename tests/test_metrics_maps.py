@@ -13,6 +13,7 @@ from msotool.metrics.maps import (
     coverage,
     encode,
     fpr,
+    observable_walls,
     occupied_precision_recall,
     resample,
     ssim,
@@ -156,3 +157,14 @@ def test_compute_map_metrics_keys() -> None:
     without = compute_map_metrics(ref, None, np.zeros((0, 2)), t, k)
     assert set(without) == {"fpr", "tegm_s", "aer_cells_per_s"}
     assert without["fpr"] is None
+
+
+def test_recall_counts_only_observable_walls() -> None:
+    # a solid 3×3 obstacle: its centre cell touches no free cell and cannot be seen by a lidar
+    ref = g([".....", ".###.", ".###.", ".###.", "....."])
+    outline = g([".....", ".###.", ".#.#.", ".###.", "....."])
+    assert observable_walls(ref).sum() == 8
+    assert occupied_precision_recall(outline, ref, 0) == (1.0, 1.0)
+    # half the outline: recall 5/8 (the left column and the middle of top and bottom rows) with tolerance 0
+    part = g([".....", ".##..", ".#...", ".##..", "....."])
+    assert occupied_precision_recall(part, ref, 0) == (1.0, pytest.approx(5 / 8))

@@ -105,7 +105,16 @@ def test_write_outputs_files(out_dir: Path) -> None:
     assert {"report.json", "report.html", "session.mcap", "figures"} <= names
     figs = sorted(p.name for p in (out_dir / "figures").iterdir())
     assert figs == sorted(
-        ["maps.png", "trajectories.png", "robots.png", "coverage.png", "timeline.png", "layers.png"]
+        [
+            "global.png",
+            "reference.png",
+            "compare.png",
+            "trajectories.png",
+            "robots.png",
+            "coverage.png",
+            "timeline.png",
+            "layers.png",
+        ]
     )
     for p in (out_dir / "figures").iterdir():
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -124,8 +133,11 @@ def test_html_is_self_contained_and_embeds_the_figures(out_dir: Path) -> None:
     assert not re.search(r'(src|href)="(https?:)?//', page)
     assert "<script" not in page.lower()
     assert "@import" not in page and "url(" not in page
-    for word in ("StS", "FPR", "TEGM", "AER", "DSCT timeline", "MLIF", "tb3_0", "tb3_1", "settings used"):
+    for word in ("StS", "FPR", "TEGM", "AER", "DSCT timeline", "MLIF", "tb3_0", "tb3_1", "Settings used"):
         assert word in page
+    # every setting is on the page with its value
+    assert "merging.layers.smoothing</code> = <b>true</b>" in page
+    assert "metrics.tegm_fraction</code> = <b>0.99</b>" in page
 
 
 def test_outputs_are_deterministic(result, out_dir: Path, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]

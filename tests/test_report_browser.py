@@ -115,7 +115,7 @@ def test_page_loads_without_errors_and_every_image_decodes(report_dir: Path, tmp
     assert probe_data["errors"] == ["resource failed: IMG __broken"]
     images = [i for i in probe_data["images"] if i["alt"] != "__broken"]
     n_figs = len(list((report_dir / "figures").glob("*.png")))
-    assert len(images) == n_figs >= 6
+    assert len(images) == n_figs >= 8
     for img in images:
         assert img["complete"] and img["w"] > 0 and img["h"] > 0, img
         assert img["shown_w"] >= 300, img  # every picture is shown large enough to read

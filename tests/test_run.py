@@ -32,8 +32,15 @@ def office3_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_out_layout(office3_run: Path) -> None:
     out = office3_run
-    for name in ("map.pgm", "map.yaml", "report.json", "report.html", "events.jsonl", "frames.yaml",
-                 "session.mcap"):
+    for name in (
+        "map.pgm",
+        "map.yaml",
+        "report.json",
+        "report.html",
+        "events.jsonl",
+        "frames.yaml",
+        "session.mcap",
+    ):
         assert (out / name).is_file(), name
     assert list((out / "figures").glob("*.png"))
     robots = sorted(p.name for p in (out / "robots").iterdir())
@@ -48,8 +55,19 @@ def test_out_layout(office3_run: Path) -> None:
 
 def test_report_has_the_contract_keys(office3_run: Path) -> None:
     report = json.loads((office3_run / "report.json").read_text())
-    for key in ("msotool_version", "method", "settings", "settings_hash", "inputs", "robots", "transmission",
-                "merging", "map", "metrics", "timings_s"):
+    for key in (
+        "msotool_version",
+        "method",
+        "settings",
+        "settings_hash",
+        "inputs",
+        "robots",
+        "transmission",
+        "merging",
+        "map",
+        "metrics",
+        "timings_s",
+    ):
         assert key in report, key
     assert report["method"] == "mso"
     assert all(len(i["sha256"]) == 64 for i in report["inputs"])

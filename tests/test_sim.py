@@ -114,7 +114,7 @@ def test_scans_match_floor_plan(short_office: SimSession) -> None:
     rng = np.random.default_rng(0)
     agree = total = 0
     for r in s.robots.values():
-        idx = np.searchsorted(r.odom_t, r.scan_t)
+        idx = np.searchsorted(r.gt_t, r.scan_t)
         for j in rng.choice(len(r.scan_t), size=min(15, len(r.scan_t)), replace=False):
             x, y, yaw = r.gt[idx[j], :3]
             sx, sy = x + s.lidar.offset_x_m * math.cos(yaw), y + s.lidar.offset_x_m * math.sin(yaw)
@@ -136,6 +136,50 @@ def test_scans_match_floor_plan(short_office: SimSession) -> None:
     assert agree / total > 0.93
 
 
+def test_people_appear_in_scans_not_in_reference(short_office: SimSession) -> None:
+    """A beam pointing at a visible walker reads the distance to it; the reference is the bare floor plan."""
+    s = short_office
+    assert s.people
+    np.testing.assert_array_equal(s.reference.cells, s.world.reference(0.05).cells)
+    checked = 0
+    for r in s.robots.values():
+        idx = np.searchsorted(r.gt_t, r.scan_t)
+        for j, t in enumerate(r.scan_t):
+            x, y, yaw = r.gt[idx[j], :3]
+            sx, sy = x + s.lidar.offset_x_m * math.cos(yaw), y + s.lidar.offset_x_m * math.sin(yaw)
+            for w in s.people:
+                px, py = w.position(float(t))
+                d = math.hypot(px - sx, py - sy)
+                bearing = math.atan2(py - sy, px - sx) - yaw
+                beam = round((bearing % (2 * math.pi)) / s.lidar.angle_increment) % s.lidar.beams
+                a = yaw + s.lidar.angles[beam]
+                wall = _expected_ranges(
+                    s.reference.cells,
+                    s.reference.resolution,
+                    s.reference.origin[:2],
+                    sx,
+                    sy,
+                    np.array([a]),
+                    3.5,
+                )[0]
+                if PERSON_RADIUS_M + 0.2 < d < 3.0 and wall > d + 0.5 and np.isfinite(r.scans[j, beam]):
+                    # the beam passes within half a degree of the centre: it hits the near side of the disc
+                    # (or something nearer, e.g. another robot)
+                    got = float(r.scans[j, beam])
+                    assert got < d - PERSON_RADIUS_M + 0.06
+                    checked += abs(got - (d - PERSON_RADIUS_M)) < 0.06
+    assert checked >= 5
+
+
+def _poses(msgs: list[tuple[int, object]]) -> tuple[np.ndarray, np.ndarray]:
+    """Log times (ns) and planar poses of nav_msgs/Odometry messages."""
+    rows = []
+    for _, m in msgs:
+        p = m.pose.pose  # type: ignore[attr-defined]
+        rows.append((p.position.x, p.position.y, 2 * math.atan2(p.orientation.z, p.orientation.w)))
+    return np.array([t for t, _ in msgs], dtype=np.int64), np.array(rows)
+
+
 def test_odometry_drift_as_configured(tmp_path: Path) -> None:
     """From the written MCAP, read by rosbags: the drift-free robot's odometry is its true motion; the others
     show their configured scale error and yaw bias."""
@@ -145,26 +189,11 @@ def test_odometry_drift_as_configured(tmp_path: Path) -> None:
     seen_drift_free = seen_drifting = False
     for name, r in sess.robots.items():
         msgs = _read(tmp_path / f"{name}.mcap")
-        od = np.array(
-            [
-                (
-                    m.pose.pose.position.x,
-                    m.pose.pose.position.y,
-                    2 * math.atan2(m.pose.pose.orientation.z, m.pose.pose.orientation.w),
-                )
-                for _, m in msgs[f"/{name}/odom"]
-            ]
-        )
-        gt = np.array(
-            [
-                (
-                    m.pose.pose.position.x,
-                    m.pose.pose.position.y,
-                    2 * math.atan2(m.pose.pose.orientation.z, m.pose.pose.orientation.w),
-                )
-                for _, m in msgs[f"/{name}/ground_truth"]
-            ]
-        )
+        od_t, od = _poses(msgs[f"/{name}/odom"])
+        gt_t, gt = _poses(msgs[f"/{name}/ground_truth"])
+        at = np.searchsorted(od_t, gt_t)  # odometry at the (10 Hz) ground-truth stamps
+        assert np.array_equal(od_t[at], gt_t)
+        od = od[at]
         x0, y0, yaw0 = r.initial_pose
         c, s_ = math.cos(yaw0), math.sin(yaw0)
         od_w = np.column_stack(
@@ -179,9 +208,9 @@ def test_odometry_drift_as_configured(tmp_path: Path) -> None:
             continue
         seen_drifting = True
         slip = np.zeros(len(gt), dtype=bool)
-        t = r.odom_t
+        t = (gt_t - sess.t0_ns) * 1e-9
         for a, b in truth[name]["slips_s"]:
-            slip |= (t >= a - DT_S) & (t <= b + DT_S)
+            slip |= (t >= a - 2 * DT_S) & (t <= b + 2 * DT_S)
         ds_gt = np.hypot(*np.diff(gt[:, :2], axis=0).T)
         ds_od = np.hypot(*np.diff(od[:, :2], axis=0).T)
         dyaw_gt = wrap_angle(np.diff(gt[:, 2]))
@@ -190,7 +219,7 @@ def test_odometry_drift_as_configured(tmp_path: Path) -> None:
         assert use.sum() > 50
         scale = ds_od[use].sum() / ds_gt[use].sum() - 1.0
         assert abs(scale - cfg["scale"]) < 0.005
-        bias = np.degrees(np.mean(dyaw_od[use] - dyaw_gt[use])) / DT_S
+        bias = np.degrees(np.mean((dyaw_od[use] - dyaw_gt[use]) / np.diff(t)[use]))
         assert abs(bias - cfg["yaw_bias_deg_per_s"]) < 0.15 * abs(cfg["yaw_bias_deg_per_s"]) + 0.05
         assert err[-1] > 0.05  # the drift is visible in the position
     assert seen_drift_free and seen_drifting
@@ -279,6 +308,36 @@ def test_sample_logs_size() -> None:
         pytest.skip("sample_logs/ not generated")
     total = sum(p.stat().st_size for p in SAMPLES.rglob("*") if p.is_file())
     assert total <= 25 * 1024 * 1024
+
+
+def _map_agreement(sess: SimSession, name: str) -> float:
+    """Share of the occupied cells of a robot's last recorded map that lie on (within 2 cells of) a wall of
+    the reference, once placed in the world at the robot's initial pose."""
+    r = sess.robots[name]
+    grid = r.maps[-1][1]
+    rows, cols = np.nonzero(grid.cells == 100)
+    mx = grid.origin[0] + (cols + 0.5) * grid.resolution
+    my = grid.origin[1] + (rows + 0.5) * grid.resolution
+    x0, y0, yaw0 = r.initial_pose
+    wx = x0 + math.cos(yaw0) * mx - math.sin(yaw0) * my
+    wy = y0 + math.sin(yaw0) * mx + math.cos(yaw0) * my
+    ref = sess.reference
+    near_wall = ndimage.binary_dilation(ref.cells == 100, iterations=2)
+    rr, cc = ref.world_to_cell(wx, wy)
+    inside = (rr >= 0) & (rr < ref.height) & (cc >= 0) & (cc < ref.width)
+    return float(np.mean(inside & near_wall[np.clip(rr, 0, ref.height - 1), np.clip(cc, 0, ref.width - 1)]))
+
+
+def test_recorded_maps_fit_the_floor_plan(short_office: SimSession) -> None:
+    """SLAM-like /map grids line up with the reference; built from drifting odometry they do not."""
+    for name, r in short_office.robots.items():
+        assert len(r.maps) >= int(r.end_s - r.start_s)  # about 1 Hz
+        assert _map_agreement(short_office, name) > 0.95
+        sizes = {m.cells.shape for _, m in r.maps}
+        assert len(sizes) > 1  # the map grows
+    drifting = simulate("office3", duration_s=40.0, seed=11, map_poses="odom")
+    assert _map_agreement(drifting, "tb3_1") > 0.95  # drift-free odometry: still right
+    assert _map_agreement(drifting, "tb3_2") < _map_agreement(short_office, "tb3_2") - 0.05
 
 
 def test_robots_stay_clear_of_walls(short_office: SimSession) -> None:

@@ -295,3 +295,95 @@ def test_replay_is_deterministic() -> None:
     a, b = run(net), run(net)
     assert json.dumps(a.summary.events) == json.dumps(b.summary.events)
     assert np.array_equal(a.summary.coverage_cells, b.summary.coverage_cells)
+
+
+# --- with the merging stage's real global map -------------------------------------------------------------
+
+
+def moving_windows(robots: list[str], end_s: float) -> dict[str, tuple]:
+    """Each robot reveals a new 1 m × 1 m patch of its own strip every second (grids in its map frame)."""
+    from msotool.model import Grid, Window
+
+    cells = np.zeros((10, 10), dtype=np.int8)
+    cells[0] = 100
+    return {
+        r: tuple(
+            Window(
+                r, float(k), Grid(cells, 0.1, (0.5 * k, 0.0, 0.0)), (0.5 * k, 0.5, 0.0), 150, 150 * (k + 1)
+            )
+            for k in range(int(end_s) + 1)
+        )
+        for r in robots
+    }
+
+
+def test_topologies_with_evidence_map() -> None:
+    from msotool.merging import EvidenceMap
+
+    frames = {r: (0.0, 2.0 * i, 0.0) for i, r in enumerate(ROBOTS)}
+    net = NetworkEvents(failures={"r0": 15.0})
+    spans = {r: (0.0, 40.0) for r in ROBOTS}
+    reps = {
+        topo: replay(
+            moving_windows(ROBOTS, 40.0), net, spans, ROBOTS, replace(S, topology=topo),
+            lambda: EvidenceMap(0.1, frames),
+        )
+        for topo in ("dsct", "static", "ideal")
+    }  # fmt: skip
+    final = {k: int(r.global_map.known_cells()) for k, r in reps.items()}
+    assert final["ideal"] >= final["dsct"] > final["static"] > 0
+    mc = next(e for e in kinds(reps["dsct"], "master_change") if e["from"] == "r0")
+    got = [b for b in kinds(reps["dsct"], "broadcast") if "r1" in b["to"] and b["t_s"] <= mc["t_s"]]
+    assert mc["inherited_cells"] == got[-1]["known_cells"] > 0
+    cov = reps["dsct"].summary
+    assert cov.coverage_cells[-1] > cov.coverage_cells[cov.coverage_t_s <= mc["t_s"]].max()
+    static = reps["static"].summary
+    assert static.coverage_cells[static.coverage_t_s > 15.0].max() == final["static"]
+
+
+# --- start-up, heartbeats, static star, stream gaps -----------------------------------------------------
+
+
+def test_initial_master_is_least_numbered_of_the_robots_present_at_the_start() -> None:
+    spans = {"r0": (0.4, 30.0), "r1": (0.0, 30.0), "r2": (0.0, 30.0)}
+    rep = run(None, spans=spans)
+    assert master_at(rep, 0.0) == "r0"  # r0 starts recording within startup_s: it is still the master
+    late = run(None, spans={**spans, "r0": (5.0, 30.0)})
+    assert master_at(late, 30.0) == "r1"  # r0 arrives later: it joins, the master stays
+    assert late.summary.master_changes == ()
+    assert any(j["robot"] == "r0" and j["t_s"] >= 5.0 for j in late.summary.joins)
+
+
+def test_heartbeats_keep_a_robot_without_new_windows_on_the_list() -> None:
+    w = windows_for(ROBOTS, 30.0)
+    w["r2"] = w["r2"][:5]  # r2 stops producing windows at 4 s but stays alive and linked
+    rep = replay(w, None, {r: (0.0, 30.0) for r in ROBOTS}, ROBOTS, S, SetMap)
+    assert kinds(rep, "exit") == []
+    assert max(e["t_s"] for e in kinds(rep, "send") if e["robot"] == "r2") == 4.0
+
+
+def test_static_master_outage_keeps_its_role() -> None:
+    net = NetworkEvents(outages=(LinkOutage("r0", 10.0, 16.0),))
+    static = run(net, settings=replace(S, topology="static"))
+    assert static.summary.master_changes == () and kinds(static, "exit") == []
+    assert any(e["t_s"] > 16.0 and e["to"] == "r0" for e in kinds(static, "deliver"))
+    dsct = run(net)
+    (mc,) = dsct.summary.master_changes
+    assert mc["to"] == "r1"
+    assert any(j["robot"] == "r0" and j["t_s"] >= 16.0 for j in dsct.summary.joins)  # back as an explorer
+    assert master_at(dsct, 30.0) == "r1"
+
+
+def test_gaps_in_a_recorded_stream_are_outages() -> None:
+    times = {r: np.arange(0.0, 30.0, 0.2) for r in ROBOTS}
+    times["r2"] = times["r2"][(times["r2"] < 8.0) | (times["r2"] > 14.0)]
+    spans = {r: (0.0, 30.0) for r in ROBOTS}
+    rep = replay(windows_for(ROBOTS, 30.0), None, spans, ROBOTS, S, SetMap, message_times_s=times)
+    sends = [e["t_s"] for e in kinds(rep, "send") if e["robot"] == "r2"]
+    assert not any(8.0 <= t < 14.0 for t in sends)
+    assert [e["robot"] for e in kinds(rep, "exit")] == ["r2"]
+
+
+def test_empty_session_replays_to_an_empty_map() -> None:
+    rep = replay({}, None, {}, [], S, SetMap)
+    assert rep.global_map.known_cells() == 0 and rep.summary.events == () and rep.delivered == ()

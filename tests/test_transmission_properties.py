@@ -62,7 +62,11 @@ def quiet(links: Links, t: float, q: float) -> bool:
     return True
 
 
-PROPS = settings(max_examples=int(__import__("os").environ.get("TX_EXAMPLES", "100")), deadline=None, suppress_health_check=[HealthCheck.too_slow])
+PROPS = settings(
+    max_examples=int(__import__("os").environ.get("TX_EXAMPLES", "100")),
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 
 
 @PROPS

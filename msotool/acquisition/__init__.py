@@ -14,7 +14,7 @@ import numpy as np
 from ..config import AcquisitionSettings
 from ..errors import InputError
 from ..model import Grid, Odometry, Pose2D, RobotLog, Scans, Trajectory, Window, wrap_angle
-from .ekf import calibrate_odometry, run_ekf, sane_variances
+from .ekf import calibrate_odometry, run_ekf, sane_variances, wheel_noise
 from .mapping import LogOddsMap, crop_grid
 from .scanmatch import BASE_FRAMES, between, compose, laser_odometry, sensor_offset
 from .window import make_window
@@ -72,8 +72,11 @@ def _traj(stamps: np.ndarray, poses: np.ndarray) -> Trajectory:
 def _interp_poses(t: np.ndarray, stamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
     yaw = np.unwrap(poses[:, 2])
     return np.column_stack(
-        [np.interp(t, stamps, poses[:, 0]), np.interp(t, stamps, poses[:, 1]),
-         wrap_angle(np.interp(t, stamps, yaw))]
+        [
+            np.interp(t, stamps, poses[:, 0]),
+            np.interp(t, stamps, poses[:, 1]),
+            wrap_angle(np.interp(t, stamps, yaw)),
+        ]
     )
 
 
@@ -100,9 +103,7 @@ def _mount_offset(log: RobotLog, scans: Scans, warnings: Counter[str]) -> Pose2D
     return off
 
 
-def acquire(
-    log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarray, t0_s: float
-) -> Acquired:
+def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarray, t0_s: float) -> Acquired:
     """Run the acquisition stage for one robot; ``tick_times_s`` are session-relative tick times."""
     warnings: Counter[str] = Counter()
     ekf_s = settings.ekf
@@ -127,6 +128,7 @@ def acquire(
     si = monotonic_indices(scans.stamps, "scan", warnings) if scans is not None else np.zeros(0, np.int64)
     offset: Pose2D = (0.0, 0.0, 0.0)
     od_poses_fused = od_poses
+    od_inc_var = None
     meas = None  # (stamps, ref, rel, cov)
     laser_traj: Trajectory | None = None
     use_recorded_lo = settings.laser_odometry == "recorded"
@@ -146,8 +148,9 @@ def acquire(
         pv = sane_variances(lo.pose_cov[li], np.array([sm.std_xy_m**2, sm.std_xy_m**2, sm.std_yaw_rad**2]))
         # a recorded pose covariance grows along the path; the increment's is the difference (at least
         # the settings' per-match floor)
-        inc_var = np.maximum(np.diff(pv, axis=0, prepend=pv[:1]), [sm.std_xy_m**2, sm.std_xy_m**2,
-                                                                  sm.std_yaw_rad**2])
+        inc_var = np.maximum(
+            np.diff(pv, axis=0, prepend=pv[:1]), [sm.std_xy_m**2, sm.std_xy_m**2, sm.std_yaw_rad**2]
+        )
         cov = np.zeros((n, 3, 3))
         cov[:, [0, 1, 2], [0, 1, 2]] = inc_var
         meas = (lo.stamps[li].astype(np.float64), ref, rel, cov)
@@ -170,12 +173,17 @@ def acquire(
         rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
         chain_cov = rot @ lodo.cov @ rot.transpose(0, 2, 1)
         meas = (sc_stamps, np.zeros(len(si), dtype=np.int64), lodo.poses, chain_cov)
-        import os
-        if os.environ.get("KF"):
-            meas = (sc_stamps, lodo.keyframe, lodo.relative, lodo.cov)
         if ekf_s.calibrate_odometry and od_stamps is not None and od_poses is not None:
-            od_poses_fused = calibrate_odometry(od_stamps, od_poses, sc_stamps, lodo.poses, lodo.ok,
-                                                ekf_s.calibration_memory_s, warnings)
+            od_poses_fused = calibrate_odometry(
+                od_stamps, od_poses, sc_stamps, lodo.poses, lodo.ok, ekf_s.calibration_memory_s, warnings
+            )
+        if ekf_s.adaptive_noise and od_stamps is not None and od_poses_fused is not None:
+            prior = np.array([ekf_s.odom_std_v**2, 0.25 * ekf_s.odom_std_v**2, ekf_s.odom_std_w**2]) * 0.2
+            lvar = np.diagonal(lodo.cov, axis1=1, axis2=2)
+            od_inc_var = wheel_noise(od_stamps, od_poses_fused, sc_stamps, lodo.poses, lodo.ok, lvar, prior,
+                                     ekf_s.calibration_memory_s)
+        if ekf_s.laser_measurement == "keyframe":
+            meas = (sc_stamps, lodo.keyframe, lodo.relative, lodo.cov)
         laser_traj = _traj(sc_stamps, lodo.poses)
 
     # --- fusion ----------------------------------------------------------------------------------
@@ -186,11 +194,18 @@ def acquire(
         od_poses_fused,
         od_var,
         *(meas if meas is not None else (None, None, None, None)),
+        odom_inc_var=od_inc_var,
     )
     if len(res.stamps) == 0:
         raise InputError(f"robot {log.name}: no odometry and no laser scans to locate it with")
     ekf_poses = between(res.poses[0], res.poses)
-    ekf_traj = _traj(res.stamps, ekf_poses)
+    # the fused trajectory is reported at the laser measurements (the poses the map is built at) when
+    # there are any: between them it is only the wheel odometry's short-term extrapolation
+    if meas is not None:
+        at_meas = np.isin(res.stamps, meas[0])
+        ekf_traj = _traj(res.stamps[at_meas], ekf_poses[at_meas])
+    else:
+        ekf_traj = _traj(res.stamps, ekf_poses)
     # wheel and laser odometry in the map frame: their first pose is the fused pose at their first stamp
     if odom_traj is not None and od_poses is not None and od_stamps is not None:
         start = _interp_poses(od_stamps[:1], res.stamps, ekf_poses)[0]
@@ -202,8 +217,10 @@ def acquire(
 
     # --- mapping and windows ---------------------------------------------------------------------
     ticks = np.sort(np.asarray(tick_times_s, dtype=np.float64))
-    use_scans = scans is not None and len(si) > 0 and (
-        settings.map_source == "scans" or (settings.map_source == "auto")
+    use_scans = (
+        scans is not None
+        and len(si) > 0
+        and (settings.map_source == "scans" or (settings.map_source == "auto"))
     )
     if settings.map_source == "recorded" and not log.maps:
         if scans is None:
@@ -227,15 +244,24 @@ def acquire(
         for j, idx in enumerate(si):
             while k < len(ticks) and tick_stamps[k] < sc_stamps[j]:
                 if j > 0:
-                    windows.append(_snapshot(log.name, m, ticks[k], tick_stamps[k], res.stamps, ekf_poses,
-                                             settings.window_m))
+                    windows.append(
+                        _snapshot(
+                            log.name, m, ticks[k], tick_stamps[k], res.stamps, ekf_poses, settings.window_m
+                        )
+                    )
                 k += 1
             p = sensor[j]
-            m.integrate((float(p[0]), float(p[1]), float(p[2])), scans.ranges[idx], angles, scans.range_min,
-                        scans.range_max)
+            m.integrate(
+                (float(p[0]), float(p[1]), float(p[2])),
+                scans.ranges[idx],
+                angles,
+                scans.range_min,
+                scans.range_max,
+            )
         while k < len(ticks) and tick_stamps[k] <= data_end:
-            windows.append(_snapshot(log.name, m, ticks[k], tick_stamps[k], res.stamps, ekf_poses,
-                                     settings.window_m))
+            windows.append(
+                _snapshot(log.name, m, ticks[k], tick_stamps[k], res.stamps, ekf_poses, settings.window_m)
+            )
             k += 1
         grid = m.grid()
         n_scans = len(si)
@@ -245,10 +271,11 @@ def acquire(
         stamp_off = 0.0
         if log.odom is not None and len(log.odom):
             stamp_off = _clock_offset_s(log.odom.stamps, log.odom.log_ns, warnings)
-        for k, t in enumerate(ticks):
+        last_s = max(float(map_t[-1]), data_end - stamp_off)
+        for t in ticks:
             tl = t0_s + t  # recorded maps are timed by log time
             j = int(np.searchsorted(map_t, tl, side="right")) - 1
-            if j < 0 or tl + stamp_off > data_end + 1e-9 and tl > map_t[-1]:
+            if j < 0 or tl > last_s:
                 continue
             g = maps[j].grid
             pose = _interp_poses(np.array([tl + stamp_off]), res.stamps, ekf_poses)[0]

@@ -19,7 +19,7 @@ from ..config import EkfSettings
 from ..model import wrap_angle
 from .scanmatch import between, compose
 
-GATE_RESET_AFTER = 5  # this many gated corrections in a row: take the next one (the filter has lost track)
+GATE_RESET_AFTER = 1  # this many gated corrections in a row: the next one is taken (the prior widened)
 SANE_VAR_MAX = 1e6
 
 
@@ -88,6 +88,7 @@ def run_ekf(
     meas_ref: np.ndarray | None = None,
     meas_rel: np.ndarray | None = None,
     meas_cov: np.ndarray | None = None,
+    odom_inc_var: np.ndarray | None = None,
 ) -> EkfResult:
     """Fuse wheel odometry (poses [N, 3] at ascending stamps, twist variances [N, 2] of (v, w)) with
     pose measurements j: ``fused(meas_ref[j]) ⊕ meas_rel[j]`` with covariance meas_cov[j] (in the
@@ -112,13 +113,21 @@ def run_ekf(
         assert odom_stamps is not None and odom_poses is not None
         yaw_u = np.unwrap(odom_poses[:, 2])
         odom_at = np.column_stack(
-            [np.interp(all_t, odom_stamps, odom_poses[:, 0]), np.interp(all_t, odom_stamps, odom_poses[:, 1]),
-             np.interp(all_t, odom_stamps, yaw_u)]
+            [
+                np.interp(all_t, odom_stamps, odom_poses[:, 0]),
+                np.interp(all_t, odom_stamps, odom_poses[:, 1]),
+                np.interp(all_t, odom_stamps, yaw_u),
+            ]
         )
         inside = (all_t >= odom_stamps[0]) & (all_t <= odom_stamps[-1])
-        ov = odom_var if odom_var is not None else np.tile([settings.odom_std_v**2, settings.odom_std_w**2],
-                                                           (len(odom_stamps), 1))
-        var_at = np.column_stack([np.interp(all_t, odom_stamps, ov[:, 0]), np.interp(all_t, odom_stamps, ov[:, 1])])
+        ov = (
+            odom_var
+            if odom_var is not None
+            else np.tile([settings.odom_std_v**2, settings.odom_std_w**2], (len(odom_stamps), 1))
+        )
+        var_at = np.column_stack(
+            [np.interp(all_t, odom_stamps, ov[:, 0]), np.interp(all_t, odom_stamps, ov[:, 1])]
+        )
     meas_slot = np.full(len(all_t), -1, dtype=np.int64)
     if have_meas:
         assert meas_stamps is not None
@@ -148,11 +157,19 @@ def run_ekf(
                 F[1, 2] = c * inc[0] - s * inc[1]
                 F[3, 3] = F[4, 4] = 0.0
                 vv, vw = var_at[i]
-                # the increment's noise (body frame: along-track from v, a little lateral), rotated
-                body = np.diag([vv * dt * dt + qxy * dt, 0.25 * vv * dt * dt + qxy * dt])
                 rot = np.array([[c, -s], [s, c]])
+                if odom_inc_var is not None and odom_stamps is not None:
+                    # the (adaptive) variance of the odometry increment this step is part of
+                    k = min(max(int(np.searchsorted(odom_stamps, t, side="left")) - 1, 0), len(odom_inc_var) - 1)
+                    frac = dt / max(float(odom_stamps[k + 1] - odom_stamps[k]), 1e-9)
+                    var = odom_inc_var[k] * frac
+                    body = np.diag([var[0], var[1]])
+                    Q[2, 2] = var[2]
+                else:
+                    # the increment's noise (body frame: along-track from v, a little lateral), rotated
+                    body = np.diag([vv * dt * dt + qxy * dt, 0.25 * vv * dt * dt + qxy * dt])
+                    Q[2, 2] = vw * dt * dt + qyaw * dt
                 Q[:2, :2] = rot @ body @ rot.T
-                Q[2, 2] = vw * dt * dt + qyaw * dt
                 Q[3, 3] = vv
                 Q[4, 4] = vw
             else:
@@ -181,12 +198,16 @@ def run_ekf(
                 S = f.P[:3, :3] + R
                 d2 = float(y @ np.linalg.solve(S, y))
                 if d2 > settings.gate_chi2 and gated_run < GATE_RESET_AFTER:
+                    # one outlying match is dropped ...
                     gated += 1
                     gated_run += 1
                     warnings["ekf: laser correction gated"] += 1
                 else:
-                    if gated_run >= GATE_RESET_AFTER:
-                        warnings["ekf: gate reset"] += 1
+                    if d2 > settings.gate_chi2:
+                        # ... but when the laser keeps disagreeing, the prediction is what is wrong (a wheel
+                        # slip): widen the prior by the innovation and take the measurement
+                        warnings["ekf: prediction disagreed with laser again: prior widened"] += 1
+                        f.P[:3, :3] += np.outer(y, y)
                     gated_run = 0
                     f.update(z.reshape(3, 1), _hj, _h, R=R, residual=_residual_col)
                     accepted += 1
@@ -230,9 +251,13 @@ def calibrate_odometry(
     if len(scan_stamps) < 3 or len(odom_stamps) < 2:
         return odom_poses
     yaw_u = np.unwrap(odom_poses[:, 2])
-    w_at = np.column_stack([np.interp(scan_stamps, odom_stamps, odom_poses[:, 0]),
-                            np.interp(scan_stamps, odom_stamps, odom_poses[:, 1]),
-                            np.interp(scan_stamps, odom_stamps, yaw_u)])
+    w_at = np.column_stack(
+        [
+            np.interp(scan_stamps, odom_stamps, odom_poses[:, 0]),
+            np.interp(scan_stamps, odom_stamps, odom_poses[:, 1]),
+            np.interp(scan_stamps, odom_stamps, yaw_u),
+        ]
+    )
     dw = between(w_at[:-1], w_at[1:])
     dl = between(laser_poses[:-1], laser_poses[1:])
     dt = np.diff(scan_stamps)
@@ -249,8 +274,10 @@ def calibrate_odometry(
         scale[k] = float(np.clip(sxy / sxx, 0.7, 1.3))
         sol = np.linalg.solve(A, bvec)
         ab[k] = (float(np.clip(sol[0], 0.7, 1.3)), float(np.clip(sol[1], -0.2, 0.2)))
-        if not use[k]:
-            continue
+        if not use[k] or abs(dw[k, 0] - dl[k, 0]) > 0.02 + 0.2 * abs(dl[k, 0]) or abs(dw[k, 2] - dl[k, 2]) > (
+            0.02 + 0.2 * abs(dl[k, 2])
+        ):
+            continue  # no match, or a wheel slip: no evidence about the calibration
         lam = math.exp(-dt[k] / memory_s)
         sxx = lam * sxx + dw[k, 0] ** 2 + (1 - lam) * 1.0
         sxy = lam * sxy + dw[k, 0] * dl[k, 0] + (1 - lam) * 1.0
@@ -268,3 +295,46 @@ def calibrate_odometry(
     if abs(scale[-1] - 1.0) > 0.02 or abs(ab[-1, 0] - 1.0) > 0.02 or abs(ab[-1, 1]) > 0.005:
         warnings["odometry recalibrated against laser odometry"] += 1
     return _integrate(odom_poses[0], inc)
+
+
+def wheel_noise(
+    odom_stamps: np.ndarray,
+    odom_poses: np.ndarray,
+    scan_stamps: np.ndarray,
+    laser_poses: np.ndarray,
+    laser_ok: np.ndarray,
+    laser_var: np.ndarray,
+    prior_var_per_s2: np.ndarray,
+    memory_s: float,
+) -> np.ndarray:
+    """Variances [N-1, 3] (body x, body y, yaw) of each odometry increment, estimated online (causally)
+    from how much the wheel increments disagreed with the laser's over the past scan intervals, less the
+    laser's own variance (Sage-Husa-style adaptive process noise). ``prior_var_per_s2`` (x, y, yaw
+    variance rates, per s²) starts the estimate."""
+    yaw_u = np.unwrap(odom_poses[:, 2])
+    w_at = np.column_stack([np.interp(scan_stamps, odom_stamps, odom_poses[:, 0]),
+                            np.interp(scan_stamps, odom_stamps, odom_poses[:, 1]),
+                            np.interp(scan_stamps, odom_stamps, yaw_u)])
+    dw = between(w_at[:-1], w_at[1:])
+    dl = between(laser_poses[:-1], laser_poses[1:])
+    dt = np.diff(scan_stamps)
+    n = len(dw)
+    inside = (scan_stamps[:-1] >= odom_stamps[0]) & (scan_stamps[1:] <= odom_stamps[-1])
+    use = laser_ok[:-1] & laser_ok[1:] & inside & (dt > 0)
+    floor = np.array([1e-4, 1e-4, 1e-4]) ** 2  # per interval
+    rate = np.asarray(prior_var_per_s2, dtype=np.float64).copy()  # variance per s of interval (random walk)
+    per_interval_rate = np.zeros((n, 3))
+    for k in range(n):
+        per_interval_rate[k] = rate
+        if not use[k]:
+            continue
+        e = dw[k] - dl[k]
+        e[2] = float(wrap_angle(e[2]))
+        sample = np.maximum(e * e - laser_var[k + 1], floor) / dt[k]
+        lam = math.exp(-dt[k] / memory_s)
+        rate = lam * rate + (1 - lam) * sample
+    k_of = np.clip(np.searchsorted(scan_stamps, odom_stamps[1:], side="left") - 1, 0, max(n - 1, 0))
+    odt = np.diff(odom_stamps)
+    if n == 0:
+        return np.tile(prior_var_per_s2, (len(odt), 1)) * odt[:, None]
+    return per_interval_rate[k_of] * odt[:, None]

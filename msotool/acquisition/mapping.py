@@ -1,7 +1,7 @@
 """Log-odds occupancy mapping from laser scans at fused poses (REP 117 beams), on a grid that grows.
 
-The free space a scan observes is its visibility polygon (sensor position, then every beam's end point in
-angle order), filled in one call with ``cv2.fillPoly`` in 1/16-cell fixed point: all beams' cells at once,
+The free space a scan observes is its visibility polygon (sensor position, then every beam's end point,
+pulled back 1.5 cells, in angle order), filled in one call with ``cv2.fillPoly`` in 1/16-cell fixed point: all beams' cells at once,
 each cell updated at most once per scan, with hits taking precedence over misses. Beams without
 information (NaN, -inf, outside [range_min, range_max]) put their vertex at the sensor, so the polygon
 leaves their wedge untouched; +inf beams are free up to range_max and hit nothing.
@@ -19,6 +19,7 @@ from ..model import Grid, Pose2D
 
 GROW_MARGIN_M = 4.0  # the grid grows by at least this much on a side, so it is reallocated rarely
 _SHIFT = 4  # cv2.fillPoly fractional bits: vertices in 1/16 cell
+FREE_SHORTFALL_CELLS = 1.5  # free space ends this far before a return
 
 
 def beam_endpoints(
@@ -54,16 +55,16 @@ class LogOddsMap:
         if not (h and w):
             nox = math.floor((xmin - GROW_MARGIN_M) / res) * res
             noy = math.floor((ymin - GROW_MARGIN_M) / res) * res
-            nw = int(math.ceil((xmax + GROW_MARGIN_M - nox) / res))
-            nh = int(math.ceil((ymax + GROW_MARGIN_M - noy) / res))
+            nw = math.ceil((xmax + GROW_MARGIN_M - nox) / res)
+            nh = math.ceil((ymax + GROW_MARGIN_M - noy) / res)
             self.logodds = np.zeros((nh, nw), dtype=np.float32)
             self.origin_xy = (nox, noy)
             return
-        left = max(0, int(math.ceil((ox - xmin) / res)))
-        bottom = max(0, int(math.ceil((oy - ymin) / res)))
-        right = max(0, int(math.ceil((xmax - (ox + w * res)) / res)) + 1)
-        top = max(0, int(math.ceil((ymax - (oy + h * res)) / res)) + 1)
-        margin = int(math.ceil(GROW_MARGIN_M / res))
+        left = max(0, math.ceil((ox - xmin) / res))
+        bottom = max(0, math.ceil((oy - ymin) / res))
+        right = max(0, math.ceil((xmax - (ox + w * res)) / res) + 1)
+        top = max(0, math.ceil((ymax - (oy + h * res)) / res) + 1)
+        margin = math.ceil(GROW_MARGIN_M / res)
         left, bottom, right, top = (m + margin if m else 0 for m in (left, bottom, right, top))
         self.logodds = np.pad(self.logodds, ((bottom, top), (left, right)))
         self.origin_xy = (ox - left * res, oy - bottom * res)
@@ -83,8 +84,12 @@ class LogOddsMap:
         a = angles_rad + syaw
         ex = sx + np.cos(a) * length
         ey = sy + np.sin(a) * length
-        self._ensure(min(float(ex.min()), sx), min(float(ey.min()), sy), max(float(ex.max()), sx),
-                     max(float(ey.max()), sy))
+        self._ensure(
+            min(float(ex.min()), sx),
+            min(float(ey.min()), sy),
+            max(float(ex.max()), sx),
+            max(float(ey.max()), sy),
+        )
         res = self.resolution_m
         ox, oy = self.origin_xy
         # endpoints in cell units of the grid
@@ -101,8 +106,12 @@ class LogOddsMap:
         # fillPoly samples pixel centres at integer coordinates: shift by half a cell
         pts[0, 0] = int((su - u0 - 0.5) * 16.0)
         pts[0, 1] = int((sv - v0 - 0.5) * 16.0)
-        pts[1:, 0] = ((cu - u0 - 0.5) * 16.0).astype(np.int32)
-        pts[1:, 1] = ((cv - v0 - 0.5) * 16.0).astype(np.int32)
+        # the polygon's edges join neighbouring end points, i.e. they run along the walls: pulled back
+        # short of each return, they do not clear the wall cells between sparse far returns
+        back = np.where(hit, np.minimum(FREE_SHORTFALL_CELLS, length / res), 0.0)
+        ca, sa = np.cos(a), np.sin(a)
+        pts[1:, 0] = ((cu - back * ca - u0 - 0.5) * 16.0).astype(np.int32)
+        pts[1:, 1] = ((cv - back * sa - v0 - 0.5) * 16.0).astype(np.int32)
         cv2.fillPoly(delta, [pts], float(st.logodds_miss), cv2.LINE_8, _SHIFT)
         delta[(cv[hit] - v0).astype(np.intp), (cu[hit] - u0).astype(np.intp)] = st.logodds_hit
         box = self.logodds[v0:v1, u0:u1]

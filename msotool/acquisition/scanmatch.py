@@ -33,8 +33,11 @@ def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     b = np.asarray(b, dtype=np.float64)
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
     return np.stack(
-        [a[..., 0] + c * b[..., 0] - s * b[..., 1], a[..., 1] + s * b[..., 0] + c * b[..., 1],
-         wrap_angle(a[..., 2] + b[..., 2])],
+        [
+            a[..., 0] + c * b[..., 0] - s * b[..., 1],
+            a[..., 1] + s * b[..., 0] + c * b[..., 1],
+            wrap_angle(a[..., 2] + b[..., 2]),
+        ],
         axis=-1,
     )
 
@@ -103,7 +106,7 @@ def sensor_offset(
 
 # -- points -------------------------------------------------------------------------------------------
 MAX_MATCH_BEAMS = 400  # denser scans are thinned by a beam stride for matching
-SEARCH_BEAMS = 3  # projective association looks this many beams either side
+SEARCH_BEAMS = 2  # projective association looks this many beams either side
 NORMAL_HALF_WINDOW = 2  # normals from a line fitted to 2 * this + 1 neighbouring beams
 
 
@@ -124,7 +127,7 @@ def scan_points(
 ) -> np.ndarray:
     """Valid returns of one scan as points [N, 2] in the base frame, thinned to ~MAX_MATCH_BEAMS."""
     pts = beam_points(ranges_m, angles_rad, range_min_m, range_max_m, offset)
-    stride = max(1, int(math.ceil(len(pts) / MAX_MATCH_BEAMS)))
+    stride = max(1, math.ceil(len(pts) / MAX_MATCH_BEAMS))
     pts = pts[::stride]
     return pts[np.isfinite(pts[:, 0])]
 
@@ -140,6 +143,7 @@ class Keyframe:
     angle_increment: float
     wraps: bool  # the scan covers the full circle
     count: int  # usable beams
+    usable_points: np.ndarray  # points, with unusable beams moved to infinity (for the association)
 
 
 def make_keyframe(
@@ -169,7 +173,8 @@ def make_keyframe(
         usable = (lmin < 0.05 * lmax) & (spread < NORMAL_RADIUS_M) & np.isfinite(lmin)
     normals = np.column_stack([-np.sin(theta), np.cos(theta)])
     normals[~usable] = np.nan
-    return Keyframe(pts, normals, offset, float(angles_rad[0]), inc, bool(wraps), int(usable.sum()))
+    far = np.where(usable[:, None], pts, np.inf)
+    return Keyframe(pts, normals, offset, float(angles_rad[0]), inc, bool(wraps), int(usable.sum()), far)
 
 
 @dataclass(frozen=True)
@@ -185,23 +190,31 @@ def _associate(kf: Keyframe, px: np.ndarray, py: np.ndarray, max_d: float) -> tu
     """Projective association: each point's nearest keyframe return among the beams around its bearing
     from the keyframe's sensor. Returns (point indices, keyframe beam indices) of pairs within max_d."""
     ox, oy, oyaw = kf.offset
-    bearing = np.arctan2(py - oy, px - ox) - oyaw
-    b = np.rint(wrap_angle(bearing - kf.angle_min) / kf.angle_increment).astype(np.int64)
+    bearing = np.arctan2(py - oy, px - ox) - (oyaw + kf.angle_min)
+    bearing %= 2.0 * np.pi
     n = len(kf.points)
-    cand = b[:, None] + np.arange(-SEARCH_BEAMS, SEARCH_BEAMS + 1)[None, :]
+    b = np.rint(bearing / kf.angle_increment).astype(np.int64)
+    cand = b[:, None] + _OFFSETS[None, :]
     cand = cand % n if kf.wraps else np.clip(cand, 0, n - 1)
-    q = kf.points[cand]  # [N, C, 2]
+    q = kf.usable_points[cand]  # [N, C, 2]; unusable beams are at infinity
     d2 = (q[..., 0] - px[:, None]) ** 2 + (q[..., 1] - py[:, None]) ** 2
-    d2 = np.where(np.isfinite(kf.normals[cand, 0]), d2, np.inf)
     best = np.argmin(d2, axis=1)
     rows = np.arange(len(px))
     ok = d2[rows, best] <= max_d * max_d
     return rows[ok], cand[rows, best][ok]
 
 
+_OFFSETS = np.arange(-SEARCH_BEAMS, SEARCH_BEAMS + 1)
+
+
 def icp(kf: Keyframe, src: np.ndarray, init: np.ndarray, settings: ScanMatchSettings) -> Match:
-    """Point-to-line ICP of ``src`` (base frame points) against ``kf``, from the pose guess ``init``."""
+    """Point-to-line ICP of ``src`` (base frame points) against ``kf``, from the pose guess ``init``.
+
+    Gauss-Newton with Huber weights; after convergence, the part of the motion along directions the
+    scene does not constrain (small Hessian eigenvalues) is taken back to the guess's (solution
+    remapping), and those directions get the failure variance."""
     x = np.array(init, dtype=np.float64)
+    x0 = x.copy()
     n_src = len(src)
     fail_var = settings.failure_std_m**2
     fail_cov = np.diag([fail_var, fail_var, fail_var])
@@ -210,10 +223,12 @@ def icp(kf: Keyframe, src: np.ndarray, init: np.ndarray, settings: ScanMatchSett
     max_d = settings.max_correspondence_m
     H = np.zeros((3, 3))
     inl = 0
+    sx, sy = src[:, 0], src[:, 1]
+    w = r = np.zeros(0)
     for it in range(settings.max_iterations):
         c, s = math.cos(x[2]), math.sin(x[2])
-        px = c * src[:, 0] - s * src[:, 1] + x[0]
-        py = s * src[:, 0] + c * src[:, 1] + x[1]
+        px = c * sx - s * sy + x[0]
+        py = s * sx + c * sy + x[1]
         i_src, i_kf = _associate(kf, px, py, max_d)
         inl = len(i_src)
         if inl < settings.min_inliers:
@@ -221,41 +236,56 @@ def icp(kf: Keyframe, src: np.ndarray, init: np.ndarray, settings: ScanMatchSett
         nrm = kf.normals[i_kf]
         q = kf.points[i_kf]
         pxm, pym = px[i_src], py[i_src]
-        r = nrm[:, 0] * (pxm - q[:, 0]) + nrm[:, 1] * (pym - q[:, 1])
+        nx, ny = nrm[:, 0], nrm[:, 1]
+        r = nx * (pxm - q[:, 0]) + ny * (pym - q[:, 1])
         # d(R p)/dtheta = [-(py - ty), (px - tx)]
-        jt = nrm[:, 1] * (pxm - x[0]) - nrm[:, 0] * (pym - x[1])
-        J = np.column_stack([nrm[:, 0], nrm[:, 1], jt])
+        J = np.empty((inl, 3))
+        J[:, 0] = nx
+        J[:, 1] = ny
+        J[:, 2] = ny * (pxm - x[0]) - nx * (pym - x[1])
         # Huber weights keep the few wrong correspondences from pulling
         ar = np.abs(r)
-        w = np.where(ar <= HUBER_M, 1.0, HUBER_M / np.maximum(ar, 1e-12))
+        w = np.minimum(1.0, HUBER_M / np.maximum(ar, 1e-12))
         Jw = J * w[:, None]
         H = Jw.T @ J
         g = Jw.T @ r
-        evals, evecs = np.linalg.eigh(H)
-        keep = evals > DEGENERATE_RATIO * evals[-1]
-        good = evecs[:, keep]
-        # solution remapping: step only along the directions the scene constrains
-        step = -(good @ ((good.T @ g) / evals[keep]))
-        x = x + step
-        x[2] = float(wrap_angle(x[2]))
+        step = -np.linalg.solve(H + (1e-9 * (H[0, 0] + H[1, 1] + H[2, 2]) + 1e-12) * np.eye(3), g)
+        x += step
         if abs(step[0]) + abs(step[1]) < CONVERGED_STEP and abs(step[2]) < CONVERGED_STEP:
             break
         if it == 3:
             max_d = max(0.5 * settings.max_correspondence_m, 0.1)
+    x[2] = float(wrap_angle(x[2]))
     if inl < settings.min_inliers or inl / n_src < settings.min_inlier_ratio:
         return Match(x, fail_cov, False, inl, False)
     evals, evecs = np.linalg.eigh(H)
-    keep = evals > DEGENERATE_RATIO * evals[-1]
+    sigma2 = float(np.sum(w * r * r) / max(float(np.sum(w)), 1e-12))
+    std_dir = np.sqrt(settings.covariance_scale * sigma2 / np.maximum(evals, 1e-300))
+    # how well the scene constrains each direction, independent of units and noise: the eigenvalues of
+    # the Hessian with rotation in metres at the points' RMS range, per inlier (1 = every point measures
+    # it fully). A direction few points measure (a corridor's axis, a single wall with some clutter) is
+    # unconstrained; so is one whose predicted std exceeds degenerate_std_m.
+    lever = max(math.sqrt(float(np.mean(pxm * pxm + pym * pym))), 0.1)
+    scale = np.array([1.0, 1.0, 1.0 / lever])
+    evals_n = np.linalg.eigvalsh(H * np.outer(scale, scale)) / float(np.sum(w))
+    weak = int(np.sum(evals_n < settings.degenerate_ratio))
+    keep = std_dir <= settings.degenerate_std_m
+    keep[:weak] = False  # the weakest directions of H (eigh sorts ascending in both)
+    degenerate = bool((~keep).any())
+    if degenerate:
+        d = x - x0
+        d[2] = float(wrap_angle(d[2]))
+        good = evecs[:, keep]
+        x = x0 + good @ (good.T @ d)
+        x[2] = float(wrap_angle(x[2]))
     # the classic ICP covariance (residual variance times the inverse Hessian), scaled up because
     # neighbouring residuals are correlated, plus the settings' floor; unconstrained eigen-directions get
     # the failure variance
-    sigma2 = float(np.sum(w * r * r) / max(np.sum(w), 1e-12))
-    cov = np.diag([settings.std_xy_m**2, settings.std_xy_m**2, settings.std_yaw_rad**2])
-    for j in range(3):
-        v = evecs[:, j]
-        var = settings.covariance_scale * sigma2 / evals[j] if keep[j] else fail_var
-        cov = cov + var * np.outer(v, v)
-    return Match(x, cov, True, inl, bool((~keep).any()))
+    var = np.where(keep, std_dir**2, fail_var)
+    cov = (evecs * var) @ evecs.T + np.diag(
+        [settings.std_xy_m**2, settings.std_xy_m**2, settings.std_yaw_rad**2]
+    )
+    return Match(x, cov, True, inl, degenerate)
 
 
 # -- laser odometry over a whole scan topic -----------------------------------------------------------
@@ -296,11 +326,13 @@ def laser_odometry(
     kf_i = 0
     velocity = np.zeros(3)  # per second, in the base frame, for the constant-velocity seed
     fail_var = settings.failure_std_m**2
+    # far returns are noisy (range noise grows with range, normals from sparse beams): not matched
+    rmax = min(scans.range_max, settings.match_range_max_m)
     for j, si in enumerate(order):
-        pts = scan_points(scans.ranges[si], angles, scans.range_min, scans.range_max, offset)
+        pts = scan_points(scans.ranges[si], angles, scans.range_min, rmax, offset)
         if kf is None:
             if len(pts) >= settings.min_inliers:
-                kf = make_keyframe(scans.ranges[si], angles, scans.range_min, scans.range_max, offset)
+                kf = make_keyframe(scans.ranges[si], angles, scans.range_min, rmax, offset)
                 kf_i = j
             kf_index[j] = j
             ok[j] = kf is not None
@@ -334,6 +366,6 @@ def laser_odometry(
             settings.keyframe_angle_rad
         )
         if far and len(pts) >= settings.min_inliers and (m.ok or not ok[j]):
-            kf = make_keyframe(scans.ranges[si], angles, scans.range_min, scans.range_max, offset)
+            kf = make_keyframe(scans.ranges[si], angles, scans.range_min, rmax, offset)
             kf_i = j
     return LaserOdometry(stamps, kf_index, rel, cov, ok, poses)

@@ -44,6 +44,21 @@ class Rows:
     def array(self) -> np.ndarray:
         return self.data[: self.n]
 
+    def trimmed(self) -> np.ndarray:
+        """The filled rows, releasing the spare capacity (in place when nothing else views the buffer)."""
+        try:
+            self.data.resize((self.n, self.data.shape[1]), refcheck=True)
+        except ValueError:
+            self.data = self.data[: self.n].copy()
+        return self.data
+
+
+def _take(a: np.ndarray, keep: np.ndarray | None) -> np.ndarray:
+    """``a[keep]`` without a copy when ``keep`` selects every row in order."""
+    if keep is None:
+        return a
+    return a[keep]
+
 
 def order_stamps(stamps: np.ndarray) -> tuple[np.ndarray, int, int]:
     """Indices that put rows in stamp order without repeated stamps; (index, n backwards, n repeated)."""
@@ -122,7 +137,8 @@ class ScanAcc(Accumulator):
         if self.ranges is None or not self.stamps:
             return None
         ok = np.asarray(self.consistent, dtype=bool)
-        ranges = self.ranges.array()
+        ranges = self.ranges.trimmed()
+        self.ranges = None  # the arrays below are the only copy from here on
         geom = np.asarray(self.geom, dtype=np.float64)
         if ok.any():
             if not ok.all():
@@ -134,18 +150,20 @@ class ScanAcc(Accumulator):
             self.warnings["angles_inconsistent"] += int(ok.size)
             ok[:] = True
             angle_min, inc, rmin, rmax = geom[0]
-        stamps = np.asarray(self.stamps, dtype=np.float64)[ok]
-        log_ns = np.asarray(self.log_ns, dtype=np.int64)[ok]
-        ranges = ranges[ok]
+        keep = None if ok.all() else ok
+        stamps = _take(np.asarray(self.stamps, dtype=np.float64), keep)
+        log_ns = _take(np.asarray(self.log_ns, dtype=np.int64), keep)
+        ranges = _take(ranges, keep)
         idx, back, rep = order_stamps(stamps)
         if back:
             self.warnings["stamps_reordered"] += back
         if rep:
             self.warnings["stamps_repeated_dropped"] += rep
+        order = None if (back == 0 and rep == 0) else idx
         return Scans(
-            stamps=stamps[idx],
-            log_ns=log_ns[idx],
-            ranges=np.ascontiguousarray(ranges[idx]),
+            stamps=_take(stamps, order),
+            log_ns=_take(log_ns, order),
+            ranges=_take(ranges, order),
             angle_min=float(angle_min),
             angle_increment=float(inc),
             range_min=float(rmin),

@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap_ros2.writer import Writer
 
 from ..model import Grid, Pose2D, RunResult, Trajectory
 from .atomic import write_bytes
@@ -25,11 +24,11 @@ _SEP = "=" * 80 + "\n"
 # ROS 2 message definitions in the concatenated form rosbag2 and ros2 bag record store in MCAP schemas.
 _TIME = "MSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n"
 _HEADER = "MSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
-_POSE = "MSG: geometry_msgs/Pose\nPoint position\nQuaternion orientation\n"
+_POSE = "MSG: geometry_msgs/Pose\ngeometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n"
 _POINT = "MSG: geometry_msgs/Point\nfloat64 x\nfloat64 y\nfloat64 z\n"
 _QUAT = "MSG: geometry_msgs/Quaternion\nfloat64 x\nfloat64 y\nfloat64 z\nfloat64 w\n"
 OCCUPANCY_GRID_MSGDEF = (
-    "std_msgs/Header header\nMapMetaData info\nint8[] data\n"
+    "std_msgs/Header header\nnav_msgs/MapMetaData info\nint8[] data\n"
     + _SEP
     + _HEADER
     + _SEP
@@ -45,7 +44,7 @@ PATH_MSGDEF = (
     + _SEP
     + _TIME
     + _SEP
-    + "MSG: geometry_msgs/PoseStamped\nstd_msgs/Header header\nPose pose\n"
+    + "MSG: geometry_msgs/PoseStamped\nstd_msgs/Header header\ngeometry_msgs/Pose pose\n"
     + _SEP
     + _POSE
     + _SEP
@@ -55,16 +54,36 @@ PATH_MSGDEF = (
 )
 
 
-def _stamp(t_s: float) -> dict[str, int]:
-    ns = round(t_s * 1e9)
-    return {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
+_TYPESTORE: Any = None
 
 
-def _pose(x: float, y: float, yaw: float) -> dict[str, Any]:
-    return {
-        "position": {"x": float(x), "y": float(y), "z": 0.0},
-        "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2.0), "w": math.cos(yaw / 2.0)},
-    }
+def _types() -> Any:
+    """rosbags' ROS 2 typestore (its CDR serializer is numpy-fast for the maps' int8 arrays)."""
+    global _TYPESTORE
+    if _TYPESTORE is None:
+        from rosbags.typesys import Stores, get_typestore
+
+        _TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
+    return _TYPESTORE
+
+
+def _stamp(t_s: float) -> Any:
+    ns = max(0, round(t_s * 1e9))
+    return _types().types["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _header(t_s: float, frame_id: str) -> Any:
+    return _types().types["std_msgs/msg/Header"](stamp=_stamp(t_s), frame_id=frame_id)
+
+
+def _pose(x: float, y: float, yaw: float) -> Any:
+    t = _types().types
+    return t["geometry_msgs/msg/Pose"](
+        position=t["geometry_msgs/msg/Point"](x=float(x), y=float(y), z=0.0),
+        orientation=t["geometry_msgs/msg/Quaternion"](
+            x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0)
+        ),
+    )
 
 
 def compose(a: Pose2D, b: Pose2D) -> Pose2D:
@@ -74,62 +93,71 @@ def compose(a: Pose2D, b: Pose2D) -> Pose2D:
     return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], yaw)
 
 
-def grid_message(grid: Grid, stamp_s: float, frame_id: str, origin: Pose2D | None = None) -> dict[str, Any]:
+def grid_message(grid: Grid, stamp_s: float, frame_id: str, origin: Pose2D | None = None) -> Any:
     """nav_msgs/msg/OccupancyGrid of a grid (``origin``, if given, replaces the grid's own)."""
-    st = _stamp(stamp_s)
-    return {
-        "header": {"stamp": st, "frame_id": frame_id},
-        "info": {
-            "map_load_time": st,
-            "resolution": float(grid.resolution),
-            "width": grid.width,
-            "height": grid.height,
-            "origin": _pose(*(origin if origin is not None else grid.origin)),
-        },
-        "data": np.ascontiguousarray(grid.cells, dtype=np.int8).ravel().tolist(),
-    }
+    t = _types().types
+    info = t["nav_msgs/msg/MapMetaData"](
+        map_load_time=_stamp(stamp_s),
+        resolution=float(grid.resolution),
+        width=grid.width,
+        height=grid.height,
+        origin=_pose(*(origin if origin is not None else grid.origin)),
+    )
+    data = np.ascontiguousarray(grid.cells, dtype=np.int8).ravel()
+    return t["nav_msgs/msg/OccupancyGrid"](header=_header(stamp_s, frame_id), info=info, data=data)
 
 
-def path_message(traj: Trajectory, frame_pose: Pose2D, stamp_s: float, frame_id: str) -> dict[str, Any]:
+def path_message(traj: Trajectory, frame_pose: Pose2D, stamp_s: float, frame_id: str) -> Any:
     """nav_msgs/msg/Path of a trajectory given in a frame at ``frame_pose``."""
+    pose_stamped = _types().types["geometry_msgs/msg/PoseStamped"]
     c, s = math.cos(frame_pose[2]), math.sin(frame_pose[2])
     x = frame_pose[0] + c * traj.x - s * traj.y
     y = frame_pose[1] + s * traj.x + c * traj.y
     yaw = traj.yaw + frame_pose[2]
     poses = [
-        {"header": {"stamp": _stamp(float(t)), "frame_id": frame_id}, "pose": _pose(px, py, pyaw)}
+        pose_stamped(header=_header(float(t), frame_id), pose=_pose(px, py, pyaw))
         for t, px, py, pyaw in zip(traj.stamps, x, y, yaw, strict=True)
     ]
-    return {"header": {"stamp": _stamp(stamp_s), "frame_id": frame_id}, "poses": poses}
+    return _types().types["nav_msgs/msg/Path"](header=_header(stamp_s, frame_id), poses=poses)
 
 
 def session_mcap_bytes(result: RunResult) -> bytes:
     """The bytes of session.mcap for a run."""
+    from mcap.writer import Writer
+
+    from .. import __version__
+
     ends = [float(r.ekf.stamps[-1]) for r in result.robots.values() if len(r.ekf)]
     stamp_s = max(ends) if ends else 0.0
     log_ns = max(0, round(stamp_s * 1e9))
     buf = io.BytesIO()
     writer = Writer(buf)
-    grid_schema = writer.register_msgdef("nav_msgs/msg/OccupancyGrid", OCCUPANCY_GRID_MSGDEF)
-    path_schema = writer.register_msgdef("nav_msgs/msg/Path", PATH_MSGDEF)
+    writer.start(profile="ros2", library=f"msotool {__version__}")
+    schemas = {
+        "nav_msgs/msg/OccupancyGrid": writer.register_schema(
+            "nav_msgs/msg/OccupancyGrid", "ros2msg", OCCUPANCY_GRID_MSGDEF.encode()
+        ),
+        "nav_msgs/msg/Path": writer.register_schema("nav_msgs/msg/Path", "ros2msg", PATH_MSGDEF.encode()),
+    }
     seq = 0
 
-    def put(topic: str, schema: Any, msg: dict[str, Any]) -> None:
+    def put(topic: str, msgtype: str, msg: Any) -> None:
         nonlocal seq
-        writer.write_message(topic, schema, msg, log_time=log_ns, publish_time=log_ns, sequence=seq)
+        channel = writer.register_channel(topic, "cdr", schemas[msgtype])
+        data = bytes(_types().serialize_cdr(msg, msgtype))
+        writer.add_message(channel, log_time=log_ns, data=data, publish_time=log_ns, sequence=seq)
         seq += 1
 
-    put("/map", grid_schema, grid_message(result.global_grid, stamp_s, WORLD_FRAME))
+    put("/map", "nav_msgs/msg/OccupancyGrid", grid_message(result.global_grid, stamp_s, WORLD_FRAME))
     for name in sorted(result.robots):
         r = result.robots[name]
         placed = r.frame.source != "unplaced"
         frame_id = WORLD_FRAME if placed else f"{name}/map"
         pose: Pose2D = r.frame.pose if placed else (0.0, 0.0, 0.0)
-        put(
-            f"/{name}/map", grid_schema, grid_message(r.grid, stamp_s, frame_id, compose(pose, r.grid.origin))
-        )
+        grid_msg = grid_message(r.grid, stamp_s, frame_id, compose(pose, r.grid.origin))
+        put(f"/{name}/map", "nav_msgs/msg/OccupancyGrid", grid_msg)
         if len(r.ekf):
-            put(f"/{name}/path", path_schema, path_message(r.ekf, pose, stamp_s, frame_id))
+            put(f"/{name}/path", "nav_msgs/msg/Path", path_message(r.ekf, pose, stamp_s, frame_id))
     writer.finish()
     return buf.getvalue()
 

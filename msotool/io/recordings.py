@@ -170,8 +170,8 @@ def _read_anyreader(target: Target, out: Collected) -> None:
         out.messages = int(reader.message_count)
         if out.messages:
             out.start_ns, out.end_ns = int(reader.start_time), int(reader.end_time)
-            # rosbag2's end_time is one past the last message; keep the last message's time
-            if target.format != "rosbag1" and out.end_ns > out.start_ns:
+            # rosbags' end_time is one past the last message; keep the last message's time
+            if out.end_ns > out.start_ns:
                 out.end_ns -= 1
         if not conns:
             return
@@ -412,6 +412,7 @@ def _parts(target: Target, got: Collected, settings: Settings | None) -> list[_P
         )
     names = sorted(found.robots)
     parts = []
+    cache: dict[str, Any] = {}  # result() once per topic, even if two robots were given the same topic
     for name in names:
         topics = found.robots[name]
         warnings: Counter[str] = Counter()
@@ -422,10 +423,13 @@ def _parts(target: Target, got: Collected, settings: Settings | None) -> list[_P
             if acc is None:
                 results[role] = None
                 continue
-            results[role] = acc.result()  # type: ignore[attr-defined]
+            first_use = topic not in cache
+            if first_use:
+                cache[topic] = acc.result()  # type: ignore[attr-defined]
+            results[role] = cache[topic]
             if acc.first_ns is not None and acc.last_ns is not None:
                 spans += [acc.first_ns, acc.last_ns]
-            for kind, n in acc.warnings.items():
+            for kind, n in acc.warnings.items() if first_use else ():
                 warnings[f"{role}_{kind}"] += n
             if got.undecodable.get(topic):
                 warnings[f"{role}_undecodable_dropped"] += got.undecodable[topic]

@@ -126,8 +126,27 @@ def discover(
         present = {k: v for k, v in given.items() if v in topics}
         if not present:
             continue
+        owners = {(split_namespace(t)[0] or stem) for t in present.values()}
+        if robot not in robots and len(owners) == 1:
+            (owner,) = owners
+            if owner in robots and owner not in (overrides or {}):
+                # the settings name the robot of these topics differently: take the settings' name
+                robots[robot] = robots.pop(owner)
+                tf_by_ns.setdefault(robot, tf_by_ns.get(owner, []))
         base = robots.get(robot, RobotTopics())
         robots[robot] = RobotTopics(**{r: present.get(r, getattr(base, r)) for r in ROLES})
+
+    # a topic the settings give to one robot belongs to no other; a robot left without data is none
+    claimed = {t: r for r, roles_o in (overrides or {}).items() if r in robots for t in roles_o.values() if t}
+    for robot in list(robots):
+        kept = {
+            role: (None if (t := getattr(robots[robot], role)) and claimed.get(t, robot) != robot else t)
+            for role in ROLES
+        }
+        if not (kept["scan"] or kept["odom"] or kept["laser_odom"]):
+            del robots[robot]
+        else:
+            robots[robot] = RobotTopics(**kept)
 
     static_tf: dict[str, list[str]] = {}
     for robot in robots:

@@ -152,7 +152,8 @@ def _messages(sess: SimSession, r: SimRobot, m: _Msgs) -> Iterator[tuple[str, in
 
     # (log_ns, topic rank, index): sorting these gives a deterministic interleaving
     keys = [(ns_of(r.start_s), 0, 0)]
-    keys += [(ns_of(float(t)), rank, i) for i, t in enumerate(r.odom_t) for rank in (1, 2, 3)]
+    keys += [(ns_of(float(t)), rank, i) for i, t in enumerate(r.odom_t) for rank in (1, 3)]
+    keys += [(ns_of(float(t)), 2, i) for i, t in enumerate(r.gt_t)]
     keys += [(ns_of(float(t)), 4, i) for i, t in enumerate(r.scan_t)]
     keys += [(ns_of(float(t)), 5, i) for i, (t, _) in enumerate(r.maps)]
     keys.sort()
@@ -179,7 +180,7 @@ def _write_mcap(path: Path, sess: SimSession, r: SimRobot) -> None:
     m = _Msgs(ros1=False)
     topics = robot_topics(r.name)
     with open(path, "wb") as fh:
-        w = Writer(fh, compression=CompressionType.ZSTD, chunk_size=1024 * 1024)
+        w = Writer(fh, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
         w.start(profile="ros2", library="msotool")
         schemas: dict[str, int] = {}
         channels: dict[str, int] = {}

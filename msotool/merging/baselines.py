@@ -24,7 +24,7 @@ import numpy as np
 
 from ..config import MergingSettings
 from ..model import UNKNOWN, Frame, Grid, Pose2D
-from .geometry import box_of, grid_pixel_matrix, matrix_pose, union_box, warp_cells
+from .geometry import box_of, compose, grid_pixel_matrix, matrix_pose, union_box, warp_cells
 
 MATCH_CONF = 0.3  # OpenCV stitching's BestOf2NearestMatcher default (m-explore keeps it)
 NUM_MATCHES_THRESH1 = 6  # fewer matches than this: no transform for the pair (OpenCV's default)
@@ -100,18 +100,23 @@ def pairwise_affine(
     dst = p2[[m[1] for m in matches]]
     cv2.setRNGSeed(seed)
     h, inliers = cv2.estimateAffinePartial2D(src, dst, method=cv2.RANSAC)
-    if h is None:
-        return None, 0.0
+    if h is None or abs(float(np.linalg.det(h[:, :2]))) < 1e-9:
+        return None, 0.0  # no transform, or a degenerate (zero-scale) one that has no inverse
     n_in = int(np.count_nonzero(inliers))
     m = np.vstack([h, [0.0, 0.0, 1.0]])
     return m, n_in / (8.0 + 0.3 * len(matches))
 
 
-def uipm(grids: Mapping[str, Grid], settings: MergingSettings) -> tuple[Grid, dict[str, Frame]]:
+def uipm(
+    grids: Mapping[str, Grid], settings: MergingSettings, known: Mapping[str, Pose2D] | None = None
+) -> tuple[Grid, dict[str, Frame]]:
     """m-explore's unknown-initial-poses merge; returns the merged grid and the frames it used.
 
-    Frames are in the world of the spanning tree's first robot (sorted names); a dropped robot's frame is
-    ``Frame((0, 0, 0), "unplaced", confidence)``, with the best pairwise confidence it reached.
+    Frames are in the map frame of the reference robot (the first non-empty robot, by sorted name, of the
+    biggest matched component), as m-explore's merged map is. If ``known`` holds that robot's pose, the
+    whole result is moved by it into the world, so it can be scored against a world-frame reference (the
+    estimate itself never uses it). A dropped robot's frame is ``Frame((0, 0, 0), "unplaced", c)``, with
+    the best pairwise confidence c it reached.
     """
     names = sorted(grids)
     if not names:
@@ -154,6 +159,13 @@ def uipm(grids: Mapping[str, Grid], settings: MergingSettings) -> tuple[Grid, di
             frames[r] = Frame(
                 matrix_pose(m), "estimated", 1.0 if i == root else float(conf[i, root] or best[i])
             )
+    ref = next((r for r, f in frames.items() if f.source != "unplaced" and f.pose == (0.0, 0.0, 0.0)), None)
+    if known is not None and ref is not None and ref in known:
+        tie = (float(known[ref][0]), float(known[ref][1]), float(known[ref][2]))
+        frames = {
+            r: f if f.source == "unplaced" else Frame(compose(tie, f.pose), f.source, f.confidence)
+            for r, f in frames.items()
+        }
     placed = [(grids[r], f.pose) for r, f in frames.items() if f.source != "unplaced"]
     return max_merge(placed, grids[names[0]].resolution), frames
 

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import scipy.fft as sfft
 from scipy.spatial import cKDTree
 
 from ..config import MergingSettings
@@ -33,6 +34,8 @@ from ..model import Frame, Grid, Pose2D
 from .baselines import max_merge
 from .evidence import FREE_MAX, OCCUPIED_MIN
 from .geometry import (
+    WorldBox,
+    box_of,
     compose,
     grid_box,
     grid_pixel_matrix,
@@ -139,8 +142,9 @@ def estimate_pose(source: Grid, target: Grid, settings: MergingSettings) -> Plac
     if len(src_pts) < 10 or len(tgt_pts) < 10:
         return None
     hyps: list[tuple[float, Pose2D]] = []
+    spectra = TargetSpectra(target, source)
     for yaw in rotation_candidates(src_pts, tgt_pts, source.resolution):
-        hyps.extend(translation_candidates(source, target, yaw, settings.hypotheses_per_rotation))
+        hyps.extend(translation_candidates(source, spectra, yaw, settings.hypotheses_per_rotation))
     hyps.extend((0.0, p) for p in feature_candidates(source, target))
     if not hyps:
         return None
@@ -149,11 +153,32 @@ def estimate_pose(source: Grid, target: Grid, settings: MergingSettings) -> Plac
     checked = [(verify(source, target, p), p) for _, p in hyps]
     checked.sort(key=lambda v: -v[0].score)
     best: Placement | None = None
-    for _, pose in checked[: settings.refine_hypotheses]:
-        refined = icp(src_pts, tree, tgt_pts, pose)
-        v = verify(source, target, refined)
-        if best is None or v.score > best.score:
-            best = v
+    for raw, pose in checked[: settings.refine_hypotheses]:
+        # ICP can slide along a corridor-like overlap: keep whichever of raw and refined verifies better
+        refined = verify(source, target, icp(src_pts, tree, tgt_pts, pose))
+        for v in (raw, refined):
+            if best is None or v.score > best.score:
+                best = v
+    return None if best is None else local_search(source, target, best)
+
+
+def local_search(source: Grid, target: Grid, start: Placement, max_rounds: int = 6) -> Placement:
+    """Hill-climb the verification score over ±1 cell and ±0.25° steps (the score is what we trust)."""
+    best = start
+    step_m, step_rad = target.resolution, math.radians(0.25)
+    for _ in range(max_rounds):
+        x, y, yaw = best.pose
+        improved = False
+        for dyaw in (-step_rad, 0.0, step_rad):
+            for dx in (-step_m, 0.0, step_m):
+                for dy in (-step_m, 0.0, step_m):
+                    if dx == dy == dyaw == 0.0:
+                        continue
+                    v = verify(source, target, (x + dx, y + dy, yaw + dyaw))
+                    if v.score > best.score:
+                        best, improved = v, True
+        if not improved:
+            break
     return best
 
 
@@ -201,24 +226,41 @@ def _states(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return occ, free
 
 
-def translation_candidates(source: Grid, target: Grid, yaw: float, k: int) -> list[tuple[float, Pose2D]]:
+class TargetSpectra:
+    """The target's FFTs for the translation search, computed once per target and source size."""
+
+    def __init__(self, target: Grid, source: Grid) -> None:
+        t_occ, t_free = (a.astype(np.float32) for a in _states(target.cells))
+        t_soft = cv2.GaussianBlur(t_occ, (0, 0), 1.0)  # a one-cell miss still counts for most of a hit
+        # any rotation of the source fits in a square of its diagonal
+        diag = math.ceil(math.hypot(*source.cells.shape) * source.resolution / target.resolution) + 2
+        self.shape = (
+            sfft.next_fast_len(t_occ.shape[0] + diag, real=True),
+            sfft.next_fast_len(t_occ.shape[1] + diag, real=True),
+        )
+        self.target_shape = t_occ.shape
+        self.box = grid_box(target)
+        self.resolution = target.resolution
+        # score = Σ (soft walls − ½ free)·source walls − ½ Σ walls·source free
+        self.f_walls = sfft.rfft2(t_soft - 0.5 * t_free, self.shape)
+        self.f_occ = sfft.rfft2(t_occ, self.shape)
+
+
+def translation_candidates(
+    source: Grid, spectra: TargetSpectra, yaw: float, k: int
+) -> list[tuple[float, Pose2D]]:
     """The ``k`` best translations for heading ``yaw`` by FFT correlation (walls on walls − walls on free)."""
-    rot = place_grid(source, (0.0, 0.0, yaw), target.resolution)
-    sb, tb = grid_box(rot), grid_box(target)
+    rot = place_grid(source, (0.0, 0.0, yaw), spectra.resolution)
+    sb, tb, shape = grid_box(rot), spectra.box, spectra.shape
     s_occ, s_free = (a.astype(np.float32) for a in _states(rot.cells))
-    t_occ, t_free = (a.astype(np.float32) for a in _states(target.cells))
-    t_soft = cv2.GaussianBlur(t_occ, (0, 0), 1.0)  # a one-cell miss still counts for most of a hit
-    shape = (t_occ.shape[0] + s_occ.shape[0], t_occ.shape[1] + s_occ.shape[1])
-    f = np.fft.rfft2
-    spec = f(t_soft - 0.5 * t_free, shape) * np.conj(f(s_occ, shape)) - 0.5 * f(t_occ, shape) * np.conj(
-        f(s_free, shape)
+    spec = spectra.f_walls * np.conj(sfft.rfft2(s_occ, shape)) - 0.5 * spectra.f_occ * np.conj(
+        sfft.rfft2(s_free, shape)
     )
-    corr = np.fft.irfft2(spec, shape)
+    work = sfft.irfft2(spec, shape)
     out: list[tuple[float, Pose2D]] = []
-    work = corr.copy()
+    th, tw = spectra.target_shape
     for _ in range(k):
-        idx = int(np.argmax(work))
-        oi, oj = np.unravel_index(idx, work.shape)
+        oi, oj = np.unravel_index(int(np.argmax(work)), work.shape)
         val = float(work[oi, oj])
         if val <= 0:
             break
@@ -227,12 +269,10 @@ def translation_candidates(source: Grid, target: Grid, yaw: float, k: int) -> li
         rr = np.arange(oi - r, oi + r + 1) % shape[0]
         cc = np.arange(oj - r, oj + r + 1) % shape[1]
         work[np.ix_(rr, cc)] = -np.inf
-        di = oi if oi < t_occ.shape[0] else oi - shape[0]
-        dj = oj if oj < t_occ.shape[1] else oj - shape[1]
-        res = target.resolution
-        tx = (tb.j0 - sb.j0 + dj) * res
-        ty = (tb.i0 - sb.i0 + di) * res
-        out.append((val, (tx, ty, yaw)))
+        di = int(oi) if oi < th else int(oi) - shape[0]  # negative offsets wrap around
+        dj = int(oj) if oj < tw else int(oj) - shape[1]
+        res = spectra.resolution
+        out.append((val, ((tb.j0 - sb.j0 + dj) * res, (tb.i0 - sb.i0 + di) * res, yaw)))
     return out
 
 
@@ -276,8 +316,8 @@ def icp(
     tree: cKDTree,
     tgt_pts: np.ndarray,
     pose: Pose2D,
-    iterations: int = 40,
-    max_dist_m: tuple[float, float] = (0.6, 0.1),
+    iterations: int = 25,
+    max_dist_m: tuple[float, float] = (0.3, 0.08),
 ) -> Pose2D:
     """Point-to-point ICP with a shrinking correspondence gate (partial overlap: far points are ignored)."""
     m = pose_matrix(pose)
@@ -306,9 +346,17 @@ def icp(
 def verify(source: Grid, target: Grid, pose: Pose2D) -> Placement:
     """Birk & Carpin's acceptance index of ``source`` placed at ``pose`` over ``target``."""
     tb = grid_box(target)
-    warped = warp_cells(source, pose, tb)
+    sb = box_of(source, pose, target.resolution)
+    # only the part of the target under the placed source matters
+    i0, j0 = max(sb.i0, tb.i0), max(sb.j0, tb.j0)
+    i1, j1 = min(sb.i0 + sb.height, tb.i0 + tb.height), min(sb.j0 + sb.width, tb.j0 + tb.width)
+    if i1 <= i0 or j1 <= j0:
+        return Placement(pose, 0.0, 0, 0.0, 0.0)
+    box = WorldBox(i0, j0, i1 - i0, j1 - j0, target.resolution)
+    warped = warp_cells(source, pose, box)
+    rs, cs = box.slices_in(tb)
     s_occ, s_free = _states(warped)
-    t_occ, t_free = _states(target.cells)
+    t_occ, t_free = _states(target.cells[rs, cs])
     agr_occ = int(np.count_nonzero(s_occ & t_occ))
     agr = agr_occ + int(np.count_nonzero(s_free & t_free))
     dis = int(np.count_nonzero(s_occ & t_free) + np.count_nonzero(s_free & t_occ))

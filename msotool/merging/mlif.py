@@ -151,16 +151,18 @@ def smoothing_layer(
     path: np.ndarray,
     has_free: np.ndarray,
     max_hole_cells: int = 0,
-    close_free: bool = True,
+    close_free: bool = False,
 ) -> np.ndarray:
     """Rule 4: closing of obstacles (not on robot paths), then removal of specks that fit in the kernel.
 
-    Closing fills gaps and notches narrower than the kernel (onto unknown cells, and onto free ones too if
-    ``close_free``). Holes: unknown regions of at most ``max_hole_cells`` enclosed by obstacles alone (no
-    free cell next to them, not at the map's edge) are the never-seen insides of solid obstacles (a table,
-    a pillar) and become occupied; this is the closing's limit for a large kernel, bounded in size so an
-    unexplored closed room is never filled. A removed speck cell becomes free if some robot judged it free
-    or most of its neighbours are free, else unknown.
+    Closing fills gaps and notches narrower than the kernel: onto unknown cells, and onto cells robots saw
+    free only where they are a one-cell gap in a wall or seal the outline of a hole (or everywhere, with
+    ``close_free``: on the sample sessions that thickens walls into free space and costs ~0.01 StS).
+    Holes: unknown regions of at most ``max_hole_cells`` enclosed by obstacles alone (no free cell next
+    to them, not at the map's edge) are the never-seen insides of solid obstacles (a table, a pillar) and
+    become occupied; this is the closing's limit for a large kernel, bounded in size so an unexplored
+    closed room is never filled. A removed speck cell becomes free if some robot judged it free or most
+    of its neighbours are free, else unknown.
     """
     out = cells.copy()
     k = int(kernel_cells)
@@ -171,10 +173,18 @@ def smoothing_layer(
     # pad with free space: OpenCV's default border would let the closing fill between obstacles and the edge
     padded = cv2.copyMakeBorder(occ, k, k, k, k, cv2.BORDER_CONSTANT, value=0)
     closed = cv2.morphologyEx(padded, cv2.MORPH_CLOSE, kernel)[k:-k, k:-k].astype(bool)
-    allowed = (cells == UNKNOWN) | (cells == FREE) if close_free else cells == UNKNOWN
-    closed &= occ.astype(bool) | (allowed & ~path)
-    if max_hole_cells > 0:
-        closed |= enclosed_holes(np.where(closed, OCCUPIED, cells).astype(np.int8), max_hole_cells)
+    closed &= occ.astype(bool) | ~path
+    holes = (
+        enclosed_holes(np.where(closed, OCCUPIED, cells).astype(np.int8), max_hole_cells)
+        if max_hole_cells > 0
+        else np.zeros(cells.shape, dtype=bool)
+    )
+    if not close_free:
+        # free cells the closing covered stay free unless they are a gap in a wall (obstacles on opposite
+        # sides) or seal a hole's outline: filling notches and corners would thicken walls into free space
+        sealing = cv2.dilate(holes.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        closed &= (cells != FREE) | sealing | wall_gaps(occ.astype(bool), 1)
+    closed |= holes
     _, labels, stats, _ = cv2.connectedComponentsWithStats(closed.astype(np.uint8), connectivity=8)
     small = (stats[:, cv2.CC_STAT_WIDTH] <= k) & (stats[:, cv2.CC_STAT_HEIGHT] <= k)
     small[0] = False  # label 0 is the background
@@ -185,6 +195,22 @@ def smoothing_layer(
     to_free = has_free | (free_nb >= 5)
     out[speck] = np.where(to_free[speck], FREE, UNKNOWN).astype(np.int8)
     return out
+
+
+def wall_gaps(occ: np.ndarray, reach_cells: int) -> np.ndarray:
+    """Cells with obstacles on opposite sides (within ``reach_cells``) along a row, column or diagonal."""
+    h, w = occ.shape
+    r = max(int(reach_cells), 1)
+    pad = np.pad(occ, r)
+    out = np.zeros((h, w), dtype=bool)
+    for di, dj in ((0, 1), (1, 0), (1, 1), (1, -1)):
+        before = np.zeros((h, w), dtype=bool)
+        after = np.zeros((h, w), dtype=bool)
+        for d in range(1, r + 1):
+            before |= pad[r - d * di : r - d * di + h, r - d * dj : r - d * dj + w]
+            after |= pad[r + d * di : r + d * di + h, r + d * dj : r + d * dj + w]
+        out |= before & after
+    return out & ~occ
 
 
 def enclosed_holes(cells: np.ndarray, max_cells: int) -> np.ndarray:

@@ -47,31 +47,20 @@ def evaluate_maps(
 ) -> dict[str, object]:
     """``msotool evaluate``: the map metrics of any built map against a reference, placed by their origins.
 
-    ``align``: first estimate the pose of the built map's frame in the reference's (merging's frame
-    estimation: rotation from Hough spectra, translation by correlation, ICP, acceptance index) and
-    score the built map placed there. FPR needs the robots' paths and is not part of this.
+    ``align``: first move the built map to where it fits the reference best
+    (:func:`maps.align_to_reference`) and score it there. FPR needs the robots' paths and is not part of
+    this.
     """
     alignment: dict[str, object] | None = None
     placed = built
     if align:
-        from ..config import MergingSettings
-        from ..merging.frames import estimate_pose
-        from ..merging.geometry import compose, invert
-
-        # the built cells in a frame of their own (origin at their lower-left corner): the estimated pose
-        # of that frame in the reference's world is the built grid's origin there
-        p = estimate_pose(Grid(built.cells, built.resolution, (0.0, 0.0, 0.0)), reference, MergingSettings())
-        if p is None:
+        placed, score = maps.align_to_reference(built, reference)
+        if score is None:
             alignment = {"found": False}
         else:
-            placed = Grid(built.cells, built.resolution, p.pose)
-            alignment = {
-                "found": True,
-                "origin": [float(v) for v in p.pose],
-                "correction": [float(v) for v in compose(p.pose, invert(built.origin))],
-                "acceptance": float(p.acceptance),
-                "overlap_cells": int(p.overlap_cells),
-            }
+            # the correction moves the built map from where its origin put it to where it fits
+            c = _compose(placed.origin, _invert(built.origin))
+            alignment = {"found": True, "origin": list(placed.origin), "correction": list(c), "sts": score}
     prec, rec = maps.occupied_precision_recall(placed, reference, tolerance_cells)
     return {
         "built": _grid_info(built),
@@ -85,6 +74,17 @@ def evaluate_maps(
             "occupied_recall": rec,
         },
     }
+
+
+def _compose(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[float, float, float]:
+    c, s = np.cos(a[2]), np.sin(a[2])
+    yaw = (a[2] + b[2] + np.pi) % (2 * np.pi) - np.pi
+    return (float(a[0] + c * b[0] - s * b[1]), float(a[1] + s * b[0] + c * b[1]), float(yaw))
+
+
+def _invert(a: tuple[float, float, float]) -> tuple[float, float, float]:
+    c, s = np.cos(a[2]), np.sin(a[2])
+    return (float(-c * a[0] - s * a[1]), float(s * a[0] - c * a[1]), float(-a[2]))
 
 
 def _grid_info(grid: Grid) -> dict[str, object]:

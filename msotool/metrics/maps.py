@@ -13,6 +13,7 @@ metric cannot be computed (e.g. a constant map has no correlation), never a made
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from scipy import ndimage
 
@@ -145,28 +146,43 @@ def coverage(built: Grid, reference: Grid) -> float | None:
     return float(np.count_nonzero(known & ref_free)) / n
 
 
+def observable_walls(reference: Grid) -> np.ndarray:
+    """Occupied cells of ``reference`` that touch a free cell (8-neighbourhood): what a lidar can see.
+
+    The inside of a solid obstacle in a floor plan is occupied but never observable; recall counts only
+    the walls' surfaces.
+    """
+    occ = occupied_mask(reference.cells)
+    free = free_mask(reference.cells)
+    if not free.any():
+        return occ
+    return occ & ndimage.binary_dilation(free, structure=np.ones((3, 3), bool))
+
+
 def occupied_precision_recall(
     built: Grid, reference: Grid, tolerance_cells: int = 1
 ) -> tuple[float | None, float | None]:
     """Occupied cells of the built map against the reference's, within ``tolerance_cells`` (Chebyshev).
 
     precision: built occupied cells within the tolerance of a reference occupied cell, over built occupied
-    cells; recall: reference occupied cells within the tolerance of a built occupied cell, over reference
-    occupied cells. Both on the reference's grid (built cells outside it are not counted). ``None`` where the
-    denominator is 0.
+    cells; recall: the reference's observable walls (:func:`observable_walls`) within the tolerance of a
+    built occupied cell, over the reference's observable walls. Both on the reference's grid (built cells
+    outside it are not counted). ``None`` where the denominator is 0.
     """
     b = occupied_mask(resample(built, reference))
     a = occupied_mask(reference.cells)
-
-    def grow(m: np.ndarray) -> np.ndarray:
-        if tolerance_cells <= 0 or not m.any():
-            return m
-        return ndimage.binary_dilation(m, structure=np.ones((3, 3), bool), iterations=tolerance_cells)
-
-    nb, na = int(b.sum()), int(a.sum())
-    precision = float(np.count_nonzero(b & grow(a))) / nb if nb else None
-    recall = float(np.count_nonzero(a & grow(b))) / na if na else None
+    seen = observable_walls(reference)
+    nb, na = int(b.sum()), int(seen.sum())
+    precision = float(np.count_nonzero(b & grow_cells(a, tolerance_cells))) / nb if nb else None
+    recall = float(np.count_nonzero(seen & grow_cells(b, tolerance_cells))) / na if na else None
     return precision, recall
+
+
+def grow_cells(mask: np.ndarray, cells: int) -> np.ndarray:
+    """``mask`` dilated by ``cells`` in the Chebyshev metric (a (2 cells + 1)² square)."""
+    if cells <= 0 or not mask.any():
+        return mask
+    return ndimage.binary_dilation(mask, structure=np.ones((3, 3), bool), iterations=cells)
 
 
 def cell_counts(grid: Grid) -> dict[str, int]:
@@ -174,3 +190,90 @@ def cell_counts(grid: Grid) -> dict[str, int]:
     free = int(free_mask(grid.cells).sum())
     occ = int(occupied_mask(grid.cells).sum())
     return {"free_cells": free, "occupied_cells": occ, "unknown_cells": int(grid.cells.size) - free - occ}
+
+
+def _rotated(img: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``img`` turned by ``yaw`` about its centre onto a larger canvas: (canvas, centre_src, centre_dst).
+
+    Coordinates are (x = column, y = row); rows grow with world y, so ``yaw`` is the world rotation.
+    """
+    h, w = img.shape
+    # the same margin on every side keeps the centres an integer apart: at yaw 0 the copy is exact
+    m = int(np.ceil((np.hypot(h, w) - min(h, w)) / 2.0)) + 1
+    c_src = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    c_dst = c_src + m
+    c, s = np.cos(yaw), np.sin(yaw)
+    rot = np.array([[c, -s], [s, c]])
+    mat = np.hstack([rot, (c_dst - rot @ c_src)[:, None]])
+    out = cv2.warpAffine(img.astype(np.float32), mat, (w + 2 * m, h + 2 * m), flags=cv2.INTER_LINEAR)
+    return out, c_src, c_dst
+
+
+def _best_shift(target: np.ndarray, template: np.ndarray) -> tuple[float, tuple[int, int]]:
+    """Max of the cross-correlation of ``template`` over ``target`` (zero-padded): (score, (x, y) offset)."""
+    pad = max(template.shape)
+    canvas = cv2.copyMakeBorder(target.astype(np.float32), pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0.0)
+    res = cv2.matchTemplate(canvas, template, cv2.TM_CCORR)
+    _, score, _, loc = cv2.minMaxLoc(res)
+    return float(score), (int(loc[0]) - pad, int(loc[1]) - pad)
+
+
+def _scaled(built: Grid, resolution_m: float) -> np.ndarray:
+    """``built``'s cells resampled (nearest) to ``resolution_m``."""
+    if abs(built.resolution - resolution_m) < 1e-12:
+        return built.cells
+    f = built.resolution / resolution_m
+    size = (max(1, round(built.width * f)), max(1, round(built.height * f)))
+    return cv2.resize(built.cells, size, interpolation=cv2.INTER_NEAREST)
+
+
+def align_to_reference(built: Grid, reference: Grid, step_deg: float = 2.0) -> tuple[Grid, float | None]:
+    """The built map moved (rotation + translation) to where it best fits the reference, and its StS.
+
+    Walls-on-walls search: for headings every ``step_deg`` (on maps shrunk to ≤ 160 cells), the translation
+    maximising the correlation of the built map's walls with the reference's observable walls minus its
+    free cells; the best headings are refined at full resolution (±step in quarter steps) and the
+    candidate (including the map as placed by its origin) with the highest StS wins. Deterministic.
+    """
+    res = reference.resolution
+    cells = _scaled(built, res)
+    b_occ = occupied_mask(cells).astype(np.float32)
+    target = cv2.GaussianBlur(observable_walls(reference).astype(np.float32), (0, 0), 1.0)
+    target -= 0.3 * free_mask(reference.cells).astype(np.float32)
+    b_img = cv2.GaussianBlur(b_occ, (0, 0), 1.0)
+
+    def place(yaw: float, shift: tuple[int, int], k: float, c_src: np.ndarray, c_dst: np.ndarray) -> Grid:
+        # template pixel q = R (p - c_src) + c_dst; reference pixel = q + shift (both at scale k)
+        rot = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+        t_px = rot @ (np.array([-0.5, -0.5]) / k - c_src) + c_dst + np.array(shift, float) + 0.5
+        t = t_px * res * k
+        ox, oy, oyaw = reference.origin
+        co, so = np.cos(oyaw), np.sin(oyaw)
+        origin = (ox + co * t[0] - so * t[1], oy + so * t[0] + co * t[1], float(yaw + oyaw))
+        return Grid(cells, res, origin)
+
+    # coarse: both maps shrunk by the same factor
+    k = min(1.0, 160.0 / max(*cells.shape, *reference.cells.shape))
+    small_t = cv2.resize(target, None, fx=k, fy=k, interpolation=cv2.INTER_AREA) if k < 1 else target
+    small_b = cv2.resize(b_img, None, fx=k, fy=k, interpolation=cv2.INTER_AREA) if k < 1 else b_img
+    coarse = []
+    for yaw in np.deg2rad(np.arange(0.0, 360.0, step_deg)):
+        tmpl, _, _ = _rotated(small_b, float(yaw))
+        coarse.append((_best_shift(small_t, tmpl)[0], float(yaw)))
+    coarse.sort(key=lambda v: -v[0])
+    candidates: list[Grid] = [Grid(cells, res, built.origin)] if cells is built.cells else []
+    for _, yaw0 in coarse[:3]:
+        best: tuple[float, Grid] | None = None
+        for dyaw in np.deg2rad(np.arange(-step_deg, step_deg + 1e-9, step_deg / 4)):
+            tmpl, c_src, c_dst = _rotated(b_img, yaw0 + float(dyaw))
+            score, shift = _best_shift(target, tmpl)
+            if best is None or score > best[0]:
+                best = (score, place(yaw0 + float(dyaw), shift, 1.0, c_src, c_dst))
+        if best is not None:
+            candidates.append(best[1])
+    scored = [(sts(g, reference), g) for g in candidates]
+    scored = [(s, g) for s, g in scored if s is not None]
+    if not scored:
+        return built, None
+    s_best, g_best = max(scored, key=lambda v: v[0])
+    return g_best, s_best

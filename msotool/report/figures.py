@@ -25,7 +25,7 @@ from ..metrics.exploration import tegm_s
 from ..metrics.maps import fpr_regions, free_mask, occupied_mask
 from ..model import Grid, RunResult, Trajectory
 
-DPI = 100
+DPI = 120  # crisp when the page shows a 7-inch figure ~850 px wide
 UNKNOWN_RGB = (206, 210, 216)
 FREE_RGB = (255, 255, 255)
 OCCUPIED_RGB = (25, 25, 25)
@@ -129,6 +129,20 @@ def _rgb01(rgb: tuple[int, int, int]) -> tuple[float, float, float]:
     return (rgb[0] / 255, rgb[1] / 255, rgb[2] / 255)
 
 
+def _legend_below(ax: Axes, handles: Sequence[Any]) -> None:
+    """A legend under the axes, so that it never hides part of a map."""
+    longest = max((len(str(h.get_label())) for h in handles), default=1)
+    ncols = max(1, min(len(handles), 5, 80 // (longest + 6)))
+    ax.legend(
+        handles=handles,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.09),
+        ncols=ncols,
+        fontsize=9,
+        frameon=False,
+    )
+
+
 def _legend_map(ax: Axes, extra: Sequence[Any] = ()) -> None:
     handles = [
         Patch(facecolor=_rgb01(FREE_RGB), edgecolor="0.5", label="free"),
@@ -136,7 +150,7 @@ def _legend_map(ax: Axes, extra: Sequence[Any] = ()) -> None:
         Patch(facecolor=_rgb01(UNKNOWN_RGB), label="unknown"),
         *extra,
     ]
-    ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.9)
+    _legend_below(ax, handles)
 
 
 def view_bounds(grids: Sequence[Grid | None]) -> tuple[float, float, float, float] | None:
@@ -147,7 +161,9 @@ def view_bounds(grids: Sequence[Grid | None]) -> tuple[float, float, float, floa
     return (min(b[0] for b in bs), max(b[1] for b in bs), min(b[2] for b in bs), max(b[3] for b in bs))
 
 
-def _map_figure(bounds: tuple[float, float, float, float] | None, width_in: float = 7.0) -> tuple[Figure, Axes]:
+def _map_figure(
+    bounds: tuple[float, float, float, float] | None, width_in: float = 7.0
+) -> tuple[Figure, Axes]:
     """A one-map figure whose height follows the map's aspect ratio (no wasted white bands)."""
     aspect = 0.75 if bounds is None else (bounds[3] - bounds[2]) / max(bounds[1] - bounds[0], 1e-9)
     fig = _figure(width_in, 0.9 + (width_in - 0.9) * min(max(aspect, 0.35), 1.6))
@@ -190,6 +206,7 @@ def fig_reference(result: RunResult) -> bytes | None:
     draw_grid(ax, ref)
     _set_view(ax, bounds)
     ax.set_title(f"reference: {ref.width}×{ref.height} cells @ {ref.resolution:g} m")
+    _legend_map(ax)  # the same legend as the global map's keeps the two pictures the same size
     return _png(fig)
 
 
@@ -198,37 +215,35 @@ COMPARE_COLOURS = {  # class -> (RGB, legend)
     "missed": ((214, 39, 40), "reference wall the map lacks"),
     "extra": ((31, 119, 180), "wall the reference lacks"),
     "free": ((255, 255, 255), "known free"),
+    "inside": ((120, 120, 120), "inside obstacles (not observable)"),
 }
 
 
 def fig_compare(result: RunResult, tolerance_cells: int = 1) -> bytes | None:
     """Walls of the global map against the reference's, on the reference's grid; None without one."""
-    from scipy import ndimage
-
-    from ..metrics.maps import resample
+    from ..metrics.maps import grow_cells, observable_walls, resample
 
     ref = result.reference
     if ref is None:
         return None
     built = resample(result.global_grid, ref)
     a, b = occupied_mask(ref.cells), occupied_mask(built)
-    grow = np.ones((3, 3), bool)
-    a_near = ndimage.binary_dilation(a, grow, iterations=tolerance_cells) if a.any() and tolerance_cells else a
-    b_near = ndimage.binary_dilation(b, grow, iterations=tolerance_cells) if b.any() and tolerance_cells else b
+    seen = observable_walls(ref)
+    a_near, b_near = grow_cells(a, tolerance_cells), grow_cells(b, tolerance_cells)
     rgb = np.empty((*ref.cells.shape, 3), np.uint8)
     rgb[:] = UNKNOWN_RGB
     rgb[free_mask(built)] = COMPARE_COLOURS["free"][0]
+    rgb[a & ~seen] = COMPARE_COLOURS["inside"][0]
     rgb[b & ~a_near] = COMPARE_COLOURS["extra"][0]
-    rgb[a & ~b_near] = COMPARE_COLOURS["missed"][0]
-    rgb[a & b_near] = COMPARE_COLOURS["match"][0]
-    rgb[b & a_near & ~a] = COMPARE_COLOURS["match"][0]
+    rgb[seen & ~b_near] = COMPARE_COLOURS["missed"][0]
+    rgb[(seen & b_near) | (b & a_near & ~(a & ~seen))] = COMPARE_COLOURS["match"][0]
     bounds = view_bounds([result.global_grid, ref])
     fig, ax = _map_figure(bounds)
     draw_grid(ax, ref, rgb)
     _set_view(ax, bounds)
     handles = [Patch(facecolor=_rgb01(c), edgecolor="0.5", label=lab) for c, lab in COMPARE_COLOURS.values()]
     handles.append(Patch(facecolor=_rgb01(UNKNOWN_RGB), label="unknown in the map"))
-    ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.9)
+    _legend_below(ax, handles)
     ax.set_title("global map against the reference")
     return _png(fig)
 
@@ -285,7 +300,7 @@ def fig_trajectories(result: RunResult) -> bytes:
         Line2D([], [], color="0.2", ls=ls, lw=lw, alpha=0.35 if s == "ground_truth" else 1.0, label=lab)
         for s, (lab, ls, lw) in SOURCE_STYLES.items()
     ]
-    ax.legend(handles=robot_handles + style_handles, loc="upper right", fontsize=9, framealpha=0.9)
+    _legend_below(ax, robot_handles + style_handles)
     bounds = view_bounds([g, result.reference])
     if bounds is not None and all_xy:
         xy = np.vstack(all_xy)
@@ -322,13 +337,14 @@ def fig_coverage(result: RunResult, fraction: float = 0.99) -> bytes:
                 ha="right",
                 color="#d62728",
                 fontweight="bold",
+                bbox={"boxstyle": "round,pad=0.2", "facecolor": "white", "edgecolor": "none", "alpha": 0.85},
             )
         for mc in tx.master_changes:
             ax.axvline(float(mc["t_s"]), color="0.4", lw=1, ls="-.")  # type: ignore[arg-type]
             ax.annotate(
                 f"master → {mc['to']}",
                 (float(mc["t_s"]), 0),  # type: ignore[arg-type]
-                xytext=(4, 6),
+                xytext=(4, 18),
                 textcoords="offset points",
                 fontsize=8,
                 color="0.3",
@@ -544,7 +560,11 @@ def all_figures(result: RunResult, tegm_fraction: float = 0.99, tolerance_cells:
     """name (without .png) → PNG bytes, in the order the page shows them."""
     # the default style plus ours, whatever the user's matplotlibrc says: same inputs, same bytes
     with matplotlib.style.context(["default", _RC]):
-        maps = {"global": fig_global(result), "reference": fig_reference(result), "compare": fig_compare(result, tolerance_cells)}
+        maps = {
+            "global": fig_global(result),
+            "reference": fig_reference(result),
+            "compare": fig_compare(result, tolerance_cells),
+        }
         out = {k: v for k, v in maps.items() if v is not None}
         out |= {
             "trajectories": fig_trajectories(result),

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import base64
 import html
+import json
 from collections.abc import Mapping
 from typing import Any
 
@@ -53,8 +54,12 @@ h2{margin:0 0 10px;font-size:18px;color:#111827}
 .card .unit{font-size:15px;font-weight:normal;color:#4b5563}
 .row{display:flex;gap:18px;align-items:flex-start;flex-wrap:wrap}
 .fig{flex:3 1 640px;min-width:0}
-.side{flex:1 1 320px;min-width:280px}
-img{max-width:100%;height:auto;display:block;border:1px solid #e5e7eb;border-radius:4px}
+.side{flex:1 1 320px;min-width:280px;overflow-x:auto}
+.half{flex:1 1 560px;min-width:0}
+.settings{column-width:300px;column-gap:24px;font-size:12px;line-height:1.6}
+.settings div{break-inside:avoid;border-bottom:1px solid #f3f4f6}
+td:first-child{white-space:nowrap}
+img{width:100%;max-width:100%;height:auto;display:block;border:1px solid #e5e7eb;border-radius:4px}
 table{border-collapse:collapse;width:100%;font-size:13px}
 th,td{text-align:left;padding:4px 8px;border-bottom:1px solid #e5e7eb;vertical-align:top}
 th{background:#f9fafb;color:#374151}
@@ -155,6 +160,43 @@ def _metrics_table(metrics: Mapping[str, Any]) -> str:
     return _table(["metric", "value", "definition"], rows)
 
 
+def _map_sections(
+    figures: Mapping[str, bytes], metrics: Mapping[str, Any], map_rows: list[list[str]]
+) -> list[str]:
+    """The global map beside the reference, then the comparison beside the numbers."""
+    numbers = (
+        f"<h2>Metrics</h2>{_metrics_table(metrics)}"
+        f'<h2 style="margin-top:14px">Global map</h2>{_table(["", ""], map_rows)}'
+    )
+    if "reference" not in figures:
+        numbers += '<p class="muted">No reference map given: StS, SSIM and coverage are not computed.</p>'
+        return [
+            '<section><h2>Global map</h2><div class="row">',
+            f'<div class="fig">{img_tag(figures.get("global"), "global map")}</div>',
+            f'<div class="side">{numbers}</div></div></section>',
+        ]
+    return [
+        '<section><h2>Global map and reference</h2><div class="row">',
+        f'<div class="half">{img_tag(figures.get("global"), "global map")}</div>',
+        f'<div class="half">{img_tag(figures.get("reference"), "reference map")}</div></div></section>',
+        '<section><h2>Map against the reference</h2><div class="row">',
+        f'<div class="half">{img_tag(figures.get("compare"), "walls against the reference")}</div>',
+        f'<div class="half">{numbers}</div></div></section>',
+    ]
+
+
+def _glance(report: Mapping[str, Any]) -> str:
+    """One line of what happened: windows, drops, master changes, exits, the reference."""
+    tx = report.get("transmission", {})
+    bits = [
+        f"{tx.get('sent', 0)} windows sent, {tx.get('dropped', 0)} dropped",
+        f"{len(tx.get('master_changes', []))} master change(s)",
+        f"{len(tx.get('exits', []))} exit(s)",
+        "reference map given" if "reference" in report else "no reference map",
+    ]
+    return " · ".join(bits)
+
+
 def render(report: Mapping[str, Any], figures: Mapping[str, bytes]) -> str:
     """The page's HTML text for a report dict and its figures (PNG bytes by name)."""
     m = report.get("metrics", {})
@@ -177,10 +219,6 @@ def render(report: Mapping[str, Any], figures: Mapping[str, bytes]) -> str:
             ),
         ],
     ]
-    if "reference" not in report:
-        map_rows.append(
-            ["reference", '<span class="muted">none given: StS, SSIM, coverage not computed</span>']
-        )
 
     # one column per robot: fits beside the picture for a handful of robots
     names = list(robots)
@@ -196,13 +234,12 @@ def render(report: Mapping[str, Any], figures: Mapping[str, bytes]) -> str:
             per_robot(f"ATE {lab} (m)", lambda n, r, f, s=s: fmt_num((r.get("ate_m") or {}).get(s)))
             for s, lab in (("odom", "wheel"), ("laser", "laser"), ("ekf", "EKF"))
         ],
-        per_robot(
-            "frame", lambda n, r, f: esc(f"{f.get('source', '?')} ({float(f.get('confidence', 0.0)):.2f})")
-        ),
-        per_robot(
-            "frame x, y, yaw",
-            lambda n, r, f: esc(", ".join(f"{float(v):.2f}" for v in f.get("pose", [0, 0, 0]))),
-        ),
+        per_robot("frame", lambda n, r, f: esc(f.get("source", "?"))),
+        per_robot("confidence", lambda n, r, f: fmt_num(float(f.get("confidence", 0.0)), 2)),
+        *[
+            per_robot(lab, lambda n, r, f, i=i: fmt_num(float(f.get("pose", [0.0, 0.0, 0.0])[i]), 2))
+            for i, lab in enumerate(("frame x (m)", "frame y (m)", "frame yaw (rad)"))
+        ],
     ]
     robots_table = _table(
         [""] + [f"<b>{esc(n)}</b>" for n in names], robot_rows, num=tuple(range(1, len(names) + 1))
@@ -228,7 +265,10 @@ def render(report: Mapping[str, Any], figures: Mapping[str, bytes]) -> str:
         tx_rows.append([f"exit at {float(x.get('t_s', 0)):.1f} s", esc(x.get("robot"))])
 
     layer_rows = [[esc(n), fmt_num(v.get("cells_changed"))] for n, v in merging.get("layers", {}).items()]
-    settings_rows = [[f"<code>{esc(k)}</code>", esc(v)] for k, v in flatten(report.get("settings", {}))]
+    settings_html = "".join(
+        f"<div><code>{esc(k)}</code> = <b>{esc(json.dumps(v))}</b></div>"
+        for k, v in flatten(report.get("settings", {}))
+    )
     timing_rows = [[esc(k), fmt_num(float(v), 2)] for k, v in report.get("timings_s", {}).items()]
     input_rows = [
         [esc(i.get("path")), f"<code>{esc(str(i.get('sha256', ''))[:16])}…</code>"]
@@ -248,12 +288,9 @@ def render(report: Mapping[str, Any], figures: Mapping[str, bytes]) -> str:
         f"<title>{esc(title)}</title><style>{CSS}</style></head><body>",
         f"<header><h1>{esc(title)}</h1><p>msotool {esc(report.get('msotool_version', ''))} · settings "
         f"<code>{esc(str(report.get('settings_hash', ''))[:12])}</code> · "
-        f"{len(report.get('inputs', []))} input(s)</p></header><main>",
+        f"{len(report.get('inputs', []))} input(s) · {esc(_glance(report))}</p></header><main>",
         _cards(m),
-        '<section><h2>Global map</h2><div class="row">',
-        f'<div class="fig">{img_tag(figures.get("maps"), "global map and reference")}</div>',
-        f'<div class="side"><h2>Metrics</h2>{_metrics_table(m)}<h2 style="margin-top:14px">Map</h2>'
-        f"{_table(['', ''], map_rows)}</div></div></section>",
+        *_map_sections(figures, m, map_rows),
         '<section><h2>Trajectories</h2><div class="row">',
         f'<div class="fig">{img_tag(figures.get("trajectories"), "trajectories over the global map")}</div>',
         f'<div class="side"><h2>Robots</h2>{robots_table}'
@@ -273,8 +310,7 @@ def render(report: Mapping[str, Any], figures: Mapping[str, bytes]) -> str:
         )
     parts += [
         '<section><h2>Settings, inputs, timings</h2><div class="row">',
-        '<div class="side"><details open><summary>settings used</summary>'
-        f"{_table(['key', 'value'], settings_rows)}</details></div>",
+        f'<div class="fig"><h2>Settings used</h2><div class="settings">{settings_html}</div></div>',
         f'<div class="side"><h2>Inputs</h2>{_table(["path", "sha256"], input_rows)}'
         f'<h2 style="margin-top:14px">Timings (s)</h2>{_table(["stage", "s"], timing_rows)}{warn_html}</div>',
         "</div></section></main></body></html>",

@@ -75,8 +75,9 @@ def cast_rays(
 
 
 def measure(true_ranges_m: np.ndarray, spec: LidarSpec, rng: np.random.Generator) -> np.ndarray:
-    """Noisy float32 ranges per REP 117: +inf no return, -inf closer than range_min, NaN dropped beams."""
-    r = true_ranges_m + rng.normal(0.0, spec.sigma_m, true_ranges_m.shape)
+    """Noisy float32 ranges in mm steps, per REP 117: +inf no return, -inf too close, NaN dropped beams."""
+    # the LDS-01 reports whole millimetres (which also keeps recordings small: noise bits do not compress)
+    r = np.round(true_ranges_m + rng.normal(0.0, spec.sigma_m, true_ranges_m.shape), 3)
     r = np.where(np.isfinite(true_ranges_m), r, np.inf)
     r[r > spec.range_max_m] = np.inf
     r[r < spec.range_min_m] = -np.inf

@@ -25,7 +25,7 @@ class LogOddsGrid:
         self.lo = np.zeros((self.h, self.w), dtype=np.float32)
         self.touched = np.zeros((self.h, self.w), dtype=bool)
         step = resolution_m * 0.6
-        self._steps = np.arange(0.0, 3.6, step)
+        self._steps = np.arange(0.0, 3.6, step).astype(np.float32)
 
     def integrate(
         self, x_m: float, y_m: float, yaw: float, angles: np.ndarray, ranges_m: np.ndarray, range_max_m: float
@@ -41,9 +41,12 @@ class LogOddsGrid:
         c, s = np.cos(a), np.sin(a)
         steps = self._steps[self._steps < range_max_m]
         mask = steps[None, :] < r_free[:, None]
-        px = x_m + c[:, None] * steps[None, :]
-        py = y_m + s[:, None] * steps[None, :]
-        fr, fc = self._cells(px[mask], py[mask])
+        # float32 grid coordinates straight away: half the memory traffic of float64 points
+        inv = 1.0 / self.resolution
+        gx = ((x_m - self.x0) * inv + (c * inv).astype(np.float32)[:, None] * steps[None, :])[mask]
+        gy = ((y_m - self.y0) * inv + (s * inv).astype(np.float32)[:, None] * steps[None, :])[mask]
+        fr = np.clip(gy.astype(np.int64), 0, self.h - 1)
+        fc = np.clip(gx.astype(np.int64), 0, self.w - 1)
         hit = finite[use]
         rh = r[use][hit] + self.resolution * 0.25  # nudge the end point into the obstacle
         hr, hc = self._cells(x_m + c[hit] * rh, y_m + s[hit] * rh)

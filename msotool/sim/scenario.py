@@ -17,15 +17,18 @@ from . import robot as rb
 from .explore import plan_to_frontier
 from .lidar import LidarSpec, cast_rays, measure
 from .mapping import LogOddsGrid
-from .people import PERSON_RADIUS_M, make_walkers
+from .people import PERSON_RADIUS_M, Walker, make_walkers
 from .worlds import WORLDS, World
 
 EPOCH_NS = 1_700_000_000 * 10**9
-DT_S = 0.04  # 25 Hz: odometry, ground truth and tf rate
-SCAN_EVERY = 5  # 5 Hz lidar
-MAP_EVERY = 25  # 1 Hz map
+DT_S = 0.05  # 20 Hz: odometry, ground truth and tf rate
+SCAN_EVERY = 4  # 5 Hz lidar
+MAP_EVERY = 20  # 1 Hz map
+GT_EVERY = 2  # 10 Hz ground truth (keeps the sample logs small)
 ROBOT_DISC_M = 0.09  # what other robots' lidars see of a robot
 REPLAN_S = 2.0
+ACC_MPS2 = 0.5  # acceleration limits
+ALPHA_RPS2 = 3.75
 
 
 @dataclass(frozen=True)
@@ -47,7 +50,8 @@ PRESETS: dict[str, Preset] = {
 
 @dataclass
 class SimRobot:
-    """One robot's recorded streams. Rows of ``odom``/``gt``: x, y, yaw, vx, wz at ``odom_t`` (s)."""
+    """One robot's recorded streams. Rows of ``odom`` (at ``odom_t``, s) and ``gt`` (at ``gt_t``): x, y, yaw,
+    vx, wz."""
 
     name: str
     index: int
@@ -57,6 +61,7 @@ class SimRobot:
     end_s: float  # last message time
     odom_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     odom: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
+    gt_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     gt: np.ndarray = field(default_factory=lambda: np.zeros((0, 5)))
     scan_t: np.ndarray = field(default_factory=lambda: np.zeros(0))
     scans: np.ndarray = field(default_factory=lambda: np.zeros((0, 360), dtype=np.float32))
@@ -76,6 +81,7 @@ class SimSession:
     network: NetworkEvents
     reference: Grid
     initial_poses: dict[str, Pose2D]
+    people: tuple[Walker, ...] = ()
 
 
 @dataclass
@@ -109,9 +115,15 @@ class _Robot:
     rows_t: list[float] = field(default_factory=list)
     rows_o: list[tuple[float, ...]] = field(default_factory=list)
     rows_g: list[tuple[float, ...]] = field(default_factory=list)
+    rows_gt: list[float] = field(default_factory=list)
     scan_t: list[float] = field(default_factory=list)
     scans: list[np.ndarray] = field(default_factory=list)
     maps: list[tuple[float, Grid]] = field(default_factory=list)
+    last_slam: tuple[float, float, float, float] = (np.inf, np.inf, 0.0, -np.inf)  # x, y, yaw, t
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def plan_network(names: list[str], duration_s: float) -> NetworkEvents:
@@ -154,9 +166,19 @@ def _controller(x: float, y: float, yaw: float, path: np.ndarray, idx: int) -> t
 
 
 def simulate(
-    scenario: str, robots: int | None = None, seed: int | None = None, duration_s: float | None = None
+    scenario: str,
+    robots: int | None = None,
+    seed: int | None = None,
+    duration_s: float | None = None,
+    map_poses: str = "slam",
 ) -> SimSession:
-    """Simulate SCENARIO (a preset like ``office3``, or a world name) and return every robot's streams."""
+    """Simulate SCENARIO (a preset like ``office3``, or a world name) and return every robot's streams.
+
+    ``map_poses`` says which poses build the recorded ``/<ns>/map``: ``"slam"`` (the true pose in the
+    robot's frame plus a small, slowly varying error, as a SLAM node would publish) or ``"odom"`` (the
+    drifting wheel odometry)."""
+    if map_poses not in ("slam", "odom"):
+        raise UsageError(f"map_poses must be 'slam' or 'odom', not {map_poses!r}")
     if scenario not in PRESETS:
         raise UsageError(f"unknown scenario {scenario!r}; choose one of {', '.join(PRESETS)}")
     pre = PRESETS[scenario]
@@ -211,7 +233,9 @@ def simulate(
             # record the state at t (velocities: those of the last step)
             s.rows_t.append(t)
             s.rows_o.append((*s.odom, *s.meas))
-            s.rows_g.append((x, y, yaw, s.v, s.w))
+            if k % GT_EVERY == 0 or not s.rows_gt or t >= s.end_s:
+                s.rows_gt.append(t)
+                s.rows_g.append((x, y, yaw, s.v, s.w))
             err = s.slam_err
             err *= a_ou
             err += b_ou * np.array([sig_xy, sig_xy, sig_yaw]) * s.rng.standard_normal(3)
@@ -235,7 +259,17 @@ def simulate(
                 c0, s0 = math.cos(-yaw0), math.sin(-yaw0)
                 mx = c0 * (sx - x0) - s0 * (sy - y0) + err[0]
                 my = s0 * (sx - x0) + c0 * (sy - y0) + err[1]
-                s.slam.integrate(mx, my, yaw - yaw0 + err[2], angles, meas, lidar.range_max_m)
+                myaw = yaw - yaw0 + err[2]
+                if map_poses == "odom":
+                    ox, oy, myaw = s.odom
+                    mx = ox + lidar.offset_x_m * math.cos(myaw)
+                    my = oy + lidar.offset_x_m * math.sin(myaw)
+                # like gmapping/slam_toolbox, the SLAM map takes a scan after some motion (or a while)
+                moved = math.hypot(x - s.last_slam[0], y - s.last_slam[1]) > 0.05
+                turned = abs(wrap(yaw - s.last_slam[2])) > 0.05
+                if moved or turned or t - s.last_slam[3] >= 1.0:
+                    s.slam.integrate(mx, my, myaw, angles, meas, lidar.range_max_m)
+                    s.last_slam = (x, y, yaw, t)
                 if k % MAP_EVERY == 0:
                     s.maps.append((t, s.slam.to_grid()))
                 if not s.done and (s.path is None or t >= s.next_plan or s.stopped_s > 2.0):
@@ -273,8 +307,8 @@ def simulate(
                 if np.any((dist < 0.55) & (np.abs(bearing) < 0.9)):
                     v_cmd = 0.0
                     s.stopped_s += DT_S
-            v = max(s.vc - 0.02, min(s.vc + 0.02, v_cmd))  # acceleration limits
-            w = max(s.wc - 0.15, min(s.wc + 0.15, w_cmd))
+            v = max(s.vc - ACC_MPS2 * DT_S, min(s.vc + ACC_MPS2 * DT_S, v_cmd))
+            w = max(s.wc - ALPHA_RPS2 * DT_S, min(s.wc + ALPHA_RPS2 * DT_S, w_cmd))
             v = max(-rb.V_MAX_MPS, min(rb.V_MAX_MPS, v))
             w = max(-rb.W_MAX_RPS, min(rb.W_MAX_RPS, w))
             ds_w, dyaw_w = v * DT_S, w * DT_S
@@ -298,22 +332,14 @@ def simulate(
         r = out[names[s.i]]
         r.odom_t = np.array(s.rows_t, dtype=np.float64)
         r.odom = np.array(s.rows_o, dtype=np.float64).reshape(-1, 5)
+        r.gt_t = np.array(s.rows_gt, dtype=np.float64)
         r.gt = np.array(s.rows_g, dtype=np.float64).reshape(-1, 5)
         r.scan_t = np.array(s.scan_t, dtype=np.float64)
         r.scans = np.array(s.scans, dtype=np.float32).reshape(-1, lidar.beams)
         r.maps = s.maps
         r.slips = s.slips
         r.end_s = float(r.odom_t[-1]) if r.odom_t.size else r.start_s
-    poses = {name: tuple(float(v) for v in world.starts[i]) for i, name in enumerate(names)}
+    poses: dict[str, Pose2D] = {name: world.starts[i] for i, name in enumerate(names)}
     return SimSession(
-        scenario,
-        world,
-        seed,
-        dur,
-        EPOCH_NS,
-        lidar,
-        out,
-        net,
-        world.reference(0.05),
-        poses,  # type: ignore[arg-type]
+        scenario, world, seed, dur, EPOCH_NS, lidar, out, net, world.reference(0.05), poses, walkers
     )

@@ -10,7 +10,8 @@ map, with the robot list, every ``broadcast_period_s``. The three rows of Table 
    and tells the others (the list rides on the next broadcast);
 3. *master exits*: once every live explorer has heard nothing from the master for the timeout, the
    least-numbered live robot becomes master, inheriting the last global map *it* received (a broadcast
-   snapshot, or an empty map); the others reconnect to it.
+   snapshot, or an empty map); the others reconnect to it. *Live* means alive with its link up; a robot
+   that comes back later (even a lower-numbered one, even the old master) joins as an explorer (row 1).
 
 Nothing is known before a timeout expires. A robot knows its own link state: while its link is down it
 neither sends, receives, nor blames others for the silence, and its timers restart when the link returns.
@@ -18,6 +19,14 @@ The network's state (master, list) is held once, as the robots agree on it after
 
 Topologies: ``dsct``; ``static`` (the same star without failover: map building stops with its master);
 ``ideal`` (every window of a live robot delivered at its own time, no loss: the upper bound).
+
+Counting: ``sent`` are windows put on a link (a robot whose link is down sends nothing; a window that is no
+newer than the last one it sent is replaced by a heartbeat, which is not counted); each sent window is
+either ``delivered`` or ``dropped`` (reason ``sender_down``, ``receiver_down``, ``not_master`` or
+``session_end``). ``bytes_full_maps`` is what the same messages would have cost as whole maps. Bandwidth
+applies to the explorers' links (windows and heartbeats, FIFO per sender); broadcasts only take the latency.
+The coverage timeline is the known cells of the current master's map after each merge and at each
+master change (a new master may start below its predecessor), closed by a point at the session end.
 """
 
 from __future__ import annotations
@@ -170,7 +179,8 @@ class _Sim:
     # --- plumbing ------------------------------------------------------------------------------------
     def push(self, t_s: float, prio: int, robot: str | None, kind: str, payload: Any = None) -> None:
         num = self.number[robot] if robot is not None else -1
-        heapq.heappush(self.heap, (t_s, prio, num, self.seq, kind, payload))
+        # simulated time runs on a nanosecond lattice so the logged times are the times that were decided on
+        heapq.heappush(self.heap, (round(t_s, 9), prio, num, self.seq, kind, payload))
         self.seq += 1
 
     def log(self, t_s: float, kind: str, robot: str | None, **extra: object) -> dict[str, object]:
@@ -430,16 +440,9 @@ class _Sim:
         end = links.end_s
         if not self.robots:
             return
+        m0 = self.st.master = initial_master(self.robots, links, s.startup_s)
         first = min(links.join_s[r] for r in self.robots)
-        starters = [r for r in self.robots if links.join_s[r] <= first + s.startup_s + _EPS]
-        self.st.master = starters[0]
-        self.log(
-            max(first, 0.0),
-            "master_change",
-            starters[0],
-            **{"from": None, "to": starters[0]},
-            reason="initial",
-        )
+        self.log(max(first, 0.0), "master_change", m0, **{"from": None, "to": m0}, reason="initial")
         for r in self.robots:
             for a, b in links.up_intervals(r):
                 self.push(float(a), _LINK, r, "up")
@@ -485,15 +488,25 @@ class _Sim:
         self.record_coverage(max(end, self.cov_t[-1]))
 
 
+def initial_master(robots: Sequence[str], links: Links, startup_s: float) -> str:
+    """The least-numbered robot of those that join within ``startup_s`` of the first one."""
+    first = min(links.join_s[r] for r in robots)
+    return next(r for r in robots if links.join_s[r] <= first + startup_s + _EPS)
+
+
 def _ideal(
-    robots: list[str], windows: _Windows, links: Links, new_map: Callable[[], MapMerger]
+    robots: list[str],
+    windows: _Windows,
+    links: Links,
+    settings: TransmissionSettings,
+    new_map: Callable[[], MapMerger],
 ) -> tuple[MapMerger, list[Window], list[dict[str, object]], list[float], list[int]]:
     """Every window of a live robot merged at its own time, nothing lost."""
     number = {r: i for i, r in enumerate(robots)}
     ws = [w for r in robots for w in windows.all(r) if links.alive(r, w.t_s)]
     ws.sort(key=lambda w: (w.t_s, number[w.robot]))
     gmap = new_map()
-    master = robots[0] if robots else None
+    master = initial_master(robots, links, settings.startup_s) if robots else None
     events: list[dict[str, object]] = []
     if master is not None:
         events.append(
@@ -547,8 +560,9 @@ def replay(
     win = _Windows(windows)
     roster = tuple(RobotEntry(r, i, robot_address(i)) for i, r in enumerate(robots))
     if settings.topology == "ideal":
-        gmap, ws, events, cov_t, cov_k = _ideal(robots, win, links, new_map)
-        sent = [w for w in ws if w.robot != (robots[0] if robots else None)]
+        gmap, ws, events, cov_t, cov_k = _ideal(robots, win, links, settings, new_map)
+        master = events[0]["to"] if events else None
+        sent = [w for w in ws if w.robot != master]
         cov_t.append(links.end_s)
         cov_k.append(int(gmap.known_cells()))
         summary = TransmissionSummary(

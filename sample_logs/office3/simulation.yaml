@@ -2,14 +2,14 @@
 scenario: office3
 world: office
 seed: 3
-duration_s: 150.0
+duration_s: 180.0
 format: mcap
 start_ns: 1700000000000000000
 robots:
   tb3_0:
     recording:
       start_s: 0.0
-      end_s: 90.0
+      end_s: 108.0
     odometry_error:
       scale: 0.02
       yaw_bias_deg_per_s: 0.5
@@ -25,7 +25,7 @@ robots:
   tb3_1:
     recording:
       start_s: 0.0
-      end_s: 150.0
+      end_s: 180.0
     odometry_error:
       scale: 0.0
       yaw_bias_deg_per_s: 0.0
@@ -35,7 +35,7 @@ robots:
   tb3_2:
     recording:
       start_s: 0.0
-      end_s: 127.48
+      end_s: 153.0
     odometry_error:
       scale: -0.04
       yaw_bias_deg_per_s: -0.9
