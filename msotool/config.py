@@ -55,7 +55,7 @@ class EkfSettings:
     calibrate_odometry: bool = True  # fit wheel scale and yaw model online against laser odometry
     calibration_memory_s: float = 30.0  # forgetting time constant of that fit
     adaptive_noise: bool = True  # wheel increment noise estimated online from its disagreement with laser
-    laser_measurement: Literal["chain", "keyframe"] = "chain"  # laser pose = chained pose, or fused kf ⊕ match
+    laser_measurement: Literal["chain", "keyframe"] = "keyframe"  # laser pose = chained pose, or fused kf ⊕ match
 
 
 @dataclass(frozen=True)

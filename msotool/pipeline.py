@@ -113,14 +113,13 @@ def run(
     t = time.perf_counter()
     grids = {n: a.grid for n, a in acquired.items()}
     known = known_poses(session, settings, initial_poses)
-    if settings.merging.frames == "estimated":
-        known = {}
-    elif settings.merging.frames == "known":
+    if settings.merging.frames == "known":
         missing = sorted(set(grids) - set(known))
         if missing:
             raise UsageError(f"merging.frames is 'known' but no initial pose for {', '.join(missing)}")
     if settings.method == "uipm":
-        baseline_grid, frames = uipm(grids, settings.merging)
+        # known poses only move the finished estimate onto the world (for scoring), never guide it
+        baseline_grid, frames = uipm(grids, settings.merging, known=known)
     else:
         frames = resolve_frames(grids, known, settings.merging)
     placed = {n: f.pose for n, f in frames.items() if f.source != "unplaced"}

@@ -69,3 +69,21 @@ def test_text_output_and_errors(maps: dict[str, Path], tmp_path: Path) -> None:
     assert code == 3 and out.startswith("error: ") and "missing.yaml" in out
     code, out = _run("evaluate", str(maps["same"]))
     assert code == 2
+
+
+def test_align_recovers_a_rotated_frame() -> None:
+    from msotool.metrics import evaluate_maps
+
+    ref = reference_grid()
+    # the same cells, but the map's frame turned by 30° about a point: as if its initial pose were wrong
+    rotated = Grid(ref.cells, ref.resolution, (1.0, -2.0, 0.5236))
+    as_placed = evaluate_maps(rotated, ref)["metrics"]["sts"]
+    out = evaluate_maps(rotated, ref, align=True)
+    assert out["alignment"]["found"]
+    ox, oy, oyaw = out["alignment"]["origin"]
+    assert (ox, oy, oyaw) == (
+        pytest.approx(ref.origin[0], abs=0.06),
+        pytest.approx(ref.origin[1], abs=0.06),
+        pytest.approx(0.0, abs=0.01),
+    )
+    assert out["metrics"]["sts"] > 0.9 > as_placed

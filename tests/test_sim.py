@@ -335,9 +335,10 @@ def test_recorded_maps_fit_the_floor_plan(short_office: SimSession) -> None:
         assert _map_agreement(short_office, name) > 0.95
         sizes = {m.cells.shape for _, m in r.maps}
         assert len(sizes) > 1  # the map grows
-    drifting = simulate("office3", duration_s=40.0, seed=11, map_poses="odom")
+    drifting = simulate("office3", duration_s=20.0, seed=11, map_poses="odom")
     assert _map_agreement(drifting, "tb3_1") > 0.95  # drift-free odometry: still right
-    assert _map_agreement(drifting, "tb3_2") < _map_agreement(short_office, "tb3_2") - 0.05
+    for name in ("tb3_0", "tb3_2"):
+        assert _map_agreement(drifting, name) < _map_agreement(short_office, name) - 0.1
 
 
 def test_robots_stay_clear_of_walls(short_office: SimSession) -> None:

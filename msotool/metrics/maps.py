@@ -238,8 +238,8 @@ def align_to_reference(built: Grid, reference: Grid, step_deg: float = 2.0) -> t
     res = reference.resolution
     cells = _scaled(built, res)
     b_occ = occupied_mask(cells).astype(np.float32)
-    target = cv2.GaussianBlur(observable_walls(reference).astype(np.float32), (0, 0), 1.0)
-    target -= 0.3 * free_mask(reference.cells).astype(np.float32)
+    walls = cv2.GaussianBlur(observable_walls(reference).astype(np.float32), (0, 0), 1.0)
+    target = (walls - 0.3 * free_mask(reference.cells)).astype(np.float32)
     b_img = cv2.GaussianBlur(b_occ, (0, 0), 1.0)
 
     def place(yaw: float, shift: tuple[int, int], k: float, c_src: np.ndarray, c_dst: np.ndarray) -> Grid:
@@ -271,8 +271,7 @@ def align_to_reference(built: Grid, reference: Grid, step_deg: float = 2.0) -> t
                 best = (score, place(yaw0 + float(dyaw), shift, 1.0, c_src, c_dst))
         if best is not None:
             candidates.append(best[1])
-    scored = [(sts(g, reference), g) for g in candidates]
-    scored = [(s, g) for s, g in scored if s is not None]
+    scored = [(v, g) for g in candidates if (v := sts(g, reference)) is not None]
     if not scored:
         return built, None
     s_best, g_best = max(scored, key=lambda v: v[0])
