@@ -114,6 +114,9 @@ class MergingSettings:
     min_wall_fit: float = 0.6  # MSO frame estimation: share of a robot's walls that must meet placed walls
     hypotheses_per_rotation: int = 3  # translations tried per candidate heading
     refine_hypotheses: int = 8  # best raw hypotheses refined by ICP and verified
+    refine_known: bool = False  # nudge known frames to fit the maps (within refine_max_m / refine_max_deg)
+    refine_max_m: float = 0.5
+    refine_max_deg: float = 5.0
     layers: LayerSettings = field(default_factory=LayerSettings)
 
 

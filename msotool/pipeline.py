@@ -23,7 +23,7 @@ from .config import Settings
 from .errors import InputError, UsageError
 from .merging import EvidenceMap, apply_mlif, kipm, resolve_frames, uipm
 from .metrics import compute_run_metrics
-from .model import Frame, Pose2D, RobotResult, RunResult, Session, Trajectory
+from .model import Frame, Pose2D, RobotLog, RobotResult, RunResult, Session, Trajectory
 from .transmission import replay
 
 Progress = Callable[[str], None]
@@ -60,6 +60,14 @@ def to_world(traj: Trajectory, pose: Pose2D) -> Trajectory:
         y0 + s * traj.x + c * traj.y,
         (traj.yaw + th + np.pi) % (2 * np.pi) - np.pi,
     )
+
+
+def _message_times_s(log: RobotLog, start_ns: int) -> np.ndarray:
+    """When a robot's recording holds a message (scans and odometry), s from the session start."""
+    parts = [s.log_ns for s in (log.scans, log.odom) if s is not None and len(s)]
+    if not parts:
+        return np.zeros(0)
+    return (np.sort(np.concatenate(parts)) - start_ns) * 1e-9
 
 
 def _inputs_hashes(session: Session) -> tuple[dict[str, str], ...]:
@@ -144,6 +152,8 @@ def run(
         [n for n in order if n in placed],
         settings.transmission,
         lambda: EvidenceMap(resolution, placed),
+        end_s=duration_s,
+        message_times_s={n: _message_times_s(session.robots[n], session.start_ns) for n in placed},
     )
     timings["transmission"] = time.perf_counter() - t
 

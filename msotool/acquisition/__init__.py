@@ -198,22 +198,18 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
     )
     if len(res.stamps) == 0:
         raise InputError(f"robot {log.name}: no odometry and no laser scans to locate it with")
-    ekf_poses = between(res.poses[0], res.poses)
     # the fused trajectory is reported at the laser measurements (the poses the map is built at) when
     # there are any: between them it is only the wheel odometry's short-term extrapolation
-    if meas is not None:
-        at_meas = np.isin(res.stamps, meas[0])
-        ekf_traj = _traj(res.stamps[at_meas], ekf_poses[at_meas])
-    else:
-        ekf_traj = _traj(res.stamps, ekf_poses)
-    # wheel and laser odometry in the map frame: their first pose is the fused pose at their first stamp
+    at_meas = np.isin(res.stamps, meas[0]) if meas is not None else np.ones(len(res.stamps), dtype=bool)
+    # the map frame: where the first reported fused pose is (0, 0, 0)
+    ekf_poses = between(res.poses[at_meas][0], res.poses)
+    ekf_traj = _traj(res.stamps[at_meas], ekf_poses[at_meas])
+    # wheel and laser odometry start at (0, 0, 0) too (their first stamps are within a message of it)
     if odom_traj is not None and od_poses is not None and od_stamps is not None:
-        start = _interp_poses(od_stamps[:1], res.stamps, ekf_poses)[0]
-        odom_traj = _traj(od_stamps, compose(start, od_poses))
+        odom_traj = _traj(od_stamps, od_poses)
     if laser_traj is not None:
         lp = np.column_stack([laser_traj.x, laser_traj.y, laser_traj.yaw])
-        start = _interp_poses(laser_traj.stamps[:1], res.stamps, ekf_poses)[0]
-        laser_traj = _traj(laser_traj.stamps, compose(start, lp))
+        laser_traj = _traj(laser_traj.stamps, between(lp[0], lp))
 
     # --- mapping and windows ---------------------------------------------------------------------
     ticks = np.sort(np.asarray(tick_times_s, dtype=np.float64))

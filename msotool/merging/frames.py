@@ -67,7 +67,7 @@ def resolve_frames(
 
     ``settings.frames``: ``known`` uses only known poses (others unplaced), ``estimated`` estimates all but
     the anchor (whose known pose, if any, ties the estimate to the world), ``auto`` estimates only where no
-    pose is known.
+    pose is known (and, with ``refine_known``, nudges the known frames to fit the maps: source "refined").
     """
     names = sorted(grids)
     frames: dict[str, Frame] = {}
@@ -83,6 +83,8 @@ def resolve_frames(
     if settings.frames == "auto":
         for r, pose in given.items():
             frames[r] = Frame(pose, "known", 1.0)
+        if settings.refine_known:
+            frames.update(refine_known_frames(grids, frames, settings))
     if not frames:
         with_pose = [r for r in names if r in given and grids[r].known_cells > 0]
         if with_pose:
@@ -108,6 +110,39 @@ def resolve_frames(
     for r in todo:
         frames[r] = Frame((0.0, 0.0, 0.0), "unplaced", round(best_seen[r], 4))
     return {r: frames[r] for r in names}
+
+
+def refine_known_frames(
+    grids: Mapping[str, Grid], frames: Mapping[str, Frame], settings: MergingSettings
+) -> dict[str, Frame]:
+    """Known frames nudged to fit the maps: a robot's map frame need not sit exactly at its recorded start
+    (odometry drift while its map was young, a mis-measured start pose). The first known robot anchors;
+    each other known robot is refined (ICP, then hill-climbing the verification score) against the maps of
+    the robots before it and kept as ``source="refined"`` only if it verifies better, passes the acceptance
+    tests and moved by at most ``refine_max_m`` and ``refine_max_deg``; else it stays known."""
+    known = sorted(r for r, f in frames.items() if f.source == "known" and grids[r].known_cells > 0)
+    out = {r: frames[r] for r in known}
+    for i, r in enumerate(known[1:], start=1):
+        # against the robots already settled, like the estimation: an unrefined one would pull it off
+        target = max_merge([(grids[o], out[o].pose) for o in known[:i]])
+        start = verify(grids[r], target, out[r].pose)
+        src, tgt = occupied_points(grids[r]), occupied_points(target)
+        if len(src) < 10 or len(tgt) < 10:
+            continue
+        icp_pose = icp(src, cKDTree(tgt), tgt, out[r].pose)
+        cands = [
+            local_search(grids[r], target, start),
+            local_search(grids[r], target, verify(grids[r], target, icp_pose)),
+        ]
+        best = max(cands, key=lambda v: v.score)
+        d = compose(invert(out[r].pose), best.pose)
+        small = (
+            math.hypot(d[0], d[1]) <= settings.refine_max_m
+            and abs(math.degrees(d[2])) <= settings.refine_max_deg
+        )
+        if best.score > start.score and small and _passes(best, settings):
+            out[r] = Frame(best.pose, "refined", round(best.acceptance, 4))
+    return out
 
 
 def _passes(p: Placement, settings: MergingSettings) -> bool:

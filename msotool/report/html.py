@@ -275,11 +275,7 @@ def render(report: Mapping[str, Any], figures: Mapping[str, bytes]) -> str:
         for i in report.get("inputs", [])
     ]
     warnings = report.get("warnings", {})
-    warn_html = (
-        '<p class="warn">' + "<br>".join(esc(f"{k} (×{v})") for k, v in warnings.items()) + "</p>"
-        if warnings
-        else ""
-    )
+    warn_html = '<p class="warn">' + "<br>".join(esc(w) for w in warnings) + "</p>" if warnings else ""
 
     parts = [
         "<!DOCTYPE html>",

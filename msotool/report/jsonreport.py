@@ -37,6 +37,11 @@ def jsonable(value: Any) -> Any:
     return value
 
 
+def warning_lines(counts: Mapping[str, int]) -> list[str]:
+    """Warnings as sorted lines, each with its count when it happened more than once."""
+    return [f"{k} (×{n})" if n > 1 else k for k, n in sorted(counts.items())]
+
+
 def _metrics_settings(result: RunResult) -> MetricsSettings:
     try:
         return from_dict(result.settings).metrics  # type: ignore[arg-type]
@@ -132,7 +137,7 @@ def report_dict(result: RunResult) -> dict[str, Any]:
         "metrics": metrics,
         "timings_s": dict(result.timings_s),
         "session_duration_s": result.session_duration_s,
-        "warnings": dict(sorted(result.warnings.items())),
+        "warnings": warning_lines(result.warnings),
     }
     if result.reference is not None:
         ref = result.reference

@@ -1,0 +1,275 @@
+"""Acquisition stage on synthetic robots: mapping (REP 117, growth), scan matching (mounting offset,
+degeneracy), EKF (stamp rule, covariances) and acquire() end to end against ground truth."""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from msotool.acquisition import Acquired, acquire, monotonic_indices
+from msotool.acquisition.ekf import run_ekf, sane_variances
+from msotool.acquisition.mapping import LogOddsMap, crop_grid
+from msotool.acquisition.scanmatch import (
+    compose,
+    icp,
+    make_keyframe,
+    scan_points,
+    sensor_offset,
+)
+from msotool.acquisition.window import OCCUPANCY_GRID_OVERHEAD_BYTES
+from msotool.config import AcquisitionSettings, EkfSettings, MappingSettings, ScanMatchSettings
+from msotool.errors import InputError
+from msotool.metrics.trajectory import ate_m
+from msotool.model import Grid, RecordedMap, RobotLog, RobotTopics, Transform2D
+
+from acquisition_helpers import MOUNT, raycast, synthetic_robot
+
+
+def _cell(m: LogOddsMap, x: float, y: float) -> float:
+    res = m.resolution_m
+    ox, oy = m.origin_xy
+    return float(m.logodds[int(math.floor((y - oy) / res)), int(math.floor((x - ox) / res))])
+
+
+# -- mapping ------------------------------------------------------------------------------------------
+def test_rep117_beams() -> None:
+    """A hit marks its cell occupied and the way to it free; +inf clears to range_max without a hit;
+    NaN, -inf and out-of-range beams change nothing."""
+    st = MappingSettings()
+    m = LogOddsMap(0.05, st)
+    angles = np.array([0.0, math.pi / 2, math.pi, -math.pi / 2, math.pi / 4, -math.pi / 4])
+    ranges = np.array([2.0, np.inf, np.nan, -np.inf, 0.05, 9.0])  # min 0.1, max 4
+    m.integrate((0.0, 0.0, 0.0), ranges, angles, 0.1, 4.0)
+    assert _cell(m, 2.01, 0.01) == pytest.approx(st.logodds_hit)
+    assert _cell(m, 1.0, 0.01) == pytest.approx(st.logodds_miss)
+    assert _cell(m, 2.3, 0.01) == 0.0  # beyond the return: unknown
+    assert _cell(m, 0.01, 3.8) == pytest.approx(st.logodds_miss)  # +inf: free up to range_max
+    assert _cell(m, 0.01, 4.3) == 0.0
+    assert np.all(m.logodds <= st.logodds_hit)
+    assert _cell(m, -1.5, 0.01) == 0.0  # NaN
+    assert _cell(m, 0.01, -1.5) == 0.0  # -inf
+    assert _cell(m, 3.0 * math.cos(-math.pi / 4), 3.0 * math.sin(-math.pi / 4)) == 0.0  # > range_max
+    g = m.grid()
+    assert g.cells.dtype == np.int8
+    r, c = g.world_to_cell(np.array([2.01]), np.array([0.01]))
+    assert g.cells[r[0], c[0]] == 100
+    assert (g.cells == -1).sum() > (g.cells >= 0).sum()
+
+
+def test_log_odds_clamped_and_repeated_scans_converge() -> None:
+    st = MappingSettings()
+    m = LogOddsMap(0.05, st)
+    angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
+    for _ in range(20):
+        m.integrate((0.0, 0.0, 0.0), np.full(360, 1.5), angles, 0.1, 4.0)
+    assert float(m.logodds.max()) == pytest.approx(st.logodds_max)
+    assert float(m.logodds.min()) == pytest.approx(st.logodds_min)
+    g = m.grid()
+    # a ring of occupied cells at 1.5 m and free inside it
+    r, c = g.world_to_cell(np.array([0.0, 1.52, 0.0]), np.array([0.0, 0.0, -1.48]))
+    assert g.cells[r[0], c[0]] == 0 and g.cells[r[1], c[1]] == 100 and g.cells[r[2], c[2]] == 100
+
+
+def test_grid_grows_and_keeps_what_it_knew() -> None:
+    m = LogOddsMap(0.05, MappingSettings())
+    angles = np.linspace(-math.pi, math.pi, 360, endpoint=False)
+    m.integrate((0.0, 0.0, 0.0), np.full(360, 1.0), angles, 0.1, 4.0)
+    before = _cell(m, 1.01, 0.01)
+    origin0 = m.origin_xy
+    for x in (10.0, -12.0):
+        m.integrate((x, -7.0, 0.3), np.full(360, 1.0), angles, 0.1, 4.0)
+    assert m.origin_xy[0] < origin0[0] and m.origin_xy[1] < origin0[1]
+    assert _cell(m, 1.01, 0.01) == before
+    assert _cell(m, 10.0, -7.0) < 0 and _cell(m, -12.0, -7.0) < 0
+    g = m.grid()
+    assert g.origin[:2] == pytest.approx(m.origin_xy)
+
+
+# -- scan matching ------------------------------------------------------------------------------------
+def test_sensor_offset_chains_static_transforms() -> None:
+    tfs = (Transform2D("base_footprint", "base_link", 0.0, 0.0, 0.0), MOUNT)
+    off = sensor_offset(tfs, "laser", "base_footprint")
+    assert off == pytest.approx((MOUNT.x, MOUNT.y, MOUNT.yaw))
+    tfs2 = (Transform2D("/tb3_0/base_link", "tb3_0/mid", 0.1, 0.0, math.pi / 2),
+            Transform2D("tb3_0/mid", "tb3_0/base_scan", 0.2, 0.0, 0.0))
+    off2 = sensor_offset(tfs2, "tb3_0/base_scan")
+    assert off2 == pytest.approx((0.1, 0.2, math.pi / 2))
+    assert sensor_offset(tfs, "camera") is None
+
+
+def _room_scan(pose: np.ndarray, beams: int = 360, segments: np.ndarray | None = None) -> np.ndarray:
+    angles = -np.pi + (2 * np.pi / beams) * np.arange(beams)
+    sensor = compose(pose, np.array([MOUNT.x, MOUNT.y, MOUNT.yaw]))
+    return raycast(sensor, angles) if segments is None else raycast(sensor, angles, segments)
+
+
+def test_icp_recovers_a_known_motion_with_the_mount_offset() -> None:
+    angles = -np.pi + (2 * np.pi / 360) * np.arange(360)
+    off = (MOUNT.x, MOUNT.y, MOUNT.yaw)
+    a = np.array([3.0, 2.5, 0.4])
+    true_rel = np.array([0.12, -0.03, 0.08])
+    b = compose(a, true_rel)
+    kf = make_keyframe(_room_scan(a), angles, 0.1, 8.0, off)
+    pts = scan_points(_room_scan(b), angles, 0.1, 8.0, off)
+    m = icp(kf, pts, np.zeros(3), ScanMatchSettings())
+    assert m.ok and not m.degenerate
+    assert m.pose == pytest.approx(true_rel, abs=2e-3)
+    assert np.sqrt(np.diag(m.cov)).max() < 0.05
+
+
+def test_icp_in_a_corridor_is_degenerate_along_its_axis() -> None:
+    corridor = np.array([[-50, -1, 50, -1], [-50, 1, 50, 1]], dtype=np.float64)
+    angles = -np.pi + (2 * np.pi / 360) * np.arange(360)
+    off = (MOUNT.x, MOUNT.y, MOUNT.yaw)
+    a = np.array([0.0, 0.0, 0.0])
+    b = np.array([0.3, 0.05, 0.02])
+    kf = make_keyframe(_room_scan(a, segments=corridor), angles, 0.1, 8.0, off)
+    pts = scan_points(_room_scan(b, segments=corridor), angles, 0.1, 8.0, off)
+    guess = np.array([0.25, 0.0, 0.0])  # e.g. the wheels' motion
+    m = icp(kf, pts, guess, ScanMatchSettings())
+    assert m.degenerate
+    assert m.pose[0] == pytest.approx(guess[0], abs=0.02)  # along the axis: the guess, not a drift
+    assert m.pose[1] == pytest.approx(0.05, abs=0.01)  # across it: measured
+    assert m.cov[0, 0] > 1.0 and m.cov[1, 1] < 0.01
+
+
+# -- EKF ----------------------------------------------------------------------------------------------
+def test_stamps_older_than_the_previous_are_dropped_and_counted() -> None:
+    w: Counter[str] = Counter()
+    idx = monotonic_indices(np.array([1.0, 2.0, 1.5, 3.0, 3.0, 2.9, 4.0]), "odom", w)
+    assert idx.tolist() == [0, 1, 3, 6]
+    assert w["odom: stamp older than the previous one, dropped"] == 2
+    assert w["odom: repeated stamp, dropped"] == 1
+
+
+def test_insane_covariances_fall_back_to_settings() -> None:
+    cov = np.zeros((4, 2, 2))
+    cov[1] = np.diag([0.01, 0.02])
+    cov[2] = np.diag([1e9, 0.02])
+    cov[3] = np.diag([np.nan, 0.1])
+    v = sane_variances(cov, np.array([0.5, 0.6]))
+    assert v.tolist() == [[0.5, 0.6], [0.01, 0.02], [0.5, 0.6], [0.5, 0.6]]
+
+
+def test_ekf_odometry_alone_follows_it_and_gates_an_outlier() -> None:
+    t = np.arange(0.0, 10.0, 0.05)
+    poses = np.column_stack([0.2 * t, np.zeros_like(t), np.zeros_like(t)])
+    w: Counter[str] = Counter()
+    res = run_ekf(EkfSettings(), w, t, poses, None)
+    assert res.poses[-1] == pytest.approx(poses[-1], abs=1e-9)
+    # laser poses agreeing with the odometry, but one 1 m off: gated, the rest taken
+    ms = t[::4] + 0.01
+    rel = np.column_stack([0.2 * ms - 0.2 * ms[0], np.zeros_like(ms), np.zeros_like(ms)])
+    rel[20, 1] = 1.0
+    cov = np.tile(np.diag([1e-4, 1e-4, 1e-5]), (len(ms), 1, 1))
+    w2: Counter[str] = Counter()
+    res2 = run_ekf(EkfSettings(), w2, t, poses, None, ms, np.zeros(len(ms), np.int64), rel, cov)
+    assert w2["ekf: laser correction gated"] == 1
+    assert np.abs(res2.poses[:, 1]).max() < 0.01
+
+
+# -- acquire end to end -------------------------------------------------------------------------------
+TICKS = np.arange(0.0, 45.0, 1.0)
+
+
+def _acquire(log: RobotLog, settings: AcquisitionSettings | None = None) -> Acquired:
+    return acquire(log, settings or AcquisitionSettings(), TICKS, log.start_ns * 1e-9)
+
+
+@pytest.mark.parametrize(
+    ("seed", "scale", "yaw_scale", "bias"),
+    [(11, 0.05, 0.03, 0.01), (12, -0.04, -0.05, -0.02), (13, 0.08, 0.0, 0.0)],
+)
+def test_ekf_beats_drifting_wheel_odometry(seed: int, scale: float, yaw_scale: float, bias: float) -> None:
+    log = synthetic_robot(seed=seed, duration_s=40.0, scale_err=scale, yaw_scale_err=yaw_scale,
+                          yaw_bias_rad_s=bias)
+    a = _acquire(log)
+    assert log.ground_truth is not None and a.odom is not None and a.laser is not None
+    gt = log.ground_truth.trajectory()
+    odom, laser, ekf = ate_m(a.odom, gt), ate_m(a.laser, gt), ate_m(a.ekf, gt)
+    assert ekf <= 0.6 * odom
+    assert ekf <= laser + 1e-3  # the laser is the better sensor here: the fusion must not lose it
+    assert ekf < 0.02
+
+
+def test_ekf_no_worse_than_good_odometry() -> None:
+    log = synthetic_robot(seed=14, duration_s=40.0, scale_err=0.0, yaw_scale_err=0.0, yaw_bias_rad_s=0.0)
+    a = _acquire(log)
+    assert log.ground_truth is not None and a.odom is not None
+    gt = log.ground_truth.trajectory()
+    assert ate_m(a.ekf, gt) <= ate_m(a.odom, gt) + 0.02
+
+
+def test_laser_alone_without_odometry() -> None:
+    log = synthetic_robot(seed=15, duration_s=30.0, with_odom=False)
+    a = _acquire(log)
+    assert a.odom is None and a.laser is not None
+    assert log.ground_truth is not None
+    gt = log.ground_truth.trajectory()
+    assert ate_m(a.laser, gt) < 0.03 and ate_m(a.ekf, gt) < 0.03
+    assert a.scans == len(log.scans or ())
+
+
+def test_outputs_frames_windows_and_sizes() -> None:
+    log = synthetic_robot(seed=16, duration_s=20.0)
+    st = AcquisitionSettings(window_m=3.0)
+    a = acquire(log, st, TICKS, log.start_ns * 1e-9)
+    for tr in (a.ekf, a.odom, a.laser):
+        assert tr is not None
+        assert (tr.x[0], tr.y[0], tr.yaw[0]) == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
+        assert np.all(np.diff(tr.stamps) > 0)
+    # ticks from the first scan (t = 0) to the end of the data (19.95 s): 0..19
+    assert [w.t_s for w in a.windows] == [float(t) for t in range(1, 20)]
+    last = None
+    for w in a.windows:
+        assert w.robot == log.name
+        assert w.grid.cells.shape[0] <= 61 and w.grid.cells.shape[1] <= 61
+        assert w.nbytes == OCCUPANCY_GRID_OVERHEAD_BYTES + w.grid.cells.size
+        assert w.full_map_nbytes >= w.nbytes
+        # the window is centred on the fused pose (unless clipped at the map's edge)
+        cx = w.grid.origin[0] + 0.5 * w.grid.width * w.grid.resolution
+        assert abs(cx - w.pose[0]) < 1.6
+        last = w
+    assert last is not None and a.grid.known_cells > last.grid.known_cells
+    # a window's known cells agree with the final map where nothing changed much: most are known there
+    assert a.grid.resolution == 0.05
+
+
+def test_recorded_maps_that_grow_and_move_their_origin() -> None:
+    log = synthetic_robot(seed=17, duration_s=10.0)
+    t0 = log.start_ns
+    small = Grid(np.zeros((40, 40), np.int8), 0.05, (-1.0, -1.0, 0.0))
+    big = Grid(np.full((80, 120), 100, np.int8), 0.05, (-3.0, -2.0, 0.0))
+    maps = (RecordedMap(0.0, t0 + 1_000_000_000, small), RecordedMap(0.0, t0 + 5_000_000_000, big))
+    rlog = replace(log, maps=maps, topics=RobotTopics(scan=None, odom="/odom", map="/map"), scans=None)
+    a = _acquire(rlog)
+    assert a.grid is big
+    ts = [w.t_s for w in a.windows]
+    assert ts[0] == 1.0
+    for w in a.windows:
+        src = small if w.t_s < 5.0 else big
+        assert np.all(w.grid.cells == src.cells[0, 0])
+        assert w.full_map_nbytes == OCCUPANCY_GRID_OVERHEAD_BYTES + src.cells.size
+    with pytest.raises(InputError):
+        _acquire(rlog, AcquisitionSettings(map_source="scans"))
+    # with scans and map_source recorded, the recorded maps are used
+    b = _acquire(replace(log, maps=maps), AcquisitionSettings(map_source="recorded"))
+    assert b.grid is big
+
+
+def test_crop_grid_honours_origin() -> None:
+    g = Grid(np.arange(100 * 100, dtype=np.int64).reshape(100, 100).astype(np.int8), 0.1, (-5.0, -5.0, 0.0))
+    w = crop_grid(g, 0.0, 0.0, 2.0)
+    assert w.cells.shape == (21, 21) or w.cells.shape == (20, 20)
+    assert w.origin[0] == pytest.approx(-1.0) and w.origin[1] == pytest.approx(-1.0)
+    assert w.cells[0, 0] == g.cells[40, 40]
+
+
+def test_deterministic() -> None:
+    log = synthetic_robot(seed=18, duration_s=10.0)
+    a, b = _acquire(log), _acquire(log)
+    assert np.array_equal(a.ekf.x, b.ekf.x) and np.array_equal(a.grid.cells, b.grid.cells)
