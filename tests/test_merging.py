@@ -333,3 +333,49 @@ def test_box_of_covers_the_rotated_grid() -> None:
     diag = math.hypot(1.0, 0.5)
     assert b.width * RES <= diag + 2 * RES and b.height * RES <= diag + 2 * RES
     assert b.width * RES >= math.cos(math.radians(30)) * 1.0
+
+
+def test_refine_known_nudges_an_offset_known_frame_back_onto_the_maps() -> None:
+    plan = office_plan()
+    truth = {"a": (1.0, 1.0, 0.0), "b": (8.5, 6.3, math.radians(30))}
+    grids = {
+        "a": robot_map(plan, truth["a"], 0.4, 0.4, 9.5, 11.6),
+        "b": robot_map(plan, truth["b"], 5.0, 4.0, 15.6, 11.6),
+    }
+    off = {"a": truth["a"], "b": (8.62, 6.22, math.radians(31.0))}  # a mis-measured start: 0.14 m, 1°
+    plain = resolve_frames(grids, off, MergingSettings())
+    assert plain["b"] == Frame(off["b"], "known", 1.0)  # off by default: known poses are taken as given
+    fr = resolve_frames(grids, off, MergingSettings(refine_known=True))
+    assert fr["a"].source == "known" and fr["b"].source == "refined"
+    err_m, err_deg = frame_errors(fr, truth, "a")["b"]
+    assert err_m < 0.05 and err_deg < 0.5
+
+
+def test_uipm_can_be_tied_to_the_world_by_the_reference_robots_known_pose() -> None:
+    plan = office_plan()
+    a = robot_map(plan, (2.0, 3.0, 0.5), 0.4, 0.4, 9.5, 11.6)
+    merged, frames = uipm({"a": a}, MergingSettings(), known={"a": (2.0, 3.0, 0.5)})
+    assert frames["a"].pose == pytest.approx((2.0, 3.0, 0.5))
+    placed = place_grid(a, (2.0, 3.0, 0.5))
+    assert merged.origin == pytest.approx(placed.origin) and np.array_equal(merged.cells, placed.cells)
+
+
+def test_frames_of_the_office3_sample_from_its_recorded_maps() -> None:
+    from pathlib import Path
+
+    from msotool.io.recordings import open_session
+
+    session_dir = Path(__file__).resolve().parents[1] / "sample_logs" / "office3"
+    if not (session_dir / "initial_poses.yaml").exists():
+        pytest.skip(f"{session_dir} is absent (made by `msotool simulate office3`)")
+    s = open_session([str(session_dir)])
+    assert s.initial_poses is not None
+    grids = {r: log.maps[-1].grid for r, log in s.robots.items() if log.maps}
+    assert len(grids) == 3
+    fr = resolve_frames(grids, {}, MergingSettings(frames="estimated"))
+    anchor = max(grids, key=lambda r: grids[r].known_cells)
+    assert fr[anchor].pose == (0.0, 0.0, 0.0)
+    errors = frame_errors(fr, s.initial_poses, anchor)
+    assert set(errors) == set(grids)  # every robot placed
+    for err_m, err_deg in errors.values():
+        assert err_m < 0.1 and err_deg < 2.0

@@ -74,6 +74,7 @@ def test_report_values_come_from_the_result(result) -> None:  # type: ignore[no-
     assert rep["transmission"]["master_changes"] == [{"t_s": 48.0, "from": "tb3_0", "to": "tb3_1"}]
     assert rep["merging"]["layers"]["smoothing"]["cells_changed"] == result.layers[3].cells_changed
     assert rep["merging"]["frames"]["tb3_1"]["source"] == "estimated"
+    assert rep["warnings"] == ["scan: 3 messages with NaN ranges"]  # lines; a count shown only when > 1
     for name, r in result.robots.items():
         entry = rep["robots"][name]
         assert entry["scans"] == r.scans

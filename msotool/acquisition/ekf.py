@@ -144,6 +144,7 @@ def run_ekf(
     gated_run = 0
     qxy, qyaw = settings.process_std_xy_m**2, settings.process_std_yaw_rad**2
     for i, t in enumerate(all_t):
+        blind = True  # the prediction had no odometry (constant velocity): no evidence to gate with
         if i > 0:
             dt = float(t - all_t[i - 1])
             yaw = float(f.x[2, 0])
@@ -153,6 +154,7 @@ def run_ekf(
             if odom_at is not None and var_at is not None and inside[i] and inside[i - 1]:
                 inc = between(odom_at[i - 1], odom_at[i])
                 f.increment, f.dt = inc, dt
+                blind = False
                 F[0, 2] = -s * inc[0] - c * inc[1]
                 F[1, 2] = c * inc[0] - s * inc[1]
                 F[3, 3] = F[4, 4] = 0.0
@@ -197,13 +199,13 @@ def run_ekf(
                 y[2] = float(wrap_angle(y[2]))
                 S = f.P[:3, :3] + R
                 d2 = float(y @ np.linalg.solve(S, y))
-                if d2 > settings.gate_chi2 and gated_run < GATE_RESET_AFTER:
+                if not blind and d2 > settings.gate_chi2 and gated_run < GATE_RESET_AFTER:
                     # one outlying match is dropped ...
                     gated += 1
                     gated_run += 1
                     warnings["ekf: laser correction gated"] += 1
                 else:
-                    if d2 > settings.gate_chi2:
+                    if not blind and d2 > settings.gate_chi2:
                         # ... but when the laser keeps disagreeing, the prediction is what is wrong (a wheel
                         # slip): widen the prior by the innovation and take the measurement
                         warnings["ekf: prediction disagreed with laser again: prior widened"] += 1

@@ -70,6 +70,8 @@ def resolve_frames(
     pose is known (and, with ``refine_known``, nudges the known frames to fit the maps: source "refined").
     """
     names = sorted(grids)
+    if not names:
+        return {}
     frames: dict[str, Frame] = {}
     given: dict[str, Pose2D] = {
         r: (float(known[r][0]), float(known[r][1]), float(known[r][2])) for r in names if r in known
@@ -116,32 +118,51 @@ def refine_known_frames(
     grids: Mapping[str, Grid], frames: Mapping[str, Frame], settings: MergingSettings
 ) -> dict[str, Frame]:
     """Known frames nudged to fit the maps: a robot's map frame need not sit exactly at its recorded start
-    (odometry drift while its map was young, a mis-measured start pose). The first known robot anchors;
-    each other known robot is refined (ICP, then hill-climbing the verification score) against the maps of
-    the robots before it and kept as ``source="refined"`` only if it verifies better, passes the acceptance
-    tests and moved by at most ``refine_max_m`` and ``refine_max_deg``; else it stays known."""
+    (odometry drift while its map was young, a mis-measured start pose).
+
+    With each known robot in turn as the anchor, the others are refined one by one (ICP, then
+    hill-climbing the verification score) against the robots already settled; a refinement is kept, as
+    ``source="refined"``, only if it verifies better, passes the acceptance tests and moved by at most
+    ``refine_max_m`` and ``refine_max_deg``. Of these sets, the one that moves the known poses least in
+    total is returned, so the world stays where the known poses put it (one robot's offset map cannot
+    drag all the others along).
+    """
     known = sorted(r for r, f in frames.items() if f.source == "known" and grids[r].known_cells > 0)
-    out = {r: frames[r] for r in known}
-    for i, r in enumerate(known[1:], start=1):
+    best: tuple[float, dict[str, Frame]] | None = None
+    for anchor in known:
+        order = [anchor, *[r for r in known if r != anchor]]
+        out = _refine_in_order(grids, frames, order, settings)
+        moved = 0.0
+        for r in order:
+            d = compose(invert(frames[r].pose), out[r].pose)
+            moved += math.hypot(d[0], d[1]) + abs(d[2]) * 1.0  # 1 rad counts as 1 m
+        if best is None or moved < best[0] - 1e-9:
+            best = (moved, out)
+    return {} if best is None else best[1]
+
+
+def _refine_in_order(
+    grids: Mapping[str, Grid], frames: Mapping[str, Frame], order: list[str], settings: MergingSettings
+) -> dict[str, Frame]:
+    out = {r: frames[r] for r in order}
+    for i, r in enumerate(order[1:], start=1):
         # against the robots already settled, like the estimation: an unrefined one would pull it off
-        target = max_merge([(grids[o], out[o].pose) for o in known[:i]])
-        start = verify(grids[r], target, out[r].pose)
+        target = max_merge([(grids[o], out[o].pose) for o in order[:i]])
         src, tgt = occupied_points(grids[r]), occupied_points(target)
         if len(src) < 10 or len(tgt) < 10:
             continue
+        start = verify(grids[r], target, out[r].pose)
         icp_pose = icp(src, cKDTree(tgt), tgt, out[r].pose)
         cands = [
             local_search(grids[r], target, start),
             local_search(grids[r], target, verify(grids[r], target, icp_pose)),
         ]
-        best = max(cands, key=lambda v: v.score)
-        d = compose(invert(out[r].pose), best.pose)
-        small = (
-            math.hypot(d[0], d[1]) <= settings.refine_max_m
-            and abs(math.degrees(d[2])) <= settings.refine_max_deg
-        )
-        if best.score > start.score and small and _passes(best, settings):
-            out[r] = Frame(best.pose, "refined", round(best.acceptance, 4))
+        cand = max(cands, key=lambda v: v.score)
+        d = compose(invert(out[r].pose), cand.pose)
+        near = math.hypot(d[0], d[1]) <= settings.refine_max_m
+        near = near and abs(math.degrees(d[2])) <= settings.refine_max_deg
+        if cand.score > start.score and near and _passes(cand, settings):
+            out[r] = Frame(cand.pose, "refined", round(cand.acceptance, 4))
     return out
 
 

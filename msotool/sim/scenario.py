@@ -111,7 +111,6 @@ class _Robot:
     stopped_s: float = 0.0
     goal_since: float = 0.0
     best_d: float = np.inf
-    done: bool = False
     rows_t: list[float] = field(default_factory=list)
     rows_o: list[tuple[float, ...]] = field(default_factory=list)
     rows_g: list[tuple[float, ...]] = field(default_factory=list)
@@ -272,7 +271,7 @@ def simulate(
                     s.last_slam = (x, y, yaw, t)
                 if k % MAP_EVERY == 0:
                     s.maps.append((t, s.slam.to_grid()))
-                if not s.done and (s.path is None or t >= s.next_plan or s.stopped_s > 2.0):
+                if s.path is None or t >= s.next_plan or s.stopped_s > 2.0:
                     claimed = [
                         (float(o.path[-1, 0]), float(o.path[-1, 1]))
                         for o in active

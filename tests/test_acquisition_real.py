@@ -1,0 +1,107 @@
+"""Acquisition on real recordings (../shared/data/real) and on the simulated sample sessions."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from skimage.transform import hough_line
+
+from msotool.acquisition import Acquired, acquire
+from msotool.config import AcquisitionSettings
+from msotool.metrics.trajectory import ate_m
+from msotool.model import Grid
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared"
+TB4 = SHARED / "data" / "real" / "olin_mac_turtlebot4" / "macfirst_floor_take_2"
+DEMO = SHARED / "data" / "real" / "laser_scan_matcher_demo" / "demo.bag"
+SAMPLES = ROOT / "sample_logs"
+
+
+def _need(path: Path) -> None:
+    if not path.exists():
+        pytest.skip(f"{path} is absent (the shared real recordings are not mounted)")
+
+
+def _acquire_only_robot(path: Path) -> Acquired:
+    from msotool.io.recordings import open_session
+
+    ses = open_session([str(path)])
+    assert len(ses.robots) == 1
+    log = next(iter(ses.robots.values()))
+    ticks = np.arange(0.0, ses.duration_s, 1.0)
+    return acquire(log, AcquisitionSettings(), ticks, ses.start_ns * 1e-9)
+
+
+def main_wall_directions_deg(grid: Grid) -> tuple[float, float]:
+    """The two strongest line directions (deg) of the occupied cells by a Hough transform, the second at
+    least 30° from the first; returns (first, separation)."""
+    occ = grid.cells >= 65
+    theta = np.linspace(-np.pi / 2, np.pi / 2, 720, endpoint=False)
+    acc, angles, _ = hough_line(occ, theta=theta)
+    strength = acc.max(axis=0).astype(np.float64)  # the longest line at each angle
+    i1 = int(np.argmax(strength))
+    d = np.abs(np.degrees(angles - angles[i1]))
+    d = np.minimum(d, 180.0 - d)
+    i2 = int(np.argmax(np.where(d > 30.0, strength, 0.0)))
+    return float(np.degrees(angles[i1])), float(d[i2])
+
+
+def test_turtlebot4_laser_path_and_straight_walls() -> None:
+    _need(TB4)
+    a = _acquire_only_robot(TB4)
+    assert a.odom is not None and a.laser is not None
+    wheel = a.odom.path_length_m()
+    assert wheel == pytest.approx(8.35, abs=0.05)
+    assert abs(a.laser.path_length_m() - wheel) <= 0.10 * wheel
+    assert abs(a.ekf.path_length_m() - wheel) <= 0.10 * wheel
+    _, separation = main_wall_directions_deg(a.grid)
+    assert abs(separation - 90.0) <= 3.0
+    assert a.scans == 357
+    assert len(a.windows) >= 40
+    # the rplidar is mounted a quarter turn round: matched and mapped in the base frame regardless
+    assert "no static transform" not in " ".join(a.warnings)
+
+
+def test_ros1_demo_maps_from_laser_odometry_alone() -> None:
+    _need(DEMO)
+    a = _acquire_only_robot(DEMO)
+    assert a.odom is None and a.laser is not None
+    assert a.scans == 360
+    assert a.laser.path_length_m() > 3.0
+    # a room: many free cells, walls, and the walls are perpendicular
+    assert (a.grid.cells == 0).sum() > 5000 and (a.grid.cells >= 65).sum() > 300
+    _, separation = main_wall_directions_deg(a.grid)
+    assert abs(separation - 90.0) <= 3.0
+    # no jumps in the fused path: 10 Hz scans of a walking-speed motion
+    steps = np.hypot(np.diff(a.ekf.x), np.diff(a.ekf.y))
+    assert steps.max() < 0.1
+
+
+def _sample_sessions() -> list[Path]:
+    return sorted(p for p in SAMPLES.glob("*") if (p / "simulation.yaml").exists()) if SAMPLES.exists() else []
+
+
+@pytest.mark.parametrize("session", _sample_sessions()[:1], ids=lambda p: p.name)
+def test_sample_session_targets(session: Path) -> None:
+    """Issue 4's targets on a simulated sample session with ground truth."""
+    from msotool.io.recordings import open_session
+
+    truth = yaml.safe_load((session / "simulation.yaml").read_text())
+    ses = open_session([str(session)])
+    ticks = np.arange(0.0, ses.duration_s, 1.0)
+    for name, log in ses.robots.items():
+        if log.ground_truth is None or log.odom is None:
+            continue
+        a = acquire(log, AcquisitionSettings(), ticks, ses.start_ns * 1e-9)
+        assert a.odom is not None and a.laser is not None
+        gt = log.ground_truth.trajectory()
+        odom, laser, ekf = ate_m(a.odom, gt), ate_m(a.laser, gt), ate_m(a.ekf, gt)
+        if truth["robots"][name]["odometry_error"]["drift_free"]:
+            assert ekf <= odom + 0.02, name
+        else:
+            assert ekf <= 0.6 * odom, name
+        assert ekf <= laser + 0.005, name
