@@ -125,15 +125,17 @@ def run(
         missing = sorted(set(grids) - set(known))
         if missing:
             raise UsageError(f"merging.frames is 'known' but no initial pose for {', '.join(missing)}")
+    why: dict[str, str] = {}
     if settings.method == "uipm":
         # known poses only move the finished estimate onto the world (for scoring), never guide it
         baseline_grid, frames = uipm(grids, settings.merging, known=known)
     else:
-        frames = resolve_frames(grids, known, settings.merging)
+        frames = resolve_frames(grids, known, settings.merging, reasons=why)
     placed = {n: f.pose for n, f in frames.items() if f.source != "unplaced"}
     for n, f in frames.items():
         if f.source == "unplaced":
-            warnings[f"{n}: could not be placed in the world; left out of the global map"] += 1
+            reason = f" ({why[n]})" if n in why else ""
+            warnings[f"{n}: could not be placed in the world{reason}; left out of the global map"] += 1
     timings["frames"] = time.perf_counter() - t
 
     say("transmission")
