@@ -39,6 +39,11 @@ class ScanMatchSettings:
         0.05  # a match direction predicted less precise than this keeps the seed's motion
     )
     degenerate_ratio: float = 0.1  # ... and so does one measured by less than this share of the inliers
+    seed_std_m: float = 0.03  # the wheels' motion as a prior of the match: std per scan interval ...
+    seed_std_rad: float = 0.03
+    seed_std_fraction: float = 0.2  # ... plus this fraction of the motion
+    match_noise_m: float = 0.02  # the residual std that weighs the scan against that prior
+    seed_gate_sigma: float | None = None  # drop matches this many seed stds off the wheels (None: keep)
 
 
 @dataclass(frozen=True)
@@ -55,7 +60,7 @@ class EkfSettings:
     calibrate_odometry: bool = True  # fit wheel scale and yaw model online against laser odometry
     calibration_memory_s: float = 30.0  # forgetting time constant of that fit
     adaptive_noise: bool = True  # wheel increment noise estimated online from its disagreement with laser
-    laser_measurement: Literal["chain", "keyframe"] = "keyframe"  # laser pose = chained pose, or fused kf ⊕ match
+    laser_measurement: Literal["chain", "keyframe"] = "keyframe"  # fused keyframe ⊕ match, or the laser chain
 
 
 @dataclass(frozen=True)
@@ -114,6 +119,7 @@ class MergingSettings:
     min_wall_fit: float = 0.6  # MSO frame estimation: share of a robot's walls that must meet placed walls
     hypotheses_per_rotation: int = 3  # translations tried per candidate heading
     refine_hypotheses: int = 8  # best raw hypotheses refined by ICP and verified
+    max_ambiguity: float = 0.45  # MSO frame estimation: share of walls a placement > 1 m away may match
     refine_known: bool = False  # nudge known frames to fit the maps (within refine_max_m / refine_max_deg)
     refine_max_m: float = 0.5
     refine_max_deg: float = 5.0

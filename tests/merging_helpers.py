@@ -56,3 +56,22 @@ def robot_map(plan: Grid, frame: Pose2D, x0_m: float, y0_m: float, x1_m: float, 
     """What a robot whose map frame sits at ``frame`` in the world would have mapped of a world region:
     the region resampled into the robot's own (axis-aligned in its frame) grid."""
     return place_grid(crop_world(plan, x0_m, y0_m, x1_m, y1_m), invert(frame), plan.resolution)
+
+
+def identical_rooms(n: int = 4, room_m: float = 3.0, res: float = RES) -> Grid:
+    """A row of ``n`` identical rooms off a corridor: any one room fits over any other."""
+    c = lambda v: round(v / res)  # noqa: E731 - metres to cells
+    w, h = c(n * room_m + 1.0), c(room_m + 3.0)
+    img = np.full((h, w), 205, np.uint8)
+    cv2.rectangle(img, (c(0.5), c(0.5)), (w - c(0.5), h - c(0.5)), 254, -1)
+    cv2.rectangle(img, (c(0.5), c(0.5)), (w - c(0.5), h - c(0.5)), 0, 2)
+    cv2.line(img, (c(0.5), c(2.5)), (w - c(0.5), c(2.5)), 0, 2)
+    for i in range(n):
+        x0 = 0.5 + i * room_m
+        cv2.line(img, (c(x0), c(2.5)), (c(x0), h - c(0.5)), 0, 2)
+        cv2.line(img, (c(x0 + 1.0), c(2.5)), (c(x0 + 1.8), c(2.5)), 254, 4)  # door
+        cv2.rectangle(img, (c(x0 + 0.6), c(4.0)), (c(x0 + 1.6), c(4.6)), 0, -1)  # a table, same in each
+    cells = np.full((h, w), UNKNOWN, np.int8)
+    cells[img == 254] = FREE
+    cells[img == 0] = OCCUPIED
+    return Grid(cells, res, (0.0, 0.0, 0.0))

@@ -9,6 +9,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from acquisition_helpers import MOUNT, raycast, synthetic_robot
 
 from msotool.acquisition import Acquired, acquire, monotonic_indices
 from msotool.acquisition.ekf import run_ekf, sane_variances
@@ -26,13 +27,11 @@ from msotool.errors import InputError
 from msotool.metrics.trajectory import ate_m
 from msotool.model import Grid, RecordedMap, RobotLog, RobotTopics, Transform2D
 
-from acquisition_helpers import MOUNT, raycast, synthetic_robot
-
 
 def _cell(m: LogOddsMap, x: float, y: float) -> float:
     res = m.resolution_m
     ox, oy = m.origin_xy
-    return float(m.logodds[int(math.floor((y - oy) / res)), int(math.floor((x - ox) / res))])
+    return float(m.logodds[math.floor((y - oy) / res), math.floor((x - ox) / res)])
 
 
 # -- mapping ------------------------------------------------------------------------------------------
@@ -94,8 +93,10 @@ def test_sensor_offset_chains_static_transforms() -> None:
     tfs = (Transform2D("base_footprint", "base_link", 0.0, 0.0, 0.0), MOUNT)
     off = sensor_offset(tfs, "laser", "base_footprint")
     assert off == pytest.approx((MOUNT.x, MOUNT.y, MOUNT.yaw))
-    tfs2 = (Transform2D("/tb3_0/base_link", "tb3_0/mid", 0.1, 0.0, math.pi / 2),
-            Transform2D("tb3_0/mid", "tb3_0/base_scan", 0.2, 0.0, 0.0))
+    tfs2 = (
+        Transform2D("/tb3_0/base_link", "tb3_0/mid", 0.1, 0.0, math.pi / 2),
+        Transform2D("tb3_0/mid", "tb3_0/base_scan", 0.2, 0.0, 0.0),
+    )
     off2 = sensor_offset(tfs2, "tb3_0/base_scan")
     assert off2 == pytest.approx((0.1, 0.2, math.pi / 2))
     assert sensor_offset(tfs, "camera") is None
@@ -185,8 +186,9 @@ def _acquire(log: RobotLog, settings: AcquisitionSettings | None = None) -> Acqu
     [(11, 0.05, 0.03, 0.01), (12, -0.04, -0.05, -0.02), (13, 0.08, 0.0, 0.0)],
 )
 def test_ekf_beats_drifting_wheel_odometry(seed: int, scale: float, yaw_scale: float, bias: float) -> None:
-    log = synthetic_robot(seed=seed, duration_s=40.0, scale_err=scale, yaw_scale_err=yaw_scale,
-                          yaw_bias_rad_s=bias)
+    log = synthetic_robot(
+        seed=seed, duration_s=40.0, scale_err=scale, yaw_scale_err=yaw_scale, yaw_bias_rad_s=bias
+    )
     a = _acquire(log)
     assert log.ground_truth is not None and a.odom is not None and a.laser is not None
     gt = log.ground_truth.trajectory()
@@ -273,3 +275,22 @@ def test_deterministic() -> None:
     log = synthetic_robot(seed=18, duration_s=10.0)
     a, b = _acquire(log), _acquire(log)
     assert np.array_equal(a.ekf.x, b.ekf.x) and np.array_equal(a.grid.cells, b.grid.cells)
+
+
+def test_batched_map_update_equals_scan_by_scan() -> None:
+    log = synthetic_robot(seed=19, duration_s=8.0)
+    scans = log.scans
+    gt = log.ground_truth
+    assert scans is not None and gt is not None
+    i = np.searchsorted(gt.stamps, scans.stamps) - 1
+    sensor = compose(np.column_stack([gt.x[i], gt.y[i], gt.yaw[i]]), np.array([MOUNT.x, MOUNT.y, MOUNT.yaw]))
+    one, many = LogOddsMap(0.05, MappingSettings()), LogOddsMap(0.05, MappingSettings())
+    for m in (one, many):  # the same first scan: the same allocation
+        m.integrate(tuple(sensor[0]), scans.ranges[0], scans.angles, scans.range_min, scans.range_max)
+    for j in range(1, len(scans)):
+        p = sensor[j]
+        one.integrate((p[0], p[1], p[2]), scans.ranges[j], scans.angles, scans.range_min, scans.range_max)
+    many.integrate_batch(sensor[1:], scans.ranges[1:], scans.angles, scans.range_min, scans.range_max)
+    assert one.origin_xy == many.origin_xy
+    assert np.array_equal(one.logodds, many.logodds)
+    assert one.scans == many.scans == len(scans)

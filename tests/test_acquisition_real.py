@@ -81,15 +81,14 @@ def test_ros1_demo_maps_from_laser_odometry_alone() -> None:
     assert steps.max() < 0.1
 
 
-def _sample_sessions() -> list[Path]:
-    return sorted(p for p in SAMPLES.glob("*") if (p / "simulation.yaml").exists()) if SAMPLES.exists() else []
-
-
-@pytest.mark.parametrize("session", _sample_sessions()[:1], ids=lambda p: p.name)
-def test_sample_session_targets(session: Path) -> None:
-    """Issue 4's targets on a simulated sample session with ground truth."""
+def test_sample_session_targets() -> None:
+    """Issue 4's targets on the simulated sample session office3 (ground truth, drifting and drift-free
+    robots)."""
     from msotool.io.recordings import open_session
 
+    session = SAMPLES / "office3"
+    if not (session / "simulation.yaml").exists():
+        pytest.skip(f"{session} is absent (msotool simulate office3 writes it)")
     truth = yaml.safe_load((session / "simulation.yaml").read_text())
     ses = open_session([str(session)])
     ticks = np.arange(0.0, ses.duration_s, 1.0)

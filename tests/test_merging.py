@@ -7,7 +7,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from merging_helpers import office_plan, robot_map
+from merging_helpers import identical_rooms, office_plan, robot_map
 
 from msotool.config import LayerSettings, MergingSettings
 from msotool.merging import (
@@ -325,6 +325,18 @@ def test_frame_estimation_reports_a_robot_it_cannot_place() -> None:
     fr = resolve_frames({"a": a, "z": Grid(cells, RES)}, {}, MergingSettings())
     assert fr["z"].source == "unplaced" and fr["z"].confidence < 1.0
     assert fr["a"].source == "estimated" and fr["a"].pose == (0.0, 0.0, 0.0)
+
+
+def test_frame_estimation_refuses_an_ambiguous_placement_among_identical_rooms() -> None:
+    plan = identical_rooms(4)
+    a = robot_map(plan, (0.0, 0.0, 0.0), 0.3, 0.3, 12.8, 6.2)  # the whole row
+    b = robot_map(plan, (4.5, 1.5, 0.4), 3.4, 2.6, 6.6, 6.2)  # one room, identical to the others
+    why: dict[str, str] = {}
+    fr = resolve_frames({"a": a, "b": b}, {}, MergingSettings(), why)
+    assert fr["b"].source == "unplaced"
+    assert "ambiguous" in why["b"]
+    loose = resolve_frames({"a": a, "b": b}, {}, MergingSettings(max_ambiguity=1.0))
+    assert loose["b"].source == "estimated"  # without the check it would have placed it somewhere
 
 
 def test_box_of_covers_the_rotated_grid() -> None:

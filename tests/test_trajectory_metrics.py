@@ -33,7 +33,9 @@ def _pair(seed: int) -> tuple[Trajectory, Trajectory]:
     xe = np.interp(te, t, x) + rng.normal(0, 0.02, len(te)) + drift
     ye = np.interp(te, t, y) + rng.normal(0, 0.02, len(te))
     est_yaw = np.interp(te, t, yaw) + th + rng.normal(0, 0.01, len(te))
-    est = Trajectory(te, c * xe - s * ye + 5.0, s * xe + c * ye - 2.0, (est_yaw + np.pi) % (2 * np.pi) - np.pi)
+    est = Trajectory(
+        te, c * xe - s * ye + 5.0, s * xe + c * ye - 2.0, (est_yaw + np.pi) % (2 * np.pi) - np.pi
+    )
     return ref, est
 
 
@@ -55,8 +57,9 @@ def test_ate_and_rpe_match_evo(tmp_path: Path, seed: int) -> None:
     e_est_aligned.align(e_ref, correct_scale=False)
     ape = metrics.APE(metrics.PoseRelation.translation_part)
     ape.process_data((e_ref, e_est_aligned))
-    rpe = metrics.RPE(metrics.PoseRelation.translation_part, delta=1.0, delta_unit=metrics.Unit.meters,
-                      all_pairs=False)
+    rpe = metrics.RPE(
+        metrics.PoseRelation.translation_part, delta=1.0, delta_unit=metrics.Unit.meters, all_pairs=False
+    )
     rpe.process_data((e_ref, e_est))
     assert ours_ate == pytest.approx(ape.get_statistic(metrics.StatisticsType.rmse), abs=1e-6)
     assert ours_rpe == pytest.approx(rpe.get_statistic(metrics.StatisticsType.rmse), abs=1e-6)

@@ -21,6 +21,7 @@ from .window import make_window
 
 __all__ = ["Acquired", "acquire"]
 
+MAP_BATCH = 64  # scans whose map-update geometry is computed together
 CLOCK_MISMATCH_S = 1.0  # header stamps this far from log times run on another clock (e.g. sim time)
 
 
@@ -175,25 +176,43 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         meas = (sc_stamps, np.zeros(len(si), dtype=np.int64), lodo.poses, chain_cov)
         if ekf_s.calibrate_odometry and od_stamps is not None and od_poses is not None:
             od_poses_fused = calibrate_odometry(
-                od_stamps, od_poses, sc_stamps, lodo.poses, lodo.ok, ekf_s.calibration_memory_s, warnings
+                od_stamps,
+                od_poses,
+                sc_stamps,
+                lodo.poses,
+                lodo.ok & ~lodo.degenerate,
+                ekf_s.calibration_memory_s,
+                warnings,
             )
         if ekf_s.adaptive_noise and od_stamps is not None and od_poses_fused is not None:
             prior = np.array([ekf_s.odom_std_v**2, 0.25 * ekf_s.odom_std_v**2, ekf_s.odom_std_w**2]) * 0.2
             lvar = np.diagonal(lodo.cov, axis1=1, axis2=2)
-            od_inc_var = wheel_noise(od_stamps, od_poses_fused, sc_stamps, lodo.poses, lodo.ok, lvar, prior,
-                                     ekf_s.calibration_memory_s)
+            od_inc_var = wheel_noise(
+                od_stamps,
+                od_poses_fused,
+                sc_stamps,
+                lodo.poses,
+                lodo.ok & ~lodo.degenerate,
+                lvar,
+                prior,
+                ekf_s.calibration_memory_s,
+            )
         if ekf_s.laser_measurement == "keyframe":
             meas = (sc_stamps, lodo.keyframe, lodo.relative, lodo.cov)
         laser_traj = _traj(sc_stamps, lodo.poses)
 
     # --- fusion ----------------------------------------------------------------------------------
+    m_stamps, m_ref, m_rel, m_cov = meas if meas is not None else (None, None, None, None)
     res = run_ekf(
         ekf_s,
         warnings,
         od_stamps,
         od_poses_fused,
         od_var,
-        *(meas if meas is not None else (None, None, None, None)),
+        m_stamps,
+        m_ref,
+        m_rel,
+        m_cov,
         odom_inc_var=od_inc_var,
     )
     if len(res.stamps) == 0:
@@ -236,29 +255,28 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         sensor = compose(base, np.asarray(offset))
         m = LogOddsMap(settings.resolution_m, settings.mapping)
         angles = scans.angles
-        k = int(np.searchsorted(tick_stamps, sc_stamps[0], side="left"))  # no window before the first scan
-        for j, idx in enumerate(si):
-            while k < len(ticks) and tick_stamps[k] < sc_stamps[j]:
-                if j > 0:
-                    windows.append(
-                        _snapshot(
-                            log.name, m, ticks[k], tick_stamps[k], res.stamps, ekf_poses, settings.window_m
-                        )
-                    )
-                k += 1
-            p = sensor[j]
-            m.integrate(
-                (float(p[0]), float(p[1]), float(p[2])),
-                scans.ranges[idx],
-                angles,
-                scans.range_min,
-                scans.range_max,
-            )
-        while k < len(ticks) and tick_stamps[k] <= data_end:
+        done = 0
+
+        def feed(upto: int) -> None:
+            """Integrate scans [done, upto) in batches (their geometry vectorised together)."""
+            nonlocal done
+            for c in range(done, upto, MAP_BATCH):
+                e = min(c + MAP_BATCH, upto)
+                m.integrate_batch(
+                    sensor[c:e], scans.ranges[si[c:e]], angles, scans.range_min, scans.range_max
+                )
+            done = max(done, upto)
+
+        # no window before the first scan nor after the robot's data ends; scans up to a tick's stamp are
+        # in its window
+        for k in range(int(np.searchsorted(tick_stamps, sc_stamps[0], side="left")), len(ticks)):
+            if tick_stamps[k] > data_end:
+                break
+            feed(int(np.searchsorted(sc_stamps, tick_stamps[k], side="right")))
             windows.append(
                 _snapshot(log.name, m, ticks[k], tick_stamps[k], res.stamps, ekf_poses, settings.window_m)
             )
-            k += 1
+        feed(len(si))
         grid = m.grid()
         n_scans = len(si)
     elif log.maps:

@@ -21,6 +21,9 @@ from .scanmatch import between, compose
 
 GATE_RESET_AFTER = 1  # this many gated corrections in a row: the next one is taken (the prior widened)
 SANE_VAR_MAX = 1e6
+LASER_SHARE = (
+    0.0  # share of the predicted laser variance taken off the disagreement (0: the wheels take it all)
+)
 
 
 def sane_variances(cov: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -162,7 +165,9 @@ def run_ekf(
                 rot = np.array([[c, -s], [s, c]])
                 if odom_inc_var is not None and odom_stamps is not None:
                     # the (adaptive) variance of the odometry increment this step is part of
-                    k = min(max(int(np.searchsorted(odom_stamps, t, side="left")) - 1, 0), len(odom_inc_var) - 1)
+                    k = min(
+                        max(int(np.searchsorted(odom_stamps, t, side="left")) - 1, 0), len(odom_inc_var) - 1
+                    )
                     frac = dt / max(float(odom_stamps[k + 1] - odom_stamps[k]), 1e-9)
                     var = odom_inc_var[k] * frac
                     body = np.diag([var[0], var[1]])
@@ -204,6 +209,10 @@ def run_ekf(
                     gated += 1
                     gated_run += 1
                     warnings["ekf: laser correction gated"] += 1
+                    # later matches against this scan are then read relative to the laser's view of it:
+                    # if the wheels slipped, they agree with it and the next correction is taken; had
+                    # the fused (slipped) pose been kept, its error would stay in every later reference
+                    gated_z = z
                 else:
                     if not blind and d2 > settings.gate_chi2:
                         # ... but when the laser keeps disagreeing, the prediction is what is wrong (a wheel
@@ -213,7 +222,10 @@ def run_ekf(
                     gated_run = 0
                     f.update(z.reshape(3, 1), _hj, _h, R=R, residual=_residual_col)
                     accepted += 1
-            post[j] = f.x[:3, 0]
+                    gated_z = None
+                post[j] = f.x[:3, 0] if gated_z is None else gated_z
+            else:
+                post[j] = f.x[:3, 0]
         f.x[2, 0] = float(wrap_angle(f.x[2, 0]))
         out[i] = f.x[:3, 0]
     return EkfResult(all_t, out, accepted, gated)
@@ -276,8 +288,10 @@ def calibrate_odometry(
         scale[k] = float(np.clip(sxy / sxx, 0.7, 1.3))
         sol = np.linalg.solve(A, bvec)
         ab[k] = (float(np.clip(sol[0], 0.7, 1.3)), float(np.clip(sol[1], -0.2, 0.2)))
-        if not use[k] or abs(dw[k, 0] - dl[k, 0]) > 0.02 + 0.2 * abs(dl[k, 0]) or abs(dw[k, 2] - dl[k, 2]) > (
-            0.02 + 0.2 * abs(dl[k, 2])
+        if (
+            not use[k]
+            or abs(dw[k, 0] - dl[k, 0]) > 0.02 + 0.2 * abs(dl[k, 0])
+            or abs(dw[k, 2] - dl[k, 2]) > (0.02 + 0.2 * abs(dl[k, 2]))
         ):
             continue  # no match, or a wheel slip: no evidence about the calibration
         lam = math.exp(-dt[k] / memory_s)
@@ -314,9 +328,13 @@ def wheel_noise(
     laser's own variance (Sage-Husa-style adaptive process noise). ``prior_var_per_s2`` (x, y, yaw
     variance rates, per s²) starts the estimate."""
     yaw_u = np.unwrap(odom_poses[:, 2])
-    w_at = np.column_stack([np.interp(scan_stamps, odom_stamps, odom_poses[:, 0]),
-                            np.interp(scan_stamps, odom_stamps, odom_poses[:, 1]),
-                            np.interp(scan_stamps, odom_stamps, yaw_u)])
+    w_at = np.column_stack(
+        [
+            np.interp(scan_stamps, odom_stamps, odom_poses[:, 0]),
+            np.interp(scan_stamps, odom_stamps, odom_poses[:, 1]),
+            np.interp(scan_stamps, odom_stamps, yaw_u),
+        ]
+    )
     dw = between(w_at[:-1], w_at[1:])
     dl = between(laser_poses[:-1], laser_poses[1:])
     dt = np.diff(scan_stamps)
@@ -332,7 +350,7 @@ def wheel_noise(
             continue
         e = dw[k] - dl[k]
         e[2] = float(wrap_angle(e[2]))
-        sample = np.maximum(e * e - laser_var[k + 1], floor) / dt[k]
+        sample = np.maximum(e * e - LASER_SHARE * laser_var[k + 1], floor) / dt[k]
         lam = math.exp(-dt[k] / memory_s)
         rate = lam * rate + (1 - lam) * sample
     k_of = np.clip(np.searchsorted(scan_stamps, odom_stamps[1:], side="left") - 1, 0, max(n - 1, 0))

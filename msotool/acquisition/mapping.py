@@ -1,8 +1,9 @@
 """Log-odds occupancy mapping from laser scans at fused poses (REP 117 beams), on a grid that grows.
 
 The free space a scan observes is its visibility polygon (sensor position, then every beam's end point,
-pulled back 1.5 cells, in angle order), filled in one call with ``cv2.fillPoly`` in 1/16-cell fixed point: all beams' cells at once,
-each cell updated at most once per scan, with hits taking precedence over misses. Beams without
+pulled back 1.5 cells, in angle order), filled in one call with ``cv2.fillPoly`` in 1/16-cell fixed
+point: all beams' cells at once, each cell updated at most once per scan, with hits taking precedence
+over misses, and the log-odds added in place by ``cv2.add`` under that mask. Beams without
 information (NaN, -inf, outside [range_min, range_max]) put their vertex at the sensor, so the polygon
 leaves their wedge untouched; +inf beams are free up to range_max and hit nothing.
 """
@@ -27,10 +28,9 @@ def beam_endpoints(
 ) -> tuple[np.ndarray, np.ndarray]:
     """REP 117 per beam: (free length m, hit mask). Invalid beams get length 0 and no hit."""
     r = np.asarray(ranges_m, dtype=np.float64)
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(r) & (r >= range_min_m) & (r <= range_max_m)
-    no_return = np.isposinf(r)
-    length = np.where(valid, r, np.where(no_return, range_max_m, 0.0))
+    valid = (r >= range_min_m) & (r <= range_max_m)  # False for NaN and ±inf
+    length = np.where(valid, r, 0.0)
+    length[r == np.inf] = range_max_m
     return length, valid
 
 
@@ -79,45 +79,81 @@ class LogOddsMap:
         range_max_m: float,
     ) -> None:
         """Fold one scan taken at ``sensor_pose`` (the sensor's pose in the map frame) into the grid."""
-        length, hit = beam_endpoints(ranges_m, range_min_m, range_max_m)
-        sx, sy, syaw = sensor_pose
-        a = angles_rad + syaw
-        ex = sx + np.cos(a) * length
-        ey = sy + np.sin(a) * length
-        self._ensure(
-            min(float(ex.min()), sx),
-            min(float(ey.min()), sy),
-            max(float(ex.max()), sx),
-            max(float(ey.max()), sy),
+        self.integrate_batch(
+            np.asarray([sensor_pose], dtype=np.float64),
+            np.asarray(ranges_m)[None, :],
+            angles_rad,
+            range_min_m,
+            range_max_m,
         )
+
+    def integrate_batch(
+        self,
+        sensor_poses: np.ndarray,
+        ranges_m: np.ndarray,
+        angles_rad: np.ndarray,
+        range_min_m: float,
+        range_max_m: float,
+    ) -> None:
+        """Fold scans [N, beams] taken at ``sensor_poses`` [N, 3] into the grid, in order. The geometry of
+        all of them is computed at once; each scan then costs one polygon fill and two in-place adds."""
+        if len(sensor_poses) == 0:
+            return
+        length, hit = beam_endpoints(ranges_m, range_min_m, range_max_m)
         res = self.resolution_m
-        ox, oy = self.origin_xy
-        # endpoints in cell units of the grid
-        cu = (ex - ox) / res
-        cv = (ey - oy) / res
-        su, sv = (sx - ox) / res, (sy - oy) / res
-        u0 = int(min(cu.min(), su))
-        v0 = int(min(cv.min(), sv))
-        u1 = int(max(cu.max(), su)) + 1
-        v1 = int(max(cv.max(), sv)) + 1
-        st = self.settings
-        delta = np.zeros((v1 - v0, u1 - u0), dtype=np.float32)
-        pts = np.empty((len(a) + 1, 2), dtype=np.int32)
-        # fillPoly samples pixel centres at integer coordinates: shift by half a cell
-        pts[0, 0] = int((su - u0 - 0.5) * 16.0)
-        pts[0, 1] = int((sv - v0 - 0.5) * 16.0)
-        # the polygon's edges join neighbouring end points, i.e. they run along the walls: pulled back
-        # short of each return, they do not clear the wall cells between sparse far returns
-        back = np.where(hit, np.minimum(FREE_SHORTFALL_CELLS, length / res), 0.0)
+        sx, sy = sensor_poses[:, 0:1], sensor_poses[:, 1:2]
+        a = angles_rad[None, :] + sensor_poses[:, 2:3]
         ca, sa = np.cos(a), np.sin(a)
-        pts[1:, 0] = ((cu - back * ca - u0 - 0.5) * 16.0).astype(np.int32)
-        pts[1:, 1] = ((cv - back * sa - v0 - 0.5) * 16.0).astype(np.int32)
-        cv2.fillPoly(delta, [pts], float(st.logodds_miss), cv2.LINE_8, _SHIFT)
-        delta[(cv[hit] - v0).astype(np.intp), (cu[hit] - u0).astype(np.intp)] = st.logodds_hit
-        box = self.logodds[v0:v1, u0:u1]
-        box += delta
-        np.clip(box, st.logodds_min, st.logodds_max, out=box)
-        self.scans += 1
+        lc = length / res  # end points in cells from the sensor
+        cu = ca * lc
+        cv = sa * lc
+        lo_u = np.minimum(cu.min(axis=1), 0.0)
+        hi_u = np.maximum(cu.max(axis=1), 0.0)
+        lo_v = np.minimum(cv.min(axis=1), 0.0)
+        hi_v = np.maximum(cv.max(axis=1), 0.0)
+        px, py = sensor_poses[:, 0], sensor_poses[:, 1]
+        self._ensure(
+            float((px + lo_u * res).min()),
+            float((py + lo_v * res).min()),
+            float((px + hi_u * res).max()),
+            float((py + hi_v * res).max()),
+        )
+        ox, oy = self.origin_xy
+        su = (sx[:, 0] - ox) / res
+        sv = (sy[:, 0] - oy) / res
+        u0 = (su + lo_u).astype(np.int64)  # positive: the grid holds the box with a margin
+        v0 = (sv + lo_v).astype(np.int64)
+        u1 = (su + hi_u).astype(np.int64) + 1
+        v1 = (sv + hi_v).astype(np.int64) + 1
+        cu += (su - u0)[:, None]  # relative to each scan's box corner
+        cv += (sv - v0)[:, None]
+        # the polygon's edges join neighbouring end points, i.e. they run along the walls: pulled back
+        # short of each return, they do not clear the wall cells between sparse far returns.
+        # fillPoly samples pixel centres at integer coordinates: shift by half a cell.
+        back = np.minimum(FREE_SHORTFALL_CELLS, lc) * hit
+        n, beams = lc.shape
+        pts = np.empty((n, beams + 1, 2), dtype=np.int32)
+        pts[:, 0, 0] = (su - u0 - 0.5) * 16.0
+        pts[:, 0, 1] = (sv - v0 - 0.5) * 16.0
+        pts[:, 1:, 0] = (cu - back * ca - 0.5) * 16.0
+        pts[:, 1:, 1] = (cv - back * sa - 0.5) * 16.0
+        hu = cu.astype(np.intp)
+        hv = cv.astype(np.intp)
+        st = self.settings
+        miss = (float(st.logodds_miss), 0.0, 0.0, 0.0)
+        lmin, lmax, lhit = float(st.logodds_min), np.float32(st.logodds_max), np.float32(st.logodds_hit)
+        for j in range(n):
+            mask = np.zeros((int(v1[j] - v0[j]), int(u1[j] - u0[j])), dtype=np.uint8)
+            cv2.fillPoly(mask, [pts[j]], 1, cv2.LINE_8, _SHIFT)
+            h = hit[j]
+            hvj, huj = hv[j][h], hu[j][h]
+            mask[hvj, huj] = 0  # a hit wins over a miss in the same cell
+            box = self.logodds[v0[j] : v1[j], u0[j] : u1[j]]  # a view: cv2 updates it in place
+            cv2.add(box, miss, dst=box, mask=mask)
+            cv2.max(box, lmin, dst=box)
+            # fancy assignment: a cell hit by several beams is updated once
+            box[hvj, huj] = np.minimum(box[hvj, huj] + lhit, lmax)
+        self.scans += n
 
     # -- output ---------------------------------------------------------------------------------------
     def cells(self, logodds: np.ndarray | None = None) -> np.ndarray:

@@ -207,12 +207,20 @@ def _associate(kf: Keyframe, px: np.ndarray, py: np.ndarray, max_d: float) -> tu
 _OFFSETS = np.arange(-SEARCH_BEAMS, SEARCH_BEAMS + 1)
 
 
-def icp(kf: Keyframe, src: np.ndarray, init: np.ndarray, settings: ScanMatchSettings) -> Match:
+def icp(
+    kf: Keyframe,
+    src: np.ndarray,
+    init: np.ndarray,
+    settings: ScanMatchSettings,
+    prior_info: np.ndarray | None = None,
+) -> Match:
     """Point-to-line ICP of ``src`` (base frame points) against ``kf``, from the pose guess ``init``.
 
     Gauss-Newton with Huber weights; after convergence, the part of the motion along directions the
     scene does not constrain (small Hessian eigenvalues) is taken back to the guess's (solution
-    remapping), and those directions get the failure variance."""
+    remapping), and those directions get the failure variance. ``prior_info`` (3x3, in units of squared
+    residual metres) pulls the solution toward ``init``, the wheels' motion: a MAP match that keeps the
+    matcher out of far local minima (a corridor's repeated doors)."""
     x = np.array(init, dtype=np.float64)
     x0 = x.copy()
     n_src = len(src)
@@ -249,7 +257,14 @@ def icp(kf: Keyframe, src: np.ndarray, init: np.ndarray, settings: ScanMatchSett
         Jw = J * w[:, None]
         H = Jw.T @ J
         g = Jw.T @ r
-        step = -np.linalg.solve(H + (1e-9 * (H[0, 0] + H[1, 1] + H[2, 2]) + 1e-12) * np.eye(3), g)
+        Ht = H + (1e-9 * (H[0, 0] + H[1, 1] + H[2, 2]) + 1e-12) * np.eye(3)
+        gt = g
+        if prior_info is not None:
+            dx = x - x0
+            dx[2] = float(wrap_angle(dx[2]))
+            Ht = Ht + prior_info
+            gt = g + prior_info @ dx
+        step = -np.linalg.solve(Ht, gt)
         x += step
         if abs(step[0]) + abs(step[1]) < CONVERGED_STEP and abs(step[2]) < CONVERGED_STEP:
             break
@@ -258,31 +273,32 @@ def icp(kf: Keyframe, src: np.ndarray, init: np.ndarray, settings: ScanMatchSett
     x[2] = float(wrap_angle(x[2]))
     if inl < settings.min_inliers or inl / n_src < settings.min_inlier_ratio:
         return Match(x, fail_cov, False, inl, False)
-    evals, evecs = np.linalg.eigh(H)
-    sigma2 = float(np.sum(w * r * r) / max(float(np.sum(w)), 1e-12))
-    std_dir = np.sqrt(settings.covariance_scale * sigma2 / np.maximum(evals, 1e-300))
-    # how well the scene constrains each direction, independent of units and noise: the eigenvalues of
-    # the Hessian with rotation in metres at the points' RMS range, per inlier (1 = every point measures
-    # it fully). A direction few points measure (a corridor's axis, a single wall with some clutter) is
-    # unconstrained; so is one whose predicted std exceeds degenerate_std_m.
+    # how well the scene constrains each direction, independent of units and noise: the eigen-directions
+    # of the Hessian with rotation in metres at the points' RMS range (D), per unit weight (1 = every
+    # point measures it fully). A direction few points measure (a corridor's axis, a single wall with
+    # some clutter) is unconstrained; so is one whose predicted std exceeds degenerate_std_m.
+    sum_w = max(float(np.sum(w)), 1e-12)
+    sigma2 = float(np.sum(w * r * r)) / sum_w
     lever = max(math.sqrt(float(np.mean(pxm * pxm + pym * pym))), 0.1)
-    scale = np.array([1.0, 1.0, 1.0 / lever])
-    evals_n = np.linalg.eigvalsh(H * np.outer(scale, scale)) / float(np.sum(w))
-    weak = int(np.sum(evals_n < settings.degenerate_ratio))
-    keep = std_dir <= settings.degenerate_std_m
-    keep[:weak] = False  # the weakest directions of H (eigh sorts ascending in both)
+    dscale = np.array([1.0, 1.0, 1.0 / lever])
+    evals_n, evecs_n = np.linalg.eigh(H * np.outer(dscale, dscale))
+    evals_n = np.maximum(evals_n, 1e-300)
+    var_n = settings.covariance_scale * sigma2 / evals_n  # in m² (rotation: m² at the lever)
+    keep = (evals_n / sum_w >= settings.degenerate_ratio) & (np.sqrt(var_n) <= settings.degenerate_std_m)
     degenerate = bool((~keep).any())
     if degenerate:
+        # solution remapping: the motion along unconstrained directions is the guess's
         d = x - x0
         d[2] = float(wrap_angle(d[2]))
-        good = evecs[:, keep]
-        x = x0 + good @ (good.T @ d)
+        good = evecs_n[:, keep]
+        x = x0 + dscale * (good @ (good.T @ (d / dscale)))
         x[2] = float(wrap_angle(x[2]))
     # the classic ICP covariance (residual variance times the inverse Hessian), scaled up because
-    # neighbouring residuals are correlated, plus the settings' floor; unconstrained eigen-directions get
-    # the failure variance
-    var = np.where(keep, std_dir**2, fail_var)
-    cov = (evecs * var) @ evecs.T + np.diag(
+    # neighbouring residuals are correlated, plus the settings' floor; unconstrained directions get the
+    # failure variance
+    var_n = np.where(keep, var_n, fail_var)
+    cov_n = (evecs_n * var_n) @ evecs_n.T
+    cov = cov_n * np.outer(dscale, dscale) + np.diag(
         [settings.std_xy_m**2, settings.std_xy_m**2, settings.std_yaw_rad**2]
     )
     return Match(x, cov, True, inl, degenerate)
@@ -299,6 +315,7 @@ class LaserOdometry:
     cov: np.ndarray  # [N, 3, 3]
     ok: np.ndarray  # bool [N]
     poses: np.ndarray  # [N, 3] chained base poses, first = (0, 0, 0)
+    degenerate: np.ndarray  # bool [N]: some direction was unconstrained (it took the seed's motion)
 
 
 def laser_odometry(
@@ -321,6 +338,7 @@ def laser_odometry(
     cov = np.zeros((n, 3, 3))
     ok = np.zeros(n, dtype=bool)
     kf_index = np.zeros(n, dtype=np.int64)
+    degenerate = np.zeros(n, dtype=bool)
     stamps = scans.stamps[order]
     kf: Keyframe | None = None
     kf_i = 0
@@ -345,18 +363,37 @@ def laser_odometry(
             motion = velocity * float(stamps[j] - stamps[j - 1])
         guess = compose(poses[j - 1], motion)
         init = between(poses[kf_i], guess)
-        m = icp(kf, pts, init, settings)
+        prior = None
+        sd_xy = sd_th = 0.0
+        if seed_motion is not None:
+            sd_xy = settings.seed_std_m + settings.seed_std_fraction * math.hypot(motion[0], motion[1])
+            sd_th = settings.seed_std_rad + settings.seed_std_fraction * abs(motion[2])
+            prior = settings.match_noise_m**2 * np.diag([sd_xy**-2, sd_xy**-2, sd_th**-2])
+        m = icp(kf, pts, init, settings, prior)
         kf_index[j] = kf_i
+        dropped = False
+        if m.ok and seed_motion is not None and settings.seed_gate_sigma is not None:
+            # wheels do not err by this much in one scan interval, a confident wrong match does (a moving
+            # robot as the only feature along a corridor): take the wheels' motion instead
+            dev = m.pose - init
+            dev[2] = float(wrap_angle(dev[2]))
+            k = settings.seed_gate_sigma
+            if math.hypot(dev[0], dev[1]) > k * sd_xy or abs(dev[2]) > k * sd_th:
+                warnings["scanmatch: match far from the wheel odometry, dropped"] += 1
+                m = Match(init, np.diag([fail_var] * 3), False, m.inliers, m.degenerate)
+                dropped = True
         if m.ok:
             rel[j] = m.pose
             poses[j] = compose(poses[kf_i], m.pose)
             ok[j] = True
             if m.degenerate:
+                degenerate[j] = True
                 warnings["scanmatch: degenerate geometry"] += 1
         else:
             rel[j] = init
             poses[j] = guess
-            warnings["scanmatch: match failed"] += 1
+            if not dropped:
+                warnings["scanmatch: match failed"] += 1
         cov[j] = m.cov
         dt = float(stamps[j] - stamps[j - 1])
         if dt > 0:
@@ -368,4 +405,4 @@ def laser_odometry(
         if far and len(pts) >= settings.min_inliers and (m.ok or not ok[j]):
             kf = make_keyframe(scans.ranges[si], angles, scans.range_min, rmax, offset)
             kf_i = j
-    return LaserOdometry(stamps, kf_index, rel, cov, ok, poses)
+    return LaserOdometry(stamps, kf_index, rel, cov, ok, poses, degenerate)

@@ -10,11 +10,14 @@ Estimation (better than m-explore's single AKAZE + RANSAC guess that silently fa
    method: the circular cross-correlation of the spectra peaks at the relative heading, modulo 180°, and in
    a rectilinear building modulo 90°, so each peak is tried at +0/90/180/270°), each with its translations
    from an FFT correlation of walls-on-walls minus walls-on-free; plus SIFT feature + RANSAC guesses;
-4. the best hypotheses are refined by ICP on occupied cells and verified by the acceptance index
+4. the best hypotheses are refined by ICP on occupied cells (and kept unrefined too: ICP can slide along
+   a corridor-like overlap), polished by hill-climbing the verification score, and verified by the
+   acceptance index
    ω = agr / (agr + dis) (Birk & Carpin: cells both maps know, agreeing / disagreeing on free vs
    occupied). A robot is placed only if ω ≥ ``min_acceptance`` and the maps overlap by at least
    ``min_overlap_cells`` and its walls meet the placed walls (``min_wall_fit``, since free-on-free
-   agreement dominates ω, a map of noise would pass on ω alone); otherwise its frame is
+   agreement dominates ω, a map of noise would pass on ω alone) and no clearly different placement
+   matches nearly as many walls (``max_ambiguity``: identical rooms side by side); otherwise its frame is
    ``source="unplaced"`` and it is reported, never merged.
 """
 
@@ -22,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -58,16 +61,22 @@ class Placement:
     overlap_cells: int  # agr + dis
     score: float  # what ranks hypotheses: occupied-on-occupied agreements minus disagreements
     wall_fit: float = 0.0  # share of the source's walls over known target cells that lie on target walls
+    ambiguity: float = 0.0  # best clearly different placement's wall agreement over this one's (0: unique)
+    agr_occ: int = 0  # cells occupied in both maps
 
 
 def resolve_frames(
-    grids: Mapping[str, Grid], known: Mapping[str, Pose2D], settings: MergingSettings
+    grids: Mapping[str, Grid],
+    known: Mapping[str, Pose2D],
+    settings: MergingSettings,
+    reasons: dict[str, str] | None = None,
 ) -> dict[str, Frame]:
     """Frames for every robot of ``grids``: known (confidence 1), estimated (confidence ω) or unplaced.
 
     ``settings.frames``: ``known`` uses only known poses (others unplaced), ``estimated`` estimates all but
     the anchor (whose known pose, if any, ties the estimate to the world), ``auto`` estimates only where no
     pose is known (and, with ``refine_known``, nudges the known frames to fit the maps: source "refined").
+    ``reasons``, if given, receives for each unplaced robot why (for the report's warnings).
     """
     names = sorted(grids)
     if not names:
@@ -96,13 +105,11 @@ def resolve_frames(
             anchor = max(names, key=lambda r: (grids[r].known_cells, -names.index(r)))
             frames[anchor] = Frame((0.0, 0.0, 0.0), "estimated", 1.0)
     todo = [r for r in names if r not in frames]
-    best_seen: dict[str, float] = dict.fromkeys(todo, 0.0)
+    last: dict[str, Placement | None] = dict.fromkeys(todo)
     while todo:
         target = max_merge([(grids[r], f.pose) for r, f in frames.items() if f.source != "unplaced"])
         results = {r: estimate_pose(grids[r], target, settings) for r in todo}
-        for r, p in results.items():
-            if p is not None:
-                best_seen[r] = max(best_seen[r], p.acceptance)
+        last.update(results)
         ok = {r: p for r, p in results.items() if p is not None and _passes(p, settings)}
         if not ok:
             break
@@ -110,8 +117,27 @@ def resolve_frames(
         frames[r] = Frame(ok[r].pose, "estimated", round(ok[r].acceptance, 4))
         todo.remove(r)
     for r in todo:
-        frames[r] = Frame((0.0, 0.0, 0.0), "unplaced", round(best_seen[r], 4))
+        p = last[r]
+        frames[r] = Frame((0.0, 0.0, 0.0), "unplaced", 0.0 if p is None else round(p.acceptance, 4))
+        if reasons is not None:
+            reasons[r] = _why_not(p, settings)
     return {r: frames[r] for r in names}
+
+
+def _why_not(p: Placement | None, settings: MergingSettings) -> str:
+    """Why a robot's best placement was refused, in words."""
+    if p is None:
+        return "its map has too few walls to match"
+    why = []
+    if p.acceptance < settings.min_acceptance:
+        why.append(f"acceptance {p.acceptance:.2f} < {settings.min_acceptance}")
+    if p.overlap_cells < settings.min_overlap_cells:
+        why.append(f"overlap {p.overlap_cells} cells < {settings.min_overlap_cells}")
+    if p.wall_fit < settings.min_wall_fit:
+        why.append(f"walls fit {p.wall_fit:.2f} < {settings.min_wall_fit}")
+    if p.ambiguity > settings.max_ambiguity:
+        why.append(f"ambiguous: a placement > 1 m away matches {p.ambiguity:.2f} as many walls")
+    return "; ".join(why) or "no placement passed"
 
 
 def refine_known_frames(
@@ -171,6 +197,7 @@ def _passes(p: Placement, settings: MergingSettings) -> bool:
         p.acceptance >= settings.min_acceptance
         and p.overlap_cells >= settings.min_overlap_cells
         and p.wall_fit >= settings.min_wall_fit
+        and p.ambiguity <= settings.max_ambiguity
     )
 
 
@@ -199,7 +226,8 @@ def estimate_pose(source: Grid, target: Grid, settings: MergingSettings) -> Plac
         return None
     hyps: list[tuple[float, Pose2D]] = []
     spectra = TargetSpectra(target, source)
-    for yaw in rotation_candidates(src_pts, tgt_pts, source.resolution):
+    yaws = rotation_candidates(src_pts, tgt_pts, source.resolution)
+    for yaw in yaws:
         hyps.extend(translation_candidates(source, spectra, yaw, settings.hypotheses_per_rotation))
     hyps.extend((0.0, p) for p in feature_candidates(source, target))
     if not hyps:
@@ -215,7 +243,35 @@ def estimate_pose(source: Grid, target: Grid, settings: MergingSettings) -> Plac
         for v in (raw, refined):
             if best is None or v.score > best.score:
                 best = v
-    return None if best is None else local_search(source, target, best)
+    if best is None:
+        return None
+    best = local_search(source, target, best)
+    return replace(best, ambiguity=ambiguity(source, target, spectra, best, yaws))
+
+
+def ambiguity(
+    source: Grid, target: Grid, spectra: TargetSpectra, best: Placement, yaws: list[float]
+) -> float:
+    """Wall agreement of the best clearly different placement (> 1 m or > 10° away) over the best's.
+
+    In a building of identical rooms (or a symmetric one) a map fits one room over, or turned half a
+    turn, as well as over the right place, often better (more overlap), and the score alone cannot tell;
+    a second peak nearly as high says so.
+    """
+    if best.agr_occ <= 0:
+        return 1.0
+    bx, by, byaw = best.pose
+    alts: list[Placement] = []
+    for yaw in [byaw, *yaws]:
+        for _, p in translation_candidates(source, spectra, yaw, 6):
+            dyaw = abs((p[2] - byaw + math.pi) % (2 * math.pi) - math.pi)
+            if math.hypot(p[0] - bx, p[1] - by) > 1.0 or dyaw > math.radians(10):
+                alts.append(verify(source, target, p))
+    alts.sort(key=lambda v: -v.score)
+    # compare wall-on-wall agreement, not the score: with noisy maps the disagreements make the scores
+    # small and their ratio unstable, while walls meeting walls is what an alias must reproduce
+    walls = [local_search(source, target, v).agr_occ for v in alts[:3]]
+    return max(walls, default=0) / max(best.agr_occ, 1)
 
 
 def local_search(source: Grid, target: Grid, start: Placement, max_rounds: int = 6) -> Placement:
@@ -423,4 +479,4 @@ def verify(source: Grid, target: Grid, pose: Pose2D) -> Placement:
     s_seen = s_occ & (t_occ | t_free | near)
     walls = int(np.count_nonzero(s_seen))
     fit = int(np.count_nonzero(s_seen & near)) / walls if walls else 0.0
-    return Placement(pose, acc, total, float(agr_occ - dis), fit)
+    return Placement(pose, acc, total, float(agr_occ - dis), fit, agr_occ=agr_occ)

@@ -1,0 +1,117 @@
+"""Acquisition benchmark: grid-update and scan-matching throughput (scans per CPU second, one core).
+
+Prints, in one run: the vectorised grid update for 360-beam scans at 0.05 m, a naive pure-Python
+per-beam Bresenham log-odds loop on the same scans as the reference, and point-to-line ICP laser
+odometry. Scans are ray-cast in the synthetic room of the tests (walls 1-8 m away), so the figures are
+for realistic indoor scans. Run: ``python3 bench/bench_acquisition.py``.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from acquisition_helpers import synthetic_robot
+
+from msotool.acquisition.mapping import LogOddsMap, beam_endpoints
+from msotool.acquisition.scanmatch import compose, laser_odometry, sensor_offset
+from msotool.config import MappingSettings, ScanMatchSettings
+
+
+def naive_update(
+    L: np.ndarray,
+    origin: tuple[float, float],
+    res: float,
+    pose: np.ndarray,
+    ranges: np.ndarray,
+    angles: np.ndarray,
+    rmin: float,
+    rmax: float,
+    st: MappingSettings,
+) -> None:
+    """Per-beam integer Bresenham in pure Python (the reference a C++ mapper would run)."""
+    length, hit = beam_endpoints(ranges, rmin, rmax)
+    x0 = int((pose[0] - origin[0]) // res)
+    y0 = int((pose[1] - origin[1]) // res)
+    for k in range(len(angles)):
+        a = angles[k] + pose[2]
+        x1 = int((pose[0] + np.cos(a) * length[k] - origin[0]) // res)
+        y1 = int((pose[1] + np.sin(a) * length[k] - origin[1]) // res)
+        dx, dy = abs(x1 - x0), -abs(y1 - y0)
+        sx, sy = (1 if x0 < x1 else -1), (1 if y0 < y1 else -1)
+        err, x, y = dx + dy, x0, y0
+        while (x, y) != (x1, y1):
+            L[y, x] = max(st.logodds_min, L[y, x] + st.logodds_miss)
+            e2 = 2 * err
+            if e2 >= dy:
+                err += dy
+                x += sx
+            if e2 <= dx:
+                err += dx
+                y += sy
+        if hit[k]:
+            L[y1, x1] = min(st.logodds_max, L[y1, x1] + st.logodds_hit)
+
+
+def main() -> None:
+    log = synthetic_robot(seed=0, duration_s=120.0, beams=360)
+    scans = log.scans
+    gt = log.ground_truth
+    assert scans is not None and gt is not None
+    idx = np.searchsorted(gt.stamps, scans.stamps) - 1
+    base = np.column_stack([gt.x[idx], gt.y[idx], gt.yaw[idx]])
+    off = sensor_offset(log.static_tf, scans.frame_id, "base_link")
+    assert off is not None
+    sensor = compose(base, np.array(off))
+    angles = scans.angles
+    st = MappingSettings()
+    n = len(scans)
+
+    m = LogOddsMap(0.05, st)
+    m.integrate(tuple(sensor[0]), scans.ranges[0], angles, scans.range_min, scans.range_max)  # warm-up
+    t = time.process_time()
+    for j in range(0, n, 50):  # batches, as acquire() feeds the scans between two ticks
+        m.integrate_batch(
+            sensor[j : j + 50], scans.ranges[j : j + 50], angles, scans.range_min, scans.range_max
+        )
+    fast = n / (time.process_time() - t)
+    m1 = LogOddsMap(0.05, st)
+    t = time.process_time()
+    for j in range(n):
+        p = sensor[j]
+        m1.integrate(
+            (float(p[0]), float(p[1]), float(p[2])), scans.ranges[j], angles, scans.range_min, scans.range_max
+        )
+    single = n / (time.process_time() - t)
+
+    L = np.zeros((300, 340), dtype=np.float32)
+    origin = (-2.0, -2.0)
+    k_naive = 40
+    t = time.process_time()
+    for j in range(k_naive):
+        naive_update(
+            L, origin, 0.05, sensor[j], scans.ranges[j], angles, scans.range_min, scans.range_max, st
+        )
+    naive = k_naive / (time.process_time() - t)
+
+    t = time.process_time()
+    w: Counter[str] = Counter()
+    laser_odometry(scans, np.arange(n), off, ScanMatchSettings(), None, w)
+    match = n / (time.process_time() - t)
+
+    beams = scans.ranges.shape[1]
+    print(f"scans: {n} x {beams} beams, grid 0.05 m, walls 0.5-8 m away")
+    print(f"grid update (vectorised, cv2.fillPoly visibility polygon): {fast:8.0f} scans/s per core")
+    print(f"  the same, one scan per call:                              {single:8.0f} scans/s per core")
+    print(f"grid update (naive pure-Python per-beam Bresenham):         {naive:8.0f} scans/s per core")
+    print(f"scan matching (point-to-line ICP against keyframes):        {match:8.0f} scans/s per core")
+
+
+if __name__ == "__main__":
+    main()
