@@ -1,10 +1,15 @@
 """Laser odometry: point-to-line ICP of each scan against a keyframe, seeded by the wheel odometry.
 
 Scans are turned into points in the robot's base frame (the sensor's mounting offset from /tf_static is
-applied), voxel-thinned, and matched with a vectorised Gauss-Newton point-to-line ICP over a
-``scipy.spatial.cKDTree`` of the keyframe. A match with too few inliers fails (its covariance becomes
-``failure_std_m``), and directions the scene does not constrain (a corridor's axis, found from the
-eigenvalues of the Hessian) are neither updated nor trusted: their variance is the failure one.
+applied), thinned to at most ~400 beams, and matched with a vectorised Gauss-Newton point-to-line ICP
+with Huber weights. Correspondences are found by projective association (each point's bearing from the
+keyframe's sensor gives the keyframe beams to search, +-2) instead of a ``scipy.spatial.cKDTree``: with
+ordered scans it finds the neighbours without building a tree per keyframe, and it is what lets the
+matcher reach the scan rate target (a tree query per iteration cost more than the whole match budget
+here). A match with too few
+inliers fails (its covariance becomes ``failure_std_m``); directions the scene does not constrain (a
+corridor's axis, from the eigenvalues of the unit-normalised Hessian) keep the seed's motion and get the
+failure variance.
 """
 
 from __future__ import annotations
