@@ -17,11 +17,11 @@ import numpy as np
 import yaml
 
 from ..errors import InputError
-from ..model import Grid
+from ..model import FREE_MAX_PCT, OCCUPIED_MIN_PCT, Grid
 from .atomic import write_bytes, write_text
 
-SAVE_FREE_MAX = 25  # occupancy ≤ this is saved as free (254)
-SAVE_OCCUPIED_MIN = 65  # occupancy ≥ this is saved as occupied (0)
+SAVE_FREE_MAX = FREE_MAX_PCT  # occupancy ≤ this is saved as free (254)
+SAVE_OCCUPIED_MIN = OCCUPIED_MIN_PCT  # occupancy ≥ this is saved as occupied (0)
 YAML_FREE_THRESH = 0.196
 YAML_OCCUPIED_THRESH = 0.65
 

@@ -16,11 +16,13 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from ..model import FREE, OCCUPIED, UNKNOWN, Grid, Pose2D, Window
+from ..model import FREE, FREE_MAX_PCT, OCCUPIED, OCCUPIED_MIN_PCT, UNKNOWN, Grid, Pose2D, Window
 from .geometry import WorldBox, box_of, warp_cells
 
-FREE_MAX = 25  # occupancy ≤ this is a free judgment (nav2's free_thresh 0.25 · 100)
-OCCUPIED_MIN = 65  # occupancy ≥ this is an occupied judgment (nav2's occupied_thresh 0.65 · 100)
+FREE_MAX = FREE_MAX_PCT  # occupancy ≤ this is a free judgment (nav2's free_thresh 0.25 · 100)
+OCCUPIED_MIN = (
+    OCCUPIED_MIN_PCT  # occupancy ≥ this is an occupied judgment (nav2's occupied_thresh 0.65 · 100)
+)
 _GROW_MARGIN_CELLS = 64  # pad this much beyond what is needed so growth is rare, not once per window
 
 
