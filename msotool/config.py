@@ -18,6 +18,7 @@ from typing import Any, Literal
 import yaml
 
 from .errors import SettingsError
+from .model import RobotTopics as TopicOverrides
 
 
 @dataclass(frozen=True)
@@ -134,18 +135,9 @@ class MetricsSettings:
 
 
 @dataclass(frozen=True)
-class TopicOverrides:
-    scan: str | None = None
-    odom: str | None = None
-    map: str | None = None
-    ground_truth: str | None = None
-    laser_odom: str | None = None
-
-
-@dataclass(frozen=True)
 class RobotSettings:
     number: int | None = None  # DSCT number; default: order of sorted names
-    topics: TopicOverrides = field(default_factory=TopicOverrides)
+    topics: TopicOverrides = field(default_factory=TopicOverrides)  # overrides any guess of the reader
     initial_pose: tuple[float, float, float] | None = None
 
 
