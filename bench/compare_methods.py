@@ -16,23 +16,11 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-from msotool.io.recordings import open_session
-from scipy import ndimage
-
 from msotool import config, pipeline
-from msotool.metrics.maps import resample
-from msotool.model import Grid
+from msotool.io.recordings import open_session
+from msotool.metrics.maps import occupied_off_reference
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def traces_off_walls(built: Grid, reference: Grid, tolerance_cells: int = 2) -> int:
-    """Occupied cells of ``built`` (resampled onto the reference) farther than the tolerance from a wall."""
-    cells = resample(built, reference)
-    walls = reference.cells >= 65
-    dist = ndimage.distance_transform_edt(~walls)
-    return int(np.count_nonzero((cells >= 65) & (dist > tolerance_cells)))
 
 
 def main() -> None:
@@ -62,7 +50,7 @@ def main() -> None:
             dt = time.perf_counter() - t
             m = result.metrics
             ref = session.reference
-            traces = traces_off_walls(result.global_grid, ref) if ref is not None else -1
+            traces = occupied_off_reference(result.global_grid, ref) if ref is not None else -1
             row[method] = {"sts": m.get("sts") or 0.0, "fpr": m.get("fpr") or 0.0, "traces": traces}
 
             def f(v: object) -> str:

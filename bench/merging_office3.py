@@ -14,7 +14,6 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from msotool.acquisition.mapping import crop_grid
@@ -22,16 +21,8 @@ from msotool.config import LayerSettings, MergingSettings
 from msotool.io.recordings import open_session
 from msotool.merging import EvidenceMap, apply_mlif, frame_errors, kipm, resolve_frames, uipm
 from msotool.merging.geometry import compose, invert
-from msotool.metrics.maps import fpr, resample, sts
+from msotool.metrics.maps import fpr, occupied_off_reference, sts
 from msotool.model import Frame, Grid, Window
-
-
-def traces(built: Grid, reference: Grid, tolerance_cells: int = 2) -> int:
-    """Occupied built cells farther than ``tolerance_cells`` from any reference wall (people, ghosts)."""
-    on_ref = resample(built, reference) >= 65
-    kernel = np.ones((2 * tolerance_cells + 1,) * 2, np.uint8)
-    walls = cv2.dilate((reference.cells >= 65).astype(np.uint8), kernel)
-    return int(np.count_nonzero(on_ref & ~walls.astype(bool)))
 
 
 def main(session_dir: str) -> None:
@@ -98,7 +89,7 @@ def main(session_dir: str) -> None:
         sv, fv = sts(g, s.reference), fpr(g, seeds)
         sts_s = "   None" if sv is None else f"{sv:7.4f}"
         fpr_s = "   None" if fv is None else f"{fv:7.4f}"
-        print(f"{name:22s} {sts_s} {fpr_s} {traces(g, s.reference):7d}")
+        print(f"{name:22s} {sts_s} {fpr_s} {occupied_off_reference(g, s.reference):7d}")
 
 
 if __name__ == "__main__":

@@ -37,6 +37,7 @@ def compute_map_metrics(
         p, r = maps.occupied_precision_recall(grid, reference, s.precision_tolerance_cells)
         out["occupied_precision"] = p
         out["occupied_recall"] = r
+        out["occupied_off_reference"] = maps.occupied_off_reference(grid, reference)
     out["tegm_s"] = exploration.tegm_s(coverage_t_s, coverage_cells, s.tegm_fraction)
     out["aer_cells_per_s"] = exploration.aer_cells_per_s(coverage_t_s, coverage_cells, duration_s)
     return out

@@ -178,6 +178,17 @@ def occupied_precision_recall(
     return precision, recall
 
 
+def occupied_off_reference(built: Grid, reference: Grid, tolerance_cells: int = 2) -> int:
+    """Occupied cells of the built map farther than ``tolerance_cells`` (Chebyshev) from any reference wall.
+
+    A floor plan holds no people, so what is counted here is the traces of dynamic obstacles (and noise)
+    that a merge let through: the quantity MLIF's path-clearing and voting layers exist to remove.
+    Counted on the reference's grid.
+    """
+    b = occupied_mask(resample(built, reference))
+    return int(np.count_nonzero(b & ~grow_cells(occupied_mask(reference.cells), tolerance_cells)))
+
+
 def grow_cells(mask: np.ndarray, cells: int) -> np.ndarray:
     """``mask`` dilated by ``cells`` in the Chebyshev metric (a (2 cells + 1)² square)."""
     if cells <= 0 or not mask.any():
