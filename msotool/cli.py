@@ -107,8 +107,7 @@ def evaluate(ctx: click.Context, map_yaml: str, reference: str, align: bool, as_
         if al.get("found"):
             x, y, th = al["correction"]
             click.echo(
-                f"alignment: moved by x {x:.3f} m, y {y:.3f} m, yaw {th:.4f} rad "
-                f"(StS there {al['sts']:.3f})"
+                f"alignment: moved by x {x:.3f} m, y {y:.3f} m, yaw {th:.4f} rad (StS there {al['sts']:.3f})"
             )
         else:
             click.echo("alignment: not found; scored as placed by the origins")
@@ -216,7 +215,7 @@ def run(
     if as_json:
         _print_json(report)
     elif not ctx.find_root().obj.get("quiet"):
-        _print_run_summary(report, out)
+        _print_run_summary(report, out, ctx.find_root().obj.get("verbose", 0))
 
 
 @main.command()
@@ -254,12 +253,16 @@ def _stage_status(ctx: click.Context, first: str) -> Iterator[Callable[[str], No
         yield lambda stage: status.update(stage)
 
 
-def _print_run_summary(report: dict[str, Any], out: Path) -> None:
+def _print_run_summary(report: dict[str, Any], out: Path, verbose: int) -> None:
     m = report.get("metrics", {})
     shown = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in m.items())
     click.echo(f"wrote {out}/ ({report.get('method')}): {shown}")
-    for w in report.get("warnings", [])[:10]:
-        click.echo(f"warning: {w}", err=True)
+    warnings = report.get("warnings", [])
+    if verbose:
+        for w in warnings:
+            click.echo(f"warning: {w}", err=True)
+    elif warnings:
+        click.echo(f"{len(warnings)} kinds of warnings, in {out}/report.json (-v lists them)", err=True)
 
 
 if __name__ == "__main__":  # pragma: no cover
