@@ -183,6 +183,18 @@ def test_short_outage_is_not_an_exit_long_one_is_exit_then_join() -> None:
     assert rejoin == pytest.approx(16.0 + S.latency_s)
 
 
+def test_outages_are_logged_for_the_timeline_in_time_order() -> None:
+    for topology in ("dsct", "static", "ideal"):
+        net = NetworkEvents(outages=(LinkOutage("r2", 10.2, 16.0), LinkOutage("r1", 20.0, 40.0)))
+        rep = run(net, settings=replace(S, topology=topology))
+        down = [(e["t_s"], e["robot"]) for e in kinds(rep, "link_down")]
+        up = [(e["t_s"], e["robot"]) for e in kinds(rep, "link_up")]
+        assert down == [(10.2, "r2"), (20.0, "r1")], topology
+        assert up == [(16.0, "r2")], topology  # r1's outage lasts past the session's end
+        times = [e["t_s"] for e in rep.summary.events]
+        assert times == sorted(times), topology
+
+
 # --- Table 2 row 3: the master exits the network --------------------------------------------------------
 
 

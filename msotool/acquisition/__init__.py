@@ -17,6 +17,7 @@ from ..model import Grid, Odometry, Pose2D, RobotLog, Scans, Trajectory, Window,
 from .ekf import calibrate_odometry, run_ekf, sane_variances, wheel_noise
 from .mapping import LogOddsMap, crop_grid
 from .scanmatch import BASE_FRAMES, between, compose, laser_odometry, sensor_offset
+from .scanmap import refine_against_map
 from .window import make_window
 
 __all__ = ["Acquired", "acquire"]
@@ -165,6 +166,11 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         if od_stamps is not None and od_poses is not None:
             seed = _interp_poses(sc_stamps, od_stamps, od_poses)
         lodo = laser_odometry(scans, si, offset, settings.scanmatch, seed, warnings)
+        mm = None
+        if settings.scanmatch.scan_to_map:
+            mm = refine_against_map(
+                scans, si, offset, settings.scanmatch, settings.mapping, settings.resolution_m, lodo, seed, warnings
+            )
         # the EKF follows the laser chain itself (each pose = its keyframe's chained pose ⊕ the match), so
         # the wheel odometry only fills in between scans and across failed matches; a match's covariance
         # is in its keyframe's frame, rotated here into the chain's
@@ -174,25 +180,29 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
         chain_cov = rot @ lodo.cov @ rot.transpose(0, 2, 1)
         meas = (sc_stamps, np.zeros(len(si), dtype=np.int64), lodo.poses, chain_cov)
+        # the wheels are calibrated against the best laser poses there are
+        lp, lok, lcov = lodo.poses, lodo.ok & ~lodo.degenerate, lodo.cov
+        if mm is not None:
+            lp, lok, lcov = mm.poses, mm.ok & ~mm.degenerate, mm.cov
         if ekf_s.calibrate_odometry and od_stamps is not None and od_poses is not None:
             od_poses_fused = calibrate_odometry(
                 od_stamps,
                 od_poses,
                 sc_stamps,
-                lodo.poses,
-                lodo.ok & ~lodo.degenerate,
+                lp,
+                lok,
                 ekf_s.calibration_memory_s,
                 warnings,
             )
         if ekf_s.adaptive_noise and od_stamps is not None and od_poses_fused is not None:
             prior = np.array([ekf_s.odom_std_v**2, 0.25 * ekf_s.odom_std_v**2, ekf_s.odom_std_w**2]) * 0.2
-            lvar = np.diagonal(lodo.cov, axis1=1, axis2=2)
+            lvar = np.diagonal(lcov, axis1=1, axis2=2)
             od_inc_var = wheel_noise(
                 od_stamps,
                 od_poses_fused,
                 sc_stamps,
-                lodo.poses,
-                lodo.ok & ~lodo.degenerate,
+                lp,
+                lok,
                 lvar,
                 prior,
                 ekf_s.calibration_memory_s,
@@ -200,6 +210,17 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         if ekf_s.laser_measurement == "keyframe":
             meas = (sc_stamps, lodo.keyframe, lodo.relative, lodo.cov)
         laser_traj = _traj(sc_stamps, lodo.poses)
+        if mm is not None:
+            # a map match measures the pose in the map frame (relative to the first scan's fused pose);
+            # where it failed, the keyframe chain's motion since the previous scan is the measurement
+            ref = np.where(mm.ok, 0, np.maximum(np.arange(len(si)) - 1, 0))
+            ref[0] = 0
+            prev = np.vstack([mm.poses[:1], mm.poses[:-1]])
+            rel = np.where(mm.ok[:, None], mm.poses, between(prev, mm.poses))
+            fail = np.diag([settings.scanmatch.failure_std_m**2] * 3)
+            cov = np.where(mm.ok[:, None, None], mm.cov, fail)
+            meas = (sc_stamps, ref, rel, cov)
+            laser_traj = _traj(sc_stamps, mm.poses)
 
     # --- fusion ----------------------------------------------------------------------------------
     m_stamps, m_ref, m_rel, m_cov = meas if meas is not None else (None, None, None, None)

@@ -18,6 +18,7 @@ import math
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -149,6 +150,10 @@ class Keyframe:
     wraps: bool  # the scan covers the full circle
     count: int  # usable beams
     usable_points: np.ndarray  # points, with unusable beams moved to infinity (for the association)
+    map_frame: bool = False
+
+    def associate(self, px: np.ndarray, py: np.ndarray, max_d: float) -> tuple[np.ndarray, np.ndarray]:
+        return _associate(self, px, py, max_d)
 
 
 def make_keyframe(
@@ -212,8 +217,21 @@ def _associate(kf: Keyframe, px: np.ndarray, py: np.ndarray, max_d: float) -> tu
 _OFFSETS = np.arange(-SEARCH_BEAMS, SEARCH_BEAMS + 1)
 
 
+class Reference(Protocol):
+    """What ICP matches against: a keyframe, or a view of the robot's own map (``scanmap.MapView``)."""
+
+    points: np.ndarray  # [K, 2] reference points
+    normals: np.ndarray  # [K, 2]
+    count: int  # usable points
+    map_frame: bool  # points are in the map frame (lever arms measured from the pose, not the origin)
+
+    def associate(
+        self, px: np.ndarray, py: np.ndarray, max_d: float
+    ) -> tuple[np.ndarray, np.ndarray]: ...
+
+
 def icp(
-    kf: Keyframe,
+    kf: Reference,
     src: np.ndarray,
     init: np.ndarray,
     settings: ScanMatchSettings,
@@ -242,7 +260,7 @@ def icp(
         c, s = math.cos(x[2]), math.sin(x[2])
         px = c * sx - s * sy + x[0]
         py = s * sx + c * sy + x[1]
-        i_src, i_kf = _associate(kf, px, py, max_d)
+        i_src, i_kf = kf.associate(px, py, max_d)
         inl = len(i_src)
         if inl < settings.min_inliers:
             return Match(x, fail_cov, False, inl, False)
@@ -284,7 +302,8 @@ def icp(
     # some clutter) is unconstrained; so is one whose predicted std exceeds degenerate_std_m.
     sum_w = max(float(np.sum(w)), 1e-12)
     sigma2 = float(np.sum(w * r * r)) / sum_w
-    lever = max(math.sqrt(float(np.mean(pxm * pxm + pym * pym))), 0.1)
+    lx, ly = (pxm - x[0], pym - x[1]) if kf.map_frame else (pxm, pym)
+    lever = max(math.sqrt(float(np.mean(lx * lx + ly * ly))), 0.1)
     dscale = np.array([1.0, 1.0, 1.0 / lever])
     evals_n, evecs_n = np.linalg.eigh(H * np.outer(dscale, dscale))
     evals_n = np.maximum(evals_n, 1e-300)

@@ -532,6 +532,25 @@ def _ideal(
     return gmap, ws, events, cov_t, cov_k
 
 
+def _link_events(links: Links, robots: Sequence[str]) -> list[dict[str, object]]:
+    """``link_down``/``link_up`` events of every outage (what the timeline draws; the robots only learn of
+    them through silence)."""
+    out: list[dict[str, object]] = []
+    for r in robots:
+        for start, end in np.asarray(links.down_s.get(r, np.zeros((0, 2)))).reshape(-1, 2):
+            out.append({"t_s": round(float(start), 9), "kind": "link_down", "robot": r})
+            if end < links.end_s:
+                out.append({"t_s": round(float(end), 9), "kind": "link_up", "robot": r})
+    return sorted(out, key=lambda e: (e["t_s"], robots.index(str(e["robot"]))))
+
+
+def _with_link_events(
+    events: Sequence[dict[str, object]], outages: list[dict[str, object]]
+) -> list[dict[str, object]]:
+    """``events`` (time-ordered) with the outage events merged in; an outage sorts before what it causes."""
+    return list(heapq.merge(outages, events, key=lambda e: float(e["t_s"])))  # type: ignore[arg-type]
+
+
 def replay(
     windows: Mapping[str, Sequence[Window]],
     network: NetworkEvents | None,
@@ -559,9 +578,11 @@ def replay(
     links = build_links(network, spans, settings, end_s=end_s, message_times_s=message_times_s)
     win = _Windows(windows)
     roster = tuple(RobotEntry(r, i, robot_address(i)) for i, r in enumerate(robots))
+    outages = _link_events(links, robots)
     if settings.topology == "ideal":
         gmap, ws, events, cov_t, cov_k = _ideal(robots, win, links, settings, new_map)
         master = events[0]["to"] if events else None
+        events = _with_link_events(events, outages)
         sent = [w for w in ws if w.robot != master]
         cov_t.append(links.end_s)
         cov_k.append(int(gmap.known_cells()))
@@ -582,7 +603,7 @@ def replay(
     sim = _Sim(robots, win, links, settings, new_map)
     sim.run()
     summary = TransmissionSummary(
-        events=tuple(sim.events),
+        events=tuple(_with_link_events(sim.events, outages)),
         sent=sim.sent,
         delivered=sim.delivered_n,
         dropped=sim.dropped,

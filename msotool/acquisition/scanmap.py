@@ -1,0 +1,250 @@
+"""Scan-to-map refinement: each scan's pose matched against the robot's own map built so far.
+
+Keyframe ICP drifts whenever the keyframe changes; matching against the map built so far (as Hector SLAM's
+and Cartographer's real-time matchers do) ties every scan to everything the robot has seen nearby, so
+the error stops growing where the robot revisits. The map is a log-odds grid (``mapping.LogOddsMap``,
+so people walking by are cleared again) plus, per cell, the mean of the returns that fell in it (sub-cell
+wall positions). A view around the robot is rebuilt every few scans: the occupied cells' mean points,
+their line normals (PCA over the 5 x 5 neighbourhood, from box filters) and, for every cell of the view,
+the nearest usable occupied cell (``cv2.distanceTransformWithLabels``). Association is then one array
+lookup per point, and the match is the keyframe matcher's point-to-line Gauss-Newton, with its failure
+and degeneracy tests (``scanmatch.icp``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..config import MappingSettings, ScanMatchSettings
+from ..model import Pose2D, Scans, wrap_angle
+from .mapping import LogOddsMap
+from .scanmatch import LaserOdometry, between, compose, icp, scan_points
+
+VIEW_MARGIN_M = 1.0  # the view reaches this far beyond the matched range
+NORMAL_BOX = 5  # cells: neighbourhood of the normals' line fit
+MIN_NORMAL_CELLS = 3
+SEED_DISAGREE_M = 0.03  # chain and wheel motion this far apart: both are tried as seeds
+SEED_DISAGREE_RAD = 0.02
+REBUILD_MOVE_M = 0.5  # ... or sooner, once the robot is this far from the view's centre
+
+
+@dataclass
+class MapView:
+    """Occupied cells near the robot as points with normals, and each cell's nearest one."""
+
+    points: np.ndarray  # [K, 2] map frame
+    normals: np.ndarray  # [K, 2]
+    count: int
+    nearest: np.ndarray  # int32 [h, w]: index into points of the nearest usable cell, -1 if none
+    origin_xy: tuple[float, float]  # the view's cell (0, 0) corner
+    resolution_m: float
+    centre_xy: tuple[float, float]
+    map_frame: bool = True
+
+    def associate(self, px: np.ndarray, py: np.ndarray, max_d: float) -> tuple[np.ndarray, np.ndarray]:
+        """Each point's nearest usable map point, if within max_d: (point indices, map point indices)."""
+        h, w = self.nearest.shape
+        c = np.floor((px - self.origin_xy[0]) / self.resolution_m).astype(np.int64)
+        r = np.floor((py - self.origin_xy[1]) / self.resolution_m).astype(np.int64)
+        inside = (c >= 0) & (c < w) & (r >= 0) & (r < h)
+        rows = np.flatnonzero(inside)
+        k = self.nearest[r[rows], c[rows]]
+        rows, k = rows[k >= 0], k[k >= 0]
+        q = self.points[k]
+        d2 = (q[:, 0] - px[rows]) ** 2 + (q[:, 1] - py[rows]) ** 2
+        near = d2 <= max_d * max_d
+        return rows[near], k[near]
+
+
+class ScanMap:
+    """The robot's map built so far at the refined poses: log-odds plus per-cell sums of the returns."""
+
+    def __init__(self, resolution_m: float, settings: MappingSettings) -> None:
+        self.lo = LogOddsMap(resolution_m, settings)
+        self.sums = np.zeros((0, 0, 3))  # per cell: sum x, sum y (m, map frame), returns
+        p = settings.occupied_above
+        self.occupied_logodds = math.log(p / (1.0 - p))
+
+    def add(
+        self,
+        sensor_poses: np.ndarray,
+        ranges_m: np.ndarray,
+        angles_rad: np.ndarray,
+        range_min_m: float,
+        range_max_m: float,
+    ) -> None:
+        """Fold scans [N, B] taken at ``sensor_poses`` [N, 3] into the map."""
+        if len(sensor_poses) == 0:
+            return
+        old_origin, old_shape = self.lo.origin_xy, self.lo.logodds.shape
+        self.lo.integrate_batch(sensor_poses, ranges_m, angles_rad, range_min_m, range_max_m)
+        res = self.lo.resolution_m
+        if self.lo.logodds.shape != old_shape:
+            # the grid grew (on any side): move the sums to the new cells
+            grown = np.zeros((*self.lo.logodds.shape, 3))
+            if self.sums.size:
+                dc = round((old_origin[0] - self.lo.origin_xy[0]) / res)
+                dr = round((old_origin[1] - self.lo.origin_xy[1]) / res)
+                grown[dr : dr + old_shape[0], dc : dc + old_shape[1]] = self.sums
+            self.sums = grown
+        r = np.asarray(ranges_m, dtype=np.float64)
+        with np.errstate(invalid="ignore"):
+            hit = np.isfinite(r) & (r >= range_min_m) & (r <= range_max_m)
+        r = np.where(hit, r, 0.0)
+        a = angles_rad[None, :] + sensor_poses[:, 2:3]
+        x = (sensor_poses[:, 0:1] + r * np.cos(a))[hit]
+        y = (sensor_poses[:, 1:2] + r * np.sin(a))[hit]
+        ox, oy = self.lo.origin_xy
+        h, w = self.lo.logodds.shape
+        c = np.clip(((x - ox) / res).astype(np.int64), 0, w - 1)
+        rr = np.clip(((y - oy) / res).astype(np.int64), 0, h - 1)
+        flat = self.sums.reshape(-1, 3)
+        idx = rr * w + c
+        np.add.at(flat, (idx, 0), x)
+        np.add.at(flat, (idx, 1), y)
+        np.add.at(flat, (idx, 2), 1.0)
+
+    def view(self, x_m: float, y_m: float, radius_m: float, max_d_m: float) -> MapView | None:
+        """The occupied cells within ``radius_m`` of (x_m, y_m) as a :class:`MapView` (None: no map yet)."""
+        h, w = self.lo.logodds.shape
+        if h == 0 or w == 0:
+            return None
+        res = self.lo.resolution_m
+        ox, oy = self.lo.origin_xy
+        c0 = max(0, math.floor((x_m - radius_m - ox) / res))
+        r0 = max(0, math.floor((y_m - radius_m - oy) / res))
+        c1 = min(w, math.ceil((x_m + radius_m - ox) / res))
+        r1 = min(h, math.ceil((y_m + radius_m - oy) / res))
+        if c1 - c0 < 2 or r1 - r0 < 2:
+            return None
+        occ = self.lo.logodds[r0:r1, c0:c1] > self.occupied_logodds
+        sums = self.sums[r0:r1, c0:c1]
+        occ &= sums[..., 2] > 0
+        vx0, vy0 = ox + c0 * res, oy + r0 * res
+        n = np.where(occ, sums[..., 2], 1.0)
+        # mean return per cell, relative to the view's corner (float32 box filters stay precise)
+        mx = np.where(occ, sums[..., 0] / n - vx0, 0.0).astype(np.float32)
+        my = np.where(occ, sums[..., 1] / n - vy0, 0.0).astype(np.float32)
+        o = occ.astype(np.float32)
+        k = (NORMAL_BOX, NORMAL_BOX)
+
+        def box(a: np.ndarray) -> np.ndarray:
+            return cv2.boxFilter(a, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+        cnt = box(o)
+        sx, sy = box(mx), box(my)
+        sxx, syy, sxy = box(mx * mx), box(my * my), box(mx * my)
+        ys, xs = np.nonzero(occ)  # raster order, as distanceTransformWithLabels numbers them
+        m = np.maximum(cnt[ys, xs], 1.0).astype(np.float64)
+        ex, ey = sx[ys, xs] / m, sy[ys, xs] / m
+        cxx = sxx[ys, xs] / m - ex * ex
+        cyy = syy[ys, xs] / m - ey * ey
+        cxy = sxy[ys, xs] / m - ex * ey
+        theta = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
+        disc = np.sqrt(np.maximum(0.25 * (cxx - cyy) ** 2 + cxy**2, 0.0))
+        lmin, lmax = 0.5 * (cxx + cyy) - disc, 0.5 * (cxx + cyy) + disc
+        usable = (cnt[ys, xs] >= MIN_NORMAL_CELLS) & (lmin < 0.05 * np.maximum(lmax, 1e-12))
+        if int(usable.sum()) < 3:
+            return None
+        ys, xs = ys[usable], xs[usable]
+        pts = np.column_stack([mx[ys, xs] + vx0, my[ys, xs] + vy0]).astype(np.float64)
+        normals = np.column_stack([-np.sin(theta[usable]), np.cos(theta[usable])])
+        src = np.ones(occ.shape, dtype=np.uint8)
+        src[ys, xs] = 0
+        dist, labels = cv2.distanceTransformWithLabels(
+            src, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL
+        )
+        nearest = labels.astype(np.int32) - 1
+        nearest[dist * res > max_d_m + 2.0 * res] = -1
+        return MapView(pts, normals, len(pts), nearest, (vx0, vy0), res, (x_m, y_m))
+
+
+@dataclass(frozen=True)
+class MapMatches:
+    """Per scan: the refined base pose (map frame, first = the chain's first), its covariance, flags."""
+
+    poses: np.ndarray  # [N, 3]
+    cov: np.ndarray  # [N, 3, 3] in the map frame
+    ok: np.ndarray  # bool [N]: matched against the map (else the chain's motion was taken)
+    degenerate: np.ndarray  # bool [N]
+
+
+def refine_against_map(
+    scans: Scans,
+    order: np.ndarray,
+    offset: Pose2D,
+    settings: ScanMatchSettings,
+    mapping: MappingSettings,
+    resolution_m: float,
+    chain: LaserOdometry,
+    seed_motion: np.ndarray | None,
+    warnings: Counter[str],
+) -> MapMatches:
+    """Match the scans ``order`` each against the map of the scans before it (at their refined poses),
+    seeded by the previous refined pose and the wheels' motion since (``seed_motion`` [N, 3], the wheel
+    odometry at each scan), else the keyframe chain's. Where that seed's match fails, the chain's motion
+    is tried too: the keyframe matcher follows a person walking past, the wheels slip."""
+    n = len(order)
+    poses = np.zeros((n, 3))
+    cov = np.zeros((n, 3, 3))
+    ok = np.zeros(n, dtype=bool)
+    degenerate = np.zeros(n, dtype=bool)
+    if n == 0:
+        return MapMatches(poses, cov, ok, degenerate)
+    angles = scans.angles
+    rmax = min(scans.range_max, settings.match_range_max_m)
+    radius = rmax + VIEW_MARGIN_M
+    off = np.asarray(offset, dtype=np.float64)
+    fail_var = settings.failure_std_m**2
+    smap = ScanMap(resolution_m, mapping)
+    poses[0] = chain.poses[0]
+    cov[0] = 0.0
+    ok[0] = True
+    pending = 0  # scans [pending, j) are not in the map yet
+    view: MapView | None = None
+    view_j = -(10**9)
+    sd_xy, sd_th = settings.map_prior_std_m, settings.map_prior_std_rad
+    prior = settings.match_noise_m**2 * np.diag([sd_xy**-2, sd_xy**-2, sd_th**-2])
+    for j in range(1, n):
+        guess = compose(poses[j - 1], between(chain.poses[j - 1], chain.poses[j]))
+        wheel_guess = None
+        if seed_motion is not None:
+            wheel_guess = compose(poses[j - 1], between(seed_motion[j - 1], seed_motion[j]))
+        if (
+            view is None
+            or j - view_j >= settings.map_rebuild_scans
+            or math.hypot(guess[0] - view.centre_xy[0], guess[1] - view.centre_xy[1]) > REBUILD_MOVE_M
+        ):
+            idx = order[pending:j]
+            smap.add(compose(poses[pending:j], off), scans.ranges[idx], angles, scans.range_min, rmax)
+            pending = j
+            view = smap.view(float(guess[0]), float(guess[1]), radius, settings.max_correspondence_m)
+            view_j = j
+        pts = scan_points(scans.ranges[order[j]], angles, scans.range_min, rmax, offset)
+        m = icp(view, pts, guess, settings, prior) if view is not None else None
+        if view is not None and m is not None and wheel_guess is not None:
+            d = between(guess, wheel_guess)
+            if not m.ok or math.hypot(d[0], d[1]) > SEED_DISAGREE_M or abs(d[2]) > SEED_DISAGREE_RAD:
+                # the chain and the wheels disagree (the keyframe matcher followed a person walking past,
+                # or the wheels slipped): the seed whose match explains more of the scan wins
+                mw = icp(view, pts, wheel_guess, settings, prior)
+                if mw.ok and (not m.ok or mw.inliers > m.inliers):
+                    m = mw
+                    guess = wheel_guess
+                    warnings["scan-to-map: matched from the wheels' motion, not the keyframe chain's"] += 1
+        if m is not None and m.ok:
+            poses[j] = m.pose
+            cov[j] = m.cov
+            ok[j] = True
+            degenerate[j] = m.degenerate
+        else:
+            poses[j] = guess
+            cov[j] = np.diag([fail_var] * 3)
+            warnings["scan-to-map: match failed, the seed's motion taken"] += 1
+        poses[j, 2] = float(wrap_angle(poses[j, 2]))
+    return MapMatches(poses, cov, ok, degenerate)
