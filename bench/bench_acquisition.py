@@ -20,6 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from acquisition_helpers import synthetic_robot
 
 from msotool.acquisition.mapping import LogOddsMap, beam_endpoints
+from msotool.acquisition.scanmap import refine_against_map
 from msotool.acquisition.scanmatch import compose, laser_odometry, sensor_offset
 from msotool.config import MappingSettings, ScanMatchSettings
 
@@ -102,8 +103,14 @@ def main() -> None:
 
     t = time.process_time()
     w: Counter[str] = Counter()
-    laser_odometry(scans, np.arange(n), off, ScanMatchSettings(), None, w)
+    lodo = laser_odometry(scans, np.arange(n), off, ScanMatchSettings(), None, w)
     match = n / (time.process_time() - t)
+
+    # scan-to-map refinement (acquisition.scanmatch.scan_to_map) on top of the keyframe chain
+    t = time.process_time()
+    refine_against_map(scans, np.arange(n), off, ScanMatchSettings(), st, 0.05, lodo, None, w)
+    refine = n / (time.process_time() - t)
+    both = 1.0 / (1.0 / match + 1.0 / refine)
 
     beams = scans.ranges.shape[1]
     print(f"scans: {n} x {beams} beams, grid 0.05 m, walls 0.5-8 m away")
@@ -111,6 +118,8 @@ def main() -> None:
     print(f"  the same, one scan per call:                              {single:8.0f} scans/s per core")
     print(f"grid update (naive pure-Python per-beam Bresenham):         {naive:8.0f} scans/s per core")
     print(f"scan matching (point-to-line ICP against keyframes):        {match:8.0f} scans/s per core")
+    print(f"  scan-to-map refinement alone:                             {refine:8.0f} scans/s per core")
+    print(f"  keyframe ICP + scan-to-map (scanmatch.scan_to_map: true): {both:8.0f} scans/s per core")
 
 
 if __name__ == "__main__":

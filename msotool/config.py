@@ -49,6 +49,9 @@ class ScanMatchSettings:
     map_rebuild_scans: int = 5  # the map view scans are matched against is rebuilt this often
     map_prior_std_m: float = 0.05  # the keyframe chain's motion as a prior of the map match
     map_prior_std_rad: float = 0.05
+    map_degenerate_std_m: float = 0.005  # degenerate_std_m of the map match
+    map_max_correction_m: float = 0.1  # a map match moving the seed's pose farther than this is dropped
+    map_max_correction_rad: float = 0.05
 
 
 @dataclass(frozen=True)

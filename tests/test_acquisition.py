@@ -294,3 +294,38 @@ def test_batched_map_update_equals_scan_by_scan() -> None:
     assert one.origin_xy == many.origin_xy
     assert np.array_equal(one.logodds, many.logodds)
     assert one.scans == many.scans == len(scans)
+
+
+# -- scan-to-map refinement ---------------------------------------------------------------------------
+def test_scan_map_view_pairs_points_with_the_wall_they_hit() -> None:
+    from msotool.acquisition.scanmap import ScanMap
+
+    sm = ScanMap(0.05, MappingSettings())
+    angles = np.linspace(-np.pi, np.pi, 360, endpoint=False)
+    pose = np.array([3.0, 4.6, 0.1])
+    for k in range(3):  # the grid grows between scans: the per-cell sums must move with it
+        p = pose + np.array([2.0 * k, 0.0, 0.0])
+        sm.add(p[None, :], raycast(p, angles)[None, :], angles, 0.1, 8.0)
+    view = sm.view(5.0, 4.6, 5.0, 0.3)
+    assert view is not None and view.count > 100
+    # the room's walls (helpers' ROOM) are where the points are: a point 4 cm off a wall pairs with it
+    pts = view.points
+    far = np.abs(view.normals @ np.array([1.0, 0.0])) > 0.99  # points of walls normal to x
+    q = pts[far][0]
+    rows, k = view.associate(np.array([q[0] + 0.04]), np.array([q[1]]), 0.3)
+    assert len(rows) == 1 and abs(view.points[k[0], 0] - q[0]) < 0.06
+    rows, _ = view.associate(np.array([q[0] + 0.04]), np.array([q[1]]), 0.01)
+    assert len(rows) == 0
+
+
+@pytest.mark.parametrize("with_odom", [True, False])
+def test_scan_to_map_reduces_drift_of_the_keyframe_chain(with_odom: bool) -> None:
+    log = synthetic_robot(seed=0, duration_s=60.0, with_odom=with_odom)
+    assert log.ground_truth is not None
+    gt = log.ground_truth.trajectory()
+    base = _acquire(log)
+    on = _acquire(log, AcquisitionSettings(scanmatch=ScanMatchSettings(scan_to_map=True)))
+    assert on.laser is not None and base.laser is not None
+    assert ate_m(on.laser, gt) < ate_m(base.laser, gt)
+    assert ate_m(on.ekf, gt) < ate_m(base.ekf, gt)
+    assert ate_m(on.ekf, gt) <= ate_m(on.laser, gt) + 1e-3

@@ -16,8 +16,8 @@ from ..errors import InputError
 from ..model import Grid, Odometry, Pose2D, RobotLog, Scans, Trajectory, Window, wrap_angle
 from .ekf import calibrate_odometry, run_ekf, sane_variances, wheel_noise
 from .mapping import LogOddsMap, crop_grid
-from .scanmatch import BASE_FRAMES, between, compose, laser_odometry, sensor_offset
 from .scanmap import refine_against_map
+from .scanmatch import BASE_FRAMES, between, compose, laser_odometry, sensor_offset
 from .window import make_window
 
 __all__ = ["Acquired", "acquire"]
@@ -169,7 +169,15 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         mm = None
         if settings.scanmatch.scan_to_map:
             mm = refine_against_map(
-                scans, si, offset, settings.scanmatch, settings.mapping, settings.resolution_m, lodo, seed, warnings
+                scans,
+                si,
+                offset,
+                settings.scanmatch,
+                settings.mapping,
+                settings.resolution_m,
+                lodo,
+                seed,
+                warnings,
             )
         # the EKF follows the laser chain itself (each pose = its keyframe's chained pose ⊕ the match), so
         # the wheel odometry only fills in between scans and across failed matches; a match's covariance
@@ -218,7 +226,10 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
             prev = np.vstack([mm.poses[:1], mm.poses[:-1]])
             rel = np.where(mm.ok[:, None], mm.poses, between(prev, mm.poses))
             fail = np.diag([settings.scanmatch.failure_std_m**2] * 3)
-            cov = np.where(mm.ok[:, None, None], mm.cov, fail)
+            cov = np.where(mm.ok[:, None, None], mm.cov, lodo.cov)
+            # along a direction the map did not constrain the pose is the keyframe chain's motion: it is
+            # as good as the keyframe match was (the wheels, with their slips, only where that failed too)
+            cov = np.where((mm.ok & mm.degenerate)[:, None, None], np.minimum(chain_cov, fail), cov)
             meas = (sc_stamps, ref, rel, cov)
             laser_traj = _traj(sc_stamps, mm.poses)
 

@@ -13,6 +13,7 @@ and degeneracy tests (``scanmatch.icp``).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter
 from dataclasses import dataclass
@@ -30,6 +31,7 @@ NORMAL_BOX = 5  # cells: neighbourhood of the normals' line fit
 MIN_NORMAL_CELLS = 3
 SEED_DISAGREE_M = 0.03  # chain and wheel motion this far apart: both are tried as seeds
 SEED_DISAGREE_RAD = 0.02
+WHEEL_SEED_WINS = 1.1  # the wheels' seed is taken if its match has this many times the inliers
 REBUILD_MOVE_M = 0.5  # ... or sooner, once the robot is this far from the view's centre
 
 
@@ -122,15 +124,19 @@ class ScanMap:
         r1 = min(h, math.ceil((y_m + radius_m - oy) / res))
         if c1 - c0 < 2 or r1 - r0 < 2:
             return None
-        occ = self.lo.logodds[r0:r1, c0:c1] > self.occupied_logodds
-        sums = self.sums[r0:r1, c0:c1]
-        occ &= sums[..., 2] > 0
+        ys, xs = np.nonzero(self.lo.logodds[r0:r1, c0:c1] > self.occupied_logodds)
+        cell = self.sums[ys + r0, xs + c0]  # [K, 3]
+        seen = cell[:, 2] > 0
+        ys, xs, cell = ys[seen], xs[seen], cell[seen]
         vx0, vy0 = ox + c0 * res, oy + r0 * res
-        n = np.where(occ, sums[..., 2], 1.0)
+        shape = (r1 - r0, c1 - c0)
         # mean return per cell, relative to the view's corner (float32 box filters stay precise)
-        mx = np.where(occ, sums[..., 0] / n - vx0, 0.0).astype(np.float32)
-        my = np.where(occ, sums[..., 1] / n - vy0, 0.0).astype(np.float32)
-        o = occ.astype(np.float32)
+        mx = np.zeros(shape, dtype=np.float32)
+        my = np.zeros(shape, dtype=np.float32)
+        o = np.zeros(shape, dtype=np.float32)
+        mx[ys, xs] = cell[:, 0] / cell[:, 2] - vx0
+        my[ys, xs] = cell[:, 1] / cell[:, 2] - vy0
+        o[ys, xs] = 1.0
         k = (NORMAL_BOX, NORMAL_BOX)
 
         def box(a: np.ndarray) -> np.ndarray:
@@ -139,7 +145,7 @@ class ScanMap:
         cnt = box(o)
         sx, sy = box(mx), box(my)
         sxx, syy, sxy = box(mx * mx), box(my * my), box(mx * my)
-        ys, xs = np.nonzero(occ)  # raster order, as distanceTransformWithLabels numbers them
+        # (ys, xs) are in raster order, as distanceTransformWithLabels numbers its zero pixels
         m = np.maximum(cnt[ys, xs], 1.0).astype(np.float64)
         ex, ey = sx[ys, xs] / m, sy[ys, xs] / m
         cxx = sxx[ys, xs] / m - ex * ex
@@ -154,10 +160,10 @@ class ScanMap:
         ys, xs = ys[usable], xs[usable]
         pts = np.column_stack([mx[ys, xs] + vx0, my[ys, xs] + vy0]).astype(np.float64)
         normals = np.column_stack([-np.sin(theta[usable]), np.cos(theta[usable])])
-        src = np.ones(occ.shape, dtype=np.uint8)
+        src = np.ones(shape, dtype=np.uint8)
         src[ys, xs] = 0
         dist, labels = cv2.distanceTransformWithLabels(
-            src, cv2.DIST_L2, cv2.DIST_MASK_5, labelType=cv2.DIST_LABEL_PIXEL
+            src, cv2.DIST_L2, cv2.DIST_MASK_3, labelType=cv2.DIST_LABEL_PIXEL
         )
         nearest = labels.astype(np.int32) - 1
         nearest[dist * res > max_d_m + 2.0 * res] = -1
@@ -186,9 +192,10 @@ def refine_against_map(
     warnings: Counter[str],
 ) -> MapMatches:
     """Match the scans ``order`` each against the map of the scans before it (at their refined poses),
-    seeded by the previous refined pose and the wheels' motion since (``seed_motion`` [N, 3], the wheel
-    odometry at each scan), else the keyframe chain's. Where that seed's match fails, the chain's motion
-    is tried too: the keyframe matcher follows a person walking past, the wheels slip."""
+    seeded by the previous refined pose and the keyframe chain's motion since. Where that match fails or
+    the chain disagrees with the wheels (``seed_motion`` [N, 3], the wheel odometry at each scan, or
+    None), the wheels' motion is tried as the seed too. A failed or dropped match takes the chain's
+    motion (and the failure covariance)."""
     n = len(order)
     poses = np.zeros((n, 3))
     cov = np.zeros((n, 3, 3))
@@ -209,9 +216,12 @@ def refine_against_map(
     view: MapView | None = None
     view_j = -(10**9)
     sd_xy, sd_th = settings.map_prior_std_m, settings.map_prior_std_rad
+    # the map is built at the matched poses: a weakly measured direction random-walks through it, so it
+    # keeps the seed's motion sooner than a keyframe match does
+    settings = dataclasses.replace(settings, degenerate_std_m=settings.map_degenerate_std_m)
     prior = settings.match_noise_m**2 * np.diag([sd_xy**-2, sd_xy**-2, sd_th**-2])
     for j in range(1, n):
-        guess = compose(poses[j - 1], between(chain.poses[j - 1], chain.poses[j]))
+        guess = chain_guess = compose(poses[j - 1], between(chain.poses[j - 1], chain.poses[j]))
         wheel_guess = None
         if seed_motion is not None:
             wheel_guess = compose(poses[j - 1], between(seed_motion[j - 1], seed_motion[j]))
@@ -233,18 +243,26 @@ def refine_against_map(
                 # the chain and the wheels disagree (the keyframe matcher followed a person walking past,
                 # or the wheels slipped): the seed whose match explains more of the scan wins
                 mw = icp(view, pts, wheel_guess, settings, prior)
-                if mw.ok and (not m.ok or mw.inliers > m.inliers):
+                if mw.ok and (not m.ok or mw.inliers > WHEEL_SEED_WINS * m.inliers):
                     m = mw
                     guess = wheel_guess
                     warnings["scan-to-map: matched from the wheels' motion, not the keyframe chain's"] += 1
+        if m is not None and m.ok:
+            d = between(guess, m.pose)
+            if math.hypot(d[0], d[1]) > settings.map_max_correction_m or abs(d[2]) > (
+                settings.map_max_correction_rad
+            ):
+                # drift does not move a pose this much between two scans, a wrong match does
+                warnings["scan-to-map: correction too large for one scan, dropped"] += 1
+                m = None
         if m is not None and m.ok:
             poses[j] = m.pose
             cov[j] = m.cov
             ok[j] = True
             degenerate[j] = m.degenerate
         else:
-            poses[j] = guess
+            poses[j] = chain_guess
             cov[j] = np.diag([fail_var] * 3)
-            warnings["scan-to-map: match failed, the seed's motion taken"] += 1
+            warnings["scan-to-map: match failed, the keyframe chain's motion taken"] += 1
         poses[j, 2] = float(wrap_angle(poses[j, 2]))
     return MapMatches(poses, cov, ok, degenerate)

@@ -225,9 +225,7 @@ class Reference(Protocol):
     count: int  # usable points
     map_frame: bool  # points are in the map frame (lever arms measured from the pose, not the origin)
 
-    def associate(
-        self, px: np.ndarray, py: np.ndarray, max_d: float
-    ) -> tuple[np.ndarray, np.ndarray]: ...
+    def associate(self, px: np.ndarray, py: np.ndarray, max_d: float) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 def icp(
