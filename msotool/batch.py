@@ -14,6 +14,7 @@ import html
 import io
 import itertools
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -110,8 +111,9 @@ def run_one(spec: RunSpec, out_dir: str) -> dict[str, Any]:
     row: dict[str, Any] = {"key": spec.key, "recording": spec.recording, **spec.swept}
     try:
         settings = config.from_dict(spec.settings)
+        t_read = time.perf_counter()
         session = open_session([spec.recording], settings)
-        result = pipeline.run(session, settings)
+        result = pipeline.run(session, settings, read_s=time.perf_counter() - t_read)
         pipeline.write_run(result, run_dir, force=True)
         row.update(status="ok", error="", **{m: result.metrics.get(m) for m in METRICS})
         row["total_s"] = round(result.timings_s.get("total", 0.0), 3)

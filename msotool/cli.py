@@ -6,6 +6,7 @@ import contextlib
 import functools
 import json
 import sys
+import time
 import traceback
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -202,13 +203,15 @@ def run(
     flags = [f"method={method}"] * bool(method) + [f"seed={seed}"] * (seed is not None)
     settings = config.load(files, list(overrides) + flags)
     with _stage_status(ctx, "reading recordings") as status:
+        t_read = time.perf_counter()
         session = open_session(list(paths), settings)
+        read_s = time.perf_counter() - t_read
         if dropouts:
             session = replace(session, network=load_dropouts(dropouts))
         if reference:
             session = replace(session, reference=load_map(reference))
         poses = load_initial_poses(initial_poses) if initial_poses else None
-        result = pipeline.run(session, settings, poses, progress=status)
+        result = pipeline.run(session, settings, poses, progress=status, read_s=read_s)
         status("writing outputs")
         pipeline.write_run(result, out, force=force)
     report = report_dict(result)

@@ -95,8 +95,9 @@ def run(
     settings: Settings,
     initial_poses: Mapping[str, Pose2D] | None = None,
     progress: Progress | None = None,
+    read_s: float = 0.0,
 ) -> RunResult:
-    """Run the method of ``settings.method`` on a session."""
+    """Run the method of ``settings.method`` on a session (``read_s``: how long reading it took)."""
     say = progress or (lambda _stage: None)
     timings: dict[str, float] = {}
     warnings: Counter[str] = Counter()
@@ -205,7 +206,8 @@ def run(
     )
     metrics = compute_run_metrics(result, paths_world, settings.metrics)
     timings["metrics"] = time.perf_counter() - t
-    timings["total"] = time.perf_counter() - t_start
+    timings["total"] = time.perf_counter() - t_start + read_s
+    timings = {"read": read_s, **timings}
     return replace(result, metrics=metrics, timings_s=timings)
 
 

@@ -391,3 +391,52 @@ def test_frames_of_the_office3_sample_from_its_recorded_maps() -> None:
     assert set(errors) == set(grids)  # every robot placed
     for err_m, err_deg in errors.values():
         assert err_m < 0.1 and err_deg < 2.0
+
+
+def _bent_and_noisy(g: Grid, bend_cells: float, seed: int) -> Grid:
+    """A robot map as odometry drift and a noisy lidar leave it: bent (up to ``bend_cells`` at the far
+    corner, growing quadratically), 10% of its wall cells missed, 0.5% of its free cells speckled."""
+    import cv2
+
+    h, w = g.cells.shape
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    mx = xx + bend_cells * (yy / (h - 1)) ** 2
+    my = yy + bend_cells * (xx / (w - 1)) ** 2
+    src = (g.cells.astype(np.int16) + 1).astype(np.uint8)
+    out = cv2.remap(src, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    cells = (out.astype(np.int16) - 1).astype(np.int8)
+    rng = np.random.default_rng(seed)
+    occ, free = cells == OCCUPIED, cells == FREE
+    cells[occ & (rng.random(cells.shape) < 0.1)] = UNKNOWN
+    cells[free & (rng.random(cells.shape) < 0.005)] = OCCUPIED
+    return Grid(cells, g.resolution, g.origin)
+
+
+@pytest.mark.parametrize(("yaw_deg", "bend_cells", "seed"), [(37.3, 1.0, 0), (-121.0, 1.5, 1)])
+def test_frame_estimation_is_sub_cell_accurate_on_bent_noisy_overlapping_maps(
+    yaw_deg: float, bend_cells: float, seed: int
+) -> None:
+    plan = office_plan()
+    # b's frame off the cell lattice and at an odd heading: the hypotheses' whole cells are not enough
+    truth = {"a": (1.0, 1.0, 0.0), "b": (8.53, 6.27, math.radians(yaw_deg))}
+    a = robot_map(plan, truth["a"], 0.4, 0.4, 9.5, 11.6)
+    b = _bent_and_noisy(robot_map(plan, truth["b"], 5.0, 4.0, 15.6, 11.6), bend_cells, seed)
+    fr = resolve_frames({"a": a, "b": b}, {"a": truth["a"]}, MergingSettings(frames="auto"))
+    assert fr["b"].source == "estimated"
+    err_m, err_deg = frame_errors(fr, truth, "a")["b"]
+    assert err_m <= 0.05 and err_deg <= 1.0
+
+
+def test_frame_estimation_leaves_unplaced_a_map_whose_true_place_is_unmapped_in_a_repetitive_building() -> (
+    None
+):
+    # a maps rooms 0-2 of six identical ones, b only rooms 4-5: b fits over a's rooms perfectly, but its
+    # true place is nowhere in a's map, so any placement would be wrong (building7's failure)
+    plan = identical_rooms(6)
+    a = robot_map(plan, (0.0, 0.0, 0.0), 0.3, 0.3, 9.6, 6.2)
+    b = robot_map(plan, (15.0, 4.0, 2.0), 12.4, 0.3, 18.7, 6.2)
+    why: dict[str, str] = {}
+    fr = resolve_frames({"a": a, "b": b}, {}, MergingSettings(), why)
+    assert fr["a"].pose == (0.0, 0.0, 0.0)
+    assert fr["b"].source == "unplaced"
+    assert "ambiguous" in why["b"]

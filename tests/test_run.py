@@ -70,6 +70,8 @@ def test_report_has_the_contract_keys(office3_run: Path) -> None:
     ):
         assert key in report, key
     assert report["method"] == "mso"
+    t = report["timings_s"]
+    assert t["read"] > 0 and t["total"] >= t["read"] + t["acquisition"]
     assert all(len(i["sha256"]) == 64 for i in report["inputs"])
     for r in report["robots"].values():
         assert set(r["ate_m"]) == {"odom", "laser", "ekf"}  # the simulator records ground truth

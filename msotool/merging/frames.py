@@ -50,6 +50,8 @@ from .geometry import (
 )
 
 _HOUGH_BINS = 360  # 0.5° steps over [0, 180°)
+_RIVAL_SUPPRESS_CELLS = 10  # rival placements' correlation peaks lie at least this far apart
+_RIVAL_ACCEPTANCE_GAP = 0.02  # a rival must be nearly as consistent (agr / (agr + dis)) as the best
 
 
 @dataclass(frozen=True)
@@ -246,28 +248,71 @@ def estimate_pose(source: Grid, target: Grid, settings: MergingSettings) -> Plac
     if best is None:
         return None
     best = local_search(source, target, best)
-    return replace(best, ambiguity=ambiguity(source, target, spectra, best, yaws))
+    best = polish(source, target, best, src_pts, tree, tgt_pts)
+    amb = ambiguity(source, target, spectra, best, yaws, settings)
+    return replace(best, ambiguity=amb)
+
+
+def polish(
+    source: Grid,
+    target: Grid,
+    best: Placement,
+    src_pts: np.ndarray,
+    tree: cKDTree,
+    tgt_pts: np.ndarray,
+) -> Placement:
+    """Sub-cell final refinement: robust point-to-line ICP from the best placement, kept if it verifies
+    at least as well.
+
+    The hypotheses sit on the cell lattice and the hill-climb moves by whole cells and 0.25° steps, so it
+    stops on a lattice point next to the optimum (on the office3 sample's recorded maps 0.05 m off where a
+    continuous fit lands within 0.02 m); walls sliding along themselves cost nothing point-to-line, so the
+    fit is not pulled by the cell pattern of a wall, and the Huber weights and the shrinking gate keep the
+    walls of a neighbouring room (or the far face of a thin wall) from pulling.
+    """
+    normals = line_normals(tgt_pts, tree)
+    pose = icp_point_to_line(src_pts, tree, tgt_pts, normals, best.pose)
+    cand = verify(source, target, pose)
+    return cand if cand.score >= best.score else best
 
 
 def ambiguity(
-    source: Grid, target: Grid, spectra: TargetSpectra, best: Placement, yaws: list[float]
+    source: Grid,
+    target: Grid,
+    spectra: TargetSpectra,
+    best: Placement,
+    yaws: list[float],
+    settings: MergingSettings | None = None,
 ) -> float:
     """Wall agreement of the best clearly different placement (> 1 m or > 10° away) over the best's.
 
     In a building of identical rooms (or a symmetric one) a map fits one room over, or turned half a
     turn, as well as over the right place, often better (more overlap), and the score alone cannot tell;
-    a second peak nearly as high says so.
+    a second peak nearly as high says so. Rivals are the peaks at least ``_RIVAL_SUPPRESS_CELLS`` apart
+    that would pass as placements themselves (overlap, wall fit) and are about as consistent as the best
+    (acceptance within ``_RIVAL_ACCEPTANCE_GAP``: a shift along a long corridor keeps its walls on walls
+    but puts others on free cells), ranked by wall agreement: ranked
+    by the score, slivers of overlap at the map's edge (no disagreement, few walls) crowd out the real
+    aliases (building7: a map fitting one room over with 0.8-1.9x the walls was never looked at).
     """
     if best.agr_occ <= 0:
         return 1.0
     bx, by, byaw = best.pose
+    settings = settings or MergingSettings()
+    min_acc = max(settings.min_acceptance, best.acceptance - _RIVAL_ACCEPTANCE_GAP)
     alts: list[Placement] = []
     for yaw in [byaw, *yaws]:
-        for _, p in translation_candidates(source, spectra, yaw, 6):
+        for _, p in translation_candidates(source, spectra, yaw, 8, _RIVAL_SUPPRESS_CELLS):
             dyaw = abs((p[2] - byaw + math.pi) % (2 * math.pi) - math.pi)
             if math.hypot(p[0] - bx, p[1] - by) > 1.0 or dyaw > math.radians(10):
-                alts.append(verify(source, target, p))
-    alts.sort(key=lambda v: -v.score)
+                v = verify(source, target, p)
+                if (
+                    v.acceptance >= min_acc
+                    and v.overlap_cells >= settings.min_overlap_cells
+                    and v.wall_fit >= settings.min_wall_fit
+                ):
+                    alts.append(v)
+    alts.sort(key=lambda v: -v.agr_occ)
     # compare wall-on-wall agreement, not the score: with noisy maps the disagreements make the scores
     # small and their ratio unstable, while walls meeting walls is what an alias must reproduce
     walls = [local_search(source, target, v).agr_occ for v in alts[:3]]
@@ -359,7 +404,7 @@ class TargetSpectra:
 
 
 def translation_candidates(
-    source: Grid, spectra: TargetSpectra, yaw: float, k: int
+    source: Grid, spectra: TargetSpectra, yaw: float, k: int, suppress_cells: int = 5
 ) -> list[tuple[float, Pose2D]]:
     """The ``k`` best translations for heading ``yaw`` by FFT correlation (walls on walls − walls on free)."""
     rot = place_grid(source, (0.0, 0.0, yaw), spectra.resolution)
@@ -377,7 +422,7 @@ def translation_candidates(
         if val <= 0:
             break
         # suppress this peak's neighbourhood so the next one is a different alignment
-        r = 5
+        r = suppress_cells
         rr = np.arange(oi - r, oi + r + 1) % shape[0]
         cc = np.arange(oj - r, oj + r + 1) % shape[1]
         work[np.ix_(rr, cc)] = -np.inf
@@ -452,6 +497,61 @@ def icp(
         m = step @ m
         if abs(ang) < 1e-6 and np.hypot(*step[:2, 2]) < 1e-5 and gate <= max_dist_m[1] * 1.01:
             break
+    return matrix_pose(m)
+
+
+def line_normals(pts: np.ndarray, tree: cKDTree, radius_m: float = 0.2, k: int = 12) -> np.ndarray:
+    """Unit normals [N, 2] of wall points from their neighbours' spread (NaN where not line-like)."""
+    d, j = tree.query(pts, k=min(k, len(pts)), distance_upper_bound=radius_m)
+    ok = np.isfinite(d)
+    j = np.where(ok, j, 0)
+    nb = pts[j]  # [N, k, 2]
+    w = ok[..., None].astype(np.float64)
+    n = w.sum(axis=1)  # [N, 1]
+    mean = (nb * w).sum(axis=1) / np.maximum(n, 1.0)
+    q = (nb - mean[:, None, :]) * w
+    sxx, syy, sxy = (q[..., 0] ** 2).sum(1), (q[..., 1] ** 2).sum(1), (q[..., 0] * q[..., 1]).sum(1)
+    # the smaller eigenvalue's eigenvector of [[sxx, sxy], [sxy, syy]] is the line's normal
+    half_tr, det = 0.5 * (sxx + syy), sxx * syy - sxy**2
+    disc = np.sqrt(np.maximum(half_tr**2 - det, 0.0))
+    lo, hi = half_tr - disc, half_tr + disc
+    # the direction (of the larger eigenvalue) is the angle θ with tan 2θ = 2 sxy / (sxx − syy)
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    out = np.column_stack([-np.sin(theta), np.cos(theta)])
+    line_like = (n[:, 0] >= 4) & (lo < 0.25 * hi) & (hi > 0)
+    out[~line_like] = np.nan
+    return out
+
+
+def icp_point_to_line(
+    src_pts: np.ndarray,
+    tree: cKDTree,
+    tgt_pts: np.ndarray,
+    normals: np.ndarray,
+    pose: Pose2D,
+    iterations: int = 20,
+    max_dist_m: tuple[float, float] = (0.15, 0.05),
+    huber_m: float = 0.03,
+) -> Pose2D:
+    """Robust (Huber) point-to-line ICP, Gauss-Newton in (yaw, x, y), with a shrinking correspondence gate."""
+    m = pose_matrix(pose)
+    has_normal = np.isfinite(normals[:, 0])
+    for gate in np.geomspace(max_dist_m[0], max_dist_m[1], iterations):
+        p = src_pts @ m[:2, :2].T + m[:2, 2]
+        d, j = tree.query(p, distance_upper_bound=gate)
+        ok = np.isfinite(d)
+        ok[ok] &= has_normal[j[ok]]
+        if np.count_nonzero(ok) < 10:
+            break
+        a, n = p[ok], normals[j[ok]]
+        r = ((a - tgt_pts[j[ok]]) * n).sum(axis=1)
+        w = huber_m / np.maximum(np.abs(r), huber_m)  # 1 inside the Huber band, huber/|r| outside
+        jac = np.column_stack([n[:, 1] * a[:, 0] - n[:, 0] * a[:, 1], n[:, 0], n[:, 1]])
+        h = (jac * w[:, None]).T @ jac + 1e-9 * np.eye(3)
+        if np.linalg.cond(h) > 1e8:  # a single straight wall: the slide along it is free, stop
+            break
+        dyaw, tx, ty = np.linalg.solve(h, -(jac * w[:, None]).T @ r)
+        m = pose_matrix((float(tx), float(ty), float(dyaw))) @ m
     return matrix_pose(m)
 
 
