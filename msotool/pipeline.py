@@ -129,7 +129,7 @@ def run(
     why: dict[str, str] = {}
     if settings.method == "uipm":
         # known poses only move the finished estimate onto the world (for scoring), never guide it
-        baseline_grid, frames = uipm(grids, settings.merging, known=known)
+        baseline_grid, frames = uipm(grids, settings.merging, known=known, seed=settings.seed)
     else:
         frames = resolve_frames(grids, known, settings.merging, reasons=why)
     placed = {n: f.pose for n, f in frames.items() if f.source != "unplaced"}

@@ -108,7 +108,10 @@ def pairwise_affine(
 
 
 def uipm(
-    grids: Mapping[str, Grid], settings: MergingSettings, known: Mapping[str, Pose2D] | None = None
+    grids: Mapping[str, Grid],
+    settings: MergingSettings,
+    known: Mapping[str, Pose2D] | None = None,
+    seed: int = 0,
 ) -> tuple[Grid, dict[str, Frame]]:
     """m-explore's unknown-initial-poses merge; returns the merged grid and the frames it used.
 
@@ -127,7 +130,7 @@ def uipm(
     pix: dict[tuple[int, int], np.ndarray] = {}  # (i, j) -> pixel transform image i -> image j
     for i in range(n):
         for j in range(i + 1, n):
-            m, c = pairwise_affine(feats[names[i]], feats[names[j]])
+            m, c = pairwise_affine(feats[names[i]], feats[names[j]], seed=seed)
             if m is not None:
                 pix[(i, j)] = m
                 pix[(j, i)] = np.linalg.inv(m)
