@@ -11,8 +11,9 @@ Estimation (better than m-explore's single AKAZE + RANSAC guess that silently fa
    a rectilinear building modulo 90°, so each peak is tried at +0/90/180/270°), each with its translations
    from an FFT correlation of walls-on-walls minus walls-on-free; plus SIFT feature + RANSAC guesses;
 4. the best hypotheses are refined by ICP on occupied cells (and kept unrefined too: ICP can slide along
-   a corridor-like overlap), polished by hill-climbing the verification score, and verified by the
-   acceptance index
+   a corridor-like overlap), polished by hill-climbing the verification score and then to sub-cell
+   precision by a robust point-to-line ICP (kept only if it verifies at least as well), and verified by
+   the acceptance index
    ω = agr / (agr + dis) (Birk & Carpin: cells both maps know, agreeing / disagreeing on free vs
    occupied). A robot is placed only if ω ≥ ``min_acceptance`` and the maps overlap by at least
    ``min_overlap_cells`` and its walls meet the placed walls (``min_wall_fit``, since free-on-free
@@ -291,9 +292,9 @@ def ambiguity(
     a second peak nearly as high says so. Rivals are the peaks at least ``_RIVAL_SUPPRESS_CELLS`` apart
     that would pass as placements themselves (overlap, wall fit) and are about as consistent as the best
     (acceptance within ``_RIVAL_ACCEPTANCE_GAP``: a shift along a long corridor keeps its walls on walls
-    but puts others on free cells), ranked by wall agreement: ranked
-    by the score, slivers of overlap at the map's edge (no disagreement, few walls) crowd out the real
-    aliases (building7: a map fitting one room over with 0.8-1.9x the walls was never looked at).
+    but puts others on free cells), ranked by wall agreement. Ranked by the score, slivers of overlap at
+    the map's edge (no disagreement, few walls) crowded out the real aliases (building7: maps fitting
+    one room over with 0.8-1.9x the walls were never looked at, and were placed 16-21 m off).
     """
     if best.agr_occ <= 0:
         return 1.0
