@@ -248,6 +248,21 @@ def _integrate(start: np.ndarray, inc: np.ndarray) -> np.ndarray:
     return np.column_stack([x, y, wrap_angle(yaw)])
 
 
+def _interval_increments(
+    scan_stamps: np.ndarray, odom_stamps: np.ndarray, odom_poses: np.ndarray, laser_poses: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Wheel and laser increments (body frame) over each scan interval, and the intervals' lengths (s)."""
+    yaw_u = np.unwrap(odom_poses[:, 2])
+    w_at = np.column_stack(
+        [
+            np.interp(scan_stamps, odom_stamps, odom_poses[:, 0]),
+            np.interp(scan_stamps, odom_stamps, odom_poses[:, 1]),
+            np.interp(scan_stamps, odom_stamps, yaw_u),
+        ]
+    )
+    return between(w_at[:-1], w_at[1:]), between(laser_poses[:-1], laser_poses[1:]), np.diff(scan_stamps)
+
+
 def calibrate_odometry(
     odom_stamps: np.ndarray,
     odom_poses: np.ndarray,
@@ -264,17 +279,7 @@ def calibrate_odometry(
     predicts well between scans and across failed matches."""
     if len(scan_stamps) < 3 or len(odom_stamps) < 2:
         return odom_poses
-    yaw_u = np.unwrap(odom_poses[:, 2])
-    w_at = np.column_stack(
-        [
-            np.interp(scan_stamps, odom_stamps, odom_poses[:, 0]),
-            np.interp(scan_stamps, odom_stamps, odom_poses[:, 1]),
-            np.interp(scan_stamps, odom_stamps, yaw_u),
-        ]
-    )
-    dw = between(w_at[:-1], w_at[1:])
-    dl = between(laser_poses[:-1], laser_poses[1:])
-    dt = np.diff(scan_stamps)
+    dw, dl, dt = _interval_increments(scan_stamps, odom_stamps, odom_poses, laser_poses)
     inside = (scan_stamps[:-1] >= odom_stamps[0]) & (scan_stamps[1:] <= odom_stamps[-1])
     use = laser_ok[:-1] & laser_ok[1:] & inside & (dt > 0)
     n = len(dw)
@@ -327,17 +332,7 @@ def wheel_noise(
     from how much the wheel increments disagreed with the laser's over the past scan intervals, less the
     laser's own variance (Sage-Husa-style adaptive process noise). ``prior_var_per_s2`` (x, y, yaw
     variance rates, per s²) starts the estimate."""
-    yaw_u = np.unwrap(odom_poses[:, 2])
-    w_at = np.column_stack(
-        [
-            np.interp(scan_stamps, odom_stamps, odom_poses[:, 0]),
-            np.interp(scan_stamps, odom_stamps, odom_poses[:, 1]),
-            np.interp(scan_stamps, odom_stamps, yaw_u),
-        ]
-    )
-    dw = between(w_at[:-1], w_at[1:])
-    dl = between(laser_poses[:-1], laser_poses[1:])
-    dt = np.diff(scan_stamps)
+    dw, dl, dt = _interval_increments(scan_stamps, odom_stamps, odom_poses, laser_poses)
     n = len(dw)
     inside = (scan_stamps[:-1] >= odom_stamps[0]) & (scan_stamps[1:] <= odom_stamps[-1])
     use = laser_ok[:-1] & laser_ok[1:] & inside & (dt > 0)
