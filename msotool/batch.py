@@ -8,6 +8,7 @@ others. ``OUT/results.csv`` has a row per run; ``OUT/summary.md`` and ``OUT/summ
 
 from __future__ import annotations
 
+import base64
 import csv
 import hashlib
 import html
@@ -24,8 +25,10 @@ import yaml
 from . import __version__, config
 from .errors import MsoError, SettingsError
 from .io import atomic
+from .report.figures import fig_sweep
 
 METRICS = ("sts", "fpr", "ssim", "coverage", "tegm_s", "aer_cells_per_s")
+_FIXED = ("key", "recording", "status", "error", "total_s")  # results.csv columns besides swept and metrics
 
 
 @dataclass(frozen=True)
@@ -190,9 +193,7 @@ def run_sweep(
 
 
 def _columns(rows: list[dict[str, Any]]) -> list[str]:
-    swept = sorted(
-        {k for r in rows for k in r} - {"key", "recording", "status", "error", "total_s", *METRICS}
-    )
+    swept = sorted({k for r in rows for k in r} - {*_FIXED, *METRICS})
     return ["key", "recording", *swept, "status", *METRICS, "total_s", "error"]
 
 
@@ -223,10 +224,17 @@ def write_results(rows: list[dict[str, Any]], out: Path) -> None:
     body = "".join(
         "<tr>" + "".join(f"<td>{html.escape(fmt(r.get(c)))}</td>" for c in shown) + "</tr>" for r in rows
     )
+    png = fig_sweep(rows, [c for c in cols if c not in (*_FIXED, *METRICS)])
+    figure = ""
+    if png is not None:
+        atomic.write_bytes(out / "sweep.png", png)
+        data = base64.b64encode(png).decode()
+        figure = f"<p><img alt='metrics of each run' src='data:image/png;base64,{data}'></p>"
     page = (
         "<!doctype html><html><head><meta charset='utf-8'><title>msotool sweep</title><style>"
-        "body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}"
+        "body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}img{max-width:100%}"
         "td,th{border:1px solid #ccc;padding:4px 8px;text-align:right}</style></head><body>"
-        f"<h1>Sweep summary</h1><p>{len(rows)} runs</p><table><tr>{head}</tr>{body}</table></body></html>"
+        f"<h1>Sweep summary</h1><p>{len(rows)} runs</p>{figure}"
+        f"<table><tr>{head}</tr>{body}</table></body></html>"
     )
     atomic.write_text(out / "summary.html", page)

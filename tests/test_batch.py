@@ -71,6 +71,8 @@ def test_sweep_on_a_local_cluster(short_session: Path, tmp_path: Path) -> None:
         assert (out / "runs" / r["key"] / "map.yaml").is_file()
         assert 0.0 < float(r["sts"]) <= 1.0
     assert "Sweep summary" in (out / "summary.md").read_text()
+    assert (out / "sweep.png").read_bytes().startswith(b"\x89PNG")
+    assert "data:image/png;base64," in (out / "summary.html").read_text()
     # resume: complete runs are not redone (their outputs keep their modification times)
     stamp = {r["key"]: (out / "runs" / r["key"] / "report.json").stat().st_mtime_ns for r in ok}
     proc = msotool("batch", str(sweep), "-o", str(out), "--workers", "1")
