@@ -594,7 +594,10 @@ def fig_sweep(
     y = np.arange(len(ok))
     for ax, m in zip(axes, metrics, strict=True):
         values = [float(r[m]) if isinstance(r.get(m), (int, float)) else np.nan for r in ok]
-        ax.barh(y, values, color=[robot_colour(i % 10) for i in range(len(ok))])
+        bars = ax.barh(y, values, color=[robot_colour(i % 10) for i in range(len(ok))])
+        ax.bar_label(bars, fmt="%.3g", padding=2, fontsize=8)
+        ax.locator_params(axis="x", nbins=4)
+        ax.margins(x=0.15)
         ax.set_title(m)
         ax.grid(axis="x", alpha=0.3)
     axes[0].set_yticks(y, labels)
