@@ -10,7 +10,7 @@ import yaml
 from skimage.transform import hough_line
 
 from msotool.acquisition import Acquired, acquire
-from msotool.config import AcquisitionSettings
+from msotool.config import AcquisitionSettings, ScanMatchSettings
 from msotool.metrics.trajectory import ate_m
 from msotool.model import Grid
 
@@ -26,14 +26,14 @@ def _need(path: Path) -> None:
         pytest.skip(f"{path} is absent (the shared real recordings are not mounted)")
 
 
-def _acquire_only_robot(path: Path) -> Acquired:
+def _acquire_only_robot(path: Path, settings: AcquisitionSettings | None = None) -> Acquired:
     from msotool.io.recordings import open_session
 
     ses = open_session([str(path)])
     assert len(ses.robots) == 1
     log = next(iter(ses.robots.values()))
     ticks = np.arange(0.0, ses.duration_s, 1.0)
-    return acquire(log, AcquisitionSettings(), ticks, ses.start_ns * 1e-9)
+    return acquire(log, settings or AcquisitionSettings(), ticks, ses.start_ns * 1e-9)
 
 
 def main_wall_directions_deg(grid: Grid) -> tuple[float, float]:
@@ -50,9 +50,12 @@ def main_wall_directions_deg(grid: Grid) -> tuple[float, float]:
     return float(np.degrees(angles[i1])), float(d[i2])
 
 
-def test_turtlebot4_laser_path_and_straight_walls() -> None:
+@pytest.mark.parametrize("scan_to_map", [False, True])
+def test_turtlebot4_laser_path_and_straight_walls(scan_to_map: bool) -> None:
+    # with scan-to-map on, the real scans' noise makes nearly every map match degenerate: those must
+    # fall back to the keyframe measurement, not pin the EKF to the chain (walls were 66-84 deg apart)
     _need(TB4)
-    a = _acquire_only_robot(TB4)
+    a = _acquire_only_robot(TB4, AcquisitionSettings(scanmatch=ScanMatchSettings(scan_to_map=scan_to_map)))
     assert a.odom is not None and a.laser is not None
     wheel = a.odom.path_length_m()
     assert wheel == pytest.approx(8.35, abs=0.05)

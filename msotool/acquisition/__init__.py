@@ -188,10 +188,10 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
         chain_cov = rot @ lodo.cov @ rot.transpose(0, 2, 1)
         meas = (sc_stamps, np.zeros(len(si), dtype=np.int64), lodo.poses, chain_cov)
-        # the wheels are calibrated against the best laser poses there are
+        # the wheels are calibrated against the keyframe chain even with scan-to-map on: on real scans
+        # (noisier than the map match's degeneracy bound) nearly every map match is degenerate, which
+        # would leave the calibration almost nothing to fit (and it is no worse on the simulated sessions)
         lp, lok, lcov = lodo.poses, lodo.ok & ~lodo.degenerate, lodo.cov
-        if mm is not None:
-            lp, lok, lcov = mm.poses, mm.ok & ~mm.degenerate, mm.cov
         if ekf_s.calibrate_odometry and od_stamps is not None and od_poses is not None:
             od_poses_fused = calibrate_odometry(
                 od_stamps,
@@ -219,17 +219,17 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
             meas = (sc_stamps, lodo.keyframe, lodo.relative, lodo.cov)
         laser_traj = _traj(sc_stamps, lodo.poses)
         if mm is not None:
-            # a map match measures the pose in the map frame (relative to the first scan's fused pose);
-            # where it failed, the keyframe chain's motion since the previous scan is the measurement
-            ref = np.where(mm.ok, 0, np.maximum(np.arange(len(si)) - 1, 0))
-            ref[0] = 0
-            prev = np.vstack([mm.poses[:1], mm.poses[:-1]])
-            rel = np.where(mm.ok[:, None], mm.poses, between(prev, mm.poses))
-            fail = np.diag([settings.scanmatch.failure_std_m**2] * 3)
-            cov = np.where(mm.ok[:, None, None], mm.cov, lodo.cov)
-            # along a direction the map did not constrain the pose is the keyframe chain's motion: it is
-            # as good as the keyframe match was (the wheels, with their slips, only where that failed too)
-            cov = np.where((mm.ok & mm.degenerate)[:, None, None], np.minimum(chain_cov, fail), cov)
+            # a map match measures the pose in the map frame (relative to the first scan's fused pose).
+            # A failed or degenerate one measures no more than the keyframe match did: there the
+            # measurement is the keyframe scheme's (or the chain's), as with scan-to-map off. Taken
+            # absolutely, with the keyframe match's per-match covariance, it pinned the EKF to the chain's
+            # drift: on the TurtleBot4 bag, whose real noise makes ~all map matches degenerate, that bent
+            # the walls by up to 24 degrees and lengthened the fused path by 15%.
+            use = mm.ok & ~mm.degenerate
+            _, base_ref, base_rel, base_cov = meas
+            ref = np.where(use, 0, base_ref)
+            rel = np.where(use[:, None], mm.poses, base_rel)
+            cov = np.where(use[:, None, None], mm.cov, base_cov)
             meas = (sc_stamps, ref, rel, cov)
             laser_traj = _traj(sc_stamps, mm.poses)
 
