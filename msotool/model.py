@@ -126,6 +126,17 @@ class Trajectory:
     def xy(self) -> np.ndarray:
         return np.column_stack([self.x, self.y])
 
+    def in_frame(self, pose: Pose2D) -> Trajectory:
+        """This trajectory, given in a frame at ``pose``, expressed in that frame's parent (the world)."""
+        x0, y0, th = pose
+        c, s = np.cos(th), np.sin(th)
+        return Trajectory(
+            self.stamps,
+            x0 + c * self.x - s * self.y,
+            y0 + s * self.x + c * self.y,
+            wrap_angle(self.yaw + th),
+        )
+
     def path_length_m(self) -> float:
         if len(self) < 2:
             return 0.0

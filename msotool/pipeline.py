@@ -23,7 +23,7 @@ from .config import Settings
 from .errors import InputError, UsageError
 from .merging import EvidenceMap, apply_mlif, kipm, resolve_frames, uipm
 from .metrics import compute_run_metrics
-from .model import Frame, Pose2D, RobotLog, RobotResult, RunResult, Session, Trajectory
+from .model import Frame, LayerChange, Pose2D, RobotLog, RobotResult, RunResult, Session
 from .transmission import replay
 
 Progress = Callable[[str], None]
@@ -50,18 +50,6 @@ def known_poses(
     return {n: p for n, p in poses.items() if n in session.robots}
 
 
-def to_world(traj: Trajectory, pose: Pose2D) -> Trajectory:
-    """A trajectory in a robot's map frame, expressed in the world by that frame's pose."""
-    x0, y0, th = pose
-    c, s = np.cos(th), np.sin(th)
-    return Trajectory(
-        traj.stamps,
-        x0 + c * traj.x - s * traj.y,
-        y0 + s * traj.x + c * traj.y,
-        (traj.yaw + th + np.pi) % (2 * np.pi) - np.pi,
-    )
-
-
 def _message_times_s(log: RobotLog, start_ns: int) -> np.ndarray:
     """When a robot's recording holds a message (scans and odometry), s from the session start."""
     parts = [s.log_ns for s in (log.scans, log.odom) if s is not None and len(s)]
@@ -85,7 +73,7 @@ def file_sha256(path: Path) -> str:
         if path.is_dir():
             h.update(f.relative_to(path).as_posix().encode() + b"\0")
         with f.open("rb") as fh:
-            for block in iter(lambda fh=fh: fh.read(1 << 20), b""):  # type: ignore[misc]
+            while block := fh.read(1 << 20):
                 h.update(block)
     return h.hexdigest()
 
@@ -162,10 +150,12 @@ def run(
 
     say("merging")
     t = time.perf_counter()
-    paths_world = {n: to_world(acquired[n].ekf, placed[n]).xy for n in placed}
-    layers: tuple = ()
+    paths_world = {n: acquired[n].ekf.in_frame(placed[n]).xy for n in placed}
+    layers: tuple[LayerChange, ...] = ()
     if settings.method == "mso":
-        global_grid, layers = apply_mlif(rep.global_map, paths_world, settings.merging.layers)  # type: ignore[arg-type]
+        evidence = rep.global_map
+        assert isinstance(evidence, EvidenceMap)  # replay hands back the map new_map made
+        global_grid, layers = apply_mlif(evidence, paths_world, settings.merging.layers)
     elif settings.method == "kipm":
         global_grid = kipm(grids, frames)
     else:

@@ -23,7 +23,7 @@ from matplotlib.transforms import Affine2D
 
 from ..metrics.exploration import tegm_s
 from ..metrics.maps import fpr_regions, free_mask, occupied_mask
-from ..model import Grid, RunResult, Trajectory
+from ..model import Grid, RunResult
 
 DPI = 120  # crisp when the page shows a 7-inch figure ~850 px wide
 UNKNOWN_RGB = (206, 210, 216)
@@ -108,12 +108,6 @@ def _zoom(ax: Axes, grid: Grid, extra: Sequence[np.ndarray] = ()) -> None:
     ax.set_ylim(ymin, ymax)
 
 
-def to_world(traj: Trajectory, pose: tuple[float, float, float]) -> np.ndarray:
-    """[N, 2] world xy of a trajectory given in a frame at ``pose``."""
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    return np.column_stack([pose[0] + c * traj.x - s * traj.y, pose[1] + s * traj.x + c * traj.y])
-
-
 def _png(fig: Figure) -> bytes:
     FigureCanvasAgg(fig)
     buf = io.BytesIO()
@@ -182,7 +176,7 @@ def fig_global(result: RunResult) -> bytes:
     bounds = view_bounds([g, ref])
     fig, ax = _map_figure(bounds)
     rgb = map_rgb(g.cells)
-    seeds = [to_world(r.ekf, r.frame.pose) for r in result.robots.values() if r.frame.source != "unplaced"]
+    seeds = [r.ekf.in_frame(r.frame.pose).xy for r in result.robots.values() if r.frame.source != "unplaced"]
     extra: list[Any] = []
     if seeds:
         _, stray = fpr_regions(g, np.vstack(seeds))
@@ -290,11 +284,11 @@ def fig_trajectories(result: RunResult) -> bytes:
             traj = getattr(r, src)
             if traj is None or not len(traj):
                 continue
-            xy = to_world(traj, r.frame.pose)
+            xy = traj.in_frame(r.frame.pose).xy
             _, ls, lw = SOURCE_STYLES[src]
             ax.plot(xy[:, 0], xy[:, 1], color=col, ls=ls, lw=lw, zorder=3)
             all_xy.append(xy)
-        start = to_world(r.ekf, r.frame.pose)[:1]
+        start = r.ekf.in_frame(r.frame.pose).xy[:1]
         ax.plot(start[:, 0], start[:, 1], "o", color=col, ms=8, mec="white", zorder=4)
     style_handles = [
         Line2D([], [], color="0.2", ls=ls, lw=lw, alpha=0.35 if s == "ground_truth" else 1.0, label=lab)
