@@ -44,8 +44,9 @@ class ScanMatchSettings:
     seed_std_rad: float = 0.03
     seed_std_fraction: float = 0.2  # ... plus this fraction of the motion
     match_noise_m: float = 0.02  # the residual std that weighs the scan against that prior
+    moving_margin_m: float | None = 0.15  # a return this far inside the other scan's free space moved
     seed_gate_sigma: float | None = None  # drop matches this many seed stds off the wheels (None: keep)
-    scan_to_map: bool = False  # refine each keyframe match against the robot's own map built so far
+    scan_to_map: bool = True  # refine each keyframe match against the robot's own map built so far
     map_rebuild_scans: int = 5  # the map view scans are matched against is rebuilt this often
     map_prior_std_m: float = 0.05  # the keyframe chain's motion as a prior of the map match
     map_prior_std_rad: float = 0.05

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,10 +17,13 @@ from msotool.acquisition.ekf import run_ekf, sane_variances
 from msotool.acquisition.mapping import LogOddsMap, crop_grid
 from msotool.acquisition.scanmatch import (
     compose,
+    free_space,
     icp,
     make_keyframe,
     scan_points,
     sensor_offset,
+    transform_points,
+    without_moving,
 )
 from msotool.acquisition.window import OCCUPANCY_GRID_OVERHEAD_BYTES
 from msotool.config import AcquisitionSettings, EkfSettings, MappingSettings, ScanMatchSettings
@@ -136,6 +140,95 @@ def test_icp_in_a_corridor_is_degenerate_along_its_axis() -> None:
     assert m.pose[0] == pytest.approx(guess[0], abs=0.02)  # along the axis: the guess, not a drift
     assert m.pose[1] == pytest.approx(0.05, abs=0.01)  # across it: measured
     assert m.cov[0, 0] > 1.0 and m.cov[1, 1] < 0.01
+
+
+def _box(cx: float, cy: float, half_m: float) -> np.ndarray:
+    """A square obstacle (a person, another robot) as four wall segments."""
+    x0, y0, x1, y1 = cx - half_m, cy - half_m, cx + half_m, cy + half_m
+    return np.array([[x0, y0, x1, y0], [x1, y0, x1, y1], [x1, y1, x0, y1], [x0, y1, x0, y0]])
+
+
+def _inside(pts: np.ndarray, cx: float, cy: float, half_m: float) -> np.ndarray:
+    return (np.abs(pts[:, 0] - cx) <= half_m + 0.01) & (np.abs(pts[:, 1] - cy) <= half_m + 0.01)
+
+
+CORRIDOR = np.array([[-50, -1, 50, -1], [-50, 1, 1.0, 1], [1.8, 1, 50, 1], [1, 1, 1, 2], [1.8, 1, 1.8, 2]])
+
+
+@pytest.mark.parametrize("step_m", [0.3, -0.3])
+def test_returns_of_a_person_who_moved_are_left_out_of_the_match(step_m: float) -> None:
+    """A person who walked on (away from the keyframe's view: their old returns are now free space) or
+    back (toward the robot: their new returns are in the keyframe's free space) between two scans is left
+    out on both sides; every wall return is kept."""
+    angles = -np.pi + (2 * np.pi / 360) * np.arange(360)
+    off = (0.0, 0.0, 0.0)
+    a, b = np.zeros(3), np.array([0.06, 0.0, 0.0])
+    p0, p1 = 0.6, 0.6 + step_m
+    ra = raycast(a, angles, np.vstack([CORRIDOR, _box(p0, 0.5, 0.25)]))
+    rb = raycast(b, angles, np.vstack([CORRIDOR, _box(p1, 0.5, 0.25)]))
+    kf = make_keyframe(ra, angles, 0.1, 8.0, off)
+    pts = scan_points(rb, angles, 0.1, 8.0, off)
+    kf2, pts2 = without_moving(
+        kf, free_space(ra, angles, 0.1, 8.0, off), pts, free_space(rb, angles, 0.1, 8.0, off), [b], 0.15
+    )
+    gone = np.isfinite(kf.usable_points[:, 0]) & ~np.isfinite(kf2.usable_points[:, 0])
+    assert gone.sum() + len(pts) - len(pts2) >= 10
+    # what went is on the person only, where they were (keyframe) or are (scan)
+    assert _inside(kf.points[gone], p0, 0.5, 0.25).all()
+    kept = {tuple(p) for p in pts2.round(9)}
+    went = np.array([p for p in pts if tuple(p.round(9)) not in kept]).reshape(-1, 2)
+    assert _inside(transform_points(b, went), p1, 0.5, 0.25).all()
+    if step_m < 0:  # walking toward the robot, into the keyframe's free space
+        assert len(went) >= 10
+    else:  # walking on, out of the scan's sight of their old place
+        assert gone.sum() >= 10
+    assert kf2.count == kf.count - int(gone.sum())
+
+
+def test_a_slipped_seed_does_not_make_the_walls_look_moved() -> None:
+    """Seen from a seed 6 degrees off (a wheel slip), static walls seem to move: judged from the other
+    seed (steady motion) nothing is left out, and from the slipped one alone everything is kept."""
+    angles = -np.pi + (2 * np.pi / 360) * np.arange(360)
+    off = (0.0, 0.0, 0.0)
+    a, b = np.array([3.0, 2.5, 0.4]), compose(np.array([3.0, 2.5, 0.4]), np.array([0.06, 0.0, 0.0]))
+    ra, rb = raycast(a, angles), raycast(b, angles)
+    kf = make_keyframe(ra, angles, 0.1, 8.0, off)
+    pts = scan_points(rb, angles, 0.1, 8.0, off)
+    fa, fb = free_space(ra, angles, 0.1, 8.0, off), free_space(rb, angles, 0.1, 8.0, off)
+    slipped, steady = np.array([0.06, 0.0, 0.1]), np.array([0.06, 0.0, 0.0])
+    assert fa.violated_by(transform_points(slipped, pts), 0.15).sum() > 5  # the slip fools one seed
+    kf2, pts2 = without_moving(kf, fa, pts, fb, [slipped, steady], 0.15)
+    assert len(pts2) == len(pts) and kf2.count == kf.count
+
+
+def test_building7_person_walking_beside_a_robot_does_not_drag_its_laser_odometry() -> None:
+    """In building7 a person walks beside the drift-free tb3_1 along a corridor (scans 980-983): matched
+    with their returns, the keyframe match was 0.43 m off with a 1 cm standard deviation."""
+    from msotool.acquisition import monotonic_indices
+    from msotool.acquisition.scanmatch import between, laser_odometry
+    from msotool.io.recordings import open_session
+
+    path = Path(__file__).resolve().parents[1] / "sample_logs" / "building7" / "tb3_1.mcap"
+    log = open_session([str(path)]).robots["tb3_1"]
+    assert log.scans is not None and log.odom is not None and log.ground_truth is not None
+    scans = replace(log.scans, stamps=log.scans.stamps[980:990], ranges=log.scans.ranges[980:990])
+    si = monotonic_indices(scans.stamps, "scan", Counter())
+    gt, od = log.ground_truth.trajectory(), log.odom
+
+    def at(t: np.ndarray, s: np.ndarray, x: np.ndarray, y: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+        return np.column_stack([np.interp(t, s, x), np.interp(t, s, y), np.interp(t, s, np.unwrap(yaw))])
+
+    truth = at(scans.stamps, gt.stamps, gt.x, gt.y, gt.yaw)
+    wheels = at(scans.stamps, od.stamps, od.x, od.y, od.yaw)
+    for margin, worst in ((0.15, 0.1), (None, 0.3)):
+        st = replace(ScanMatchSettings(), moving_margin_m=margin)
+        lo = laser_odometry(scans, si, (0.0, 0.0, 0.0), st, wheels, Counter())
+        err = between(between(truth[lo.keyframe], truth), lo.relative)
+        e = np.hypot(err[:, 0], err[:, 1])[lo.ok & ~lo.degenerate]
+        if margin is None:
+            assert e.max() > worst  # the person, matched: the failure this guards against
+        else:
+            assert e.max() < worst
 
 
 # -- EKF ----------------------------------------------------------------------------------------------
@@ -323,7 +416,7 @@ def test_scan_to_map_reduces_drift_of_the_keyframe_chain(with_odom: bool) -> Non
     log = synthetic_robot(seed=0, duration_s=60.0, with_odom=with_odom)
     assert log.ground_truth is not None
     gt = log.ground_truth.trajectory()
-    base = _acquire(log)
+    base = _acquire(log, AcquisitionSettings(scanmatch=ScanMatchSettings(scan_to_map=False)))
     on = _acquire(log, AcquisitionSettings(scanmatch=ScanMatchSettings(scan_to_map=True)))
     assert on.laser is not None and base.laser is not None
     assert ate_m(on.laser, gt) < ate_m(base.laser, gt)

@@ -231,7 +231,7 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
             rel = np.where(use[:, None], mm.poses, base_rel)
             cov = np.where(use[:, None, None], mm.cov, base_cov)
             meas = (sc_stamps, ref, rel, cov)
-            laser_traj = _traj(sc_stamps, mm.poses)
+            laser_traj = _traj(sc_stamps, _laser_path(mm.poses, use, lodo.poses))
 
     # --- fusion ----------------------------------------------------------------------------------
     m_stamps, m_ref, m_rel, m_cov = meas if meas is not None else (None, None, None, None)
@@ -333,6 +333,16 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         warnings["no scans and no recorded map: empty grid"] += 1
         grid = Grid(np.full((1, 1), -1, dtype=np.int8), settings.resolution_m, (0.0, 0.0, 0.0))
     return Acquired(log.name, ekf_traj, odom_traj, laser_traj, grid, tuple(windows), n_scans, warnings)
+
+
+def _laser_path(map_poses: np.ndarray, use: np.ndarray, chain: np.ndarray) -> np.ndarray:
+    """The laser odometry as the EKF is fed it: the map match where it is used, elsewhere the previous
+    pose moved by the keyframe chain (a degenerate map match's jitter is no part of the path)."""
+    out = map_poses.copy()
+    for j in range(1, len(out)):
+        if not use[j]:
+            out[j] = compose(out[j - 1], between(chain[j - 1], chain[j]))
+    return out
 
 
 def _snapshot(

@@ -24,13 +24,11 @@ import numpy as np
 from ..config import MappingSettings, ScanMatchSettings
 from ..model import Pose2D, Scans, wrap_angle
 from .mapping import LogOddsMap
-from .scanmatch import LaserOdometry, between, compose, icp, scan_points
+from .scanmatch import LaserOdometry, between, compose, icp, scan_points, seeds_disagree
 
 VIEW_MARGIN_M = 1.0  # the view reaches this far beyond the matched range
 NORMAL_BOX = 5  # cells: neighbourhood of the normals' line fit
 MIN_NORMAL_CELLS = 3
-SEED_DISAGREE_M = 0.03  # chain and wheel motion this far apart: both are tried as seeds
-SEED_DISAGREE_RAD = 0.02
 WHEEL_SEED_WINS = 1.1  # the wheels' seed is taken if its match has this many times the inliers
 REBUILD_MOVE_M = 0.5  # ... or sooner, once the robot is this far from the view's centre
 
@@ -237,16 +235,19 @@ def refine_against_map(
             view_j = j
         pts = scan_points(scans.ranges[order[j]], angles, scans.range_min, rmax, offset)
         m = icp(view, pts, guess, settings, prior) if view is not None else None
-        if view is not None and m is not None and wheel_guess is not None:
-            d = between(guess, wheel_guess)
-            if not m.ok or math.hypot(d[0], d[1]) > SEED_DISAGREE_M or abs(d[2]) > SEED_DISAGREE_RAD:
-                # the chain and the wheels disagree (the keyframe matcher followed a person walking past,
-                # or the wheels slipped): the seed whose match explains more of the scan wins
-                mw = icp(view, pts, wheel_guess, settings, prior)
-                if mw.ok and (not m.ok or mw.inliers > WHEEL_SEED_WINS * m.inliers):
-                    m = mw
-                    guess = wheel_guess
-                    warnings["scan-to-map: matched from the wheels' motion, not the keyframe chain's"] += 1
+        if (
+            view is not None
+            and m is not None
+            and wheel_guess is not None
+            and (not m.ok or seeds_disagree(guess, wheel_guess))
+        ):
+            # the chain and the wheels disagree (the keyframe matcher followed a person walking past,
+            # or the wheels slipped): the seed whose match explains more of the scan wins
+            mw = icp(view, pts, wheel_guess, settings, prior)
+            if mw.ok and (not m.ok or mw.inliers > WHEEL_SEED_WINS * m.inliers):
+                m = mw
+                guess = wheel_guess
+                warnings["scan-to-map: matched from the wheels' motion, not the keyframe chain's"] += 1
         if m is not None and m.ok:
             d = between(guess, m.pose)
             if math.hypot(d[0], d[1]) > settings.map_max_correction_m or abs(d[2]) > (

@@ -14,6 +14,7 @@ failure variance.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import Counter
 from collections.abc import Sequence
@@ -33,10 +34,22 @@ BASE_FRAMES = ("base_link", "base_footprint")
 
 
 # -- SE(2) helpers -------------------------------------------------------------------------------------
+_TWO_PI = 2.0 * math.pi
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % _TWO_PI - math.pi
+
+
 def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a ⊕ b for poses [..., 3]."""
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
+    if a.ndim == 1 and b.ndim == 1:  # one pose each, as the matchers call it per scan: plain floats
+        ax, ay, at = float(a[0]), float(a[1]), float(a[2])
+        bx, by = float(b[0]), float(b[1])
+        co, si = math.cos(at), math.sin(at)
+        return np.array([ax + co * bx - si * by, ay + si * bx + co * by, _wrap(at + float(b[2]))])
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
     return np.stack(
         [
@@ -51,6 +64,10 @@ def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def inverse(a: np.ndarray) -> np.ndarray:
     """⊖a for poses [..., 3]."""
     a = np.asarray(a, dtype=np.float64)
+    if a.ndim == 1:
+        ax, ay, at = float(a[0]), float(a[1]), float(a[2])
+        co, si = math.cos(at), math.sin(at)
+        return np.array([-co * ax - si * ay, si * ax - co * ay, _wrap(-at)])
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
     return np.stack(
         [-c * a[..., 0] - s * a[..., 1], s * a[..., 0] - c * a[..., 1], wrap_angle(-a[..., 2])], axis=-1
@@ -114,6 +131,11 @@ def sensor_offset(
 MAX_MATCH_BEAMS = 400  # denser scans are thinned by a beam stride for matching
 SEARCH_BEAMS = 2  # projective association looks this many beams either side
 NORMAL_HALF_WINDOW = 2  # normals from a line fitted to 2 * this + 1 neighbouring beams
+FREE_SPACE_RAD = 0.035  # a point is in a scan's free space only if every beam this close saw past it
+MOVING_MAX_SHARE = 0.3  # more of a scan than this "moving": the seed is wrong, not the scene
+SEED_DISAGREE_M = 0.03  # two seeds this far apart are both tried
+SEED_DISAGREE_RAD = 0.02
+STEADY_SEED_WINS = 1.1  # the steady-motion seed is taken if its match has this many times the inliers
 
 
 def beam_points(
@@ -138,6 +160,49 @@ def scan_points(
     return pts[np.isfinite(pts[:, 0])]
 
 
+@dataclass(frozen=True)
+class FreeSpace:
+    """What one scan saw as free: per beam, the range up to which its sensor saw nothing (0: unknown), as
+    the minimum over the beams within FREE_SPACE_RAD either side (a little bearing error
+    never turns the edge of a doorway into free space)."""
+
+    free_m: np.ndarray  # [B]
+    offset: Pose2D  # the sensor in the base frame
+    angle_min: float
+    angle_increment: float
+    wraps: bool
+
+    def violated_by(self, pts: np.ndarray, margin_m: float) -> np.ndarray:
+        """Which points [N, 2] (this scan's base frame) lie more than ``margin_m`` inside that free space:
+        something that was not there when the scan was taken (a person or robot that moved)."""
+        ox, oy, oyaw = self.offset
+        dx, dy = pts[:, 0] - ox, pts[:, 1] - oy
+        with np.errstate(invalid="ignore"):
+            b = np.rint(((np.arctan2(dy, dx) - oyaw - self.angle_min) % (2.0 * np.pi)) / self.angle_increment)
+            n = len(self.free_m)
+            inside = np.isfinite(b) & (b < n)
+            idx = np.where(inside, b, 0).astype(np.int64)
+            return inside & (np.hypot(dx, dy) < self.free_m[idx] - margin_m)
+
+
+def free_space(
+    ranges_m: np.ndarray, angles_rad: np.ndarray, range_min_m: float, range_max_m: float, offset: Pose2D
+) -> FreeSpace:
+    """A scan's :class:`FreeSpace`. Only returns count: REP 117 makes +inf free up to range_max, but real
+    lidars also give it for dark, glass and glancing surfaces (a quarter of the TurtleBot4 bag's beams),
+    and walls behind those would look like something that moved."""
+    r = np.asarray(ranges_m, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        free = np.where(np.isfinite(r) & (r >= range_min_m) & (r <= range_max_m), r, 0.0)
+    n = len(free)
+    inc = float(angles_rad[1] - angles_rad[0]) if n > 1 else 1.0
+    wraps = bool(n * abs(inc) >= 2 * np.pi - 1.5 * abs(inc))
+    h = max(1, math.ceil(FREE_SPACE_RAD / abs(inc)))
+    idx = np.arange(n)[:, None] + np.arange(-h, h + 1)[None, :]
+    idx = idx % n if wraps else np.clip(idx, 0, n - 1)
+    return FreeSpace(free[idx].min(axis=1), offset, float(angles_rad[0]), inc, wraps)
+
+
 @dataclass
 class Keyframe:
     """A reference scan in polar order: points and line normals per beam (NaN where unusable)."""
@@ -154,6 +219,13 @@ class Keyframe:
 
     def associate(self, px: np.ndarray, py: np.ndarray, max_d: float) -> tuple[np.ndarray, np.ndarray]:
         return _associate(self, px, py, max_d)
+
+    def without(self, beams: np.ndarray) -> Keyframe:
+        """This keyframe with the beams of the mask ``beams`` [B] left out of the association."""
+        gone = beams & np.isfinite(self.normals[:, 0])
+        far = self.usable_points.copy()
+        far[gone] = np.inf
+        return dataclasses.replace(self, usable_points=far, count=self.count - int(gone.sum()))
 
 
 def make_keyframe(
@@ -326,6 +398,45 @@ def icp(
     return Match(x, cov, True, inl, degenerate)
 
 
+def seeds_disagree(a: np.ndarray, b: np.ndarray) -> bool:
+    """Two seed poses far enough apart that a match from each may end in a different place."""
+    d = between(a, b)
+    return math.hypot(d[0], d[1]) > SEED_DISAGREE_M or abs(d[2]) > SEED_DISAGREE_RAD
+
+
+def without_moving(
+    kf: Keyframe,
+    kf_free: FreeSpace,
+    pts: np.ndarray,
+    free_now: FreeSpace,
+    seeds: Sequence[np.ndarray],
+    margin_m: float,
+) -> tuple[Keyframe, np.ndarray]:
+    """The keyframe and scan points without the returns of things that moved between the two scans.
+
+    At a seed pose (the scan in the keyframe's base frame), a scan point inside the space the keyframe
+    saw as free, or a keyframe point inside the space the scan sees as free, is on something that moved:
+    a person walking beside the robot along a corridor is otherwise the only feature along its axis, and
+    the match follows them. Of the ``seeds`` (the wheels' motion, constant velocity), the one that sees
+    the fewest such points is judged by: a wheel slip makes static walls look moved. Where more than
+    MOVING_MAX_SHARE of either would go, that seed is off too and everything is kept."""
+    best: tuple[int, np.ndarray, np.ndarray] | None = None
+    for seed in seeds:
+        moving = kf_free.violated_by(transform_points(seed, pts), margin_m)
+        gone = free_now.violated_by(transform_points(inverse(seed), kf.points), margin_m)
+        k = int(moving.sum()) + int(gone.sum())
+        if best is None or k < best[0]:
+            best = (k, moving, gone)
+        if k == 0:
+            break
+    if best is None or best[0] == 0:
+        return kf, pts
+    _, moving, gone = best
+    if moving.sum() > MOVING_MAX_SHARE * len(pts) or gone.sum() > MOVING_MAX_SHARE * max(kf.count, 1):
+        return kf, pts
+    return (kf.without(gone) if gone.any() else kf), pts[~moving]
+
+
 # -- laser odometry over a whole scan topic -----------------------------------------------------------
 @dataclass(frozen=True)
 class LaserOdometry:
@@ -368,12 +479,15 @@ def laser_odometry(
     fail_var = settings.failure_std_m**2
     # far returns are noisy (range noise grows with range, normals from sparse beams): not matched
     rmax = min(scans.range_max, settings.match_range_max_m)
+    margin = settings.moving_margin_m
+    kf_free = None
     for j, si in enumerate(order):
         pts = scan_points(scans.ranges[si], angles, scans.range_min, rmax, offset)
+        free_now = free_space(scans.ranges[si], angles, scans.range_min, scans.range_max, offset)
         if kf is None:
             if len(pts) >= settings.min_inliers:
                 kf = make_keyframe(scans.ranges[si], angles, scans.range_min, rmax, offset)
-                kf_i = j
+                kf_i, kf_free = j, free_now
             kf_index[j] = j
             ok[j] = kf is not None
             cov[j] = np.diag([fail_var] * 3) if kf is None else np.zeros((3, 3))
@@ -391,7 +505,19 @@ def laser_odometry(
             sd_xy = settings.seed_std_m + settings.seed_std_fraction * math.hypot(motion[0], motion[1])
             sd_th = settings.seed_std_rad + settings.seed_std_fraction * abs(motion[2])
             prior = settings.match_noise_m**2 * np.diag([sd_xy**-2, sd_xy**-2, sd_th**-2])
-        m = icp(kf, pts, init, settings, prior)
+        ref, src = kf, pts
+        dt = float(stamps[j] - stamps[j - 1])
+        steady = between(poses[kf_i], compose(poses[j - 1], velocity * dt))
+        if margin is not None and kf_free is not None:
+            ref, src = without_moving(kf, kf_free, pts, free_now, [init, steady], margin)
+        m = icp(ref, src, init, settings, prior)
+        if seed_motion is not None and j > 1 and seeds_disagree(init, steady):
+            # the wheels and the steady motion of the last matches disagree: the wheels slipped, or the
+            # robot really turned or stopped; the seed whose match explains more of the scan wins
+            ms = icp(ref, src, steady, settings, prior)
+            if ms.ok and (not m.ok or ms.inliers > STEADY_SEED_WINS * m.inliers):
+                m = ms
+                warnings["scanmatch: matched from the steady motion, not the wheels' (a slip?)"] += 1
         kf_index[j] = kf_i
         dropped = False
         if m.ok and seed_motion is not None and settings.seed_gate_sigma is not None:
@@ -426,5 +552,5 @@ def laser_odometry(
         )
         if far and len(pts) >= settings.min_inliers and (m.ok or not ok[j]):
             kf = make_keyframe(scans.ranges[si], angles, scans.range_min, rmax, offset)
-            kf_i = j
+            kf_i, kf_free = j, free_now
     return LaserOdometry(stamps, kf_index, rel, cov, ok, poses, degenerate)
