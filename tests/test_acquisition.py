@@ -72,9 +72,33 @@ def test_log_odds_clamped_and_repeated_scans_converge() -> None:
     assert float(m.logodds.max()) == pytest.approx(st.logodds_max)
     assert float(m.logodds.min()) == pytest.approx(st.logodds_min)
     g = m.grid()
-    # a ring of occupied cells at 1.5 m and free inside it
-    r, c = g.world_to_cell(np.array([0.0, 1.52, 0.0]), np.array([0.0, 0.0, -1.48]))
-    assert g.cells[r[0], c[0]] == 0 and g.cells[r[1], c[1]] == 100 and g.cells[r[2], c[2]] == 100
+    # a ring of occupied cells just beyond 1.5 m (the cells mostly inside it) and free inside it
+    r, c = g.world_to_cell(np.array([0.0, 1.52, 0.0, 1.3]), np.array([0.0, 0.0, -1.52, 0.0]))
+    assert g.cells[r[0], c[0]] == 0 and g.cells[r[3], c[3]] == 0
+    assert g.cells[r[1], c[1]] == 100 and g.cells[r[2], c[2]] == 100
+
+
+@pytest.mark.parametrize("surface_m", [2.0, 2.01, 2.024, 2.026, 2.04])
+def test_a_wall_is_marked_in_the_cells_mostly_behind_its_surface(surface_m: float) -> None:
+    """A wall at a sub-cell offset, seen with 1 cm range noise: the first occupied cell is the one mostly
+    behind the surface (to within the noise), never one mostly in front of it, and free cells are all in
+    front of it. So a wall on a cell boundary is not thickened by a cell into free space (cells behind
+    the surface may be: that is inside the wall)."""
+    st = MappingSettings()
+    m = LogOddsMap(0.05, st)
+    angles = np.linspace(-0.2, 0.2, 41)
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        ranges = surface_m / np.cos(angles) + rng.normal(0.0, 0.01, len(angles))
+        m.integrate((0.0, 0.0, 0.0), ranges, angles, 0.1, 8.0)
+    g = m.grid()
+    cols = np.arange(int(1.5 / 0.05), int(2.3 / 0.05))
+    centres = (cols + 0.5) * 0.05
+    r, c = g.world_to_cell(centres, np.zeros_like(centres))
+    occupied = centres[g.cells[r, c] == 100]
+    assert surface_m - 0.01 < occupied.min() < surface_m + 0.05  # mostly behind the surface
+    free = centres[g.cells[r, c] == 0]
+    assert surface_m - 0.075 < free.max() < surface_m
 
 
 def test_grid_grows_and_keeps_what_it_knew() -> None:

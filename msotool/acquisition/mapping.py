@@ -20,7 +20,12 @@ from ..model import Grid, Pose2D
 
 GROW_MARGIN_M = 4.0  # the grid grows by at least this much on a side, so it is reallocated rarely
 _SHIFT = 4  # cv2.fillPoly fractional bits: vertices in 1/16 cell
-FREE_SHORTFALL_CELLS = 1.5  # free space ends this far before a return
+# A return marks the cell half a cell beyond it: the cell mostly inside the obstacle. The cell the surface
+# merely touches is mostly free, and where a wall's surface lies on a cell boundary, range noise would put
+# half the returns on its free side, enough (hits outweigh misses 2:1) to thicken every such wall by a
+# cell into free space: a third of office3's wall cells were such cells.
+HIT_DEPTH_CELLS = 0.5
+FREE_SHORTFALL_CELLS = 1.0  # free space ends this far before a return (noise clears no wall)
 
 
 def beam_endpoints(
@@ -37,9 +42,17 @@ def beam_endpoints(
 class LogOddsMap:
     """A growing log-odds grid (float32, row 0 at the origin's y) in one robot's map frame."""
 
-    def __init__(self, resolution_m: float, settings: MappingSettings) -> None:
+    def __init__(
+        self,
+        resolution_m: float,
+        settings: MappingSettings,
+        hit_depth_cells: float = HIT_DEPTH_CELLS,
+        free_shortfall_cells: float = FREE_SHORTFALL_CELLS,
+    ) -> None:
         self.resolution_m = float(resolution_m)
         self.settings = settings
+        self.hit_depth_cells = hit_depth_cells
+        self.free_shortfall_cells = free_shortfall_cells
         self.logodds = np.zeros((0, 0), dtype=np.float32)
         self.origin_xy = (0.0, 0.0)
         self.scans = 0
@@ -107,10 +120,12 @@ class LogOddsMap:
         lc = length / res  # end points in cells from the sensor
         cu = ca * lc
         cv = sa * lc
-        lo_u = np.minimum(cu.min(axis=1), 0.0)
-        hi_u = np.maximum(cu.max(axis=1), 0.0)
-        lo_v = np.minimum(cv.min(axis=1), 0.0)
-        hi_v = np.maximum(cv.max(axis=1), 0.0)
+        deep = self.hit_depth_cells * hit  # the hit cells lie this far beyond the returns (in the box)
+        du, dv = ca * deep, sa * deep
+        lo_u = np.minimum((cu + np.minimum(du, 0.0)).min(axis=1), 0.0)
+        hi_u = np.maximum((cu + np.maximum(du, 0.0)).max(axis=1), 0.0)
+        lo_v = np.minimum((cv + np.minimum(dv, 0.0)).min(axis=1), 0.0)
+        hi_v = np.maximum((cv + np.maximum(dv, 0.0)).max(axis=1), 0.0)
         px, py = sensor_poses[:, 0], sensor_poses[:, 1]
         self._ensure(
             float((px + lo_u * res).min()),
@@ -130,15 +145,15 @@ class LogOddsMap:
         # the polygon's edges join neighbouring end points, i.e. they run along the walls: pulled back
         # short of each return, they do not clear the wall cells between sparse far returns.
         # fillPoly samples pixel centres at integer coordinates: shift by half a cell.
-        back = np.minimum(FREE_SHORTFALL_CELLS, lc) * hit
+        back = np.minimum(self.free_shortfall_cells, lc) * hit
         n, beams = lc.shape
         pts = np.empty((n, beams + 1, 2), dtype=np.int32)
         pts[:, 0, 0] = (su - u0 - 0.5) * 16.0
         pts[:, 0, 1] = (sv - v0 - 0.5) * 16.0
         pts[:, 1:, 0] = (cu - back * ca - 0.5) * 16.0
         pts[:, 1:, 1] = (cv - back * sa - 0.5) * 16.0
-        hu = cu.astype(np.intp)
-        hv = cv.astype(np.intp)
+        hu = (cu + du).astype(np.intp)
+        hv = (cv + dv).astype(np.intp)
         st = self.settings
         miss = (float(st.logodds_miss), 0.0, 0.0, 0.0)
         lmin, lmax, lhit = float(st.logodds_min), np.float32(st.logodds_max), np.float32(st.logodds_hit)

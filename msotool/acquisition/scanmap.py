@@ -30,6 +30,8 @@ VIEW_MARGIN_M = 1.0  # the view reaches this far beyond the matched range
 NORMAL_BOX = 5  # cells: neighbourhood of the normals' line fit
 MIN_NORMAL_CELLS = 3
 WHEEL_SEED_WINS = 1.1  # the wheels' seed is taken if its match has this many times the inliers
+SURFACE_HIT_DEPTH_CELLS = 0.0
+SURFACE_FREE_SHORTFALL_CELLS = 1.5
 REBUILD_MOVE_M = 0.5  # ... or sooner, once the robot is this far from the view's centre
 
 
@@ -65,7 +67,9 @@ class ScanMap:
     """The robot's map built so far at the refined poses: log-odds plus per-cell sums of the returns."""
 
     def __init__(self, resolution_m: float, settings: MappingSettings) -> None:
-        self.lo = LogOddsMap(resolution_m, settings)
+        # the cells the returns fall in, not the output map's cells behind the surface: each cell's mean
+        # return is then on the wall's surface, and the surface band one cell thick (the matched points)
+        self.lo = LogOddsMap(resolution_m, settings, SURFACE_HIT_DEPTH_CELLS, SURFACE_FREE_SHORTFALL_CELLS)
         self.sums = np.zeros((0, 0, 3))  # per cell: sum x, sum y (m, map frame), returns
         p = settings.occupied_above
         self.occupied_logodds = math.log(p / (1.0 - p))
