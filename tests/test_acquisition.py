@@ -433,6 +433,16 @@ def test_scan_map_view_pairs_points_with_the_wall_they_hit() -> None:
     assert len(rows) == 1 and abs(view.points[k[0], 0] - q[0]) < 0.06
     rows, _ = view.associate(np.array([q[0] + 0.04]), np.array([q[1]]), 0.01)
     assert len(rows) == 0
+    # clearly free space (a person standing where the robot saw through) is told from walls and from
+    # space next to them; without a margin nothing is judged
+    third = pose + np.array([2.0, 0.0, 0.0])
+    for _ in range(2):  # seen free three times over: clearly free
+        sm.add(third[None, :], raycast(third, angles)[None, :], angles, 0.1, 8.0)
+    clear = sm.view(5.0, 4.6, 5.0, 0.3, moving_margin_m=0.15)
+    assert clear is not None and view.clear is None
+    toward = np.array([np.sign(5.0 - q[0]), 0.0])  # from the wall into the room
+    probe = np.array([pose[:2] + np.array([1.0, 0.0]), q, q + 0.04 * toward, q + 0.4 * toward])
+    assert clear.in_clear(probe).tolist() == [True, False, False, True]
 
 
 @pytest.mark.parametrize("with_odom", [True, False])

@@ -24,7 +24,16 @@ import numpy as np
 from ..config import MappingSettings, ScanMatchSettings
 from ..model import Pose2D, Scans, wrap_angle
 from .mapping import LogOddsMap
-from .scanmatch import LaserOdometry, between, compose, icp, scan_points, seeds_disagree
+from .scanmatch import (
+    MOVING_MAX_SHARE,
+    LaserOdometry,
+    between,
+    compose,
+    icp,
+    scan_points,
+    seeds_disagree,
+    transform_points,
+)
 
 VIEW_MARGIN_M = 1.0  # the view reaches this far beyond the matched range
 NORMAL_BOX = 5  # cells: neighbourhood of the normals' line fit
@@ -46,7 +55,21 @@ class MapView:
     origin_xy: tuple[float, float]  # the view's cell (0, 0) corner
     resolution_m: float
     centre_xy: tuple[float, float]
+    clear: np.ndarray | None = None  # bool [h, w]: free, and so is every cell within the moving margin
     map_frame: bool = True
+
+    def in_clear(self, pts: np.ndarray) -> np.ndarray:
+        """Which map-frame points [N, 2] fall where the map is clearly free: on something that was not
+        there when the robot looked before (a person walking by)."""
+        if self.clear is None:
+            return np.zeros(len(pts), dtype=bool)
+        h, w = self.clear.shape
+        c = np.floor((pts[:, 0] - self.origin_xy[0]) / self.resolution_m).astype(np.int64)
+        r = np.floor((pts[:, 1] - self.origin_xy[1]) / self.resolution_m).astype(np.int64)
+        inside = (c >= 0) & (c < w) & (r >= 0) & (r < h)
+        out = np.zeros(len(pts), dtype=bool)
+        out[inside] = self.clear[r[inside], c[inside]]
+        return out
 
     def associate(self, px: np.ndarray, py: np.ndarray, max_d: float) -> tuple[np.ndarray, np.ndarray]:
         """Each point's nearest usable map point, if within max_d: (point indices, map point indices)."""
@@ -73,6 +96,8 @@ class ScanMap:
         self.sums = np.zeros((0, 0, 3))  # per cell: sum x, sum y (m, map frame), returns
         p = settings.occupied_above
         self.occupied_logodds = math.log(p / (1.0 - p))
+        q = settings.free_below
+        self.free_logodds = math.log(q / (1.0 - q))
 
     def add(
         self,
@@ -113,8 +138,11 @@ class ScanMap:
         np.add.at(flat, (idx, 1), y)
         np.add.at(flat, (idx, 2), 1.0)
 
-    def view(self, x_m: float, y_m: float, radius_m: float, max_d_m: float) -> MapView | None:
-        """The occupied cells within ``radius_m`` of (x_m, y_m) as a :class:`MapView` (None: no map yet)."""
+    def view(
+        self, x_m: float, y_m: float, radius_m: float, max_d_m: float, moving_margin_m: float | None = None
+    ) -> MapView | None:
+        """The occupied cells within ``radius_m`` of (x_m, y_m) as a :class:`MapView` (None: no map yet),
+        with the cells free for ``moving_margin_m`` around (None: not computed)."""
         h, w = self.lo.logodds.shape
         if h == 0 or w == 0:
             return None
@@ -169,7 +197,12 @@ class ScanMap:
         )
         nearest = labels.astype(np.int32) - 1
         nearest[dist * res > max_d_m + 2.0 * res] = -1
-        return MapView(pts, normals, len(pts), nearest, (vx0, vy0), res, (x_m, y_m))
+        clear = None
+        if moving_margin_m is not None:
+            k = 2 * math.ceil(moving_margin_m / res) + 1
+            free = (self.lo.logodds[r0:r1, c0:c1] < self.free_logodds).astype(np.uint8)
+            clear = cv2.erode(free, np.ones((k, k), np.uint8), borderValue=0).astype(bool)
+        return MapView(pts, normals, len(pts), nearest, (vx0, vy0), res, (x_m, y_m), clear)
 
 
 @dataclass(frozen=True)
@@ -235,9 +268,21 @@ def refine_against_map(
             idx = order[pending:j]
             smap.add(compose(poses[pending:j], off), scans.ranges[idx], angles, scans.range_min, rmax)
             pending = j
-            view = smap.view(float(guess[0]), float(guess[1]), radius, settings.max_correspondence_m)
+            view = smap.view(
+                float(guess[0]),
+                float(guess[1]),
+                radius,
+                settings.max_correspondence_m,
+                settings.moving_margin_m,
+            )
             view_j = j
         pts = scan_points(scans.ranges[order[j]], angles, scans.range_min, rmax, offset)
+        if view is not None:
+            # returns where the map is clearly free are on something that moved there (as in the
+            # keyframe matcher); a wrong seed makes walls look so: then nothing is left out
+            moving = view.in_clear(transform_points(guess, pts))
+            if 0 < moving.sum() <= MOVING_MAX_SHARE * len(pts):
+                pts = pts[~moving]
         m = icp(view, pts, guess, settings, prior) if view is not None else None
         if (
             view is not None
