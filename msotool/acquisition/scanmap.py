@@ -199,9 +199,9 @@ class ScanMap:
         nearest[dist * res > max_d_m + 2.0 * res] = -1
         clear = None
         if moving_margin_m is not None:
-            k = 2 * math.ceil(moving_margin_m / res) + 1
+            side = 2 * math.ceil(moving_margin_m / res) + 1
             free = (self.lo.logodds[r0:r1, c0:c1] < self.free_logodds).astype(np.uint8)
-            clear = cv2.erode(free, np.ones((k, k), np.uint8), borderValue=0).astype(bool)
+            clear = cv2.erode(free, np.ones((side, side), np.uint8), borderValue=0).astype(bool)
         return MapView(pts, normals, len(pts), nearest, (vx0, vy0), res, (x_m, y_m), clear)
 
 
