@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from scipy.ndimage import minimum_filter1d
 
 from ..config import ScanMatchSettings
 from ..model import Pose2D, Scans, Transform2D, wrap_angle
@@ -135,7 +136,6 @@ FREE_SPACE_RAD = 0.035  # a point is in a scan's free space only if every beam t
 MOVING_MAX_SHARE = 0.3  # more of a scan than this "moving": the seed is wrong, not the scene
 SEED_DISAGREE_M = 0.03  # two seeds this far apart are both tried
 SEED_DISAGREE_RAD = 0.02
-STEADY_SEED_WINS = 1.1  # the steady-motion seed is taken if its match has this many times the inliers
 
 
 def beam_points(
@@ -198,9 +198,8 @@ def free_space(
     inc = float(angles_rad[1] - angles_rad[0]) if n > 1 else 1.0
     wraps = bool(n * abs(inc) >= 2 * np.pi - 1.5 * abs(inc))
     h = max(1, math.ceil(FREE_SPACE_RAD / abs(inc)))
-    idx = np.arange(n)[:, None] + np.arange(-h, h + 1)[None, :]
-    idx = idx % n if wraps else np.clip(idx, 0, n - 1)
-    return FreeSpace(free[idx].min(axis=1), offset, float(angles_rad[0]), inc, wraps)
+    low = minimum_filter1d(free, 2 * h + 1, mode="wrap" if wraps else "nearest")
+    return FreeSpace(low, offset, float(angles_rad[0]), inc, wraps)
 
 
 @dataclass
@@ -511,13 +510,6 @@ def laser_odometry(
         if margin is not None and kf_free is not None:
             ref, src = without_moving(kf, kf_free, pts, free_now, [init, steady], margin)
         m = icp(ref, src, init, settings, prior)
-        if seed_motion is not None and j > 1 and seeds_disagree(init, steady):
-            # the wheels and the steady motion of the last matches disagree: the wheels slipped, or the
-            # robot really turned or stopped; the seed whose match explains more of the scan wins
-            ms = icp(ref, src, steady, settings, prior)
-            if ms.ok and (not m.ok or ms.inliers > STEADY_SEED_WINS * m.inliers):
-                m = ms
-                warnings["scanmatch: matched from the steady motion, not the wheels' (a slip?)"] += 1
         kf_index[j] = kf_i
         dropped = False
         if m.ok and seed_motion is not None and settings.seed_gate_sigma is not None:
