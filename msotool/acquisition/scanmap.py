@@ -31,13 +31,14 @@ from .scanmatch import (
     compose,
     icp,
     scan_points,
-    seeds_disagree,
     transform_points,
 )
 
 VIEW_MARGIN_M = 1.0  # the view reaches this far beyond the matched range
 NORMAL_BOX = 5  # cells: neighbourhood of the normals' line fit
 MIN_NORMAL_CELLS = 3
+SEED_DISAGREE_M = 0.03  # chain and wheel motion this far apart: both are tried as seeds
+SEED_DISAGREE_RAD = 0.02
 WHEEL_SEED_WINS = 1.1  # the wheels' seed is taken if its match has this many times the inliers
 SURFACE_HIT_DEPTH_CELLS = 0.0
 SURFACE_FREE_SHORTFALL_CELLS = 1.5
@@ -203,6 +204,12 @@ class ScanMap:
             free = (self.lo.logodds[r0:r1, c0:c1] < self.free_logodds).astype(np.uint8)
             clear = cv2.erode(free, np.ones((side, side), np.uint8), borderValue=0).astype(bool)
         return MapView(pts, normals, len(pts), nearest, (vx0, vy0), res, (x_m, y_m), clear)
+
+
+def seeds_disagree(a: np.ndarray, b: np.ndarray) -> bool:
+    """Two seed poses far enough apart that a match from each may end in a different place."""
+    d = between(a, b)
+    return math.hypot(d[0], d[1]) > SEED_DISAGREE_M or abs(d[2]) > SEED_DISAGREE_RAD
 
 
 @dataclass(frozen=True)

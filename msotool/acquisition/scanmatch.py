@@ -9,7 +9,8 @@ matcher reach the scan rate target (a tree query per iteration cost more than th
 here). A match with too few
 inliers fails (its covariance becomes ``failure_std_m``); directions the scene does not constrain (a
 corridor's axis, from the eigenvalues of the unit-normalised Hessian) keep the seed's motion and get the
-failure variance.
+failure variance. Returns of things that moved between the keyframe and the scan (a person walking
+beside the robot) are left out first: those inside the other scan's free space at the seed pose.
 """
 
 from __future__ import annotations
@@ -134,8 +135,6 @@ SEARCH_BEAMS = 2  # projective association looks this many beams either side
 NORMAL_HALF_WINDOW = 2  # normals from a line fitted to 2 * this + 1 neighbouring beams
 FREE_SPACE_RAD = 0.035  # a point is in a scan's free space only if every beam this close saw past it
 MOVING_MAX_SHARE = 0.3  # more of a scan than this "moving": the seed is wrong, not the scene
-SEED_DISAGREE_M = 0.03  # two seeds this far apart are both tried
-SEED_DISAGREE_RAD = 0.02
 
 
 def beam_points(
@@ -397,12 +396,6 @@ def icp(
     return Match(x, cov, True, inl, degenerate)
 
 
-def seeds_disagree(a: np.ndarray, b: np.ndarray) -> bool:
-    """Two seed poses far enough apart that a match from each may end in a different place."""
-    d = between(a, b)
-    return math.hypot(d[0], d[1]) > SEED_DISAGREE_M or abs(d[2]) > SEED_DISAGREE_RAD
-
-
 def without_moving(
     kf: Keyframe,
     kf_free: FreeSpace,
@@ -416,9 +409,10 @@ def without_moving(
     At a seed pose (the scan in the keyframe's base frame), a scan point inside the space the keyframe
     saw as free, or a keyframe point inside the space the scan sees as free, is on something that moved:
     a person walking beside the robot along a corridor is otherwise the only feature along its axis, and
-    the match follows them. Of the ``seeds`` (the wheels' motion, constant velocity), the one that sees
-    the fewest such points is judged by: a wheel slip makes static walls look moved. Where more than
-    MOVING_MAX_SHARE of either would go, that seed is off too and everything is kept."""
+    the match follows them. The judging is done at whichever of the ``seeds`` (the wheels' motion, the
+    steady motion of the last matches) sees the fewest such points, since a wheel slip makes static
+    walls look moved. Where more than MOVING_MAX_SHARE of either would go, that seed is off too and
+    everything is kept."""
     best: tuple[int, np.ndarray, np.ndarray] | None = None
     for seed in seeds:
         moving = kf_free.violated_by(transform_points(seed, pts), margin_m)
@@ -506,8 +500,8 @@ def laser_odometry(
             prior = settings.match_noise_m**2 * np.diag([sd_xy**-2, sd_xy**-2, sd_th**-2])
         ref, src = kf, pts
         dt = float(stamps[j] - stamps[j - 1])
-        steady = between(poses[kf_i], compose(poses[j - 1], velocity * dt))
         if margin is not None and kf_free is not None:
+            steady = between(poses[kf_i], compose(poses[j - 1], velocity * dt))
             ref, src = without_moving(kf, kf_free, pts, free_now, [init, steady], margin)
         m = icp(ref, src, init, settings, prior)
         kf_index[j] = kf_i
@@ -535,7 +529,6 @@ def laser_odometry(
             if not dropped:
                 warnings["scanmatch: match failed"] += 1
         cov[j] = m.cov
-        dt = float(stamps[j] - stamps[j - 1])
         if dt > 0:
             velocity = between(poses[j - 1], poses[j]) / dt
         # a new keyframe once far enough from the old one (a failed scan only if nothing else is left)
