@@ -62,24 +62,25 @@ class MapView:
     def in_clear(self, pts: np.ndarray) -> np.ndarray:
         """Which map-frame points [N, 2] fall where the map is clearly free: on something that was not
         there when the robot looked before (a person walking by)."""
-        if self.clear is None:
-            return np.zeros(len(pts), dtype=bool)
-        h, w = self.clear.shape
-        c = np.floor((pts[:, 0] - self.origin_xy[0]) / self.resolution_m).astype(np.int64)
-        r = np.floor((pts[:, 1] - self.origin_xy[1]) / self.resolution_m).astype(np.int64)
-        inside = (c >= 0) & (c < w) & (r >= 0) & (r < h)
         out = np.zeros(len(pts), dtype=bool)
-        out[inside] = self.clear[r[inside], c[inside]]
+        if self.clear is None:
+            return out
+        rows, r, c = self._cells(pts[:, 0], pts[:, 1])
+        out[rows] = self.clear[r, c]
         return out
 
-    def associate(self, px: np.ndarray, py: np.ndarray, max_d: float) -> tuple[np.ndarray, np.ndarray]:
-        """Each point's nearest usable map point, if within max_d: (point indices, map point indices)."""
+    def _cells(self, px: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The points inside the view, and their cells: (point indices, rows, columns)."""
         h, w = self.nearest.shape
         c = np.floor((px - self.origin_xy[0]) / self.resolution_m).astype(np.int64)
         r = np.floor((py - self.origin_xy[1]) / self.resolution_m).astype(np.int64)
-        inside = (c >= 0) & (c < w) & (r >= 0) & (r < h)
-        rows = np.flatnonzero(inside)
-        k = self.nearest[r[rows], c[rows]]
+        rows = np.flatnonzero((c >= 0) & (c < w) & (r >= 0) & (r < h))
+        return rows, r[rows], c[rows]
+
+    def associate(self, px: np.ndarray, py: np.ndarray, max_d: float) -> tuple[np.ndarray, np.ndarray]:
+        """Each point's nearest usable map point, if within max_d: (point indices, map point indices)."""
+        rows, r, c = self._cells(px, py)
+        k = self.nearest[r, c]
         rows, k = rows[k >= 0], k[k >= 0]
         q = self.points[k]
         d2 = (q[:, 0] - px[rows]) ** 2 + (q[:, 1] - py[rows]) ** 2
@@ -206,12 +207,6 @@ class ScanMap:
         return MapView(pts, normals, len(pts), nearest, (vx0, vy0), res, (x_m, y_m), clear)
 
 
-def seeds_disagree(a: np.ndarray, b: np.ndarray) -> bool:
-    """Two seed poses far enough apart that a match from each may end in a different place."""
-    d = between(a, b)
-    return math.hypot(d[0], d[1]) > SEED_DISAGREE_M or abs(d[2]) > SEED_DISAGREE_RAD
-
-
 @dataclass(frozen=True)
 class MapMatches:
     """Per scan: the refined base pose (map frame, first = the chain's first), its covariance, flags."""
@@ -291,19 +286,16 @@ def refine_against_map(
             if 0 < moving.sum() <= MOVING_MAX_SHARE * len(pts):
                 pts = pts[~moving]
         m = icp(view, pts, guess, settings, prior) if view is not None else None
-        if (
-            view is not None
-            and m is not None
-            and wheel_guess is not None
-            and (not m.ok or seeds_disagree(guess, wheel_guess))
-        ):
-            # the chain and the wheels disagree (the keyframe matcher followed a person walking past,
-            # or the wheels slipped): the seed whose match explains more of the scan wins
-            mw = icp(view, pts, wheel_guess, settings, prior)
-            if mw.ok and (not m.ok or mw.inliers > WHEEL_SEED_WINS * m.inliers):
-                m = mw
-                guess = wheel_guess
-                warnings["scan-to-map: matched from the wheels' motion, not the keyframe chain's"] += 1
+        if view is not None and m is not None and wheel_guess is not None:
+            d = between(guess, wheel_guess)
+            if not m.ok or math.hypot(d[0], d[1]) > SEED_DISAGREE_M or abs(d[2]) > SEED_DISAGREE_RAD:
+                # the chain and the wheels disagree (the keyframe matcher followed a person walking past,
+                # or the wheels slipped): the seed whose match explains more of the scan wins
+                mw = icp(view, pts, wheel_guess, settings, prior)
+                if mw.ok and (not m.ok or mw.inliers > WHEEL_SEED_WINS * m.inliers):
+                    m = mw
+                    guess = wheel_guess
+                    warnings["scan-to-map: matched from the wheels' motion, not the keyframe chain's"] += 1
         if m is not None and m.ok:
             d = between(guess, m.pose)
             if math.hypot(d[0], d[1]) > settings.map_max_correction_m or abs(d[2]) > (
