@@ -68,8 +68,9 @@ class EkfSettings:
     gate_chi2: float = 16.0  # Mahalanobis gate on the laser correction
     calibrate_odometry: bool = True  # fit wheel scale and yaw model online against laser odometry
     calibration_memory_s: float = 30.0  # forgetting time constant of that fit
-    adaptive_noise: bool = True  # wheel increment noise estimated online from its disagreement with laser
-    laser_measurement: Literal["chain", "keyframe"] = "keyframe"  # fused keyframe ⊕ match, or the laser chain
+    adaptive_noise: bool = True  # wheel noise measured against the keyframe matches, not odom_std_*
+    map_drift_std_m: float = 0.003  # per √s: random walk of the robot's own map against the truth
+    map_drift_std_rad: float = 0.003
 
 
 @dataclass(frozen=True)

@@ -13,9 +13,10 @@ import pytest
 from acquisition_helpers import MOUNT, raycast, synthetic_robot
 
 from msotool.acquisition import Acquired, acquire, monotonic_indices
-from msotool.acquisition.ekf import run_ekf, sane_variances
+from msotool.acquisition.ekf import LaserMatches, Wheels, run_ekf, sane_variances, wheel_noise
 from msotool.acquisition.mapping import LogOddsMap, crop_grid
 from msotool.acquisition.scanmatch import (
+    between,
     compose,
     free_space,
     icp,
@@ -273,21 +274,104 @@ def test_insane_covariances_fall_back_to_settings() -> None:
     assert v.tolist() == [[0.5, 0.6], [0.01, 0.02], [0.5, 0.6], [0.5, 0.6]]
 
 
-def test_ekf_odometry_alone_follows_it_and_gates_an_outlier() -> None:
+def _straight(t: np.ndarray, v: float = 0.2) -> np.ndarray:
+    return np.column_stack([v * t, np.zeros_like(t), np.zeros_like(t)])
+
+
+def _wheels(t: np.ndarray, poses: np.ndarray, std_per_sqrt_s: float = 1e-3) -> Wheels:
+    return Wheels(t, poses, np.full((len(t) - 1, 3), std_per_sqrt_s**2) * np.diff(t)[:, None])
+
+
+def _keyframe_matches(ms: np.ndarray, truth: np.ndarray, every: int = 5) -> LaserMatches:
+    """Exact matches of each scan against the last of every ``every``-th scan before it."""
+    kf = np.maximum((np.arange(len(ms)) - 1) // every * every, 0)
+    rel = between(truth[kf], truth)
+    cov = np.tile(np.diag([1e-6, 1e-6, 1e-6]), (len(ms), 1, 1))
+    return LaserMatches(ms, kf, rel, cov, np.ones(len(ms), dtype=bool))
+
+
+def test_ekf_odometry_alone_follows_it_and_drops_a_match_that_moved_too_far() -> None:
     t = np.arange(0.0, 10.0, 0.05)
-    poses = np.column_stack([0.2 * t, np.zeros_like(t), np.zeros_like(t)])
+    poses = _straight(t)
     w: Counter[str] = Counter()
-    res = run_ekf(EkfSettings(), w, t, poses, None)
+    res = run_ekf(EkfSettings(), w, _wheels(t, poses))
     assert res.poses[-1] == pytest.approx(poses[-1], abs=1e-9)
-    # laser poses agreeing with the odometry, but one 1 m off: gated, the rest taken
+    # matches agreeing with the odometry, but one 1 m to the side: more motion than the wheels saw, so
+    # not a slip but a wrong match; dropped, the rest taken
     ms = t[::4] + 0.01
-    rel = np.column_stack([0.2 * ms - 0.2 * ms[0], np.zeros_like(ms), np.zeros_like(ms)])
-    rel[20, 1] = 1.0
-    cov = np.tile(np.diag([1e-4, 1e-4, 1e-5]), (len(ms), 1, 1))
+    laser = _keyframe_matches(ms, _straight(ms))
+    laser.relative[20, 1] = 1.0
     w2: Counter[str] = Counter()
-    res2 = run_ekf(EkfSettings(), w2, t, poses, None, ms, np.zeros(len(ms), np.int64), rel, cov)
-    assert w2["ekf: laser correction gated"] == 1
+    res2 = run_ekf(EkfSettings(), w2, _wheels(t, poses), laser)
+    assert w2["ekf: laser match dropped, more motion than the wheels"] == 1
     assert np.abs(res2.poses[:, 1]).max() < 0.01
+
+
+def test_ekf_follows_the_laser_through_a_wheel_slip() -> None:
+    # the wheels report 0.2 m/s throughout; the robot stood still from 4 s to 5 s
+    t = np.arange(0.0, 10.0, 0.05)
+    wheel = _straight(t)
+    true_x = 0.2 * t - 0.2 * np.clip(t - 4.0, 0.0, 1.0)
+    ms = t[::4] + 0.01
+    truth = np.column_stack([np.interp(ms, t, true_x), np.zeros_like(ms), np.zeros_like(ms)])
+    w: Counter[str] = Counter()
+    res = run_ekf(EkfSettings(), w, _wheels(t, wheel, 0.01), _keyframe_matches(ms, truth))
+    at = np.isin(res.stamps, ms)
+    assert w["ekf: prediction disagreed with laser again: prior widened"] >= 1
+    assert np.abs(res.poses[at, 0] - truth[:, 0])[-10:].max() < 0.02  # wheels alone: 0.2 m off
+
+
+def _drifting_map(ms: np.ndarray, truth: np.ndarray, drift_m: float, laser: LaserMatches) -> LaserMatches:
+    """Map matches whose frame drifts sideways linearly to ``drift_m`` at the end."""
+    pose = truth.copy()
+    pose[:, 1] += drift_m * (ms - ms[0]) / (ms[-1] - ms[0])
+    cov = np.tile(np.diag([1e-6, 1e-6, 1e-6]), (len(ms), 1, 1))
+    ok = np.ones(len(ms), dtype=bool)
+    ok[0] = False
+    return replace(laser, map_pose=pose, map_cov=cov, map_ok=ok)
+
+
+def test_ekf_keeps_wheels_that_do_not_drift_and_puts_the_map_drift_in_its_drift_state() -> None:
+    t = np.arange(0.0, 60.0, 0.05)
+    truth_t = _straight(t, 0.1)
+    ms = t[::4] + 0.01
+    truth = _straight(ms, 0.1)
+    laser = _drifting_map(ms, truth, 0.1, _keyframe_matches(ms, truth))
+    res = run_ekf(EkfSettings(), Counter(), _wheels(t, truth_t, 1e-4), laser)
+    at = np.isin(res.stamps, ms)
+    assert np.abs(res.poses[at, 1]).max() < 0.01  # the map's path ends 0.1 m to the side
+
+
+def test_ekf_follows_the_map_where_the_wheels_drift() -> None:
+    # wheels with a yaw bias of 2 degrees/s; exact map matches: the EKF stays on them
+    t = np.arange(0.0, 30.0, 0.05)
+    yaw = np.radians(2.0) * t
+    wheel = np.column_stack([np.cumsum(0.1 * np.cos(yaw) * 0.05), np.cumsum(0.1 * np.sin(yaw) * 0.05), yaw])
+    ms = t[::4] + 0.01
+    truth = _straight(ms, 0.1)
+    laser = _drifting_map(ms, truth, 0.0, _keyframe_matches(ms, truth))
+    res = run_ekf(EkfSettings(), Counter(), _wheels(t, wheel, 0.03), laser)
+    at = np.isin(res.stamps, ms)
+    assert np.hypot(*(res.poses[at, :2] - truth[:, :2]).T).max() < 0.01
+
+
+def test_wheel_noise_is_measured_within_keyframe_spans() -> None:
+    rng = np.random.default_rng(1)
+    t = np.arange(0.0, 120.0, 0.05)
+    truth = _straight(t, 0.2)
+    ms = t[::4] + 0.01
+    laser = _keyframe_matches(ms, _straight(ms, 0.2))
+    rel = laser.relative + rng.normal(0.0, 1e-3, laser.relative.shape)  # match noise, 1 mm / 1 mrad
+    usable = np.ones(len(ms), dtype=bool)
+    # exact wheels: no drift left after the match noise
+    exact = wheel_noise(t, truth, ms, laser.keyframe, rel, usable)
+    assert exact is not None and np.sqrt(exact).max() < 1e-3
+    # wheels whose yaw random-walks by 10 mrad/√s
+    yaw = np.cumsum(rng.normal(0.0, 0.01 * math.sqrt(0.05), len(t)))
+    drifting = truth.copy()
+    drifting[:, 2] = yaw
+    q = wheel_noise(t, drifting, ms, laser.keyframe, rel, usable)
+    assert q is not None and 0.005 < math.sqrt(q[2]) < 0.02
 
 
 # -- acquire end to end -------------------------------------------------------------------------------

@@ -6,6 +6,7 @@ the first fused pose is (0, 0, 0)) and one window per transmission tick at which
 
 from __future__ import annotations
 
+import dataclasses
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -14,7 +15,7 @@ import numpy as np
 from ..config import AcquisitionSettings
 from ..errors import InputError
 from ..model import Grid, Odometry, Pose2D, RobotLog, Scans, Trajectory, Window, wrap_angle
-from .ekf import calibrate_odometry, run_ekf, sane_variances, wheel_noise
+from .ekf import LaserMatches, Wheels, calibrate_odometry, run_ekf, sane_variances, twist_noise, wheel_noise
 from .mapping import LogOddsMap, crop_grid
 from .scanmap import refine_against_map
 from .scanmatch import BASE_FRAMES, between, compose, laser_odometry, sensor_offset
@@ -131,7 +132,7 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
     offset: Pose2D = (0.0, 0.0, 0.0)
     od_poses_fused = od_poses
     od_inc_var = None
-    meas = None  # (stamps, ref, rel, cov)
+    matches: LaserMatches | None = None
     laser_traj: Trajectory | None = None
     use_recorded_lo = settings.laser_odometry == "recorded"
     if use_recorded_lo and (log.laser_odom is None or len(log.laser_odom) < 2):
@@ -143,9 +144,7 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         raw = _odom_poses(lo, li)
         rel_chain = between(raw[0], raw)
         n = len(li)
-        ref = np.maximum(np.arange(n) - 1, 0)
-        ref[0] = 0
-        rel = between(rel_chain[ref], rel_chain)
+        ref = np.maximum(np.arange(n) - 1, 0)  # each message measures the motion since the previous one
         sm = settings.scanmatch
         pv = sane_variances(lo.pose_cov[li], np.array([sm.std_xy_m**2, sm.std_xy_m**2, sm.std_yaw_rad**2]))
         # a recorded pose covariance grows along the path; the increment's is the difference (at least
@@ -155,7 +154,10 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         )
         cov = np.zeros((n, 3, 3))
         cov[:, [0, 1, 2], [0, 1, 2]] = inc_var
-        meas = (lo.stamps[li].astype(np.float64), ref, rel, cov)
+        ok = np.ones(n, dtype=bool)
+        matches = LaserMatches(
+            lo.stamps[li].astype(np.float64), ref, between(rel_chain[ref], rel_chain), cov, ok
+        )
         laser_traj = _traj(lo.stamps[li], rel_chain)
         if scans is not None:
             offset = _mount_offset(log, scans, warnings)
@@ -166,7 +168,19 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         if od_stamps is not None and od_poses is not None:
             seed = _interp_poses(sc_stamps, od_stamps, od_poses)
         lodo = laser_odometry(scans, si, offset, settings.scanmatch, seed, warnings)
-        mm = None
+        matches = LaserMatches(sc_stamps, lodo.keyframe, lodo.relative, lodo.cov, lodo.ok)
+        laser_traj = _traj(sc_stamps, lodo.poses)
+        # the wheels are calibrated and their noise measured against the keyframe matches (on real scans
+        # nearly every map match is degenerate, which would leave too little to fit)
+        usable = lodo.ok & ~lodo.degenerate
+        if ekf_s.calibrate_odometry and od_stamps is not None and od_poses is not None:
+            od_poses_fused = calibrate_odometry(
+                od_stamps, od_poses, sc_stamps, lodo.poses, usable, ekf_s.calibration_memory_s, warnings
+            )
+        if ekf_s.adaptive_noise and od_stamps is not None and od_poses_fused is not None:
+            rates = wheel_noise(od_stamps, od_poses_fused, sc_stamps, lodo.keyframe, lodo.relative, usable)
+            if rates is not None:
+                od_inc_var = rates[None, :] * np.diff(od_stamps)[:, None]
         if settings.scanmatch.scan_to_map:
             mm = refine_against_map(
                 scans,
@@ -179,79 +193,26 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
                 seed,
                 warnings,
             )
-        # the EKF follows the laser chain itself (each pose = its keyframe's chained pose ⊕ the match), so
-        # the wheel odometry only fills in between scans and across failed matches; a match's covariance
-        # is in its keyframe's frame, rotated here into the chain's
-        kf_yaw = lodo.poses[lodo.keyframe, 2]
-        c, s = np.cos(kf_yaw), np.sin(kf_yaw)
-        rot = np.zeros((len(si), 3, 3))
-        rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1.0
-        chain_cov = rot @ lodo.cov @ rot.transpose(0, 2, 1)
-        meas = (sc_stamps, np.zeros(len(si), dtype=np.int64), lodo.poses, chain_cov)
-        # the wheels are calibrated against the keyframe chain even with scan-to-map on: on real scans
-        # (noisier than the map match's degeneracy bound) nearly every map match is degenerate, which
-        # would leave the calibration almost nothing to fit (and it is no worse on the simulated sessions)
-        lp, lok, lcov = lodo.poses, lodo.ok & ~lodo.degenerate, lodo.cov
-        if ekf_s.calibrate_odometry and od_stamps is not None and od_poses is not None:
-            od_poses_fused = calibrate_odometry(
-                od_stamps,
-                od_poses,
-                sc_stamps,
-                lp,
-                lok,
-                ekf_s.calibration_memory_s,
-                warnings,
-            )
-        if ekf_s.adaptive_noise and od_stamps is not None and od_poses_fused is not None:
-            prior = np.array([ekf_s.odom_std_v**2, 0.25 * ekf_s.odom_std_v**2, ekf_s.odom_std_w**2]) * 0.2
-            lvar = np.diagonal(lcov, axis1=1, axis2=2)
-            od_inc_var = wheel_noise(
-                od_stamps,
-                od_poses_fused,
-                sc_stamps,
-                lp,
-                lok,
-                lvar,
-                prior,
-                ekf_s.calibration_memory_s,
-            )
-        if ekf_s.laser_measurement == "keyframe":
-            meas = (sc_stamps, lodo.keyframe, lodo.relative, lodo.cov)
-        laser_traj = _traj(sc_stamps, lodo.poses)
-        if mm is not None:
-            # a map match measures the pose in the map frame (relative to the first scan's fused pose).
-            # A failed or degenerate one measures no more than the keyframe match did: there the
-            # measurement is the keyframe scheme's (or the chain's), as with scan-to-map off. Taken
-            # absolutely, with the keyframe match's per-match covariance, it pinned the EKF to the chain's
-            # drift: on the TurtleBot4 bag, whose real noise makes ~all map matches degenerate, that bent
-            # the walls by up to 24 degrees and lengthened the fused path by 15%.
+            # a failed or degenerate map match measures no more than the keyframe match already did
             use = mm.ok & ~mm.degenerate
-            _, base_ref, base_rel, base_cov = meas
-            ref = np.where(use, 0, base_ref)
-            rel = np.where(use[:, None], mm.poses, base_rel)
-            cov = np.where(use[:, None, None], mm.cov, base_cov)
-            meas = (sc_stamps, ref, rel, cov)
+            use[0] = False  # the first scan defines the map frame
+            matches = dataclasses.replace(matches, map_pose=mm.poses, map_cov=mm.cov, map_ok=use)
             laser_traj = _traj(sc_stamps, _laser_path(mm.poses, use, lodo.poses))
 
     # --- fusion ----------------------------------------------------------------------------------
-    m_stamps, m_ref, m_rel, m_cov = meas if meas is not None else (None, None, None, None)
-    res = run_ekf(
-        ekf_s,
-        warnings,
-        od_stamps,
-        od_poses_fused,
-        od_var,
-        m_stamps,
-        m_ref,
-        m_rel,
-        m_cov,
-        odom_inc_var=od_inc_var,
-    )
+    wheels = None
+    if od_stamps is not None and od_poses_fused is not None and od_var is not None:
+        if od_inc_var is None:
+            od_inc_var = twist_noise(od_stamps, od_var, ekf_s)
+        wheels = Wheels(od_stamps, od_poses_fused, od_inc_var)
+    res = run_ekf(ekf_s, warnings, wheels, matches)
     if len(res.stamps) == 0:
         raise InputError(f"robot {log.name}: no odometry and no laser scans to locate it with")
     # the fused trajectory is reported at the laser measurements (the poses the map is built at) when
     # there are any: between them it is only the wheel odometry's short-term extrapolation
-    at_meas = np.isin(res.stamps, meas[0]) if meas is not None else np.ones(len(res.stamps), dtype=bool)
+    at_meas = (
+        np.isin(res.stamps, matches.stamps) if matches is not None else np.ones(len(res.stamps), dtype=bool)
+    )
     # the map frame: where the first reported fused pose is (0, 0, 0)
     ekf_poses = between(res.poses[at_meas][0], res.poses)
     ekf_traj = _traj(res.stamps[at_meas], ekf_poses[at_meas])

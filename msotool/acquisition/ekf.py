@@ -1,9 +1,21 @@
 """EKF over the planar state (x, y, yaw, v, w), built on filterpy's ExtendedKalmanFilter.
 
-Predict: from the wheel odometry's pose increment between two event times (its twist covariance, when
-sane, sets the noise), or by constant velocity where there is no odometry. Correct: laser odometry, as a
-pose measurement ``z = fused pose at the reference scan ⊕ matched relative pose`` (the keyframe scheme:
-drift only grows when the keyframe changes), yaw wrapped in the innovation, Mahalanobis-gated.
+Predict: the wheel odometry's pose increment between two event times (or constant velocity where there
+is none). Correct, per scan, with up to two laser measurements:
+
+- the keyframe match: the scan's pose relative to its keyframe. The keyframe's fused pose is a clone in
+  the state (stochastic cloning), so the match measures the motion since the keyframe with the right
+  cross-covariances, and drift grows only where the keyframe changes;
+- the map match (scan-to-map), an absolute pose in the map frame, read through a map-drift state: the
+  robot's own map drifts slowly as it is built, so a map match tells the pose plus that drift. The drift
+  is a random walk (``map_drift_std_*``); wheels that do not drift then keep the pose and the map's drift
+  goes into the drift state.
+
+A measurement beyond the Mahalanobis gate is judged by the third opinion: where the map match sides with
+the keyframe match, the wheels slipped (the prior is widened and both are taken); where it sides with
+the wheels, the keyframe match is wrong (dropped). Without a map match, a match showing less motion than
+the wheels is a slip candidate (dropped once, taken the next time with the prior widened), one showing
+more is dropped (at most ``MAX_REJECTED`` in a row).
 """
 
 from __future__ import annotations
@@ -19,11 +31,12 @@ from ..config import EkfSettings
 from ..model import wrap_angle
 from .scanmatch import between, compose
 
-GATE_RESET_AFTER = 1  # this many gated corrections in a row: the next one is taken (the prior widened)
 SANE_VAR_MAX = 1e6
-LASER_SHARE = (
-    0.0  # share of the predicted laser variance taken off the disagreement (0: the wheels take it all)
-)
+DIM = 11  # x y yaw v w | map drift x y yaw | keyframe clone x y yaw
+POSE, DRIFT, CLONE = slice(0, 3), slice(5, 8), slice(8, 11)
+MAX_REJECTED = 5  # matches in a row dropped for showing more motion than the wheels; then one is taken
+SLIP_LEVER_M = 0.2  # a rotation counts as this much travel when comparing laser and wheel motion
+NOISE_FLOOR = np.array([3e-3, 3e-3, 1e-4])  # std per √s (m, m, rad): no wheel noise estimate goes below
 
 
 def sane_variances(cov: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -36,41 +49,27 @@ def sane_variances(cov: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     return out
 
 
-class _Filter(ExtendedKalmanFilter):  # type: ignore[misc]
-    """filterpy's EKF with our nonlinear motion model in ``predict_x``."""
+@dataclass(frozen=True)
+class Wheels:
+    """Wheel odometry as the EKF takes it."""
 
-    def __init__(self) -> None:
-        super().__init__(dim_x=5, dim_z=3)
-        self.increment: np.ndarray | None = None
-        self.dt = 0.0
-
-    def predict_x(self, u: object = 0) -> None:
-        x = self.x[:, 0]
-        if self.increment is not None:
-            dx, dy, dth = self.increment
-            c, s = math.cos(x[2]), math.sin(x[2])
-            x[0] += c * dx - s * dy
-            x[1] += s * dx + c * dy
-            x[2] = float(wrap_angle(x[2] + dth))
-            if self.dt > 0:
-                x[3] = math.hypot(dx, dy) / self.dt * (1.0 if dx >= 0 else -1.0)
-                x[4] = dth / self.dt
-        else:
-            c, s = math.cos(x[2]), math.sin(x[2])
-            x[0] += x[3] * c * self.dt
-            x[1] += x[3] * s * self.dt
-            x[2] = float(wrap_angle(x[2] + x[4] * self.dt))
+    stamps: np.ndarray  # [N] ascending
+    poses: np.ndarray  # [N, 3]
+    inc_var: np.ndarray  # [N-1, 3] variance of each increment: body x, body y, yaw
 
 
-def _h(x: np.ndarray) -> np.ndarray:
-    return x[:3]
+@dataclass(frozen=True)
+class LaserMatches:
+    """Per scan: its keyframe match and (optionally) its map match."""
 
-
-_H = np.hstack([np.eye(3), np.zeros((3, 2))])
-
-
-def _hj(x: np.ndarray) -> np.ndarray:
-    return _H
+    stamps: np.ndarray  # [M] ascending, unique
+    keyframe: np.ndarray  # int [M]: the scan matched against (itself: no keyframe measurement)
+    relative: np.ndarray  # [M, 3] pose in the keyframe's base frame
+    relative_cov: np.ndarray  # [M, 3, 3] in the keyframe's frame
+    relative_ok: np.ndarray  # bool [M]
+    map_pose: np.ndarray | None = None  # [M, 3] map frame
+    map_cov: np.ndarray | None = None  # [M, 3, 3]
+    map_ok: np.ndarray | None = None  # bool [M]
 
 
 @dataclass(frozen=True)
@@ -81,104 +80,166 @@ class EkfResult:
     gated: int
 
 
+class _Filter(ExtendedKalmanFilter):  # type: ignore[misc]
+    """filterpy's EKF with our motion model in ``predict_x`` (the drift and the clone stay put)."""
+
+    def __init__(self) -> None:
+        super().__init__(dim_x=DIM, dim_z=3)
+        self.increment: np.ndarray | None = None
+        self.dt = 0.0
+
+    def predict_x(self, u: object = 0) -> None:
+        x = self.x[:, 0]
+        c, s = math.cos(x[2]), math.sin(x[2])
+        if self.increment is not None:
+            dx, dy, dth = self.increment
+            x[0] += c * dx - s * dy
+            x[1] += s * dx + c * dy
+            x[2] = float(wrap_angle(x[2] + dth))
+            if self.dt > 0:
+                x[3] = math.hypot(dx, dy) / self.dt * (1.0 if dx >= 0 else -1.0)
+                x[4] = dth / self.dt
+        else:
+            x[0] += x[3] * c * self.dt
+            x[1] += x[3] * s * self.dt
+            x[2] = float(wrap_angle(x[2] + x[4] * self.dt))
+
+    def clone_pose(self) -> None:
+        """The current pose becomes the keyframe clone (with its covariances)."""
+        self.x[CLONE] = self.x[POSE]
+        self.P[CLONE, :] = self.P[POSE, :]
+        self.P[:, CLONE] = self.P[:, POSE]
+        self.P[CLONE, CLONE] = self.P[POSE, POSE]
+
+    def clone_as_matched(self, rel: np.ndarray, cov: np.ndarray) -> None:
+        """The clone moved by a match: the keyframe where the laser saw it (old clone ⊕ rel)."""
+        k = self.x[CLONE, 0]
+        c, s = math.cos(k[2]), math.sin(k[2])
+        a = np.eye(DIM)
+        a[8, 10] = -s * rel[0] - c * rel[1]
+        a[9, 10] = c * rel[0] - s * rel[1]
+        jr = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        p = self.P
+        p[:] = a @ p @ a.T
+        p[CLONE, CLONE] += jr @ cov @ jr.T
+        self.x[CLONE, 0] = compose(k, rel)
+
+
+def _h_relative(x: np.ndarray) -> np.ndarray:
+    return between(x[CLONE, 0], x[POSE, 0]).reshape(3, 1)
+
+
+def _hj_relative(x: np.ndarray) -> np.ndarray:
+    k, p = x[CLONE, 0], x[POSE, 0]
+    c, s = math.cos(k[2]), math.sin(k[2])
+    dx, dy = p[0] - k[0], p[1] - k[1]
+    h = np.zeros((3, DIM))
+    h[0, 0], h[0, 1], h[1, 0], h[1, 1] = c, s, -s, c
+    h[0, 8], h[0, 9], h[1, 8], h[1, 9] = -c, -s, s, -c
+    h[0, 10] = -s * dx + c * dy
+    h[1, 10] = -c * dx - s * dy
+    h[2, 2], h[2, 10] = 1.0, -1.0
+    return h
+
+
+_H_POSE = np.zeros((3, DIM))
+_H_POSE[:, POSE] = np.eye(3)
+_H_MAP = _H_POSE.copy()
+_H_MAP[:, DRIFT] = np.eye(3)
+
+
+def _h_pose(x: np.ndarray) -> np.ndarray:
+    return x[POSE]
+
+
+def _h_map(x: np.ndarray) -> np.ndarray:
+    return x[POSE] + x[DRIFT]
+
+
+def _residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    y = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
+    y[2] = wrap_angle(y[2])
+    return y
+
+
+def _mahalanobis2(y: np.ndarray, s: np.ndarray) -> float:
+    return float(y.ravel() @ np.linalg.solve(s, y.ravel()))
+
+
+def _less_motion(rel: np.ndarray, wheel_rel: np.ndarray) -> bool:
+    """Whether the laser saw less motion than the wheels report (what a slip looks like: the wheels
+    turn, the robot does not move)."""
+    laser = math.hypot(rel[0], rel[1]) + SLIP_LEVER_M * abs(rel[2])
+    wheels = math.hypot(wheel_rel[0], wheel_rel[1]) + SLIP_LEVER_M * abs(wheel_rel[2])
+    return laser < wheels
+
+
 def run_ekf(
     settings: EkfSettings,
     warnings: Counter[str],
-    odom_stamps: np.ndarray | None = None,
-    odom_poses: np.ndarray | None = None,
-    odom_var: np.ndarray | None = None,
-    meas_stamps: np.ndarray | None = None,
-    meas_ref: np.ndarray | None = None,
-    meas_rel: np.ndarray | None = None,
-    meas_cov: np.ndarray | None = None,
-    odom_inc_var: np.ndarray | None = None,
+    wheels: Wheels | None = None,
+    laser: LaserMatches | None = None,
 ) -> EkfResult:
-    """Fuse wheel odometry (poses [N, 3] at ascending stamps, twist variances [N, 2] of (v, w)) with
-    pose measurements j: ``fused(meas_ref[j]) ⊕ meas_rel[j]`` with covariance meas_cov[j] (in the
-    reference's frame). ``meas_ref[j] == j`` marks a measurement that only anchors (no correction)."""
-    have_odom = odom_stamps is not None and odom_poses is not None and len(odom_stamps) >= 2
-    have_meas = meas_stamps is not None and meas_rel is not None and len(meas_stamps) > 0
-    times: list[np.ndarray] = []
-    if have_odom:
-        assert odom_stamps is not None
-        times.append(odom_stamps)
-    if have_meas:
-        assert meas_stamps is not None
-        times.append(meas_stamps)
+    """Fuse wheel odometry with laser matches (see the module docstring)."""
+    have_wheels = wheels is not None and len(wheels.stamps) >= 2
+    times = [a.stamps for a in (wheels if have_wheels else None, laser) if a is not None and len(a.stamps)]
     if not times:
         return EkfResult(np.zeros(0), np.zeros((0, 3)), 0, 0)
     all_t = np.unique(np.concatenate(times))
-    # odometry poses at every event time inside its span (yaw interpolated unwrapped)
     odom_at = None
     inside = np.zeros(len(all_t), dtype=bool)
-    var_at = None
-    if have_odom:
-        assert odom_stamps is not None and odom_poses is not None
-        yaw_u = np.unwrap(odom_poses[:, 2])
+    if have_wheels:
+        assert wheels is not None
+        yaw_u = np.unwrap(wheels.poses[:, 2])
         odom_at = np.column_stack(
-            [
-                np.interp(all_t, odom_stamps, odom_poses[:, 0]),
-                np.interp(all_t, odom_stamps, odom_poses[:, 1]),
-                np.interp(all_t, odom_stamps, yaw_u),
-            ]
+            [np.interp(all_t, wheels.stamps, wheels.poses[:, k]) for k in (0, 1)]
+            + [np.interp(all_t, wheels.stamps, yaw_u)]
         )
-        inside = (all_t >= odom_stamps[0]) & (all_t <= odom_stamps[-1])
-        ov = (
-            odom_var
-            if odom_var is not None
-            else np.tile([settings.odom_std_v**2, settings.odom_std_w**2], (len(odom_stamps), 1))
-        )
-        var_at = np.column_stack(
-            [np.interp(all_t, odom_stamps, ov[:, 0]), np.interp(all_t, odom_stamps, ov[:, 1])]
-        )
-    meas_slot = np.full(len(all_t), -1, dtype=np.int64)
-    if have_meas:
-        assert meas_stamps is not None
-        # several measurements cannot share a stamp after the caller's filtering; keep the last
-        meas_slot[np.searchsorted(all_t, meas_stamps)] = np.arange(len(meas_stamps))
-    n_meas = len(meas_stamps) if have_meas and meas_stamps is not None else 0
-    post = np.zeros((n_meas, 3))
+        inside = (all_t >= wheels.stamps[0]) & (all_t <= wheels.stamps[-1])
+    n_scans = len(laser.stamps) if laser is not None else 0
+    slot = np.full(len(all_t), -1, dtype=np.int64)
+    is_keyframe = np.zeros(n_scans, dtype=bool)
+    if laser is not None and n_scans:
+        slot[np.searchsorted(all_t, laser.stamps)] = np.arange(n_scans)
+        is_keyframe[laser.keyframe[laser.relative_ok]] = True
+        is_keyframe[0] = True
+    post = np.zeros((n_scans, 3))  # fused pose at each scan (the fallback reference)
 
     f = _Filter()
-    f.x = np.zeros((5, 1))
-    f.P = np.diag([1e-9, 1e-9, 1e-9, 1.0, 1.0])
+    f.x = np.zeros((DIM, 1))
+    f.P = np.diag([1e-9] * 3 + [1.0, 1.0] + [1e-12] * 3 + [1e-9] * 3)
+    drift_q = np.array([settings.map_drift_std_m**2] * 2 + [settings.map_drift_std_rad**2])
+    qxy, qyaw = settings.process_std_xy_m**2, settings.process_std_yaw_rad**2
     out = np.zeros((len(all_t), 3))
     accepted = gated = 0
-    gated_run = 0
-    qxy, qyaw = settings.process_std_xy_m**2, settings.process_std_yaw_rad**2
+    gated_run = map_gated_run = rejected_run = 0
+    clone = 0
+    wheels_at_clone = odom_at[0] if odom_at is not None and inside[0] else None
     for i, t in enumerate(all_t):
         blind = True  # the prediction had no odometry (constant velocity): no evidence to gate with
         if i > 0:
             dt = float(t - all_t[i - 1])
             yaw = float(f.x[2, 0])
             c, s = math.cos(yaw), math.sin(yaw)
-            F = np.eye(5)
-            Q = np.zeros((5, 5))
-            if odom_at is not None and var_at is not None and inside[i] and inside[i - 1]:
+            F = np.eye(DIM)
+            Q = np.zeros((DIM, DIM))
+            Q[DRIFT, DRIFT] = np.diag(drift_q * dt)
+            if odom_at is not None and wheels is not None and inside[i] and inside[i - 1]:
                 inc = between(odom_at[i - 1], odom_at[i])
                 f.increment, f.dt = inc, dt
                 blind = False
                 F[0, 2] = -s * inc[0] - c * inc[1]
                 F[1, 2] = c * inc[0] - s * inc[1]
                 F[3, 3] = F[4, 4] = 0.0
-                vv, vw = var_at[i]
+                k = int(np.searchsorted(wheels.stamps, t, side="left")) - 1
+                k = min(max(k, 0), len(wheels.inc_var) - 1)
+                frac = dt / max(float(wheels.stamps[k + 1] - wheels.stamps[k]), 1e-9)
+                var = wheels.inc_var[k] * frac
                 rot = np.array([[c, -s], [s, c]])
-                if odom_inc_var is not None and odom_stamps is not None:
-                    # the (adaptive) variance of the odometry increment this step is part of
-                    k = min(
-                        max(int(np.searchsorted(odom_stamps, t, side="left")) - 1, 0), len(odom_inc_var) - 1
-                    )
-                    frac = dt / max(float(odom_stamps[k + 1] - odom_stamps[k]), 1e-9)
-                    var = odom_inc_var[k] * frac
-                    body = np.diag([var[0], var[1]])
-                    Q[2, 2] = var[2]
-                else:
-                    # the increment's noise (body frame: along-track from v, a little lateral), rotated
-                    body = np.diag([vv * dt * dt + qxy * dt, 0.25 * vv * dt * dt + qxy * dt])
-                    Q[2, 2] = vw * dt * dt + qyaw * dt
-                Q[:2, :2] = rot @ body @ rot.T
-                Q[3, 3] = vv
-                Q[4, 4] = vw
+                Q[:2, :2] = rot @ np.diag(var[:2]) @ rot.T
+                Q[2, 2] = var[2]
+                Q[3, 3] = settings.odom_std_v**2
+                Q[4, 4] = settings.odom_std_w**2
             else:
                 f.increment, f.dt = None, dt
                 v = float(f.x[3, 0])
@@ -192,49 +253,155 @@ def run_ekf(
             if dt > 0:
                 f.F, f.Q = F, Q
                 f.predict()
-        j = int(meas_slot[i])
-        if j >= 0 and meas_ref is not None and meas_rel is not None and meas_cov is not None:
-            ref = int(meas_ref[j])
-            if 0 <= ref < j:
-                z = compose(post[ref], meas_rel[j])
-                cr, sr = math.cos(post[ref, 2]), math.sin(post[ref, 2])
-                J = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
-                R = J @ meas_cov[j] @ J.T
-                y = z - f.x[:3, 0]
-                y[2] = float(wrap_angle(y[2]))
-                S = f.P[:3, :3] + R
-                d2 = float(y @ np.linalg.solve(S, y))
-                if not blind and d2 > settings.gate_chi2 and gated_run < GATE_RESET_AFTER:
-                    # one outlying match is dropped ...
+        j = int(slot[i])
+        if j >= 0 and laser is not None:
+            laser_view = None  # the pose the laser saw, kept as the reference when its match is gated
+            ref = int(laser.keyframe[j])
+            rel_z = rel_h = rel_hj = rel_r = None
+            rel_bad = False
+            z_world = None
+            if laser.relative_ok[j] and 0 <= ref < j:
+                if ref == clone:
+                    rel_z, rel_h, rel_hj = laser.relative[j].reshape(3, 1), _h_relative, _hj_relative
+                    rel_r = laser.relative_cov[j]
+                    z_world = compose(f.x[CLONE, 0], laser.relative[j])
+                else:  # an older reference (not the clone): read through its fused pose
+                    z_world = compose(post[ref], laser.relative[j])
+                    cr, sr = math.cos(post[ref, 2]), math.sin(post[ref, 2])
+                    jr = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
+                    rel_z, rel_h, rel_hj = z_world.reshape(3, 1), _h_pose, lambda x: _H_POSE
+                    rel_r = jr @ laser.relative_cov[j] @ jr.T
+                hj = rel_hj(f.x)
+                y = _residual(rel_z[:, 0], rel_h(f.x).ravel())
+                rel_bad = not blind and _mahalanobis2(y, hj @ f.P @ hj.T + rel_r) > settings.gate_chi2
+            map_here = laser.map_ok is not None and bool(laser.map_ok[j])
+            verdict = None  # "slip" (the map sides with the laser) or "bad match" (with the wheels)
+            if rel_bad and map_here and laser.map_pose is not None and laser.map_cov is not None:
+                assert z_world is not None and rel_r is not None
+                m = _residual(laser.map_pose[j] - f.x[DRIFT, 0], z_world)
+                sm = rel_r + laser.map_cov[j] + f.P[DRIFT, DRIFT] + f.P[CLONE, CLONE]
+                if _mahalanobis2(m, sm) <= settings.gate_chi2:
+                    verdict = "slip"
+                else:
+                    ya = _residual(laser.map_pose[j], _h_map(f.x[:, 0]))
+                    if _mahalanobis2(ya, _H_MAP @ f.P @ _H_MAP.T + laser.map_cov[j]) <= settings.gate_chi2:
+                        verdict = "bad match"
+            if rel_z is not None:
+                assert rel_h is not None and rel_hj is not None and rel_r is not None and z_world is not None
+                less = True
+                if rel_bad and verdict is None and ref == clone and wheels_at_clone is not None:
+                    assert odom_at is not None
+                    less = _less_motion(laser.relative[j], between(wheels_at_clone, odom_at[i]))
+                if rel_bad and verdict == "bad match":
+                    warnings["ekf: laser match dropped, the map sides with the wheels"] += 1
+                elif rel_bad and verdict is None and not less and rejected_run < MAX_REJECTED:
+                    rejected_run += 1
+                    warnings["ekf: laser match dropped, more motion than the wheels"] += 1
+                elif rel_bad and verdict is None and gated_run < 1:
+                    # a slip candidate: dropped once; later matches against this scan are read relative to
+                    # the laser's view of it, so if the wheels slipped they agree with it next time
                     gated += 1
                     gated_run += 1
                     warnings["ekf: laser correction gated"] += 1
-                    # later matches against this scan are then read relative to the laser's view of it:
-                    # if the wheels slipped, they agree with it and the next correction is taken; had
-                    # the fused (slipped) pose been kept, its error would stay in every later reference
-                    gated_z = z
+                    laser_view = z_world
                 else:
-                    if not blind and d2 > settings.gate_chi2:
-                        # ... but when the laser keeps disagreeing, the prediction is what is wrong (a wheel
-                        # slip): widen the prior by the innovation and take the measurement
+                    if rel_bad:
+                        # the laser keeps disagreeing (or the map agrees with it): the wheels slipped
                         warnings["ekf: prediction disagreed with laser again: prior widened"] += 1
-                        f.P[:3, :3] += np.outer(y, y)
-                    gated_run = 0
-                    f.update(z.reshape(3, 1), _hj, _h, R=R, residual=_residual_col)
+                        yw = _residual(z_world, f.x[POSE, 0])
+                        f.P[POSE, POSE] += np.outer(yw, yw)
+                    gated_run = rejected_run = 0
+                    f.update(rel_z, rel_hj, rel_h, R=rel_r, residual=_residual_col)
                     accepted += 1
-                    gated_z = None
-                post[j] = f.x[:3, 0] if gated_z is None else gated_z
-            else:
-                post[j] = f.x[:3, 0]
+            if map_here and laser.map_pose is not None and laser.map_cov is not None:
+                zm, rm = laser.map_pose[j], laser.map_cov[j]
+                ya = _residual(zm, _h_map(f.x[:, 0]))
+                bad = _mahalanobis2(ya, _H_MAP @ f.P @ _H_MAP.T + rm) > settings.gate_chi2
+                if bad and map_gated_run < 1 and verdict is None:
+                    map_gated_run += 1
+                    warnings["ekf: map match gated"] += 1
+                else:
+                    if bad:
+                        # the map keeps disagreeing with a pose the keyframe matches agree with: the map
+                        # drifted (a part built at other poses came into view)
+                        warnings["ekf: map match disagreed again: map drift widened"] += 1
+                        f.P[DRIFT, DRIFT] += np.outer(ya, ya)
+                    map_gated_run = 0
+                    f.update(zm.reshape(3, 1), lambda x: _H_MAP, _h_map_col, R=rm, residual=_residual_col)
+                    accepted += 1
+            f.x[2, 0] = float(wrap_angle(f.x[2, 0]))
+            post[j] = f.x[POSE, 0] if laser_view is None else laser_view
+            if is_keyframe[j]:
+                if laser_view is None:
+                    f.clone_pose()
+                else:
+                    f.clone_as_matched(laser.relative[j], laser.relative_cov[j])
+                clone = j
+                wheels_at_clone = odom_at[i] if odom_at is not None and inside[i] else None
         f.x[2, 0] = float(wrap_angle(f.x[2, 0]))
-        out[i] = f.x[:3, 0]
+        out[i] = f.x[POSE, 0]
     return EkfResult(all_t, out, accepted, gated)
+
+
+def _h_map_col(x: np.ndarray) -> np.ndarray:
+    return (x[POSE] + x[DRIFT]).reshape(3, 1)
 
 
 def _residual_col(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     y = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
     y[2] = wrap_angle(y[2])
     return y
+
+
+def twist_noise(stamps: np.ndarray, twist_var: np.ndarray, settings: EkfSettings) -> np.ndarray:
+    """Variances [N-1, 3] (body x, body y, yaw) of each odometry increment from the messages' twist
+    variances [N, 2] of (v, w) (along-track from v, a quarter of it lateral), plus the process noise."""
+    dt = np.diff(stamps)
+    vv, vw = twist_var[1:, 0], twist_var[1:, 1]
+    qxy, qyaw = settings.process_std_xy_m**2, settings.process_std_yaw_rad**2
+    return np.column_stack(
+        [vv * dt * dt + qxy * dt, 0.25 * vv * dt * dt + qxy * dt, vw * dt * dt + qyaw * dt]
+    )
+
+
+def wheel_noise(
+    odom_stamps: np.ndarray,
+    odom_poses: np.ndarray,
+    scan_stamps: np.ndarray,
+    keyframe: np.ndarray,
+    relative: np.ndarray,
+    usable: np.ndarray,
+) -> np.ndarray | None:
+    """Variance rates (per s: body x, body y, yaw) of the wheel odometry's random walk, measured where the
+    laser does not drift: within each keyframe's span, every match against the keyframe has a bounded
+    error, so the wheels' disagreement with the matches grows only by the wheels' own drift. A line
+    ``e² = n0 + q·τ`` over (time since the keyframe τ, squared disagreement e²) gives q; disagreements
+    beyond 9 times the fit (wheel slips) are left out. None where there are too few matches."""
+    rows = np.flatnonzero(usable & (keyframe != np.arange(len(keyframe))))
+    rows = rows[(scan_stamps[keyframe[rows]] >= odom_stamps[0]) & (scan_stamps[rows] <= odom_stamps[-1])]
+    if len(rows) < 20:
+        return None
+    yaw_u = np.unwrap(odom_poses[:, 2])
+    w = np.column_stack(
+        [np.interp(scan_stamps, odom_stamps, odom_poses[:, k]) for k in (0, 1)]
+        + [np.interp(scan_stamps, odom_stamps, yaw_u)]
+    )
+    kf = keyframe[rows]
+    e = between(w[kf], w[rows]) - relative[rows]
+    e[:, 2] = wrap_angle(e[:, 2])
+    tau = scan_stamps[rows] - scan_stamps[kf]
+    a = np.column_stack([np.ones_like(tau), tau])
+    rates = np.zeros(3)
+    for c in range(3):
+        e2 = e[:, c] ** 2
+        scale = float(np.median(e2)) / 0.455  # the clip never goes below the typical disagreement
+        keep = np.ones(len(tau), dtype=bool)
+        sol = np.zeros(2)
+        for _ in range(3):
+            sol = np.linalg.lstsq(a[keep], e2[keep], rcond=None)[0]
+            keep = e2 <= 9.0 * np.maximum(a @ sol, scale)
+        rates[c] = sol[1]
+    return np.maximum(rates, NOISE_FLOOR**2)
 
 
 def _integrate(start: np.ndarray, inc: np.ndarray) -> np.ndarray:
@@ -316,40 +483,3 @@ def calibrate_odometry(
     if abs(scale[-1] - 1.0) > 0.02 or abs(ab[-1, 0] - 1.0) > 0.02 or abs(ab[-1, 1]) > 0.005:
         warnings["odometry recalibrated against laser odometry"] += 1
     return _integrate(odom_poses[0], inc)
-
-
-def wheel_noise(
-    odom_stamps: np.ndarray,
-    odom_poses: np.ndarray,
-    scan_stamps: np.ndarray,
-    laser_poses: np.ndarray,
-    laser_ok: np.ndarray,
-    laser_var: np.ndarray,
-    prior_var_per_s2: np.ndarray,
-    memory_s: float,
-) -> np.ndarray:
-    """Variances [N-1, 3] (body x, body y, yaw) of each odometry increment, estimated online (causally)
-    from how much the wheel increments disagreed with the laser's over the past scan intervals, less the
-    laser's own variance (Sage-Husa-style adaptive process noise). ``prior_var_per_s2`` (x, y, yaw
-    variance rates, per s²) starts the estimate."""
-    dw, dl, dt = _interval_increments(scan_stamps, odom_stamps, odom_poses, laser_poses)
-    n = len(dw)
-    inside = (scan_stamps[:-1] >= odom_stamps[0]) & (scan_stamps[1:] <= odom_stamps[-1])
-    use = laser_ok[:-1] & laser_ok[1:] & inside & (dt > 0)
-    floor = np.array([1e-4, 1e-4, 1e-4]) ** 2  # per interval
-    rate = np.asarray(prior_var_per_s2, dtype=np.float64).copy()  # variance per s of interval (random walk)
-    per_interval_rate = np.zeros((n, 3))
-    for k in range(n):
-        per_interval_rate[k] = rate
-        if not use[k]:
-            continue
-        e = dw[k] - dl[k]
-        e[2] = float(wrap_angle(e[2]))
-        sample = np.maximum(e * e - LASER_SHARE * laser_var[k + 1], floor) / dt[k]
-        lam = math.exp(-dt[k] / memory_s)
-        rate = lam * rate + (1 - lam) * sample
-    k_of = np.clip(np.searchsorted(scan_stamps, odom_stamps[1:], side="left") - 1, 0, max(n - 1, 0))
-    odt = np.diff(odom_stamps)
-    if n == 0:
-        return np.tile(prior_var_per_s2, (len(odt), 1)) * odt[:, None]
-    return per_interval_rate[k_of] * odt[:, None]
