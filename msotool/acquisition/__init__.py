@@ -15,7 +15,16 @@ import numpy as np
 from ..config import AcquisitionSettings
 from ..errors import InputError
 from ..model import Grid, Odometry, Pose2D, RobotLog, Scans, Trajectory, Window, wrap_angle
-from .ekf import LaserMatches, Wheels, calibrate_odometry, run_ekf, sane_variances, twist_noise, wheel_noise
+from .ekf import (
+    LaserMatches,
+    Wheels,
+    calibrate_odometry,
+    keyframe_noise,
+    run_ekf,
+    sane_variances,
+    scan_time_offset_s,
+    twist_noise,
+)
 from .mapping import LogOddsMap, crop_grid
 from .scanmap import refine_against_map
 from .scanmatch import BASE_FRAMES, between, compose, laser_odometry, sensor_offset
@@ -130,6 +139,7 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         raise InputError(f"robot {log.name}: acquisition.map_source is 'scans' but it has no laser scans")
     si = monotonic_indices(scans.stamps, "scan", warnings) if scans is not None else np.zeros(0, np.int64)
     offset: Pose2D = (0.0, 0.0, 0.0)
+    scan_delay_s = 0.0  # what the scan stamps are late by, against the odometry's
     od_poses_fused = od_poses
     od_inc_var = None
     matches: LaserMatches | None = None
@@ -168,19 +178,31 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         if od_stamps is not None and od_poses is not None:
             seed = _interp_poses(sc_stamps, od_stamps, od_poses)
         lodo = laser_odometry(scans, si, offset, settings.scanmatch, seed, warnings)
+        usable = lodo.ok & ~lodo.degenerate
+        if od_stamps is not None and od_poses is not None:
+            scan_delay_s = scan_time_offset_s(
+                od_stamps, od_poses, sc_stamps, lodo.keyframe, lodo.relative, usable
+            )
+            if scan_delay_s != 0.0:
+                warnings[f"scan stamps {scan_delay_s * 1e3:+.0f} ms off the odometry's: corrected"] += 1
+                sc_stamps = sc_stamps + scan_delay_s
         matches = LaserMatches(sc_stamps, lodo.keyframe, lodo.relative, lodo.cov, lodo.ok)
         laser_traj = _traj(sc_stamps, lodo.poses)
         # the wheels are calibrated and their noise measured against the keyframe matches (on real scans
         # nearly every map match is degenerate, which would leave too little to fit)
-        usable = lodo.ok & ~lodo.degenerate
         if ekf_s.calibrate_odometry and od_stamps is not None and od_poses is not None:
             od_poses_fused = calibrate_odometry(
                 od_stamps, od_poses, sc_stamps, lodo.poses, usable, ekf_s.calibration_memory_s, warnings
             )
         if ekf_s.adaptive_noise and od_stamps is not None and od_poses_fused is not None:
-            rates = wheel_noise(od_stamps, od_poses_fused, sc_stamps, lodo.keyframe, lodo.relative, usable)
-            if rates is not None:
-                od_inc_var = rates[None, :] * np.diff(od_stamps)[:, None]
+            noise = keyframe_noise(od_stamps, od_poses_fused, sc_stamps, lodo.keyframe, lodo.relative, usable)
+            if noise is not None:
+                od_inc_var = noise.wheel_rates[None, :] * np.diff(od_stamps)[:, None]
+                # matches noisier than their covariance says (real scans): the covariance scaled up to
+                # the noise seen
+                said = np.median(np.diagonal(lodo.cov[usable], axis1=1, axis2=2), axis=0)
+                g = np.sqrt(np.maximum(noise.match_var / np.maximum(said, 1e-12), 1.0))
+                matches = dataclasses.replace(matches, relative_cov=lodo.cov * np.outer(g, g))
         if settings.scanmatch.scan_to_map:
             mm = refine_against_map(
                 scans,
@@ -243,6 +265,7 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
     if use_scans and scans is not None:
         sc_stamps = scans.stamps[si].astype(np.float64)
         off = _clock_offset_s(sc_stamps, scans.log_ns[si], warnings)
+        sc_stamps = sc_stamps + scan_delay_s
         tick_stamps = t0_s + ticks + off
         base = _interp_poses(sc_stamps, res.stamps, ekf_poses)
         sensor = compose(base, np.asarray(offset))

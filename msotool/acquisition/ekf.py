@@ -35,6 +35,8 @@ SANE_VAR_MAX = 1e6
 DIM = 11  # x y yaw v w | map drift x y yaw | keyframe clone x y yaw
 POSE, DRIFT, CLONE = slice(0, 3), slice(5, 8), slice(8, 11)
 MAX_REJECTED = 5  # matches in a row dropped for showing more motion than the wheels; then one is taken
+MAX_SCAN_OFFSET_S = 0.25
+SLOPE_BOUND_SE = 0.5  # standard errors added to the measured wheel rate
 SLIP_LEVER_M = 0.2  # a rotation counts as this much travel when comparing laser and wheel motion
 NOISE_FLOOR = np.array([3e-3, 3e-3, 1e-4])  # std per √s (m, m, rad): no wheel noise estimate goes below
 
@@ -364,19 +366,28 @@ def twist_noise(stamps: np.ndarray, twist_var: np.ndarray, settings: EkfSettings
     )
 
 
-def wheel_noise(
+@dataclass(frozen=True)
+class KeyframeNoise:
+    """What the keyframe spans tell about the two sensors."""
+
+    wheel_rates: np.ndarray  # [3] variance per s of the wheels' random walk: body x, body y, yaw
+    match_var: np.ndarray  # [3] variance of a keyframe match (the disagreement at no elapsed time)
+
+
+def keyframe_noise(
     odom_stamps: np.ndarray,
     odom_poses: np.ndarray,
     scan_stamps: np.ndarray,
     keyframe: np.ndarray,
     relative: np.ndarray,
     usable: np.ndarray,
-) -> np.ndarray | None:
-    """Variance rates (per s: body x, body y, yaw) of the wheel odometry's random walk, measured where the
-    laser does not drift: within each keyframe's span, every match against the keyframe has a bounded
-    error, so the wheels' disagreement with the matches grows only by the wheels' own drift. A line
-    ``e² = n0 + q·τ`` over (time since the keyframe τ, squared disagreement e²) gives q; disagreements
-    beyond 9 times the fit (wheel slips) are left out. None where there are too few matches."""
+) -> KeyframeNoise | None:
+    """The wheels' drift rates and the matches' noise, measured where the laser does not drift: within
+    each keyframe's span, every match against the keyframe has a bounded error, so the wheels'
+    disagreement with the matches grows only by the wheels' own drift. A line ``e² = n0 + q·τ`` over
+    (time since the keyframe τ, squared disagreement e²) gives the rate q and the match variance n0;
+    disagreements beyond 9 times the fit (wheel slips) are left out. None where there are too few
+    matches."""
     rows = np.flatnonzero(usable & (keyframe != np.arange(len(keyframe))))
     rows = rows[(scan_stamps[keyframe[rows]] >= odom_stamps[0]) & (scan_stamps[rows] <= odom_stamps[-1])]
     if len(rows) < 20:
@@ -391,17 +402,50 @@ def wheel_noise(
     e[:, 2] = wrap_angle(e[:, 2])
     tau = scan_stamps[rows] - scan_stamps[kf]
     a = np.column_stack([np.ones_like(tau), tau])
-    rates = np.zeros(3)
+    fit = np.zeros((3, 2))
+    bound = np.zeros(3)
     for c in range(3):
         e2 = e[:, c] ** 2
         scale = float(np.median(e2)) / 0.455  # the clip never goes below the typical disagreement
         keep = np.ones(len(tau), dtype=bool)
-        sol = np.zeros(2)
         for _ in range(3):
-            sol = np.linalg.lstsq(a[keep], e2[keep], rcond=None)[0]
-            keep = e2 <= 9.0 * np.maximum(a @ sol, scale)
-        rates[c] = sol[1]
-    return np.maximum(rates, NOISE_FLOOR**2)
+            fit[c] = np.linalg.lstsq(a[keep], e2[keep], rcond=None)[0]
+            keep = e2 <= 9.0 * np.maximum(a @ fit[c], scale)
+        # the wheels are trusted no more than the evidence allows: the rate's upper bound (2 standard
+        # errors), so a short recording cannot claim drift-free wheels
+        res = e2[keep] - a[keep] @ fit[c]
+        spread = float(np.sum((tau[keep] - tau[keep].mean()) ** 2))
+        se = math.sqrt(float(np.mean(res**2)) / max(spread, 1e-12))
+        bound[c] = max(fit[c, 1], 0.0) + SLOPE_BOUND_SE * se
+    return KeyframeNoise(np.maximum(bound, NOISE_FLOOR**2), np.maximum(fit[:, 0], 0.0))
+
+
+def scan_time_offset_s(
+    odom_stamps: np.ndarray,
+    odom_poses: np.ndarray,
+    scan_stamps: np.ndarray,
+    keyframe: np.ndarray,
+    relative: np.ndarray,
+    usable: np.ndarray,
+) -> float:
+    """The shift (s) to add to the scan stamps so that the keyframe matches agree best with the wheels'
+    yaw: a driver that stamps a scan at its end, or late, shows as a yaw disagreement proportional to
+    the turn rate. 0 unless the best shift (searched in ±``MAX_SCAN_OFFSET_S``) halves the median
+    squared disagreement."""
+    rows = np.flatnonzero(usable & (keyframe != np.arange(len(keyframe))))
+    if len(rows) < 20 or len(odom_stamps) < 2:
+        return 0.0
+    yaw_u = np.unwrap(odom_poses[:, 2])
+    kf = keyframe[rows]
+
+    def cost(shift: float) -> float:
+        yaw = np.interp(scan_stamps + shift, odom_stamps, yaw_u)
+        return float(np.median(wrap_angle(yaw[rows] - yaw[kf] - relative[rows, 2]) ** 2))
+
+    shifts = np.round(np.arange(-MAX_SCAN_OFFSET_S, MAX_SCAN_OFFSET_S + 1e-9, 0.01), 2)
+    costs = np.array([cost(float(d)) for d in shifts])
+    best = int(np.argmin(costs))
+    return float(shifts[best]) if costs[best] < 0.5 * cost(0.0) else 0.0
 
 
 def _integrate(start: np.ndarray, inc: np.ndarray) -> np.ndarray:
