@@ -18,6 +18,7 @@ from msotool.acquisition.ekf import (
     LaserMatches,
     Wheels,
     keyframe_noise,
+    long_yaw_rate,
     run_ekf,
     sane_variances,
     scan_time_offset_s,
@@ -382,6 +383,21 @@ def test_wheel_noise_is_measured_within_keyframe_spans() -> None:
     drifting[:, 2] = yaw
     q = keyframe_noise(t, drifting, ms, laser.keyframe, rel, usable)
     assert q is not None and 0.005 < math.sqrt(q.wheel_rates[2]) < 0.02
+
+
+def test_a_slow_wheel_yaw_drift_is_measured_over_long_windows() -> None:
+    rng = np.random.default_rng(2)
+    t = np.arange(0.0, 200.0, 0.05)
+    truth = _straight(t, 0.2)
+    ms = t[::4] + 0.01
+    laser = _keyframe_matches(ms, _straight(ms, 0.2))
+    chain = _straight(ms, 0.2)  # an exact keyframe chain
+    assert long_yaw_rate(t, truth, ms, chain, laser.keyframe, 1e-6) < 1e-6
+    # wheels whose yaw random-walks by 5 mrad/√s: found over 10 s windows
+    drifting = truth.copy()
+    drifting[:, 2] = np.cumsum(rng.normal(0.0, 0.005 * math.sqrt(0.05), len(t)))
+    q = long_yaw_rate(t, drifting, ms, chain, laser.keyframe, 1e-6)
+    assert 0.0025 < math.sqrt(q) < 0.01
 
 
 def test_late_scan_stamps_are_found_from_the_turns() -> None:

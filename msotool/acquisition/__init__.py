@@ -20,6 +20,7 @@ from .ekf import (
     Wheels,
     calibrate_odometry,
     keyframe_noise,
+    long_yaw_rate,
     run_ekf,
     sane_variances,
     scan_time_offset_s,
@@ -197,12 +198,12 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         if ekf_s.adaptive_noise and od_stamps is not None and od_poses_fused is not None:
             noise = keyframe_noise(od_stamps, od_poses_fused, sc_stamps, lodo.keyframe, lodo.relative, usable)
             if noise is not None:
-                od_inc_var = noise.wheel_rates[None, :] * np.diff(od_stamps)[:, None]
-                # matches noisier than their covariance says (real scans): the covariance scaled up to
-                # the noise seen
-                said = np.median(np.diagonal(lodo.cov[usable], axis1=1, axis2=2), axis=0)
-                g = np.sqrt(np.maximum(noise.match_var / np.maximum(said, 1e-12), 1.0))
-                matches = dataclasses.replace(matches, relative_cov=lodo.cov * np.outer(g, g))
+                rates = noise.wheel_rates.copy()
+                slow = long_yaw_rate(
+                    od_stamps, od_poses_fused, sc_stamps, lodo.poses, lodo.keyframe, float(noise.match_var[2])
+                )
+                rates[2] = max(rates[2], slow)
+                od_inc_var = rates[None, :] * np.diff(od_stamps)[:, None]
         if settings.scanmatch.scan_to_map:
             mm = refine_against_map(
                 scans,

@@ -36,6 +36,8 @@ DIM = 11  # x y yaw v w | map drift x y yaw | keyframe clone x y yaw
 POSE, DRIFT, CLONE = slice(0, 3), slice(5, 8), slice(8, 11)
 MAX_REJECTED = 5  # matches in a row dropped for showing more motion than the wheels; then one is taken
 MAX_SCAN_OFFSET_S = 0.25
+BIAS_HORIZON_S = 10.0
+LONG_LAG_S = 10.0
 SLOPE_BOUND_SE = 0.5  # standard errors added to the measured wheel rate
 SLIP_LEVER_M = 0.2  # a rotation counts as this much travel when comparing laser and wheel motion
 NOISE_FLOOR = np.array([3e-3, 3e-3, 1e-4])  # std per √s (m, m, rad): no wheel noise estimate goes below
@@ -417,7 +419,45 @@ def keyframe_noise(
         spread = float(np.sum((tau[keep] - tau[keep].mean()) ** 2))
         se = math.sqrt(float(np.mean(res**2)) / max(spread, 1e-12))
         bound[c] = max(fit[c, 1], 0.0) + SLOPE_BOUND_SE * se
+        # a systematic drift left over by the calibration grows with τ, not √τ: over the time the EKF
+        # leans on the wheels it is worth b²·horizon of random walk
+        long = tau >= 0.5
+        if long.sum() >= 10:
+            b = float(np.median(e[long, c] / tau[long]))
+            bound[c] += b * b * BIAS_HORIZON_S
     return KeyframeNoise(np.maximum(bound, NOISE_FLOOR**2), np.maximum(fit[:, 0], 0.0))
+
+
+def long_yaw_rate(
+    odom_stamps: np.ndarray,
+    odom_poses: np.ndarray,
+    scan_stamps: np.ndarray,
+    chain_poses: np.ndarray,
+    keyframe: np.ndarray,
+    match_var_yaw: float,
+    lag_s: float = LONG_LAG_S,
+) -> float:
+    """The wheels' yaw random-walk rate (rad² per s) over ``lag_s``: a slow drift (a gyro's) that no
+    keyframe span is long enough to show. Over a window, the keyframe chain's yaw error is one match
+    error per keyframe change (``match_var_yaw`` each, measured by :func:`keyframe_noise`), so what the
+    wheels and the chain disagree by beyond that is the wheels'. Medians keep slips out."""
+    if len(scan_stamps) < 3 or len(odom_stamps) < 2 or scan_stamps[-1] - scan_stamps[0] < 2.0 * lag_s:
+        return 0.0
+    inside = (scan_stamps >= odom_stamps[0]) & (scan_stamps <= odom_stamps[-1])
+    t = scan_stamps[inside]
+    yaw_w = np.interp(t, odom_stamps, np.unwrap(odom_poses[:, 2]))
+    yaw_l = np.unwrap(chain_poses[inside, 2])
+    changes = np.cumsum(np.r_[0, np.diff(keyframe[inside]) != 0])
+    i = np.arange(len(t))
+    j = np.searchsorted(t, t + lag_s)
+    ok = j < len(t)
+    i, j = i[ok], j[ok]
+    if len(i) < 10:
+        return 0.0
+    d2 = ((yaw_w[j] - yaw_w[i]) - (yaw_l[j] - yaw_l[i])) ** 2
+    chain_var = (changes[j] - changes[i] + 2) * match_var_yaw
+    lag = t[j] - t[i]
+    return max(float(np.median(d2) / 0.455 - np.median(chain_var)) / float(np.median(lag)), 0.0)
 
 
 def scan_time_offset_s(
