@@ -13,16 +13,7 @@ import pytest
 from acquisition_helpers import MOUNT, raycast, synthetic_robot
 
 from msotool.acquisition import Acquired, acquire, monotonic_indices
-from msotool.acquisition.ekf import (
-    NOISE_FLOOR,
-    LaserMatches,
-    Wheels,
-    keyframe_noise,
-    long_yaw_rate,
-    run_ekf,
-    sane_variances,
-    scan_time_offset_s,
-)
+from msotool.acquisition.ekf import LaserMatches, Wheels, run_ekf, sane_variances
 from msotool.acquisition.mapping import LogOddsMap, crop_grid
 from msotool.acquisition.scanmatch import (
     between,
@@ -35,6 +26,7 @@ from msotool.acquisition.scanmatch import (
     transform_points,
     without_moving,
 )
+from msotool.acquisition.wheels import NOISE_FLOOR, keyframe_noise, long_yaw_rate, scan_time_offset_s
 from msotool.acquisition.window import OCCUPANCY_GRID_OVERHEAD_BYTES
 from msotool.config import AcquisitionSettings, EkfSettings, MappingSettings, ScanMatchSettings
 from msotool.errors import InputError

@@ -15,20 +15,11 @@ import numpy as np
 from ..config import AcquisitionSettings
 from ..errors import InputError
 from ..model import Grid, Odometry, Pose2D, RobotLog, Scans, Trajectory, Window, wrap_angle
-from .ekf import (
-    LaserMatches,
-    Wheels,
-    calibrate_odometry,
-    keyframe_noise,
-    long_yaw_rate,
-    run_ekf,
-    sane_variances,
-    scan_time_offset_s,
-    twist_noise,
-)
+from .ekf import LaserMatches, Wheels, run_ekf, sane_variances
 from .mapping import LogOddsMap, crop_grid
 from .scanmap import refine_against_map
 from .scanmatch import BASE_FRAMES, between, compose, laser_odometry, sensor_offset
+from .wheels import calibrate_odometry, keyframe_noise, long_yaw_rate, scan_time_offset_s, twist_noise
 from .window import make_window
 
 __all__ = ["Acquired", "acquire"]

@@ -1,0 +1,234 @@
+"""What the wheel odometry is worth, measured against the laser's keyframe matches: its calibration
+(distance scale, yaw model), its noise (random-walk rates), and the scan stamps' offset from its clock.
+Pure functions over arrays; the EKF (``ekf.py``) takes what they give.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import EkfSettings
+from ..model import wrap_angle
+from .scanmatch import between
+
+MAX_SCAN_OFFSET_S = 0.25
+BIAS_HORIZON_S = 10.0
+LONG_LAG_S = 10.0
+SLOPE_BOUND_SE = 0.5  # standard errors added to the measured wheel rate
+NOISE_FLOOR = np.array([3e-3, 3e-3, 1e-4])  # std per √s (m, m, rad): no wheel noise estimate goes below
+
+
+def twist_noise(stamps: np.ndarray, twist_var: np.ndarray, settings: EkfSettings) -> np.ndarray:
+    """Variances [N-1, 3] (body x, body y, yaw) of each odometry increment from the messages' twist
+    variances [N, 2] of (v, w) (along-track from v, a quarter of it lateral), plus the process noise."""
+    dt = np.diff(stamps)
+    vv, vw = twist_var[1:, 0], twist_var[1:, 1]
+    qxy, qyaw = settings.process_std_xy_m**2, settings.process_std_yaw_rad**2
+    return np.column_stack(
+        [vv * dt * dt + qxy * dt, 0.25 * vv * dt * dt + qxy * dt, vw * dt * dt + qyaw * dt]
+    )
+
+
+@dataclass(frozen=True)
+class KeyframeNoise:
+    """What the keyframe spans tell about the two sensors."""
+
+    wheel_rates: np.ndarray  # [3] variance per s of the wheels' random walk: body x, body y, yaw
+    match_var: np.ndarray  # [3] variance of a keyframe match (the disagreement at no elapsed time)
+
+
+def keyframe_noise(
+    odom_stamps: np.ndarray,
+    odom_poses: np.ndarray,
+    scan_stamps: np.ndarray,
+    keyframe: np.ndarray,
+    relative: np.ndarray,
+    usable: np.ndarray,
+) -> KeyframeNoise | None:
+    """The wheels' drift rates and the matches' noise, measured where the laser does not drift: within
+    each keyframe's span, every match against the keyframe has a bounded error, so the wheels'
+    disagreement with the matches grows only by the wheels' own drift. A line ``e² = n0 + q·τ`` over
+    (time since the keyframe τ, squared disagreement e²) gives the rate q and the match variance n0;
+    disagreements beyond 9 times the fit (wheel slips) are left out. None where there are too few
+    matches."""
+    rows = np.flatnonzero(usable & (keyframe != np.arange(len(keyframe))))
+    rows = rows[(scan_stamps[keyframe[rows]] >= odom_stamps[0]) & (scan_stamps[rows] <= odom_stamps[-1])]
+    if len(rows) < 20:
+        return None
+    yaw_u = np.unwrap(odom_poses[:, 2])
+    w = np.column_stack(
+        [np.interp(scan_stamps, odom_stamps, odom_poses[:, k]) for k in (0, 1)]
+        + [np.interp(scan_stamps, odom_stamps, yaw_u)]
+    )
+    kf = keyframe[rows]
+    e = between(w[kf], w[rows]) - relative[rows]
+    e[:, 2] = wrap_angle(e[:, 2])
+    tau = scan_stamps[rows] - scan_stamps[kf]
+    a = np.column_stack([np.ones_like(tau), tau])
+    fit = np.zeros((3, 2))
+    bound = np.zeros(3)
+    for c in range(3):
+        e2 = e[:, c] ** 2
+        scale = float(np.median(e2)) / 0.455  # the clip never goes below the typical disagreement
+        keep = np.ones(len(tau), dtype=bool)
+        for _ in range(3):
+            fit[c] = np.linalg.lstsq(a[keep], e2[keep], rcond=None)[0]
+            keep = e2 <= 9.0 * np.maximum(a @ fit[c], scale)
+        # the wheels are trusted no more than the evidence allows: the rate's upper bound (2 standard
+        # errors), so a short recording cannot claim drift-free wheels
+        res = e2[keep] - a[keep] @ fit[c]
+        spread = float(np.sum((tau[keep] - tau[keep].mean()) ** 2))
+        se = math.sqrt(float(np.mean(res**2)) / max(spread, 1e-12))
+        bound[c] = max(fit[c, 1], 0.0) + SLOPE_BOUND_SE * se
+        # a systematic drift left over by the calibration grows with τ, not √τ: over the time the EKF
+        # leans on the wheels it is worth b²·horizon of random walk
+        long = tau >= 0.5
+        if long.sum() >= 10:
+            b = float(np.median(e[long, c] / tau[long]))
+            bound[c] += b * b * BIAS_HORIZON_S
+    return KeyframeNoise(np.maximum(bound, NOISE_FLOOR**2), np.maximum(fit[:, 0], 0.0))
+
+
+def long_yaw_rate(
+    odom_stamps: np.ndarray,
+    odom_poses: np.ndarray,
+    scan_stamps: np.ndarray,
+    chain_poses: np.ndarray,
+    keyframe: np.ndarray,
+    match_var_yaw: float,
+    lag_s: float = LONG_LAG_S,
+) -> float:
+    """The wheels' yaw random-walk rate (rad² per s) over ``lag_s``: a slow drift (a gyro's) that no
+    keyframe span is long enough to show. Over a window, the keyframe chain's yaw error is one match
+    error per keyframe change (``match_var_yaw`` each, measured by :func:`keyframe_noise`), so what the
+    wheels and the chain disagree by beyond that is the wheels'. Medians keep slips out."""
+    if len(scan_stamps) < 3 or len(odom_stamps) < 2 or scan_stamps[-1] - scan_stamps[0] < 2.0 * lag_s:
+        return 0.0
+    inside = (scan_stamps >= odom_stamps[0]) & (scan_stamps <= odom_stamps[-1])
+    t = scan_stamps[inside]
+    yaw_w = np.interp(t, odom_stamps, np.unwrap(odom_poses[:, 2]))
+    yaw_l = np.unwrap(chain_poses[inside, 2])
+    changes = np.cumsum(np.r_[0, np.diff(keyframe[inside]) != 0])
+    i = np.arange(len(t))
+    j = np.searchsorted(t, t + lag_s)
+    ok = j < len(t)
+    i, j = i[ok], j[ok]
+    if len(i) < 10:
+        return 0.0
+    d2 = ((yaw_w[j] - yaw_w[i]) - (yaw_l[j] - yaw_l[i])) ** 2
+    chain_var = (changes[j] - changes[i] + 2) * match_var_yaw
+    lag = t[j] - t[i]
+    return max(float(np.median(d2) / 0.455 - np.median(chain_var)) / float(np.median(lag)), 0.0)
+
+
+def scan_time_offset_s(
+    odom_stamps: np.ndarray,
+    odom_poses: np.ndarray,
+    scan_stamps: np.ndarray,
+    keyframe: np.ndarray,
+    relative: np.ndarray,
+    usable: np.ndarray,
+) -> float:
+    """The shift (s) to add to the scan stamps so that the keyframe matches agree best with the wheels'
+    yaw: a driver that stamps a scan at its end, or late, shows as a yaw disagreement proportional to
+    the turn rate. 0 unless the best shift (searched in ±``MAX_SCAN_OFFSET_S``) halves the median
+    squared disagreement."""
+    rows = np.flatnonzero(usable & (keyframe != np.arange(len(keyframe))))
+    if len(rows) < 20 or len(odom_stamps) < 2:
+        return 0.0
+    yaw_u = np.unwrap(odom_poses[:, 2])
+    kf = keyframe[rows]
+
+    def cost(shift: float) -> float:
+        yaw = np.interp(scan_stamps + shift, odom_stamps, yaw_u)
+        return float(np.median(wrap_angle(yaw[rows] - yaw[kf] - relative[rows, 2]) ** 2))
+
+    shifts = np.round(np.arange(-MAX_SCAN_OFFSET_S, MAX_SCAN_OFFSET_S + 1e-9, 0.01), 2)
+    costs = np.array([cost(float(d)) for d in shifts])
+    best = int(np.argmin(costs))
+    return float(shifts[best]) if costs[best] < 0.5 * cost(0.0) else 0.0
+
+
+def _integrate(start: np.ndarray, inc: np.ndarray) -> np.ndarray:
+    """Poses [N+1, 3] from a start pose and body-frame increments [N, 3] (vectorised cumulative sums)."""
+    yaw = start[2] + np.concatenate([[0.0], np.cumsum(inc[:, 2])])
+    c, s = np.cos(yaw[:-1]), np.sin(yaw[:-1])
+    dx = c * inc[:, 0] - s * inc[:, 1]
+    dy = s * inc[:, 0] + c * inc[:, 1]
+    x = start[0] + np.concatenate([[0.0], np.cumsum(dx)])
+    y = start[1] + np.concatenate([[0.0], np.cumsum(dy)])
+    return np.column_stack([x, y, wrap_angle(yaw)])
+
+
+def _interval_increments(
+    scan_stamps: np.ndarray, odom_stamps: np.ndarray, odom_poses: np.ndarray, laser_poses: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Wheel and laser increments (body frame) over each scan interval, and the intervals' lengths (s)."""
+    yaw_u = np.unwrap(odom_poses[:, 2])
+    w_at = np.column_stack(
+        [
+            np.interp(scan_stamps, odom_stamps, odom_poses[:, 0]),
+            np.interp(scan_stamps, odom_stamps, odom_poses[:, 1]),
+            np.interp(scan_stamps, odom_stamps, yaw_u),
+        ]
+    )
+    return between(w_at[:-1], w_at[1:]), between(laser_poses[:-1], laser_poses[1:]), np.diff(scan_stamps)
+
+
+def calibrate_odometry(
+    odom_stamps: np.ndarray,
+    odom_poses: np.ndarray,
+    scan_stamps: np.ndarray,
+    laser_poses: np.ndarray,
+    laser_ok: np.ndarray,
+    memory_s: float,
+    warnings: Counter[str],
+) -> np.ndarray:
+    """Wheel odometry corrected online (causally) against laser odometry: a distance scale and a yaw
+    model ``dyaw_laser = a dyaw_wheel + b dt``, fitted by exponentially forgetting least squares over the
+    laser intervals seen so far (ridge-regularised toward no correction) and applied to the increments
+    of the next interval. A drifting odometry (wrong wheel radius or track width, a gyro bias) then
+    predicts well between scans and across failed matches."""
+    if len(scan_stamps) < 3 or len(odom_stamps) < 2:
+        return odom_poses
+    dw, dl, dt = _interval_increments(scan_stamps, odom_stamps, odom_poses, laser_poses)
+    inside = (scan_stamps[:-1] >= odom_stamps[0]) & (scan_stamps[1:] <= odom_stamps[-1])
+    use = laser_ok[:-1] & laser_ok[1:] & inside & (dt > 0)
+    n = len(dw)
+    scale = np.ones(n)
+    ab = np.tile([1.0, 0.0], (n, 1))
+    # priors (ridge): worth a few metres / radians of evidence toward no correction
+    sxx, sxy = 1.0, 1.0
+    A = np.diag([0.5, 20.0])
+    bvec = np.array([0.5, 0.0])
+    for k in range(n):
+        scale[k] = float(np.clip(sxy / sxx, 0.7, 1.3))
+        sol = np.linalg.solve(A, bvec)
+        ab[k] = (float(np.clip(sol[0], 0.7, 1.3)), float(np.clip(sol[1], -0.2, 0.2)))
+        if (
+            not use[k]
+            or abs(dw[k, 0] - dl[k, 0]) > 0.02 + 0.2 * abs(dl[k, 0])
+            or abs(dw[k, 2] - dl[k, 2]) > (0.02 + 0.2 * abs(dl[k, 2]))
+        ):
+            continue  # no match, or a wheel slip: no evidence about the calibration
+        lam = math.exp(-dt[k] / memory_s)
+        sxx = lam * sxx + dw[k, 0] ** 2 + (1 - lam) * 1.0
+        sxy = lam * sxy + dw[k, 0] * dl[k, 0] + (1 - lam) * 1.0
+        u = np.array([dw[k, 2], dt[k]])
+        A = lam * A + np.outer(u, u) + (1 - lam) * np.diag([0.5, 20.0])
+        bvec = lam * bvec + u * dl[k, 2] + (1 - lam) * np.array([0.5, 0.0])
+    # each odometry increment takes the parameters of the scan interval it ends in
+    inc = between(odom_poses[:-1], odom_poses[1:])
+    k_of = np.clip(np.searchsorted(scan_stamps, odom_stamps[1:], side="left") - 1, 0, n - 1)
+    before = odom_stamps[1:] <= scan_stamps[0]
+    k_of[before] = 0
+    inc[:, 0] *= scale[k_of]
+    inc[:, 1] *= scale[k_of]
+    inc[:, 2] = ab[k_of, 0] * inc[:, 2] + ab[k_of, 1] * np.diff(odom_stamps)
+    if abs(scale[-1] - 1.0) > 0.02 or abs(ab[-1, 0] - 1.0) > 0.02 or abs(ab[-1, 1]) > 0.005:
+        warnings["odometry recalibrated against laser odometry"] += 1
+    return _integrate(odom_poses[0], inc)
