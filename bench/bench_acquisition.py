@@ -2,8 +2,9 @@
 
 Prints, in one run: the vectorised grid update for 360-beam scans at 0.05 m, a naive pure-Python
 per-beam Bresenham log-odds loop on the same scans as the reference, and point-to-line ICP laser
-odometry. Scans are ray-cast in the synthetic room of the tests (walls 1-8 m away), so the figures are
-for realistic indoor scans. Run: ``python3 bench/bench_acquisition.py``.
+odometry (the scan matchers timed as the best of 3 runs). Scans are ray-cast in the synthetic room of
+the tests (walls 1-8 m away), so the figures are for realistic indoor scans.
+Run: ``python3 bench/bench_acquisition.py``.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import sys
 import time
 from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +62,16 @@ def naive_update(
             L[y1, x1] = min(st.logodds_max, L[y1, x1] + st.logodds_hit)
 
 
+def best_of(run: Callable[[], object], repeats: int = 3) -> float:
+    """The least CPU time (s) of ``repeats`` runs: this machine's run-to-run noise is ±20%."""
+    times = []
+    for _ in range(repeats):
+        t = time.process_time()
+        run()
+        times.append(time.process_time() - t)
+    return min(times)
+
+
 def main() -> None:
     log = synthetic_robot(seed=0, duration_s=120.0, beams=360)
     scans = log.scans
@@ -101,15 +113,13 @@ def main() -> None:
         )
     naive = k_naive / (time.process_time() - t)
 
-    t = time.process_time()
     w: Counter[str] = Counter()
     lodo = laser_odometry(scans, np.arange(n), off, ScanMatchSettings(), None, w)
-    match = n / (time.process_time() - t)
-
+    match = n / best_of(lambda: laser_odometry(scans, np.arange(n), off, ScanMatchSettings(), None, w))
     # scan-to-map refinement (acquisition.scanmatch.scan_to_map) on top of the keyframe chain
-    t = time.process_time()
-    refine_against_map(scans, np.arange(n), off, ScanMatchSettings(), st, 0.05, lodo, None, w)
-    refine = n / (time.process_time() - t)
+    refine = n / best_of(
+        lambda: refine_against_map(scans, np.arange(n), off, ScanMatchSettings(), st, 0.05, lodo, None, w)
+    )
     both = 1.0 / (1.0 / match + 1.0 / refine)
 
     beams = scans.ranges.shape[1]

@@ -285,6 +285,7 @@ def _associate(kf: Keyframe, px: np.ndarray, py: np.ndarray, max_d: float) -> tu
 
 
 _OFFSETS = np.arange(-SEARCH_BEAMS, SEARCH_BEAMS + 1)
+_EYE3 = np.eye(3)
 
 
 class Reference(Protocol):
@@ -296,6 +297,30 @@ class Reference(Protocol):
     map_frame: bool  # points are in the map frame (lever arms measured from the pose, not the origin)
 
     def associate(self, px: np.ndarray, py: np.ndarray, max_d: float) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+def _solve3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with a x = b for a symmetric positive definite 3x3 ``a`` (Cramer's rule on floats: an ICP
+    iteration is ~100 µs of numpy calls, and LAPACK's solve alone took 30 of them)."""
+    a00, a01, a02 = float(a[0, 0]), float(a[0, 1]), float(a[0, 2])
+    a11, a12, a22 = float(a[1, 1]), float(a[1, 2]), float(a[2, 2])
+    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if not det > 0.0:
+        return np.linalg.solve(a, b)  # not positive definite (should not happen): LAPACK decides
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    return np.array(
+        [
+            (c00 * b0 + c01 * b1 + c02 * b2) / det,
+            (c01 * b0 + c11 * b1 + c12 * b2) / det,
+            (c02 * b0 + c12 * b1 + c22 * b2) / det,
+        ]
+    )
 
 
 def icp(
@@ -325,9 +350,10 @@ def icp(
     sx, sy = src[:, 0], src[:, 1]
     w = r = np.zeros(0)
     for it in range(settings.max_iterations):
-        c, s = math.cos(x[2]), math.sin(x[2])
-        px = c * sx - s * sy + x[0]
-        py = s * sx + c * sy + x[1]
+        tx, ty, th = float(x[0]), float(x[1]), float(x[2])
+        c, s = math.cos(th), math.sin(th)
+        px = c * sx - s * sy + tx
+        py = s * sx + c * sy + ty
         i_src, i_kf = kf.associate(px, py, max_d)
         inl = len(i_src)
         if inl < settings.min_inliers:
@@ -337,25 +363,22 @@ def icp(
         pxm, pym = px[i_src], py[i_src]
         nx, ny = nrm[:, 0], nrm[:, 1]
         r = nx * (pxm - q[:, 0]) + ny * (pym - q[:, 1])
-        # d(R p)/dtheta = [-(py - ty), (px - tx)]
-        J = np.empty((inl, 3))
-        J[:, 0] = nx
-        J[:, 1] = ny
-        J[:, 2] = ny * (pxm - x[0]) - nx * (pym - x[1])
+        # the Jacobian's columns: nx, ny and, as d(R p)/dtheta = [-(py - ty), (px - tx)], jt
+        jt = ny * (pxm - tx) - nx * (pym - ty)
         # Huber weights keep the few wrong correspondences from pulling
-        ar = np.abs(r)
-        w = np.minimum(1.0, HUBER_M / np.maximum(ar, 1e-12))
-        Jw = J * w[:, None]
-        H = Jw.T @ J
-        g = Jw.T @ r
-        Ht = H + (1e-9 * (H[0, 0] + H[1, 1] + H[2, 2]) + 1e-12) * np.eye(3)
+        w = np.minimum(1.0, HUBER_M / np.maximum(np.abs(r), 1e-12))
+        wx, wy, wt = w * nx, w * ny, w * jt
+        hxy, hxt, hyt = float(wx @ ny), float(wx @ jt), float(wy @ jt)
+        H = np.array([[float(wx @ nx), hxy, hxt], [hxy, float(wy @ ny), hyt], [hxt, hyt, float(wt @ jt)]])
+        g = np.array([float(wx @ r), float(wy @ r), float(wt @ r)])
+        Ht = H + (1e-9 * (H[0, 0] + H[1, 1] + H[2, 2]) + 1e-12) * _EYE3
         gt = g
         if prior_info is not None:
             dx = x - x0
-            dx[2] = float(wrap_angle(dx[2]))
+            dx[2] = _wrap(float(dx[2]))
             Ht = Ht + prior_info
             gt = g + prior_info @ dx
-        step = -np.linalg.solve(Ht, gt)
+        step = -_solve3(Ht, gt)
         x += step
         if abs(step[0]) + abs(step[1]) < CONVERGED_STEP and abs(step[2]) < CONVERGED_STEP:
             break
