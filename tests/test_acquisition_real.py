@@ -67,6 +67,8 @@ def test_turtlebot4_laser_path_and_straight_walls(scan_to_map: bool) -> None:
     assert len(a.windows) >= 40
     # the rplidar is mounted a quarter turn round: matched and mapped in the base frame regardless
     assert "no static transform" not in " ".join(a.warnings)
+    # its driver stamps a scan ~0.1 s after the odometry saw the robot there (at the scan's end)
+    assert any(w.startswith("scan stamps 1") and "ms late" in w for w in a.warnings)
 
 
 def test_ros1_demo_maps_from_laser_odometry_alone() -> None:

@@ -176,7 +176,10 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
                 od_stamps, od_poses, sc_stamps, lodo.keyframe, lodo.relative, usable
             )
             if scan_delay_s != 0.0:
-                warnings[f"scan stamps {scan_delay_s * 1e3:+.0f} ms off the odometry's: corrected"] += 1
+                late = "late" if scan_delay_s < 0 else "early"
+                warnings[
+                    f"scan stamps {abs(scan_delay_s) * 1e3:.0f} ms {late} against the odometry's: shifted"
+                ] += 1
                 sc_stamps = sc_stamps + scan_delay_s
         matches = LaserMatches(sc_stamps, lodo.keyframe, lodo.relative, lodo.cov, lodo.ok)
         laser_traj = _traj(sc_stamps, lodo.poses)
