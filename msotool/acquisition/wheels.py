@@ -33,6 +33,32 @@ def twist_noise(stamps: np.ndarray, twist_var: np.ndarray, settings: EkfSettings
     )
 
 
+def _span_disagreement(
+    odom_stamps: np.ndarray,
+    odom_poses: np.ndarray,
+    scan_stamps: np.ndarray,
+    keyframe: np.ndarray,
+    relative: np.ndarray,
+    usable: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per usable keyframe match inside the odometry's span: the wheels' motion since the keyframe less
+    the match's, [K, 3] (body x, body y, yaw), and the time since the keyframe, [K]. None where there
+    are fewer than 20."""
+    rows = np.flatnonzero(usable & (keyframe != np.arange(len(keyframe))))
+    rows = rows[(scan_stamps[keyframe[rows]] >= odom_stamps[0]) & (scan_stamps[rows] <= odom_stamps[-1])]
+    if len(rows) < 20:
+        return None
+    yaw_u = np.unwrap(odom_poses[:, 2])
+    w = np.column_stack(
+        [np.interp(scan_stamps, odom_stamps, odom_poses[:, k]) for k in (0, 1)]
+        + [np.interp(scan_stamps, odom_stamps, yaw_u)]
+    )
+    kf = keyframe[rows]
+    e = between(w[kf], w[rows]) - relative[rows]
+    e[:, 2] = wrap_angle(e[:, 2])
+    return e, scan_stamps[rows] - scan_stamps[kf]
+
+
 @dataclass(frozen=True)
 class KeyframeNoise:
     """What the keyframe spans tell about the two sensors."""
@@ -55,19 +81,10 @@ def keyframe_noise(
     (time since the keyframe τ, squared disagreement e²) gives the rate q and the match variance n0;
     disagreements beyond 9 times the fit (wheel slips) are left out. None where there are too few
     matches."""
-    rows = np.flatnonzero(usable & (keyframe != np.arange(len(keyframe))))
-    rows = rows[(scan_stamps[keyframe[rows]] >= odom_stamps[0]) & (scan_stamps[rows] <= odom_stamps[-1])]
-    if len(rows) < 20:
+    spans = _span_disagreement(odom_stamps, odom_poses, scan_stamps, keyframe, relative, usable)
+    if spans is None:
         return None
-    yaw_u = np.unwrap(odom_poses[:, 2])
-    w = np.column_stack(
-        [np.interp(scan_stamps, odom_stamps, odom_poses[:, k]) for k in (0, 1)]
-        + [np.interp(scan_stamps, odom_stamps, yaw_u)]
-    )
-    kf = keyframe[rows]
-    e = between(w[kf], w[rows]) - relative[rows]
-    e[:, 2] = wrap_angle(e[:, 2])
-    tau = scan_stamps[rows] - scan_stamps[kf]
+    e, tau = spans
     a = np.column_stack([np.ones_like(tau), tau])
     fit = np.zeros((3, 2))
     bound = np.zeros(3)
@@ -137,20 +154,17 @@ def scan_time_offset_s(
     yaw: a driver that stamps a scan at its end, or late, shows as a yaw disagreement proportional to
     the turn rate. 0 unless the best shift (searched in ±``MAX_SCAN_OFFSET_S``) halves the median
     squared disagreement."""
-    rows = np.flatnonzero(usable & (keyframe != np.arange(len(keyframe))))
-    if len(rows) < 20 or len(odom_stamps) < 2:
+    if len(odom_stamps) < 2:
         return 0.0
-    yaw_u = np.unwrap(odom_poses[:, 2])
-    kf = keyframe[rows]
 
     def cost(shift: float) -> float:
-        yaw = np.interp(scan_stamps + shift, odom_stamps, yaw_u)
-        return float(np.median(wrap_angle(yaw[rows] - yaw[kf] - relative[rows, 2]) ** 2))
+        spans = _span_disagreement(odom_stamps, odom_poses, scan_stamps + shift, keyframe, relative, usable)
+        return float(np.median(spans[0][:, 2] ** 2)) if spans is not None else math.inf
 
     shifts = np.round(np.arange(-MAX_SCAN_OFFSET_S, MAX_SCAN_OFFSET_S + 1e-9, 0.01), 2)
     costs = np.array([cost(float(d)) for d in shifts])
     best = int(np.argmin(costs))
-    return float(shifts[best]) if costs[best] < 0.5 * cost(0.0) else 0.0
+    return float(shifts[best]) if np.isfinite(costs[best]) and costs[best] < 0.5 * cost(0.0) else 0.0
 
 
 def _integrate(start: np.ndarray, inc: np.ndarray) -> np.ndarray:
