@@ -356,12 +356,23 @@ def test_ekf_follows_the_map_where_the_wheels_drift() -> None:
     assert np.hypot(*(res.poses[at, :2] - truth[:, :2]).T).max() < 0.01
 
 
+def _straight_drive(duration_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, LaserMatches]:
+    """20 Hz odometry stamps and poses of a straight 0.2 m/s drive, 5 Hz scan stamps, exact matches."""
+    t = np.arange(0.0, duration_s, 0.05)
+    ms = t[::4] + 0.01
+    return t, _straight(t, 0.2), ms, _keyframe_matches(ms, _straight(ms, 0.2))
+
+
+def _yaw_random_walk(poses: np.ndarray, std_per_sqrt_s: float, rng: np.random.Generator) -> np.ndarray:
+    """The 20 Hz ``poses`` with a yaw that random-walks by ``std_per_sqrt_s``."""
+    out = poses.copy()
+    out[:, 2] = np.cumsum(rng.normal(0.0, std_per_sqrt_s * math.sqrt(0.05), len(poses)))
+    return out
+
+
 def test_wheel_noise_is_measured_within_keyframe_spans() -> None:
     rng = np.random.default_rng(1)
-    t = np.arange(0.0, 120.0, 0.05)
-    truth = _straight(t, 0.2)
-    ms = t[::4] + 0.01
-    laser = _keyframe_matches(ms, _straight(ms, 0.2))
+    t, truth, ms, laser = _straight_drive(120.0)
     rel = laser.relative + rng.normal(0.0, 1e-3, laser.relative.shape)  # match noise, 1 mm / 1 mrad
     usable = np.ones(len(ms), dtype=bool)
     # exact wheels: no drift, and the disagreement at no elapsed time is the match noise
@@ -370,25 +381,17 @@ def test_wheel_noise_is_measured_within_keyframe_spans() -> None:
     assert np.sqrt(exact.wheel_rates[:2]) == pytest.approx(NOISE_FLOOR[:2])  # no better than the floor
     assert np.sqrt(exact.match_var) == pytest.approx(1e-3, rel=0.3)
     # wheels whose yaw random-walks by 10 mrad/√s
-    yaw = np.cumsum(rng.normal(0.0, 0.01 * math.sqrt(0.05), len(t)))
-    drifting = truth.copy()
-    drifting[:, 2] = yaw
-    q = keyframe_noise(t, drifting, ms, laser.keyframe, rel, usable)
+    q = keyframe_noise(t, _yaw_random_walk(truth, 0.01, rng), ms, laser.keyframe, rel, usable)
     assert q is not None and 0.005 < math.sqrt(q.wheel_rates[2]) < 0.02
 
 
 def test_a_slow_wheel_yaw_drift_is_measured_over_long_windows() -> None:
     rng = np.random.default_rng(2)
-    t = np.arange(0.0, 200.0, 0.05)
-    truth = _straight(t, 0.2)
-    ms = t[::4] + 0.01
-    laser = _keyframe_matches(ms, _straight(ms, 0.2))
+    t, truth, ms, laser = _straight_drive(200.0)
     chain = _straight(ms, 0.2)  # an exact keyframe chain
     assert long_yaw_rate(t, truth, ms, chain, laser.keyframe, 1e-6) < 1e-6
     # wheels whose yaw random-walks by 5 mrad/√s: found over 10 s windows
-    drifting = truth.copy()
-    drifting[:, 2] = np.cumsum(rng.normal(0.0, 0.005 * math.sqrt(0.05), len(t)))
-    q = long_yaw_rate(t, drifting, ms, chain, laser.keyframe, 1e-6)
+    q = long_yaw_rate(t, _yaw_random_walk(truth, 0.005, rng), ms, chain, laser.keyframe, 1e-6)
     assert 0.0025 < math.sqrt(q) < 0.01
 
 
