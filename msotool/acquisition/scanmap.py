@@ -52,12 +52,13 @@ class MapView:
     points: np.ndarray  # [K, 2] map frame
     normals: np.ndarray  # [K, 2]
     count: int
-    nearest: np.ndarray  # int32 [h, w]: index into points of the nearest usable cell, -1 if none
+    nearest: np.ndarray  # int32: index into points of the nearest usable cell, -1 if none (or too far)
     origin_xy: tuple[float, float]  # the view's cell (0, 0) corner
     resolution_m: float
     centre_xy: tuple[float, float]
     clear: np.ndarray | None = None  # bool [h, w]: free, and so is every cell within the moving margin
     map_frame: bool = True
+    nearest_corner: tuple[int, int] = (0, 0)  # the view cell (row, column) of nearest[0, 0]
 
     def in_clear(self, pts: np.ndarray) -> np.ndarray:
         """Which map-frame points [N, 2] fall where the map is clearly free: on something that was not
@@ -65,21 +66,24 @@ class MapView:
         out = np.zeros(len(pts), dtype=bool)
         if self.clear is None:
             return out
-        rows, r, c = self._cells(pts[:, 0], pts[:, 1])
+        rows, r, c = self._cells(pts[:, 0], pts[:, 1], self.clear.shape, (0, 0))
         out[rows] = self.clear[r, c]
         return out
 
-    def _cells(self, px: np.ndarray, py: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The points inside the view, and their cells: (point indices, rows, columns)."""
-        h, w = self.nearest.shape
-        c = np.floor((px - self.origin_xy[0]) / self.resolution_m).astype(np.int64)
-        r = np.floor((py - self.origin_xy[1]) / self.resolution_m).astype(np.int64)
+    def _cells(
+        self, px: np.ndarray, py: np.ndarray, shape: tuple[int, ...], corner: tuple[int, int]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The points inside a grid of ``shape`` whose cell (0, 0) is the view's cell ``corner``, and
+        their cells there: (point indices, rows, columns)."""
+        h, w = shape
+        c = np.floor((px - self.origin_xy[0]) / self.resolution_m).astype(np.int64) - corner[1]
+        r = np.floor((py - self.origin_xy[1]) / self.resolution_m).astype(np.int64) - corner[0]
         rows = np.flatnonzero((c >= 0) & (c < w) & (r >= 0) & (r < h))
         return rows, r[rows], c[rows]
 
     def associate(self, px: np.ndarray, py: np.ndarray, max_d: float) -> tuple[np.ndarray, np.ndarray]:
         """Each point's nearest usable map point, if within max_d: (point indices, map point indices)."""
-        rows, r, c = self._cells(px, py)
+        rows, r, c = self._cells(px, py, self.nearest.shape, self.nearest_corner)
         k = self.nearest[r, c]
         rows, k = rows[k >= 0], k[k >= 0]
         q = self.points[k]
@@ -162,13 +166,22 @@ class ScanMap:
         ys, xs, cell = ys[seen], xs[seen], cell[seen]
         vx0, vy0 = ox + c0 * res, oy + r0 * res
         shape = (r1 - r0, c1 - c0)
+        if len(ys) < 3:
+            return None
+        # the filters and the distance transform run only over the occupied cells' bounding box, padded
+        # by what they can reach (the chamfer distance runs up to 5% short of the Euclidean)
+        bb = (int(ys.min()), int(xs.min()), int(ys.max()) + 1, int(xs.max()) + 1)
+        half = NORMAL_BOX // 2
+        b0r, b0c = max(bb[0] - half, 0), max(bb[1] - half, 0)
+        bshape = (min(bb[2] + half, shape[0]) - b0r, min(bb[3] + half, shape[1]) - b0c)
+        by, bx = ys - b0r, xs - b0c
         # mean return per cell, relative to the view's corner (float32 box filters stay precise)
-        mx = np.zeros(shape, dtype=np.float32)
-        my = np.zeros(shape, dtype=np.float32)
-        o = np.zeros(shape, dtype=np.float32)
-        mx[ys, xs] = cell[:, 0] / cell[:, 2] - vx0
-        my[ys, xs] = cell[:, 1] / cell[:, 2] - vy0
-        o[ys, xs] = 1.0
+        mx = np.zeros(bshape, dtype=np.float32)
+        my = np.zeros(bshape, dtype=np.float32)
+        o = np.zeros(bshape, dtype=np.float32)
+        mx[by, bx] = cell[:, 0] / cell[:, 2] - vx0
+        my[by, bx] = cell[:, 1] / cell[:, 2] - vy0
+        o[by, bx] = 1.0
         k = (NORMAL_BOX, NORMAL_BOX)
 
         def box(a: np.ndarray) -> np.ndarray:
@@ -178,33 +191,38 @@ class ScanMap:
         sx, sy = box(mx), box(my)
         sxx, syy, sxy = box(mx * mx), box(my * my), box(mx * my)
         # (ys, xs) are in raster order, as distanceTransformWithLabels numbers its zero pixels
-        m = np.maximum(cnt[ys, xs], 1.0).astype(np.float64)
-        ex, ey = sx[ys, xs] / m, sy[ys, xs] / m
-        cxx = sxx[ys, xs] / m - ex * ex
-        cyy = syy[ys, xs] / m - ey * ey
-        cxy = sxy[ys, xs] / m - ex * ey
+        m = np.maximum(cnt[by, bx], 1.0).astype(np.float64)
+        ex, ey = sx[by, bx] / m, sy[by, bx] / m
+        cxx = sxx[by, bx] / m - ex * ex
+        cyy = syy[by, bx] / m - ey * ey
+        cxy = sxy[by, bx] / m - ex * ey
         theta = 0.5 * np.arctan2(2.0 * cxy, cxx - cyy)
         disc = np.sqrt(np.maximum(0.25 * (cxx - cyy) ** 2 + cxy**2, 0.0))
         lmin, lmax = 0.5 * (cxx + cyy) - disc, 0.5 * (cxx + cyy) + disc
-        usable = (cnt[ys, xs] >= MIN_NORMAL_CELLS) & (lmin < 0.05 * np.maximum(lmax, 1e-12))
+        usable = (cnt[by, bx] >= MIN_NORMAL_CELLS) & (lmin < 0.05 * np.maximum(lmax, 1e-12))
         if int(usable.sum()) < 3:
             return None
         ys, xs = ys[usable], xs[usable]
-        pts = np.column_stack([mx[ys, xs] + vx0, my[ys, xs] + vy0]).astype(np.float64)
+        pts = np.column_stack([mx[by[usable], bx[usable]] + vx0, my[by[usable], bx[usable]] + vy0])
+        pts = pts.astype(np.float64)
         normals = np.column_stack([-np.sin(theta[usable]), np.cos(theta[usable])])
-        src = np.ones(shape, dtype=np.uint8)
-        src[ys, xs] = 0
+        reach = max_d_m + 2.0 * res
+        pad = math.ceil(reach / res / 0.95) + 1
+        n0r, n0c = max(int(ys.min()) - pad, 0), max(int(xs.min()) - pad, 0)
+        n1r, n1c = min(int(ys.max()) + 1 + pad, shape[0]), min(int(xs.max()) + 1 + pad, shape[1])
+        src = np.ones((n1r - n0r, n1c - n0c), dtype=np.uint8)
+        src[ys - n0r, xs - n0c] = 0
         dist, labels = cv2.distanceTransformWithLabels(
             src, cv2.DIST_L2, cv2.DIST_MASK_3, labelType=cv2.DIST_LABEL_PIXEL
         )
         nearest = labels.astype(np.int32) - 1
-        nearest[dist * res > max_d_m + 2.0 * res] = -1
+        nearest[dist * res > reach] = -1
         clear = None
         if moving_margin_m is not None:
             side = 2 * math.ceil(moving_margin_m / res) + 1
             free = (self.lo.logodds[r0:r1, c0:c1] < self.free_logodds).astype(np.uint8)
             clear = cv2.erode(free, np.ones((side, side), np.uint8), borderValue=0).astype(bool)
-        return MapView(pts, normals, len(pts), nearest, (vx0, vy0), res, (x_m, y_m), clear)
+        return MapView(pts, normals, len(pts), nearest, (vx0, vy0), res, (x_m, y_m), clear, True, (n0r, n0c))
 
 
 @dataclass(frozen=True)
