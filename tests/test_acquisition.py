@@ -197,7 +197,7 @@ def test_returns_of_a_person_who_moved_are_left_out_of_the_match(step_m: float) 
     kf2, pts2 = without_moving(
         kf, free_space(ra, angles, 0.1, 8.0, off), pts, free_space(rb, angles, 0.1, 8.0, off), [b], 0.15
     )
-    gone = np.isfinite(kf.usable_points[:, 0]) & ~np.isfinite(kf2.usable_points[:, 0])
+    gone = np.isfinite(kf.usable_xy[0]) & ~np.isfinite(kf2.usable_xy[0])
     assert gone.sum() + len(pts) - len(pts2) >= 10
     # what went is on the person only, where they were (keyframe) or are (scan)
     assert _inside(kf.points[gone], p0, 0.5, 0.25).all()

@@ -212,7 +212,7 @@ class Keyframe:
     angle_increment: float
     wraps: bool  # the scan covers the full circle
     count: int  # usable beams
-    usable_points: np.ndarray  # points, with unusable beams moved to infinity (for the association)
+    usable_xy: np.ndarray  # [2, B] x row, y row: the points, unusable beams at infinity (association)
     map_frame: bool = False
 
     def associate(self, px: np.ndarray, py: np.ndarray, max_d: float) -> tuple[np.ndarray, np.ndarray]:
@@ -221,9 +221,9 @@ class Keyframe:
     def without(self, beams: np.ndarray) -> Keyframe:
         """This keyframe with the beams of the mask ``beams`` [B] left out of the association."""
         gone = beams & np.isfinite(self.normals[:, 0])
-        far = self.usable_points.copy()
-        far[gone] = np.inf
-        return dataclasses.replace(self, usable_points=far, count=self.count - int(gone.sum()))
+        far = self.usable_xy.copy()
+        far[:, gone] = np.inf
+        return dataclasses.replace(self, usable_xy=far, count=self.count - int(gone.sum()))
 
 
 def make_keyframe(
@@ -253,7 +253,7 @@ def make_keyframe(
         usable = (lmin < 0.05 * lmax) & (spread < NORMAL_RADIUS_M) & np.isfinite(lmin)
     normals = np.column_stack([-np.sin(theta), np.cos(theta)])
     normals[~usable] = np.nan
-    far = np.where(usable[:, None], pts, np.inf)
+    far = np.ascontiguousarray(np.where(usable[:, None], pts, np.inf).T)
     return Keyframe(pts, normals, offset, float(angles_rad[0]), inc, bool(wraps), int(usable.sum()), far)
 
 
@@ -276,8 +276,7 @@ def _associate(kf: Keyframe, px: np.ndarray, py: np.ndarray, max_d: float) -> tu
     b = np.rint(bearing / kf.angle_increment).astype(np.int64)
     cand = b[:, None] + _OFFSETS[None, :]
     cand = cand % n if kf.wraps else np.clip(cand, 0, n - 1)
-    q = kf.usable_points[cand]  # [N, C, 2]; unusable beams are at infinity
-    d2 = (q[..., 0] - px[:, None]) ** 2 + (q[..., 1] - py[:, None]) ** 2
+    d2 = (kf.usable_xy[0][cand] - px[:, None]) ** 2 + (kf.usable_xy[1][cand] - py[:, None]) ** 2
     best = np.argmin(d2, axis=1)
     rows = np.arange(len(px))
     ok = d2[rows, best] <= max_d * max_d
