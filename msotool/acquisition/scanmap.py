@@ -16,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -59,6 +59,10 @@ class MapView:
     clear: np.ndarray | None = None  # bool [h, w]: free, and so is every cell within the moving margin
     map_frame: bool = True
     nearest_corner: tuple[int, int] = (0, 0)  # the view cell (row, column) of nearest[0, 0]
+    points_xy: np.ndarray = field(init=False)  # [2, K]: the points as x and y rows (fast gathers)
+
+    def __post_init__(self) -> None:
+        self.points_xy = np.ascontiguousarray(self.points.T)
 
     def in_clear(self, pts: np.ndarray) -> np.ndarray:
         """Which map-frame points [N, 2] fall where the map is clearly free: on something that was not
@@ -86,8 +90,7 @@ class MapView:
         rows, r, c = self._cells(px, py, self.nearest.shape, self.nearest_corner)
         k = self.nearest[r, c]
         rows, k = rows[k >= 0], k[k >= 0]
-        q = self.points[k]
-        d2 = (q[:, 0] - px[rows]) ** 2 + (q[:, 1] - py[rows]) ** 2
+        d2 = (self.points_xy[0][k] - px[rows]) ** 2 + (self.points_xy[1][k] - py[rows]) ** 2
         near = d2 <= max_d * max_d
         return rows[near], k[near]
 
