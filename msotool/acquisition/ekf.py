@@ -1,4 +1,4 @@
-"""EKF over the planar state (x, y, yaw, v, w), built on filterpy's ExtendedKalmanFilter.
+"""EKF over (x, y, yaw, v, w), the map's drift and a keyframe clone, on filterpy's ExtendedKalmanFilter.
 
 Predict: the wheel odometry's pose increment between two event times (or constant velocity where there
 is none). Correct, per scan, with up to two laser measurements:
