@@ -19,7 +19,7 @@ from .ekf import LaserMatches, Wheels, run_ekf, sane_variances
 from .mapping import LogOddsMap, crop_grid
 from .scanmap import refine_against_map
 from .scanmatch import BASE_FRAMES, between, compose, laser_odometry, sensor_offset
-from .wheels import calibrate_odometry, keyframe_noise, long_yaw_rate, scan_time_offset_s, twist_noise
+from .wheels import calibrate_odometry, scan_time_offset_s, twist_noise, wheel_rates
 from .window import make_window
 
 __all__ = ["Acquired", "acquire"]
@@ -190,13 +190,8 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
                 od_stamps, od_poses, sc_stamps, lodo.poses, usable, ekf_s.calibration_memory_s, warnings
             )
         if ekf_s.adaptive_noise and od_stamps is not None and od_poses_fused is not None:
-            noise = keyframe_noise(od_stamps, od_poses_fused, sc_stamps, lodo.keyframe, lodo.relative, usable)
-            if noise is not None:
-                rates = noise.wheel_rates.copy()
-                slow = long_yaw_rate(
-                    od_stamps, od_poses_fused, sc_stamps, lodo.poses, lodo.keyframe, float(noise.match_var[2])
-                )
-                rates[2] = max(rates[2], slow)
+            rates = wheel_rates(od_stamps, od_poses_fused, sc_stamps, lodo, usable)
+            if rates is not None:
                 od_inc_var = rates[None, :] * np.diff(od_stamps)[:, None]
         if settings.scanmatch.scan_to_map:
             mm = refine_against_map(

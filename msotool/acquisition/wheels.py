@@ -13,7 +13,7 @@ import numpy as np
 
 from ..config import EkfSettings
 from ..model import wrap_angle
-from .scanmatch import between
+from .scanmatch import LaserOdometry, between
 
 MAX_SCAN_OFFSET_S = 0.25
 BIAS_HORIZON_S = 10.0
@@ -142,6 +142,27 @@ def long_yaw_rate(
     return max(float(np.median(d2) / 0.455 - np.median(chain_var)) / float(np.median(lag)), 0.0)
 
 
+def wheel_rates(
+    odom_stamps: np.ndarray,
+    odom_poses: np.ndarray,
+    scan_stamps: np.ndarray,
+    chain: LaserOdometry,
+    usable: np.ndarray,
+) -> np.ndarray | None:
+    """The wheels' random-walk rates (per s: body x, body y, yaw) against the keyframe matches: the
+    keyframe spans' (:func:`keyframe_noise`), the yaw's at least its slow rate (:func:`long_yaw_rate`).
+    None where there are too few matches."""
+    noise = keyframe_noise(odom_stamps, odom_poses, scan_stamps, chain.keyframe, chain.relative, usable)
+    if noise is None:
+        return None
+    rates = noise.wheel_rates.copy()
+    slow = long_yaw_rate(
+        odom_stamps, odom_poses, scan_stamps, chain.poses, chain.keyframe, float(noise.match_var[2])
+    )
+    rates[2] = max(rates[2], slow)
+    return rates
+
+
 def scan_time_offset_s(
     odom_stamps: np.ndarray,
     odom_poses: np.ndarray,
@@ -164,7 +185,8 @@ def scan_time_offset_s(
     shifts = np.round(np.arange(-MAX_SCAN_OFFSET_S, MAX_SCAN_OFFSET_S + 1e-9, 0.01), 2)
     costs = np.array([cost(float(d)) for d in shifts])
     best = int(np.argmin(costs))
-    return float(shifts[best]) if np.isfinite(costs[best]) and costs[best] < 0.5 * cost(0.0) else 0.0
+    at_zero = float(costs[np.flatnonzero(shifts == 0.0)[0]])
+    return float(shifts[best]) if np.isfinite(costs[best]) and costs[best] < 0.5 * at_zero else 0.0
 
 
 def _integrate(start: np.ndarray, inc: np.ndarray) -> np.ndarray:
