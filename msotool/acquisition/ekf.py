@@ -35,6 +35,7 @@ SANE_VAR_MAX = 1e6
 DIM = 11  # x y yaw v w | map drift x y yaw | keyframe clone x y yaw
 POSE, DRIFT, CLONE = slice(0, 3), slice(5, 8), slice(8, 11)
 MAX_REJECTED = 5  # matches in a row dropped for showing more motion than the wheels; then one is taken
+UNOBSERVED_STD = 1.0  # m or rad: a measurement direction this uncertain tells nothing
 SLIP_LEVER_M = 0.2  # a rotation counts as this much travel when comparing laser and wheel motion
 
 
@@ -165,9 +166,20 @@ def _mahalanobis2(y: np.ndarray, s: np.ndarray) -> float:
     return float(y.ravel() @ np.linalg.solve(s, y.ravel()))
 
 
-def _less_motion(rel: np.ndarray, wheel_rel: np.ndarray) -> bool:
+def _observed(y: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """The part of an innovation [3] that a measurement with covariance ``cov`` observes: its components
+    along directions the measurement leaves unconstrained (a corridor's axis, std ≥ UNOBSERVED_STD) are
+    removed, so a degenerate match cannot widen the prior along what it never measured."""
+    evals, evecs = np.linalg.eigh(cov)
+    seen = evecs[:, evals < UNOBSERVED_STD**2]
+    return np.asarray(seen @ (seen.T @ np.asarray(y, dtype=np.float64).ravel()))
+
+
+def _less_motion(rel: np.ndarray, wheel_rel: np.ndarray, cov: np.ndarray) -> bool:
     """Whether the laser saw less motion than the wheels report (what a slip looks like: the wheels
-    turn, the robot does not move)."""
+    turn, the robot does not move), along the directions the match (covariance ``cov``) observes: along
+    a corridor's axis a degenerate match took the wheels' own motion."""
+    rel, wheel_rel = _observed(rel, cov), _observed(wheel_rel, cov)
     laser = math.hypot(rel[0], rel[1]) + SLIP_LEVER_M * abs(rel[2])
     wheels = math.hypot(wheel_rel[0], wheel_rel[1]) + SLIP_LEVER_M * abs(wheel_rel[2])
     return laser < wheels
@@ -203,6 +215,7 @@ def run_ekf(
         is_keyframe[laser.keyframe[laser.relative_ok]] = True
         is_keyframe[0] = True
     post = np.zeros((n_scans, 3))  # fused pose at each scan (the fallback reference)
+    wheels_at = np.full((n_scans, 3), np.nan)  # the wheel odometry at each scan, where it has one
 
     f = _Filter()
     f.x = np.zeros((DIM, 1))
@@ -288,9 +301,15 @@ def run_ekf(
             if rel_z is not None:
                 assert rel_h is not None and rel_hj is not None and rel_r is not None and z_world is not None
                 less = True
-                if rel_bad and verdict is None and ref == clone and wheels_at_clone is not None:
-                    assert odom_at is not None
-                    less = _less_motion(laser.relative[j], between(wheels_at_clone, odom_at[i]))
+                if rel_bad and verdict is None and ref == clone and odom_at is not None and inside[i]:
+                    # over the last scan interval where it can be: a slip starts between two scans,
+                    # while the motion since the keyframe may have turned back and forth
+                    p = j - 1
+                    if laser.keyframe[p] == ref and laser.relative_ok[p] and np.isfinite(wheels_at[p, 0]):
+                        laser_step = between(laser.relative[p], laser.relative[j])
+                        less = _less_motion(laser_step, between(wheels_at[p], odom_at[i]), rel_r)
+                    elif wheels_at_clone is not None:
+                        less = _less_motion(laser.relative[j], between(wheels_at_clone, odom_at[i]), rel_r)
                 if rel_bad and verdict == "bad match":
                     warnings["ekf: laser match dropped, the map sides with the wheels"] += 1
                 elif rel_bad and verdict is None and not less and rejected_run < MAX_REJECTED:
@@ -307,7 +326,10 @@ def run_ekf(
                     if rel_bad:
                         # the laser keeps disagreeing (or the map agrees with it): the wheels slipped
                         warnings["ekf: prediction disagreed with laser again: prior widened"] += 1
-                        yw = _residual(z_world, f.x[POSE, 0])
+                        yw = _observed(y, rel_r)
+                        if ref == clone:  # the innovation is in the keyframe's frame
+                            cr, sr = math.cos(f.x[10, 0]), math.sin(f.x[10, 0])
+                            yw = np.array([cr * yw[0] - sr * yw[1], sr * yw[0] + cr * yw[1], yw[2]])
                         f.P[POSE, POSE] += np.outer(yw, yw)
                     gated_run = rejected_run = 0
                     f.update(rel_z, rel_hj, rel_h, R=rel_r, residual=_residual)
@@ -328,6 +350,8 @@ def run_ekf(
                     map_gated_run = 0
                     f.update(zm.reshape(3, 1), lambda x: _H_MAP, _h_map, R=rm, residual=_residual)
                     accepted += 1
+            if odom_at is not None and inside[i]:
+                wheels_at[j] = odom_at[i]
             f.x[2, 0] = float(wrap_angle(f.x[2, 0]))
             post[j] = f.x[POSE, 0] if laser_view is None else laser_view
             if is_keyframe[j]:

@@ -19,6 +19,8 @@ MAX_SCAN_OFFSET_S = 0.25
 BIAS_HORIZON_S = 10.0
 LONG_LAG_S = 10.0
 SLOPE_BOUND_SE = 0.5  # standard errors added to the measured wheel rate
+SCALE_TOLERANCE = 5e-3  # distance scale errors below this are not corrected
+YAW_TOLERANCE = np.array([5e-3, 5e-4])  # nor yaw gain errors, nor yaw biases (rad/s) below these
 NOISE_FLOOR = np.array([3e-3, 3e-3, 1e-4])  # std per √s (m, m, rad): no wheel noise estimate goes below
 
 
@@ -215,6 +217,22 @@ def _interval_increments(
     return between(w_at[:-1], w_at[1:]), between(laser_poses[:-1], laser_poses[1:]), np.diff(scan_stamps)
 
 
+def _significant(x: np.ndarray, y: np.ndarray, identity: np.ndarray, tolerance: np.ndarray) -> np.ndarray:
+    """Which parameters of the least-squares fit ``y = x @ p`` over the whole recording differ from
+    ``identity`` by more than 4 standard errors and by more than ``tolerance``: a correction is made
+    only where the wheels are shown to need it (exact wheels stay exact: the laser has its own biases)."""
+    if len(y) <= x.shape[1] + 2:
+        return np.zeros(x.shape[1], dtype=bool)
+    normal = x.T @ x
+    if np.linalg.cond(normal) > 1e12:
+        return np.zeros(x.shape[1], dtype=bool)
+    p = np.linalg.solve(normal, x.T @ y)
+    res = y - x @ p
+    se = np.sqrt(np.diag(np.linalg.inv(normal)) * float(np.mean(res**2)))
+    d = np.abs(p - identity)
+    return np.asarray(d > np.maximum(4.0 * se, tolerance), dtype=bool)
+
+
 def calibrate_odometry(
     odom_stamps: np.ndarray,
     odom_poses: np.ndarray,
@@ -224,47 +242,77 @@ def calibrate_odometry(
     memory_s: float,
     warnings: Counter[str],
 ) -> np.ndarray:
-    """Wheel odometry corrected online (causally) against laser odometry: a distance scale and a yaw
-    model ``dyaw_laser = a dyaw_wheel + b dt``, fitted by exponentially forgetting least squares over the
-    laser intervals seen so far (ridge-regularised toward no correction) and applied to the increments
-    of the next interval. A drifting odometry (wrong wheel radius or track width, a gyro bias) then
-    predicts well between scans and across failed matches."""
+    """Wheel odometry corrected against laser odometry: a distance scale and a yaw model
+    ``dyaw_laser = a dyaw_wheel + b dt`` (b while the wheels move: a track-width error turns the robot
+    only when it drives). A parameter is fitted only where the whole recording shows it off identity
+    (:func:`_significant`); it is then fitted per scan interval by least squares over the other
+    intervals, weighted by ``exp(-|Δt| / memory_s)`` on both sides (offline, the fit sees the future
+    too). A drifting odometry (wrong wheel radius or track width, a gyro bias) then predicts well
+    between scans and across failed matches."""
     if len(scan_stamps) < 3 or len(odom_stamps) < 2:
         return odom_poses
     dw, dl, dt = _interval_increments(scan_stamps, odom_stamps, odom_poses, laser_poses)
     inside = (scan_stamps[:-1] >= odom_stamps[0]) & (scan_stamps[1:] <= odom_stamps[-1])
     use = laser_ok[:-1] & laser_ok[1:] & inside & (dt > 0)
+    # a wheel slip says nothing about the calibration
+    use &= np.abs(dw[:, 0] - dl[:, 0]) <= 0.02 + 0.2 * np.abs(dl[:, 0])
+    use &= np.abs(dw[:, 2] - dl[:, 2]) <= 0.02 + 0.2 * np.abs(dl[:, 2])
+    mdt = np.where(np.hypot(dw[:, 0], dw[:, 1]) + np.abs(dw[:, 2]) > 1e-6, dt, 0.0)
+    fit_scale = _significant(dw[use, :1], dl[use, 0], np.ones(1), np.array([SCALE_TOLERANCE]))[0]
+    fit_yaw = _significant(
+        np.column_stack([dw[use, 2], mdt[use]]), dl[use, 2], np.array([1.0, 0.0]), YAW_TOLERANCE
+    )
+    if not fit_scale and not fit_yaw.any():
+        return odom_poses
+    u = use.astype(np.float64)
+    # per-interval terms of the normal equations: scale (xx, xy); yaw (aa, ab, bb, ay, by)
+    terms = np.column_stack(
+        [
+            dw[:, 0] ** 2,
+            dw[:, 0] * dl[:, 0],
+            dw[:, 2] ** 2,
+            dw[:, 2] * mdt,
+            mdt**2,
+            dw[:, 2] * dl[:, 2],
+            mdt * dl[:, 2],
+        ]
+    )
+    s = _two_sided_sums(terms * u[:, None], scan_stamps[1:], memory_s)
     n = len(dw)
     scale = np.ones(n)
-    ab = np.tile([1.0, 0.0], (n, 1))
-    # priors (ridge): worth a few metres / radians of evidence toward no correction
-    sxx, sxy = 1.0, 1.0
-    A = np.diag([0.5, 20.0])
-    bvec = np.array([0.5, 0.0])
-    for k in range(n):
-        scale[k] = float(np.clip(sxy / sxx, 0.7, 1.3))
-        sol = np.linalg.solve(A, bvec)
-        ab[k] = (float(np.clip(sol[0], 0.7, 1.3)), float(np.clip(sol[1], -0.2, 0.2)))
-        if (
-            not use[k]
-            or abs(dw[k, 0] - dl[k, 0]) > 0.02 + 0.2 * abs(dl[k, 0])
-            or abs(dw[k, 2] - dl[k, 2]) > (0.02 + 0.2 * abs(dl[k, 2]))
-        ):
-            continue  # no match, or a wheel slip: no evidence about the calibration
-        lam = math.exp(-dt[k] / memory_s)
-        sxx = lam * sxx + dw[k, 0] ** 2 + (1 - lam) * 1.0
-        sxy = lam * sxy + dw[k, 0] * dl[k, 0] + (1 - lam) * 1.0
-        u = np.array([dw[k, 2], dt[k]])
-        A = lam * A + np.outer(u, u) + (1 - lam) * np.diag([0.5, 20.0])
-        bvec = lam * bvec + u * dl[k, 2] + (1 - lam) * np.array([0.5, 0.0])
+    if fit_scale:
+        scale = np.clip(s[:, 1] / np.maximum(s[:, 0], 1e-12), 0.7, 1.3)
+    gain, bias = np.ones(n), np.zeros(n)
+    aa, ab, bb, ya, yb = s[:, 2], s[:, 3], s[:, 4], s[:, 5], s[:, 6]
+    if fit_yaw.all():
+        det = np.maximum(aa * bb - ab * ab, 1e-12)
+        gain = (bb * ya - ab * yb) / det
+        bias = (aa * yb - ab * ya) / det
+    elif fit_yaw[0]:
+        gain = ya / np.maximum(aa, 1e-12)
+    else:
+        bias = (yb - ab) / np.maximum(bb, 1e-12)  # dyaw_laser - dyaw_wheel = b dt
+    gain, bias = np.clip(gain, 0.7, 1.3), np.clip(bias, -0.2, 0.2)
     # each odometry increment takes the parameters of the scan interval it ends in
     inc = between(odom_poses[:-1], odom_poses[1:])
     k_of = np.clip(np.searchsorted(scan_stamps, odom_stamps[1:], side="left") - 1, 0, n - 1)
-    before = odom_stamps[1:] <= scan_stamps[0]
-    k_of[before] = 0
-    inc[:, 0] *= scale[k_of]
-    inc[:, 1] *= scale[k_of]
-    inc[:, 2] = ab[k_of, 0] * inc[:, 2] + ab[k_of, 1] * np.diff(odom_stamps)
-    if abs(scale[-1] - 1.0) > 0.02 or abs(ab[-1, 0] - 1.0) > 0.02 or abs(ab[-1, 1]) > 0.005:
-        warnings["odometry recalibrated against laser odometry"] += 1
+    k_of[odom_stamps[1:] <= scan_stamps[0]] = 0
+    moving = np.hypot(inc[:, 0], inc[:, 1]) + np.abs(inc[:, 2]) > 1e-9
+    inc[:, :2] *= scale[k_of, None]
+    inc[:, 2] = gain[k_of] * inc[:, 2] + bias[k_of] * np.diff(odom_stamps) * moving
+    warnings["odometry recalibrated against laser odometry"] += 1
     return _integrate(odom_poses[0], inc)
+
+
+def _two_sided_sums(rows: np.ndarray, t: np.ndarray, memory_s: float) -> np.ndarray:
+    """``out[k] = sum over i != k of exp(-|t_k - t_i| / memory_s) rows[i]`` ([N, M] -> [N, M]): each
+    interval is fitted on the others, so its own error does not fit itself away."""
+    n = len(rows)
+    fwd = np.zeros_like(rows)
+    bwd = np.zeros_like(rows)
+    decay = np.exp(-np.diff(t) / memory_s)
+    for k in range(1, n):
+        fwd[k] = decay[k - 1] * (fwd[k - 1] + rows[k - 1])
+    for k in range(n - 2, -1, -1):
+        bwd[k] = decay[k] * (bwd[k + 1] + rows[k + 1])
+    return fwd + bwd
