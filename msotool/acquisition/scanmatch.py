@@ -526,6 +526,18 @@ def laser_odometry(
             steady = between(poses[kf_i], compose(poses[j - 1], velocity * dt))
             ref, src = without_moving(kf, kf_free, pts, free_now, [init, steady], margin)
         m = icp(ref, src, init, settings, prior)
+        if not m.ok and seed_motion is not None:
+            # a wheel slip (turning in place on a smooth floor) puts the wheels' guess out of the
+            # matcher's reach: the laser's own steady motion, or standing still, may be in it
+            for other in (
+                between(poses[kf_i], compose(poses[j - 1], velocity * dt)),
+                between(poses[kf_i], poses[j - 1]),
+            ):
+                retry = icp(ref, src, other, settings)
+                if retry.ok:
+                    warnings["scanmatch: the wheels' guess failed, matched from the laser's own motion"] += 1
+                    m = retry
+                    break
         kf_index[j] = kf_i
         dropped = False
         if m.ok and seed_motion is not None and settings.seed_gate_sigma is not None:
