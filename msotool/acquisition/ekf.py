@@ -225,6 +225,7 @@ def run_ekf(
     out = np.zeros((len(all_t), 3))
     accepted = gated = 0
     gated_run = map_gated_run = rejected_run = 0
+    slipping = False
     clone = 0
     wheels_at_clone = odom_at[0] if odom_at is not None and inside[0] else None
     for i, t in enumerate(all_t):
@@ -315,7 +316,7 @@ def run_ekf(
                 elif rel_bad and verdict is None and not less and rejected_run < MAX_REJECTED:
                     rejected_run += 1
                     warnings["ekf: laser match dropped, more motion than the wheels"] += 1
-                elif rel_bad and verdict is None and gated_run < 1:
+                elif rel_bad and verdict is None and gated_run < 1 and not slipping:
                     # a slip candidate: dropped once; later matches against this scan are read relative to
                     # the laser's view of it, so if the wheels slipped they agree with it next time
                     gated += 1
@@ -330,7 +331,8 @@ def run_ekf(
                         if ref == clone:  # the innovation is in the keyframe's frame
                             cr, sr = math.cos(f.x[10, 0]), math.sin(f.x[10, 0])
                             yw = np.array([cr * yw[0] - sr * yw[1], sr * yw[0] + cr * yw[1], yw[2]])
-                        f.P[POSE, POSE] += np.outer(yw, yw)
+                        f.P[POSE, POSE] += np.diag(yw * yw)
+                    slipping = rel_bad  # until a match agrees with the wheels again, they still slip
                     gated_run = rejected_run = 0
                     f.update(rel_z, rel_hj, rel_h, R=rel_r, residual=_residual)
                     accepted += 1

@@ -452,6 +452,11 @@ def without_moving(
     return (kf.without(gone) if gone.any() else kf), pts[~moving]
 
 
+def _far(pose: np.ndarray, guess: np.ndarray, xy_m: float, yaw_rad: float) -> bool:
+    d = pose - guess
+    return math.hypot(d[0], d[1]) > xy_m or abs(float(wrap_angle(d[2]))) > yaw_rad
+
+
 # -- laser odometry over a whole scan topic -----------------------------------------------------------
 @dataclass(frozen=True)
 class LaserOdometry:
@@ -526,16 +531,19 @@ def laser_odometry(
             steady = between(poses[kf_i], compose(poses[j - 1], velocity * dt))
             ref, src = without_moving(kf, kf_free, pts, free_now, [init, steady], margin)
         m = icp(ref, src, init, settings, prior)
-        if not m.ok and seed_motion is not None:
+        if seed_motion is not None and (
+            not m.ok or (m.degenerate and _far(m.pose, init, 3 * sd_xy, 3 * sd_th))
+        ):
             # a wheel slip (turning in place on a smooth floor) puts the wheels' guess out of the
-            # matcher's reach: the laser's own steady motion, or standing still, may be in it
-            for other in (
-                between(poses[kf_i], compose(poses[j - 1], velocity * dt)),
-                between(poses[kf_i], poses[j - 1]),
-            ):
+            # matcher's reach, or far enough off that what a degenerate match takes from it is wrong
+            # too: standing still (what a slipping robot does), or the laser's own steady motion, is
+            # the better guess
+            still = between(poses[kf_i], poses[j - 1])
+            steady = between(poses[kf_i], compose(poses[j - 1], velocity * dt))
+            for other in (still, steady):
                 retry = icp(ref, src, other, settings)
                 if retry.ok:
-                    warnings["scanmatch: the wheels' guess failed, matched from the laser's own motion"] += 1
+                    warnings["scanmatch: the wheels' guess was off, matched from the laser's own motion"] += 1
                     m = retry
                     break
         kf_index[j] = kf_i
