@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from acquisition_helpers import MOUNT, raycast, synthetic_robot
+from acquisition_helpers import MOUNT, drive, raycast, synthetic_robot, wheel_odometry
 
 from msotool.acquisition import Acquired, acquire, monotonic_indices
 from msotool.acquisition.ekf import LaserMatches, Wheels, run_ekf, sane_variances
@@ -20,18 +20,25 @@ from msotool.acquisition.scanmatch import (
     compose,
     free_space,
     icp,
+    laser_odometry,
     make_keyframe,
     scan_points,
     sensor_offset,
     transform_points,
     without_moving,
 )
-from msotool.acquisition.wheels import NOISE_FLOOR, keyframe_noise, long_yaw_rate, scan_time_offset_s
+from msotool.acquisition.wheels import (
+    NOISE_FLOOR,
+    calibrate_odometry,
+    keyframe_noise,
+    long_yaw_rate,
+    scan_time_offset_s,
+)
 from msotool.acquisition.window import OCCUPANCY_GRID_OVERHEAD_BYTES
 from msotool.config import AcquisitionSettings, EkfSettings, MappingSettings, ScanMatchSettings
 from msotool.errors import InputError
 from msotool.metrics.trajectory import ate_m
-from msotool.model import Grid, RecordedMap, RobotLog, RobotTopics, Transform2D
+from msotool.model import Grid, RecordedMap, RobotLog, RobotTopics, Scans, Trajectory, Transform2D
 
 
 def _cell(m: LogOddsMap, x: float, y: float) -> float:
@@ -383,6 +390,73 @@ def test_wheel_noise_is_measured_within_keyframe_spans() -> None:
     # wheels whose yaw random-walks by 10 mrad/√s
     q = keyframe_noise(t, _yaw_random_walk(truth, 0.01, rng), ms, laser.keyframe, rel, usable)
     assert q is not None and 0.005 < math.sqrt(q.wheel_rates[2]) < 0.02
+
+
+def test_wheel_noise_leaves_the_slips_out() -> None:
+    """A robot slipping 3% of the time (the wheels turn 0.3 rad a scan, the robot stands): the slips
+    are for the EKF's outlier test, not the wheels' noise, which stays at what the other spans show."""
+    rng = np.random.default_rng(4)
+    t, truth, ms, laser = _straight_drive(120.0)
+    rel = laser.relative + rng.normal(0.0, 1e-3, laser.relative.shape)
+    wheels = truth.copy()
+    slipping = (np.arange(len(t)) // 4) % 33 == 0  # one scan interval in 33
+    wheels[:, 2] = np.cumsum(np.where(slipping, 0.3 / 4, 0.0))
+    q = keyframe_noise(t, wheels, ms, laser.keyframe, rel, np.ones(len(ms), dtype=bool))
+    assert q is not None and math.sqrt(q.wheel_rates[2]) < 0.01
+
+
+def _traj(t: np.ndarray, poses: np.ndarray) -> Trajectory:
+    return Trajectory(t, poses[:, 0], poses[:, 1], poses[:, 2])
+
+
+def test_calibration_corrects_wrong_wheels_and_leaves_exact_ones_alone() -> None:
+    rng = np.random.default_rng(5)
+    t, truth = drive(180.0)
+    ms = t[::4] + 0.01
+    laser = np.column_stack([np.interp(ms, t, truth[:, k]) for k in range(3)])
+    laser = between(laser[0], laser)  # exact laser odometry, in its own frame
+    ok = np.ones(len(ms), dtype=bool)
+    warnings: Counter[str] = Counter()
+    # a wheel 3% too large and a track width that adds 10 mrad/s of yaw while driving
+    wrong = wheel_odometry(truth, 0.03, 0.0, 0.01, 0.05, rng, noise_m=1e-4, noise_rad=1e-4)
+    fixed = calibrate_odometry(t, wrong, ms, laser, ok, 30.0, warnings)
+    gt = _traj(t, truth)
+    before, after = ate_m(_traj(t, wrong), gt), ate_m(_traj(t, fixed), gt)
+    assert after < 0.1 * before and after < 0.05
+    assert warnings["odometry recalibrated against laser odometry"] == 1
+    # exact wheels: what the laser shows is no reason to change them
+    quiet: Counter[str] = Counter()
+    exact = wheel_odometry(truth, 0.0, 0.0, 0.0, 0.05, rng, noise_m=1e-4, noise_rad=1e-4)
+    assert np.array_equal(calibrate_odometry(t, exact, ms, laser, ok, 30.0, quiet), exact)
+    assert not quiet
+
+
+def test_laser_odometry_holds_still_through_a_slip_turning_in_place() -> None:
+    """The robot stands while its wheels report turning 0.8 rad a scan (out of the matcher's reach
+    from their guess): the laser odometry stays put, retried from standing still."""
+    angles = -np.pi + (2 * np.pi / 360) * np.arange(360)
+    pose = np.array([3.0, 2.5, 0.4])
+    n = 12
+    ranges = np.tile(_room_scan(pose).astype(np.float32), (n, 1))
+    scans = Scans(
+        np.arange(n) * 0.2,
+        np.arange(n, dtype=np.int64),
+        ranges,
+        float(angles[0]),
+        float(angles[1] - angles[0]),
+        0.1,
+        8.0,
+        "laser",
+    )
+    seed = np.zeros((n, 3))
+    seed[:, 2] = 0.8 * np.arange(n)
+    warnings: Counter[str] = Counter()
+    lo = laser_odometry(
+        scans, np.arange(n), (MOUNT.x, MOUNT.y, MOUNT.yaw), ScanMatchSettings(), seed, warnings
+    )
+    assert lo.ok.all()
+    assert np.abs(lo.poses).max() < 0.01
+    assert warnings["scanmatch: the wheels' guess was off, matched from the laser's own motion"] >= n - 1
 
 
 def test_a_slow_wheel_yaw_drift_is_measured_over_long_windows() -> None:
