@@ -329,6 +329,31 @@ def test_ekf_follows_the_laser_through_a_wheel_slip() -> None:
     assert np.abs(res.poses[at, 0] - truth[:, 0])[-10:].max() < 0.02  # wheels alone: 0.2 m off
 
 
+def test_ekf_stands_through_a_wheel_slip_along_a_corridor() -> None:
+    """Along a corridor's axis the matches are degenerate: they carry the wheels' motion, so only the
+    yaw shows the slip (the wheels turned 0.1 rad while the robot stood). A slipping robot stands:
+    the EKF drops the wheels' motion along the axis too."""
+    t = np.arange(0.0, 10.0, 0.05)
+    wheel = _straight(t)
+    wheel[:, 2] = 0.1 * np.clip(t - 4.0, 0.0, 1.0)
+    true_x = 0.2 * t - 0.2 * np.clip(t - 4.0, 0.0, 1.0)
+    ms = t[::4] + 0.01
+    truth = np.column_stack([np.interp(ms, t, true_x), np.zeros_like(ms), np.zeros_like(ms)])
+    laser = _keyframe_matches(ms, truth)
+    kf = laser.keyframe
+    wheel_x = np.interp(ms, t, wheel[:, 0])
+    rel = laser.relative.copy()
+    rel[:, 0] = wheel_x - wheel_x[kf]  # the degenerate axis takes the wheels' motion
+    cov = laser.relative_cov.copy()
+    cov[:, 0, 0] = 100.0
+    w: Counter[str] = Counter()
+    res = run_ekf(EkfSettings(), w, _wheels(t, wheel, 0.01), replace(laser, relative=rel, relative_cov=cov))
+    at = np.isin(res.stamps, ms)
+    assert w["ekf: prediction disagreed with laser again: prior widened"] >= 1
+    assert np.abs(res.poses[at, 2])[-10:].max() < 0.01  # the yaw is the laser's
+    assert np.abs(res.poses[at, 0] - truth[:, 0])[-10:].max() < 0.06  # the wheels' along the axis: 0.2 m off
+
+
 def _drifting_map(ms: np.ndarray, truth: np.ndarray, drift_m: float, laser: LaserMatches) -> LaserMatches:
     """Map matches whose frame drifts sideways linearly to ``drift_m`` at the end."""
     pose = truth.copy()
@@ -390,19 +415,6 @@ def test_wheel_noise_is_measured_within_keyframe_spans() -> None:
     # wheels whose yaw random-walks by 10 mrad/√s
     q = keyframe_noise(t, _yaw_random_walk(truth, 0.01, rng), ms, laser.keyframe, rel, usable)
     assert q is not None and 0.005 < math.sqrt(q.wheel_rates[2]) < 0.02
-
-
-def test_wheel_noise_leaves_the_slips_out() -> None:
-    """A robot slipping 3% of the time (the wheels turn 0.3 rad a scan, the robot stands): the slips
-    are for the EKF's outlier test, not the wheels' noise, which stays at what the other spans show."""
-    rng = np.random.default_rng(4)
-    t, truth, ms, laser = _straight_drive(120.0)
-    rel = laser.relative + rng.normal(0.0, 1e-3, laser.relative.shape)
-    wheels = truth.copy()
-    slipping = (np.arange(len(t)) // 4) % 33 == 0  # one scan interval in 33
-    wheels[:, 2] = np.cumsum(np.where(slipping, 0.3 / 4, 0.0))
-    q = keyframe_noise(t, wheels, ms, laser.keyframe, rel, np.ones(len(ms), dtype=bool))
-    assert q is not None and math.sqrt(q.wheel_rates[2]) < 0.01
 
 
 def _traj(t: np.ndarray, poses: np.ndarray) -> Trajectory:

@@ -166,6 +166,12 @@ def _mahalanobis2(y: np.ndarray, s: np.ndarray) -> float:
     return float(y.ravel() @ np.linalg.solve(s, y.ravel()))
 
 
+def _rotation(yaw: float) -> np.ndarray:
+    """The planar pose rotation by ``yaw`` ([3, 3]: x, y rotated, yaw kept)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 def _observed(y: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """The part of an innovation [3] that a measurement with covariance ``cov`` observes: its components
     along directions the measurement leaves unconstrained (a corridor's axis, std ≥ UNOBSERVED_STD) are
@@ -226,6 +232,7 @@ def run_ekf(
     accepted = gated = 0
     gated_run = map_gated_run = rejected_run = 0
     slipping = False
+    last_agreed = -1  # the last scan whose keyframe match agreed with the wheels
     clone = 0
     wheels_at_clone = odom_at[0] if odom_at is not None and inside[0] else None
     for i, t in enumerate(all_t):
@@ -332,10 +339,28 @@ def run_ekf(
                             cr, sr = math.cos(f.x[10, 0]), math.sin(f.x[10, 0])
                             yw = np.array([cr * yw[0] - sr * yw[1], sr * yw[0] + cr * yw[1], yw[2]])
                         f.P[POSE, POSE] += np.diag(yw * yw)
+                        start = j - 1 if slipping else last_agreed
+                        if (
+                            start >= 0
+                            and odom_at is not None
+                            and inside[i]
+                            and np.isfinite(wheels_at[start, 0])
+                        ):
+                            # along what the match cannot see (a corridor's axis) the wheels' motion
+                            # since the slip began is the slip's: a slipping robot stands
+                            cov_w = rel_r
+                            if ref == clone:
+                                jr = _rotation(float(f.x[10, 0]))
+                                cov_w = jr @ rel_r @ jr.T
+                            step = _rotation(float(post[start, 2])) @ between(wheels_at[start], odom_at[i])
+                            step[2] = 0.0  # the yaw is the match's to correct
+                            f.x[0:2, 0] -= (step - _observed(step, cov_w))[:2]
                     slipping = rel_bad  # until a match agrees with the wheels again, they still slip
                     gated_run = rejected_run = 0
                     f.update(rel_z, rel_hj, rel_h, R=rel_r, residual=_residual)
                     accepted += 1
+                    if not rel_bad:
+                        last_agreed = j
             if map_here and laser.map_pose is not None and laser.map_cov is not None:
                 zm, rm = laser.map_pose[j], laser.map_cov[j]
                 ya = _residual(zm, _h_map(f.x[:, 0]))

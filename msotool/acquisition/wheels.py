@@ -61,23 +61,6 @@ def _span_disagreement(
     return e, scan_stamps[rows] - scan_stamps[kf]
 
 
-def _median_line(tau: np.ndarray, e2: np.ndarray, bins: int = 8) -> np.ndarray:
-    """A line ``e² = n0 + q·τ`` through the medians of ``e²`` in quantile bins of ``τ`` (each scaled to
-    the mean of a χ²₁, /0.455): where the wheels slip a few per cent of the time, the slips' squared
-    disagreements are orders of magnitude above the rest and would set a least-squares line."""
-    edges = np.quantile(tau, np.linspace(0.0, 1.0, bins + 1))
-    which = np.clip(np.searchsorted(edges, tau, side="right") - 1, 0, bins - 1)
-    t_mid, e_mid = [], []
-    for b in range(bins):
-        sel = which == b
-        if sel.sum() >= 5:
-            t_mid.append(float(np.median(tau[sel])))
-            e_mid.append(float(np.median(e2[sel])) / 0.455)
-    if len(t_mid) < 2:
-        return np.array([float(np.median(e2)) / 0.455, 0.0])
-    return np.asarray(np.polyfit(t_mid, e_mid, 1)[::-1], dtype=np.float64)
-
-
 @dataclass(frozen=True)
 class KeyframeNoise:
     """What the keyframe spans tell about the two sensors."""
@@ -110,10 +93,10 @@ def keyframe_noise(
     for c in range(3):
         e2 = e[:, c] ** 2
         scale = float(np.median(e2)) / 0.455  # the clip never goes below the typical disagreement
-        fit[c] = _median_line(tau, e2)
+        keep = np.ones(len(tau), dtype=bool)
         for _ in range(3):
-            keep = e2 <= 9.0 * np.maximum(a @ fit[c], scale)
             fit[c] = np.linalg.lstsq(a[keep], e2[keep], rcond=None)[0]
+            keep = e2 <= 9.0 * np.maximum(a @ fit[c], scale)
         # the wheels are trusted no more than the evidence allows: the rate's upper bound (2 standard
         # errors), so a short recording cannot claim drift-free wheels
         res = e2[keep] - a[keep] @ fit[c]
