@@ -118,7 +118,7 @@ class _Filter(ExtendedKalmanFilter):  # type: ignore[misc]
         a = np.eye(DIM)
         a[8, 10] = -s * rel[0] - c * rel[1]
         a[9, 10] = c * rel[0] - s * rel[1]
-        jr = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        jr = _rotation(float(k[2]))
         p = self.P
         p[:] = a @ p @ a.T
         p[CLONE, CLONE] += jr @ cov @ jr.T
@@ -287,8 +287,7 @@ def run_ekf(
                     z_world = compose(f.x[CLONE, 0], laser.relative[j])
                 else:  # an older reference (not the clone): read through its fused pose
                     z_world = compose(post[ref], laser.relative[j])
-                    cr, sr = math.cos(post[ref, 2]), math.sin(post[ref, 2])
-                    jr = np.array([[cr, -sr, 0.0], [sr, cr, 0.0], [0.0, 0.0, 1.0]])
+                    jr = _rotation(float(post[ref, 2]))
                     rel_z, rel_h, rel_hj = z_world.reshape(3, 1), _h_pose, lambda x: _H_POSE
                     rel_r = jr @ laser.relative_cov[j] @ jr.T
                 hj = rel_hj(f.x)
@@ -334,10 +333,9 @@ def run_ekf(
                     if rel_bad:
                         # the laser keeps disagreeing (or the map agrees with it): the wheels slipped
                         warnings["ekf: prediction disagreed with laser again: prior widened"] += 1
-                        yw = _observed(y, rel_r)
-                        if ref == clone:  # the innovation is in the keyframe's frame
-                            cr, sr = math.cos(f.x[10, 0]), math.sin(f.x[10, 0])
-                            yw = np.array([cr * yw[0] - sr * yw[1], sr * yw[0] + cr * yw[1], yw[2]])
+                        # the keyframe match's innovation and covariance are in the keyframe's frame
+                        to_world = _rotation(float(f.x[10, 0])) if ref == clone else np.eye(3)
+                        yw = to_world @ _observed(y, rel_r)
                         f.P[POSE, POSE] += np.diag(yw * yw)
                         start = j - 1 if slipping else last_agreed
                         if (
@@ -348,13 +346,10 @@ def run_ekf(
                         ):
                             # along what the match cannot see (a corridor's axis) the wheels' motion
                             # since the slip began is the slip's: a slipping robot stands
-                            cov_w = rel_r
-                            if ref == clone:
-                                jr = _rotation(float(f.x[10, 0]))
-                                cov_w = jr @ rel_r @ jr.T
                             step = _rotation(float(post[start, 2])) @ between(wheels_at[start], odom_at[i])
                             step[2] = 0.0  # the yaw is the match's to correct
-                            f.x[0:2, 0] -= (step - _observed(step, cov_w))[:2]
+                            unseen = step - _observed(step, to_world @ rel_r @ to_world.T)
+                            f.x[0:2, 0] -= unseen[:2]
                     slipping = rel_bad  # until a match agrees with the wheels again, they still slip
                     gated_run = rejected_run = 0
                     f.update(rel_z, rel_hj, rel_h, R=rel_r, residual=_residual)
