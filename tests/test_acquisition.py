@@ -327,6 +327,8 @@ def test_ekf_follows_the_laser_through_a_wheel_slip() -> None:
     at = np.isin(res.stamps, ms)
     assert w["ekf: prediction disagreed with laser again: prior widened"] >= 1
     assert np.abs(res.poses[at, 0] - truth[:, 0])[-10:].max() < 0.02  # wheels alone: 0.2 m off
+    # the slip's first scan too (its match was dropped once): reported, and mapped, where the laser saw it
+    assert np.abs(res.poses[at, 0] - truth[:, 0]).max() < 0.01
 
 
 def test_ekf_stands_through_a_wheel_slip_along_a_corridor() -> None:

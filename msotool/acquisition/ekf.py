@@ -233,6 +233,7 @@ def run_ekf(
     gated_run = map_gated_run = rejected_run = 0
     slipping = False
     last_agreed = -1  # the last scan whose keyframe match agreed with the wheels
+    gated_event = -1  # the event index of a scan whose match was dropped as a slip candidate
     clone = 0
     wheels_at_clone = odom_at[0] if odom_at is not None and inside[0] else None
     for i, t in enumerate(all_t):
@@ -329,6 +330,7 @@ def run_ekf(
                     gated_run += 1
                     warnings["ekf: laser correction gated"] += 1
                     laser_view = z_world
+                    gated_event = i
                 else:
                     if rel_bad:
                         # the laser keeps disagreeing (or the map agrees with it): the wheels slipped
@@ -337,6 +339,10 @@ def run_ekf(
                         to_world = _rotation(float(f.x[10, 0])) if ref == clone else np.eye(3)
                         yw = to_world @ _observed(y, rel_r)
                         f.P[POSE, POSE] += np.diag(yw * yw)
+                        if gated_event >= 0 and not slipping:
+                            # the dropped scan before this one was the slip's start: the laser saw it
+                            # right, and the map is built at what is reported there
+                            out[gated_event] = post[j - 1]
                         start = j - 1 if slipping else last_agreed
                         if (
                             start >= 0
@@ -351,6 +357,7 @@ def run_ekf(
                             unseen = step - _observed(step, to_world @ rel_r @ to_world.T)
                             f.x[0:2, 0] -= unseen[:2]
                     slipping = rel_bad  # until a match agrees with the wheels again, they still slip
+                    gated_event = -1
                     gated_run = rejected_run = 0
                     f.update(rel_z, rel_hj, rel_h, R=rel_r, residual=_residual)
                     accepted += 1
