@@ -527,8 +527,8 @@ def laser_odometry(
             prior = settings.match_noise_m**2 * np.diag([sd_xy**-2, sd_xy**-2, sd_th**-2])
         ref, src = kf, pts
         dt = float(stamps[j] - stamps[j - 1])
+        steady = between(poses[kf_i], compose(poses[j - 1], velocity * dt))  # the last matches' motion
         if margin is not None and kf_free is not None:
-            steady = between(poses[kf_i], compose(poses[j - 1], velocity * dt))
             ref, src = without_moving(kf, kf_free, pts, free_now, [init, steady], margin)
         m = icp(ref, src, init, settings, prior)
         if seed_motion is not None and (
@@ -538,9 +538,7 @@ def laser_odometry(
             # matcher's reach, or far enough off that what a degenerate match takes from it is wrong
             # too: standing still (what a slipping robot does), or the laser's own steady motion, is
             # the better guess
-            still = between(poses[kf_i], poses[j - 1])
-            steady = between(poses[kf_i], compose(poses[j - 1], velocity * dt))
-            for other in (still, steady):
+            for other in (between(poses[kf_i], poses[j - 1]), steady):
                 retry = icp(ref, src, other, settings)
                 if retry.ok:
                     warnings["scanmatch: the wheels' guess was off, matched from the laser's own motion"] += 1
