@@ -30,6 +30,7 @@ from .scanmatch import (
     between,
     compose,
     icp,
+    line_table,
     scan_points,
     transform_points,
 )
@@ -52,7 +53,7 @@ class MapView:
     points: np.ndarray  # [K, 2] map frame
     normals: np.ndarray  # [K, 2]
     count: int
-    nearest: np.ndarray  # int32: index into points of the nearest usable cell, -1 if none (or too far)
+    nearest: np.ndarray  # int32: index into points of the nearest usable cell, -1 if none, too far or border
     origin_xy: tuple[float, float]  # the view's cell (0, 0) corner
     resolution_m: float
     centre_xy: tuple[float, float]
@@ -60,9 +61,11 @@ class MapView:
     map_frame: bool = True
     nearest_corner: tuple[int, int] = (0, 0)  # the view cell (row, column) of nearest[0, 0]
     points_xy: np.ndarray = field(init=False)  # [2, K]: the points as x and y rows (fast gathers)
+    lines: np.ndarray = field(init=False)  # [3, K]: ``scanmatch.line_table``
 
     def __post_init__(self) -> None:
         self.points_xy = np.ascontiguousarray(self.points.T)
+        self.lines = line_table(self.points, self.normals)
 
     def in_clear(self, pts: np.ndarray) -> np.ndarray:
         """Which map-frame points [N, 2] fall where the map is clearly free: on something that was not
@@ -87,10 +90,19 @@ class MapView:
 
     def associate(self, px: np.ndarray, py: np.ndarray, max_d: float) -> tuple[np.ndarray, np.ndarray]:
         """Each point's nearest usable map point, if within max_d: (point indices, map point indices)."""
-        rows, r, c = self._cells(px, py, self.nearest.shape, self.nearest_corner)
-        k = self.nearest[r, c]
-        rows, k = rows[k >= 0], k[k >= 0]
-        d2 = (self.points_xy[0][k] - px[rows]) ** 2 + (self.points_xy[1][k] - py[rows]) ** 2
+        # ``nearest`` has a border of -1: a point off the table is clipped onto it (and truncation toward
+        # zero, not floor, only matters below column or row 1, which is border too)
+        h, w = self.nearest.shape
+        r0, c0 = self.nearest_corner
+        inv = 1.0 / self.resolution_m
+        c = ((px - (self.origin_xy[0] + c0 * self.resolution_m)) * inv).astype(np.int64)
+        r = ((py - (self.origin_xy[1] + r0 * self.resolution_m)) * inv).astype(np.int64)
+        np.clip(c, 0, w - 1, out=c)
+        np.clip(r, 0, h - 1, out=r)
+        k = self.nearest.take(r * w + c)
+        rows = np.flatnonzero(k >= 0)
+        k = k[rows]
+        d2 = (self.points_xy[0].take(k) - px[rows]) ** 2 + (self.points_xy[1].take(k) - py[rows]) ** 2
         near = d2 <= max_d * max_d
         return rows[near], k[near]
 
@@ -163,7 +175,12 @@ class ScanMap:
         r1 = min(h, math.ceil((y_m + radius_m - oy) / res))
         if c1 - c0 < 2 or r1 - r0 < 2:
             return None
-        ys, xs = np.nonzero(self.lo.logodds[r0:r1, c0:c1] > self.occupied_logodds)
+        occupied = cv2.findNonZero((self.lo.logodds[r0:r1, c0:c1] > self.occupied_logodds).view(np.uint8))
+        if occupied is None:
+            return None
+        # (x, y) in raster order, as np.nonzero gives them; OpenCV 4 adds an axis of length 1
+        occupied = occupied.reshape(-1, 2).astype(np.int64)
+        xs, ys = occupied[:, 0], occupied[:, 1]
         cell = self.sums[ys + r0, xs + c0]  # [K, 3]
         seen = cell[:, 2] > 0
         ys, xs, cell = ys[seen], xs[seen], cell[seen]
@@ -218,14 +235,16 @@ class ScanMap:
         dist, labels = cv2.distanceTransformWithLabels(
             src, cv2.DIST_L2, cv2.DIST_MASK_3, labelType=cv2.DIST_LABEL_PIXEL
         )
-        nearest = labels.astype(np.int32) - 1
-        nearest[dist * res > reach] = -1
+        labels[dist > reach / res] = 0
+        nearest = np.full((n1r - n0r + 2, n1c - n0c + 2), -1, dtype=np.int32)  # a border of -1
+        np.subtract(labels, 1, out=nearest[1:-1, 1:-1])
         clear = None
         if moving_margin_m is not None:
             side = 2 * math.ceil(moving_margin_m / res) + 1
             free = (self.lo.logodds[r0:r1, c0:c1] < self.free_logodds).astype(np.uint8)
             clear = cv2.erode(free, np.ones((side, side), np.uint8), borderValue=0).astype(bool)
-        return MapView(pts, normals, len(pts), nearest, (vx0, vy0), res, (x_m, y_m), clear, True, (n0r, n0c))
+        corner = (n0r - 1, n0c - 1)  # the border's
+        return MapView(pts, normals, len(pts), nearest, (vx0, vy0), res, (x_m, y_m), clear, True, corner)
 
 
 @dataclass(frozen=True)

@@ -213,6 +213,7 @@ class Keyframe:
     wraps: bool  # the scan covers the full circle
     count: int  # usable beams
     usable_xy: np.ndarray  # [2, B] x row, y row: the points, unusable beams at infinity (association)
+    lines: np.ndarray  # [3, B]: each point's line as rows normal x, normal y, offset (normal · point)
     map_frame: bool = False
 
     def associate(self, px: np.ndarray, py: np.ndarray, max_d: float) -> tuple[np.ndarray, np.ndarray]:
@@ -254,7 +255,18 @@ def make_keyframe(
     normals = np.column_stack([-np.sin(theta), np.cos(theta)])
     normals[~usable] = np.nan
     far = np.ascontiguousarray(np.where(usable[:, None], pts, np.inf).T)
-    return Keyframe(pts, normals, offset, float(angles_rad[0]), inc, bool(wraps), int(usable.sum()), far)
+    lines = line_table(pts, normals)
+    return Keyframe(
+        pts, normals, offset, float(angles_rad[0]), inc, bool(wraps), int(usable.sum()), far, lines
+    )
+
+
+def line_table(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Reference lines [3, K] (normal x, normal y, normal · point) from points and normals [K, 2]: one
+    gather per ICP iteration then gives a correspondence's residual as n · p - offset."""
+    return np.ascontiguousarray(
+        np.vstack([normals[:, 0], normals[:, 1], np.einsum("ij,ij->i", normals, points)])
+    )
 
 
 @dataclass(frozen=True)
@@ -271,16 +283,18 @@ def _associate(kf: Keyframe, px: np.ndarray, py: np.ndarray, max_d: float) -> tu
     from the keyframe's sensor. Returns (point indices, keyframe beam indices) of pairs within max_d."""
     ox, oy, oyaw = kf.offset
     bearing = np.arctan2(py - oy, px - ox) - (oyaw + kf.angle_min)
-    bearing %= 2.0 * np.pi
     n = len(kf.points)
-    b = np.rint(bearing / kf.angle_increment).astype(np.int64)
-    cand = b[:, None] + _OFFSETS[None, :]
-    cand = cand % n if kf.wraps else np.clip(cand, 0, n - 1)
-    d2 = (kf.usable_xy[0][cand] - px[:, None]) ** 2 + (kf.usable_xy[1][cand] - py[:, None]) ** 2
-    best = np.argmin(d2, axis=1)
-    rows = np.arange(len(px))
-    ok = d2[rows, best] <= max_d * max_d
-    return rows[ok], cand[rows, best][ok]
+    if kf.wraps:  # the integer modulo below wraps the beam index
+        cand = np.rint(bearing / kf.angle_increment).astype(np.int64)[:, None] + _OFFSETS
+        cand %= n
+    else:
+        bearing %= 2.0 * np.pi
+        cand = np.rint(bearing / kf.angle_increment).astype(np.int64)[:, None] + _OFFSETS
+        np.clip(cand, 0, n - 1, out=cand)
+    d2 = (kf.usable_xy[0].take(cand) - px[:, None]) ** 2 + (kf.usable_xy[1].take(cand) - py[:, None]) ** 2
+    flat = np.arange(0, d2.size, d2.shape[1]) + d2.argmin(axis=1)
+    ok = np.flatnonzero(d2.take(flat) <= max_d * max_d)
+    return ok, cand.take(flat[ok])
 
 
 _OFFSETS = np.arange(-SEARCH_BEAMS, SEARCH_BEAMS + 1)
@@ -292,6 +306,7 @@ class Reference(Protocol):
 
     points: np.ndarray  # [K, 2] reference points
     normals: np.ndarray  # [K, 2]
+    lines: np.ndarray  # [3, K]: normal x, normal y, normal · point (``line_table``)
     count: int  # usable points
     map_frame: bool  # points are in the map frame (lever arms measured from the pose, not the origin)
 
@@ -357,19 +372,19 @@ def icp(
         inl = len(i_src)
         if inl < settings.min_inliers:
             return Match(x, fail_cov, False, inl, False)
-        nrm = kf.normals[i_kf]
-        q = kf.points[i_kf]
+        line = kf.lines[:, i_kf]
+        nx, ny = line[0], line[1]
         pxm, pym = px[i_src], py[i_src]
-        nx, ny = nrm[:, 0], nrm[:, 1]
-        r = nx * (pxm - q[:, 0]) + ny * (pym - q[:, 1])
-        # the Jacobian's columns: nx, ny and, as d(R p)/dtheta = [-(py - ty), (px - tx)], jt
-        jt = ny * (pxm - tx) - nx * (pym - ty)
+        r = nx * pxm + ny * pym - line[2]
+        # the Jacobian's rows: nx, ny and, as d(R p)/dtheta = [-(py - ty), (px - tx)], the rotation's
+        jac = np.empty((3, inl))
+        jac[0], jac[1] = nx, ny
+        jac[2] = ny * (pxm - tx) - nx * (pym - ty)
         # Huber weights keep the few wrong correspondences from pulling
         w = np.minimum(1.0, HUBER_M / np.maximum(np.abs(r), 1e-12))
-        wx, wy, wt = w * nx, w * ny, w * jt
-        hxy, hxt, hyt = float(wx @ ny), float(wx @ jt), float(wy @ jt)
-        H = np.array([[float(wx @ nx), hxy, hxt], [hxy, float(wy @ ny), hyt], [hxt, hyt, float(wt @ jt)]])
-        g = np.array([float(wx @ r), float(wy @ r), float(wt @ r)])
+        jw = jac * w
+        H = jw @ jac.T
+        g = jw @ r
         Ht = H + (1e-9 * (H[0, 0] + H[1, 1] + H[2, 2]) + 1e-12) * _EYE3
         gt = g
         if prior_info is not None:
