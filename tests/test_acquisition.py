@@ -654,6 +654,27 @@ def test_scan_map_view_pairs_points_with_the_wall_they_hit() -> None:
     assert clear.in_clear(probe).tolist() == [True, False, False, True]
 
 
+def test_a_degenerate_match_from_the_wheels_seed_does_not_replace_the_chains() -> None:
+    """Where the wheels slip and the map constrains only part of the pose, the match seeded by the wheels
+    keeps the slip along the rest: more inliers must not make it win (building7 tb3_6 turned 0.09 rad
+    in two scans so, and its map with it)."""
+    from msotool.acquisition.scanmap import wheel_seed_wins
+    from msotool.acquisition.scanmatch import Match
+
+    def match(ok: bool, inliers: int, degenerate: bool) -> Match:
+        return Match(np.zeros(3), np.eye(3), ok, inliers, degenerate)
+
+    chain = match(True, 200, True)
+    # the keyframe matches measured the chain's motion fully: a degenerate wheel match has the slip in it
+    assert not wheel_seed_wins(chain, match(True, 300, True), chain_measured=True)
+    assert wheel_seed_wins(chain, match(True, 300, False), chain_measured=True)  # fully measured, more
+    assert not wheel_seed_wins(chain, match(True, 210, False), chain_measured=True)  # not clearly more
+    # the keyframe matches were degenerate too (the chain may have followed a person walking past)
+    assert wheel_seed_wins(chain, match(True, 300, True), chain_measured=False)
+    assert wheel_seed_wins(match(False, 10, False), match(True, 100, True), chain_measured=True)
+    assert not wheel_seed_wins(match(False, 10, False), match(False, 20, False), chain_measured=False)
+
+
 @pytest.mark.parametrize("with_odom", [True, False])
 def test_scan_to_map_reduces_drift_of_the_keyframe_chain(with_odom: bool) -> None:
     log = synthetic_robot(seed=0, duration_s=60.0, with_odom=with_odom)

@@ -27,6 +27,7 @@ from .mapping import LogOddsMap
 from .scanmatch import (
     MOVING_MAX_SHARE,
     LaserOdometry,
+    Match,
     between,
     compose,
     icp,
@@ -257,6 +258,20 @@ class MapMatches:
     degenerate: np.ndarray  # bool [N]
 
 
+def wheel_seed_wins(chain: Match, wheels: Match, chain_measured: bool) -> bool:
+    """Whether the match from the wheels' seed replaces the one from the keyframe chain's: where the
+    chain's failed, or where it explains clearly more of the scan (WHEEL_SEED_WINS times the inliers).
+    A degenerate match keeps its seed's motion along what it cannot see; where the keyframe matches
+    measured every direction of the chain's motion (``chain_measured``), the wheels' motion there is
+    the slip itself, so a degenerate match from the wheels' seed does not win (building7 tb3_6 at 169 s
+    took 0.09 rad of a slip in two scans so, and its map turned with it)."""
+    if not wheels.ok:
+        return False
+    if not chain.ok:
+        return True
+    return wheels.inliers > WHEEL_SEED_WINS * chain.inliers and not (wheels.degenerate and chain_measured)
+
+
 def refine_against_map(
     scans: Scans,
     order: np.ndarray,
@@ -332,7 +347,8 @@ def refine_against_map(
                 # the chain and the wheels disagree (the keyframe matcher followed a person walking past,
                 # or the wheels slipped): the seed whose match explains more of the scan wins
                 mw = icp(view, pts, wheel_guess, settings, prior)
-                if mw.ok and (not m.ok or mw.inliers > WHEEL_SEED_WINS * m.inliers):
+                measured = bool(chain.ok[j - 1 : j + 1].all() and not chain.degenerate[j - 1 : j + 1].any())
+                if wheel_seed_wins(m, mw, measured):
                     m = mw
                     guess = wheel_guess
                     warnings["scan-to-map: matched from the wheels' motion, not the keyframe chain's"] += 1
