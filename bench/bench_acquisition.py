@@ -26,6 +26,8 @@ from msotool.acquisition.scanmap import refine_against_map
 from msotool.acquisition.scanmatch import compose, laser_odometry, sensor_offset
 from msotool.config import MappingSettings, ScanMatchSettings
 
+REFERENCE_NAIVE_PER_S = 90.0  # the naive loop's speed on the machine issue 4's targets were set on
+
 
 def naive_update(
     L: np.ndarray,
@@ -130,6 +132,11 @@ def main() -> None:
     print(f"scan matching (point-to-line ICP against keyframes):        {match:8.0f} scans/s per core")
     print(f"  scan-to-map refinement alone:                             {refine:8.0f} scans/s per core")
     print(f"  keyframe ICP + scan-to-map (scanmatch.scan_to_map: true): {both:8.0f} scans/s per core")
+    # this machine's speed varies 2-3x from day to day; issue 4 set its targets where the naive loop ran
+    # 90 scans/s, and matching is interpreter-bound as that loop is: the figures at that speed
+    k = REFERENCE_NAIVE_PER_S / naive
+    print(f"at the targets' reference speed (naive loop {REFERENCE_NAIVE_PER_S:.0f}/s, x{k:.2f}):")
+    print(f"  grid update {fast * k:.0f}, keyframe ICP {match * k:.0f}, ICP + scan-to-map {both * k:.0f}")
 
 
 if __name__ == "__main__":
