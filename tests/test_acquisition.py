@@ -273,6 +273,22 @@ def test_stamps_older_than_the_previous_are_dropped_and_counted() -> None:
     assert w["odom: repeated stamp, dropped"] == 1
 
 
+def test_odometry_with_non_finite_poses_is_dropped_counted_and_survived() -> None:
+    """A driver's glitch (NaN or inf in a pose) used to reach the grid's growth and stop the run."""
+    log = synthetic_robot(seed=0, duration_s=30.0)
+    assert log.odom is not None and log.ground_truth is not None
+    x, yaw = log.odom.x.copy(), log.odom.yaw.copy()
+    x[100:103] = np.nan
+    yaw[200] = np.inf
+    bad = replace(log, odom=replace(log.odom, x=x, yaw=yaw))
+    clean, glitched = _acquire(log), _acquire(bad)
+    assert glitched.warnings["odom: non-finite pose, dropped"] == 4
+    assert glitched.odom is not None and np.isfinite(glitched.odom.x).all()
+    assert np.isfinite(glitched.ekf.x).all() and np.isfinite(glitched.ekf.yaw).all()
+    gt = log.ground_truth.trajectory()
+    assert ate_m(glitched.ekf, gt) < ate_m(clean.ekf, gt) + 0.005
+
+
 def test_insane_covariances_fall_back_to_settings() -> None:
     cov = np.zeros((4, 2, 2))
     cov[1] = np.diag([0.01, 0.02])

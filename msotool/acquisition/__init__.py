@@ -60,6 +60,15 @@ def monotonic_indices(stamps: np.ndarray, topic: str, warnings: Counter[str]) ->
     return np.flatnonzero(keep)
 
 
+def usable_odometry(od: Odometry, topic: str, warnings: Counter[str]) -> np.ndarray:
+    """Indices (arrival order) of the odometry messages kept: a non-finite pose (a driver's glitch) is
+    dropped and counted, then :func:`monotonic_indices` applies."""
+    finite = np.flatnonzero(np.isfinite(od.x) & np.isfinite(od.y) & np.isfinite(od.yaw))
+    if len(finite) < len(od.stamps):
+        warnings[f"{topic}: non-finite pose, dropped"] += len(od.stamps) - len(finite)
+    return finite[monotonic_indices(od.stamps[finite], topic, warnings)]
+
+
 def _odom_poses(od: Odometry, idx: np.ndarray) -> np.ndarray:
     return np.column_stack([od.x[idx], od.y[idx], od.yaw[idx]]).astype(np.float64)
 
@@ -115,7 +124,7 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
     odom_traj: Trajectory | None = None
     od_stamps = od_poses = od_var = None
     if log.odom is not None and len(log.odom) >= 2:
-        oi = monotonic_indices(log.odom.stamps, "odom", warnings)
+        oi = usable_odometry(log.odom, "odom", warnings)
         if len(oi) >= 2:
             od_stamps = log.odom.stamps[oi].astype(np.float64)
             raw = _odom_poses(log.odom, oi)
@@ -142,7 +151,7 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         use_recorded_lo = False
     if use_recorded_lo and log.laser_odom is not None:
         lo = log.laser_odom
-        li = monotonic_indices(lo.stamps, "laser_odom", warnings)
+        li = usable_odometry(lo, "laser_odom", warnings)
         raw = _odom_poses(lo, li)
         rel_chain = between(raw[0], raw)
         n = len(li)

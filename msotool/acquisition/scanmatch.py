@@ -523,6 +523,8 @@ def laser_odometry(
             if len(pts) >= settings.min_inliers:
                 kf = make_keyframe(scans.ranges[si], angles, scans.range_min, rmax, offset)
                 kf_i, kf_free = j, free_now
+            else:
+                warnings["scanmatch: too few returns for a first keyframe"] += 1
             kf_index[j] = j
             ok[j] = kf is not None
             cov[j] = np.diag([fail_var] * 3) if kf is None else np.zeros((3, 3))
