@@ -70,7 +70,7 @@ class EkfSettings:
     calibration_memory_s: float = 30.0  # forgetting time constant of that fit
     adaptive_noise: bool = True  # wheel noise measured against the keyframe matches, not odom_std_*
     map_drift_std_m: float = 0.003  # per √s: random walk of the robot's own map against the truth
-    map_drift_std_rad: float = 0.003
+    map_drift_std_rad: float = 0.001  # per √s: of its yaw (which moves its x, y as the robot drives)
 
 
 @dataclass(frozen=True)

@@ -8,8 +8,12 @@ is none). Correct, per scan, with up to two laser measurements:
   cross-covariances, and drift grows only where the keyframe changes;
 - the map match (scan-to-map), an absolute pose in the map frame, read through a map-drift state: the
   robot's own map drifts slowly as it is built, so a map match tells the pose plus that drift. The drift
-  is a random walk (``map_drift_std_*``); wheels that do not drift then keep the pose and the map's drift
-  goes into the drift state.
+  is a random walk (``map_drift_std_*``) of a rigid error of the map where the robot is: its yaw also
+  turns the robot's motion through the map, so the drift's x, y move by (R(drift yaw) - I) times each
+  displacement (a map built turned by a few mrad puts the robot off sideways as it drives, as a chained
+  odometry's yaw error does). Wheels that do not drift then keep the pose, and a turned map goes into the
+  drift state as one yaw rather than into the pose's yaw, the one other explanation of both its yaw and
+  its growing sideways offset.
 
 A measurement beyond the Mahalanobis gate is judged by the third opinion: where the map match sides with
 the keyframe match, the wheels slipped (the prior is widened and both are taken); where it sides with
@@ -90,6 +94,13 @@ class _Filter(ExtendedKalmanFilter):  # type: ignore[misc]
 
     def predict_x(self, u: object = 0) -> None:
         x = self.x[:, 0]
+        before = x[0:2].copy()
+        self._move(x)
+        # the map is rotated by the drift's yaw where the robot is: moving through it, the robot's map
+        # position drifts off its own by that rotation of its motion (as a chained odometry's does)
+        x[5:7] += (_rot2(float(x[7])) - np.eye(2)) @ (x[0:2] - before)
+
+    def _move(self, x: np.ndarray) -> None:
         c, s = math.cos(x[2]), math.sin(x[2])
         if self.increment is not None:
             dx, dy, dth = self.increment
@@ -123,6 +134,24 @@ class _Filter(ExtendedKalmanFilter):  # type: ignore[misc]
         p[:] = a @ p @ a.T
         p[CLONE, CLONE] += jr @ cov @ jr.T
         self.x[CLONE, 0] = compose(k, rel)
+
+
+def _rot2(yaw: float) -> np.ndarray:
+    """The 2-D rotation matrix by ``yaw``."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s], [s, c]])
+
+
+def _couple_drift(x: np.ndarray, F: np.ndarray, disp: np.ndarray) -> None:
+    """The drift rows of the motion Jacobian ``F`` (whose pose rows are set) for a displacement ``disp``
+    [2] of the robot: the drift's x, y move by (R(drift yaw) - I) times it (see ``_Filter.predict_x``)."""
+    th = float(x[7])
+    c, s = math.cos(th), math.sin(th)
+    disp_j = F[0:2, :].copy()
+    disp_j[0, 0] -= 1.0
+    disp_j[1, 1] -= 1.0
+    F[5:7, :] += (_rot2(th) - np.eye(2)) @ disp_j
+    F[5:7, 7] += np.array([[-s, -c], [c, -s]]) @ disp
 
 
 def _h_relative(x: np.ndarray) -> np.ndarray:
@@ -272,6 +301,11 @@ def run_ekf(
                 Q[3, 3] = settings.process_std_v**2 * dt
                 Q[4, 4] = settings.process_std_w**2 * dt
             if dt > 0:
+                if f.increment is not None:
+                    disp = _rot2(yaw) @ f.increment[:2]
+                else:
+                    disp = float(f.x[3, 0]) * dt * np.array([c, s])
+                _couple_drift(f.x[:, 0], F, disp)
                 f.F, f.Q = F, Q
                 f.predict()
         j = int(slot[i])
