@@ -393,6 +393,29 @@ def test_ekf_keeps_wheels_that_do_not_drift_and_puts_the_map_drift_in_its_drift_
     assert np.abs(res.poses[at, 1]).max() < 0.01  # the map's path ends 0.1 m to the side
 
 
+def test_ekf_puts_a_map_built_turned_into_the_drift_not_into_the_pose_yaw() -> None:
+    # a map built with a yaw error growing to 10 mrad over a 6 m drive: the map's path bends 3 cm to
+    # the side. Wheels as the noise fit leaves good ones (3 mm/√s, 0.25 mrad/√s) keep the pose: the
+    # drift's yaw turns the robot's motion through the map (with independent drift x, y and yaw, 4-6 mm
+    # of it went into the pose)
+    t = np.arange(0.0, 60.0, 0.05)
+    ms = t[::4] + 0.01
+    truth = _straight(ms, 0.1)
+    th = 0.01 * (ms - ms[0]) / (ms[-1] - ms[0])
+    step = np.diff(truth[:, 0], prepend=truth[0, 0])
+    pose = np.column_stack([np.cumsum(np.cos(th) * step), np.cumsum(np.sin(th) * step), th])
+    ok = np.ones(len(ms), dtype=bool)
+    ok[0] = False
+    cov = np.tile(np.diag([1e-6, 1e-6, 1e-6]), (len(ms), 1, 1))
+    laser = replace(_keyframe_matches(ms, truth), map_pose=pose, map_cov=cov, map_ok=ok)
+    wheels = Wheels(t, _straight(t, 0.1), np.array([3e-3, 3e-3, 2.5e-4]) ** 2 * np.diff(t)[:, None])
+    res = run_ekf(EkfSettings(), Counter(), wheels, laser)
+    at = np.isin(res.stamps, ms)
+    assert pose[-1, 1] > 0.029
+    assert np.abs(res.poses[at, 1]).max() < 0.003
+    assert np.abs(res.poses[at, 2]).max() < 7e-4
+
+
 def test_ekf_follows_the_map_where_the_wheels_drift() -> None:
     # wheels with a yaw bias of 2 degrees/s; exact map matches: the EKF stays on them
     t = np.arange(0.0, 30.0, 0.05)
