@@ -98,7 +98,7 @@ class _Filter(ExtendedKalmanFilter):  # type: ignore[misc]
         self._move(x)
         # the map is rotated by the drift's yaw where the robot is: moving through it, the robot's map
         # position drifts off its own by that rotation of its motion (as a chained odometry's does)
-        x[5:7] += (_rot2(float(x[7])) - np.eye(2)) @ (x[0:2] - before)
+        x[5:7] += (_rotation(float(x[7]))[:2, :2] - np.eye(2)) @ (x[0:2] - before)
 
     def _move(self, x: np.ndarray) -> None:
         c, s = math.cos(x[2]), math.sin(x[2])
@@ -136,12 +136,6 @@ class _Filter(ExtendedKalmanFilter):  # type: ignore[misc]
         self.x[CLONE, 0] = compose(k, rel)
 
 
-def _rot2(yaw: float) -> np.ndarray:
-    """The 2-D rotation matrix by ``yaw``."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s], [s, c]])
-
-
 def _couple_drift(x: np.ndarray, F: np.ndarray, disp: np.ndarray) -> None:
     """The drift rows of the motion Jacobian ``F`` (whose pose rows are set) for a displacement ``disp``
     [2] of the robot: the drift's x, y move by (R(drift yaw) - I) times it (see ``_Filter.predict_x``)."""
@@ -150,7 +144,7 @@ def _couple_drift(x: np.ndarray, F: np.ndarray, disp: np.ndarray) -> None:
     disp_j = F[0:2, :].copy()
     disp_j[0, 0] -= 1.0
     disp_j[1, 1] -= 1.0
-    F[5:7, :] += (_rot2(th) - np.eye(2)) @ disp_j
+    F[5:7, :] += (_rotation(th)[:2, :2] - np.eye(2)) @ disp_j
     F[5:7, 7] += np.array([[-s, -c], [c, -s]]) @ disp
 
 
@@ -302,7 +296,7 @@ def run_ekf(
                 Q[4, 4] = settings.process_std_w**2 * dt
             if dt > 0:
                 if f.increment is not None:
-                    disp = _rot2(yaw) @ f.increment[:2]
+                    disp = _rotation(yaw)[:2, :2] @ f.increment[:2]
                 else:
                     disp = float(f.x[3, 0]) * dt * np.array([c, s])
                 _couple_drift(f.x[:, 0], F, disp)
