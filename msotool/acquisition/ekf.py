@@ -214,6 +214,76 @@ def _less_motion(rel: np.ndarray, wheel_rel: np.ndarray, cov: np.ndarray) -> boo
     return laser < wheels
 
 
+def _increment_var(wheels: Wheels, t: float, dt: float) -> np.ndarray:
+    """The variance (body x, body y, yaw) of the wheels' increment over the ``dt`` before ``t``: the
+    share ``dt`` is of the odometry interval it falls in."""
+    k = int(np.searchsorted(wheels.stamps, t, side="left")) - 1
+    k = min(max(k, 0), len(wheels.inc_var) - 1)
+    frac = dt / max(float(wheels.stamps[k + 1] - wheels.stamps[k]), 1e-9)
+    return np.asarray(wheels.inc_var[k] * frac)
+
+
+def _predict(
+    f: _Filter, dt: float, inc: np.ndarray | None, inc_var: np.ndarray | None, settings: EkfSettings
+) -> None:
+    """Move the filter over ``dt`` by the wheels' increment ``inc`` (body x, y, yaw, with variances
+    ``inc_var``), or at constant velocity where there is none (None)."""
+    yaw = float(f.x[2, 0])
+    c, s = math.cos(yaw), math.sin(yaw)
+    F = np.eye(DIM)
+    Q = np.zeros((DIM, DIM))
+    drift_q = np.array([settings.map_drift_std_m**2] * 2 + [settings.map_drift_std_rad**2])
+    Q[DRIFT, DRIFT] = np.diag(drift_q * dt)
+    f.increment, f.dt = inc, dt
+    if inc is not None and inc_var is not None:
+        F[0, 2] = -s * inc[0] - c * inc[1]
+        F[1, 2] = c * inc[0] - s * inc[1]
+        F[3, 3] = F[4, 4] = 0.0
+        rot = np.array([[c, -s], [s, c]])
+        Q[:2, :2] = rot @ np.diag(inc_var[:2]) @ rot.T
+        Q[2, 2] = inc_var[2]
+        Q[3, 3] = settings.odom_std_v**2
+        Q[4, 4] = settings.odom_std_w**2
+    else:
+        v = float(f.x[3, 0])
+        F[0, 2], F[0, 3] = -s * v * dt, c * dt
+        F[1, 2], F[1, 3] = c * v * dt, s * dt
+        F[2, 4] = dt
+        Q[0, 0] = Q[1, 1] = settings.process_std_xy_m**2 * dt
+        Q[2, 2] = settings.process_std_yaw_rad**2 * dt
+        Q[3, 3] = settings.process_std_v**2 * dt
+        Q[4, 4] = settings.process_std_w**2 * dt
+    if dt > 0:
+        if inc is not None:
+            disp = _rotation(yaw)[:2, :2] @ inc[:2]
+        else:
+            disp = float(f.x[3, 0]) * dt * np.array([c, s])
+        _couple_drift(f.x[:, 0], F, disp)
+        f.F, f.Q = F, Q
+        f.predict()
+
+
+def _third_opinion(
+    f: _Filter,
+    z_world: np.ndarray,
+    rel_r: np.ndarray,
+    map_pose: np.ndarray,
+    map_cov: np.ndarray,
+    settings: EkfSettings,
+) -> str | None:
+    """The map match's verdict on a keyframe match beyond the gate (seen at ``z_world``, covariance
+    ``rel_r``): "slip" where the map sides with the laser, "bad match" where it sides with the wheels
+    (the prediction), None where it sides with neither."""
+    m = _residual(map_pose - f.x[DRIFT, 0], z_world)
+    sm = rel_r + map_cov + f.P[DRIFT, DRIFT] + f.P[CLONE, CLONE]
+    if _mahalanobis2(m, sm) <= settings.gate_chi2:
+        return "slip"
+    ya = _residual(map_pose, _h_map(f.x[:, 0]))
+    if _mahalanobis2(ya, _H_MAP @ f.P @ _H_MAP.T + map_cov) <= settings.gate_chi2:
+        return "bad match"
+    return None
+
+
 def run_ekf(
     settings: EkfSettings,
     warnings: Counter[str],
@@ -249,8 +319,6 @@ def run_ekf(
     f = _Filter()
     f.x = np.zeros((DIM, 1))
     f.P = np.diag([1e-9] * 3 + [1.0, 1.0] + [1e-12] * 3 + [1e-9] * 3)
-    drift_q = np.array([settings.map_drift_std_m**2] * 2 + [settings.map_drift_std_rad**2])
-    qxy, qyaw = settings.process_std_xy_m**2, settings.process_std_yaw_rad**2
     out = np.zeros((len(all_t), 3))
     accepted = gated = 0
     gated_run = map_gated_run = rejected_run = 0
@@ -263,45 +331,11 @@ def run_ekf(
         blind = True  # the prediction had no odometry (constant velocity): no evidence to gate with
         if i > 0:
             dt = float(t - all_t[i - 1])
-            yaw = float(f.x[2, 0])
-            c, s = math.cos(yaw), math.sin(yaw)
-            F = np.eye(DIM)
-            Q = np.zeros((DIM, DIM))
-            Q[DRIFT, DRIFT] = np.diag(drift_q * dt)
             if odom_at is not None and wheels is not None and inside[i] and inside[i - 1]:
-                inc = between(odom_at[i - 1], odom_at[i])
-                f.increment, f.dt = inc, dt
                 blind = False
-                F[0, 2] = -s * inc[0] - c * inc[1]
-                F[1, 2] = c * inc[0] - s * inc[1]
-                F[3, 3] = F[4, 4] = 0.0
-                k = int(np.searchsorted(wheels.stamps, t, side="left")) - 1
-                k = min(max(k, 0), len(wheels.inc_var) - 1)
-                frac = dt / max(float(wheels.stamps[k + 1] - wheels.stamps[k]), 1e-9)
-                var = wheels.inc_var[k] * frac
-                rot = np.array([[c, -s], [s, c]])
-                Q[:2, :2] = rot @ np.diag(var[:2]) @ rot.T
-                Q[2, 2] = var[2]
-                Q[3, 3] = settings.odom_std_v**2
-                Q[4, 4] = settings.odom_std_w**2
+                _predict(f, dt, between(odom_at[i - 1], odom_at[i]), _increment_var(wheels, t, dt), settings)
             else:
-                f.increment, f.dt = None, dt
-                v = float(f.x[3, 0])
-                F[0, 2], F[0, 3] = -s * v * dt, c * dt
-                F[1, 2], F[1, 3] = c * v * dt, s * dt
-                F[2, 4] = dt
-                Q[0, 0] = Q[1, 1] = qxy * dt
-                Q[2, 2] = qyaw * dt
-                Q[3, 3] = settings.process_std_v**2 * dt
-                Q[4, 4] = settings.process_std_w**2 * dt
-            if dt > 0:
-                if f.increment is not None:
-                    disp = _rotation(yaw)[:2, :2] @ f.increment[:2]
-                else:
-                    disp = float(f.x[3, 0]) * dt * np.array([c, s])
-                _couple_drift(f.x[:, 0], F, disp)
-                f.F, f.Q = F, Q
-                f.predict()
+                _predict(f, dt, None, None, settings)
         j = int(slot[i])
         if j >= 0 and laser is not None:
             laser_view = None  # the pose the laser saw, kept as the reference when its match is gated
@@ -323,17 +357,10 @@ def run_ekf(
                 y = _residual(rel_z[:, 0], rel_h(f.x).ravel())
                 rel_bad = not blind and _mahalanobis2(y, hj @ f.P @ hj.T + rel_r) > settings.gate_chi2
             map_here = laser.map_ok is not None and bool(laser.map_ok[j])
-            verdict = None  # "slip" (the map sides with the laser) or "bad match" (with the wheels)
+            verdict = None
             if rel_bad and map_here and laser.map_pose is not None and laser.map_cov is not None:
                 assert z_world is not None and rel_r is not None
-                m = _residual(laser.map_pose[j] - f.x[DRIFT, 0], z_world)
-                sm = rel_r + laser.map_cov[j] + f.P[DRIFT, DRIFT] + f.P[CLONE, CLONE]
-                if _mahalanobis2(m, sm) <= settings.gate_chi2:
-                    verdict = "slip"
-                else:
-                    ya = _residual(laser.map_pose[j], _h_map(f.x[:, 0]))
-                    if _mahalanobis2(ya, _H_MAP @ f.P @ _H_MAP.T + laser.map_cov[j]) <= settings.gate_chi2:
-                        verdict = "bad match"
+                verdict = _third_opinion(f, z_world, rel_r, laser.map_pose[j], laser.map_cov[j], settings)
             if rel_z is not None:
                 assert rel_h is not None and rel_hj is not None and rel_r is not None and z_world is not None
                 less = True
