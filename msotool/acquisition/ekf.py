@@ -263,6 +263,15 @@ def _predict(
         f.predict()
 
 
+def _stand(f: _Filter, slip: np.ndarray, match_cov: np.ndarray) -> None:
+    """Take back the wheels' motion since a slip began (``slip``, map frame) along what a match with
+    covariance ``match_cov`` cannot see (a corridor's axis): no sensor says the robot moved there, and a
+    slipping robot stands. The yaw is the match's to correct."""
+    step = np.array([slip[0], slip[1], 0.0])
+    unseen = step - _observed(step, match_cov)
+    f.x[0:2, 0] -= unseen[:2]
+
+
 def _third_opinion(
     f: _Filter,
     z_world: np.ndarray,
@@ -405,12 +414,8 @@ def run_ekf(
                             and inside[i]
                             and np.isfinite(wheels_at[start, 0])
                         ):
-                            # along what the match cannot see (a corridor's axis) the wheels' motion
-                            # since the slip began is the slip's: a slipping robot stands
                             step = _rotation(float(post[start, 2])) @ between(wheels_at[start], odom_at[i])
-                            step[2] = 0.0  # the yaw is the match's to correct
-                            unseen = step - _observed(step, to_world @ rel_r @ to_world.T)
-                            f.x[0:2, 0] -= unseen[:2]
+                            _stand(f, step, to_world @ rel_r @ to_world.T)
                     slipping = rel_bad  # until a match agrees with the wheels again, they still slip
                     gated_event = -1
                     gated_run = rejected_run = 0
