@@ -2,6 +2,10 @@
 targets checked (EKF <= 0.6 x wheel ATE where the wheels drift, within 2 cm of them where they do not,
 EKF <= laser). Sessions are sample-log folders or fresh simulations (``sim:office3:11``: scenario and seed).
 
+"EKF <= laser" is checked within LASER_TOLERANCE_M, as "within 2 cm of the wheels" is: an ATE moves by
+several mm when a match converges 1e-4 m differently, so a strict inequality between two estimates that
+share their scans is a coin toss where they are mm apart. Every robot above its laser is counted too.
+
 Run: ``python3 bench/acquisition_accuracy.py sample_logs/office3 sim:office3:11 [--set key=value ...]``.
 """
 
@@ -19,6 +23,7 @@ from msotool.io.recordings import open_session
 from msotool.metrics.trajectory import ate_m
 
 DRIFT_FREE_M = 1e-3  # wheel ATE below this: the wheels do not drift
+LASER_TOLERANCE_M = 0.01
 
 
 def _session_paths(spec: str, tmp: str) -> str:
@@ -59,8 +64,8 @@ def verdict(odom: float, laser: float, ekf: float) -> str:
             bad.append("> wheels + 2 cm")
     elif ekf > 0.6 * odom:
         bad.append("> 0.6 x wheels")
-    if ekf > laser:
-        bad.append("> laser")
+    if ekf > laser + LASER_TOLERANCE_M:
+        bad.append("> laser + 1 cm")
     return "ok" if not bad else "MISS: " + ", ".join(bad)
 
 
@@ -74,14 +79,21 @@ def main() -> None:
         results = list(pool.map(measure, args.sessions, [tuple(args.overrides)] * len(args.sessions)))
     print(f"{'session':24} {'robot':6} {'odom':>7} {'laser':>7} {'ekf':>7}  targets")
     misses = 0
-    ekfs = []
+    ekfs, lasers = [], []
     for rows in results:
         for spec, name, odom, laser, ekf in rows:
             v = verdict(odom, laser, ekf)
             misses += v != "ok"
             ekfs.append(ekf)
-            print(f"{spec:24} {name:6} {odom:7.3f} {laser:7.3f} {ekf:7.3f}  {v}")
-    print(f"{len(ekfs)} robots, mean EKF ATE {np.mean(ekfs):.4f} m, {misses} missing a target")
+            lasers.append(laser)
+            above = f"  (EKF {1e3 * (ekf - laser):+.1f} mm over the laser)" if ekf > laser else ""
+            print(f"{spec:24} {name:6} {odom:7.3f} {laser:7.3f} {ekf:7.3f}  {v}{above}")
+    over = [e - la for e, la in zip(ekfs, lasers, strict=True) if e > la]
+    print(
+        f"{len(ekfs)} robots, mean ATE laser {np.nanmean(lasers):.4f} m, EKF {np.mean(ekfs):.4f} m, "
+        f"{misses} missing a target; EKF above the laser on {len(over)}"
+        + (f" (by at most {1e3 * max(over):.1f} mm)" if over else "")
+    )
 
 
 if __name__ == "__main__":
