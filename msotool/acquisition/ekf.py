@@ -230,6 +230,7 @@ def _predict(
     ``inc_var``), or at constant velocity where there is none (None)."""
     yaw = float(f.x[2, 0])
     c, s = math.cos(yaw), math.sin(yaw)
+    rot = _rotation(yaw)[:2, :2]
     F = np.eye(DIM)
     Q = np.zeros((DIM, DIM))
     drift_q = np.array([settings.map_drift_std_m**2] * 2 + [settings.map_drift_std_rad**2])
@@ -239,7 +240,6 @@ def _predict(
         F[0, 2] = -s * inc[0] - c * inc[1]
         F[1, 2] = c * inc[0] - s * inc[1]
         F[3, 3] = F[4, 4] = 0.0
-        rot = np.array([[c, -s], [s, c]])
         Q[:2, :2] = rot @ np.diag(inc_var[:2]) @ rot.T
         Q[2, 2] = inc_var[2]
         Q[3, 3] = settings.odom_std_v**2
@@ -254,10 +254,8 @@ def _predict(
         Q[3, 3] = settings.process_std_v**2 * dt
         Q[4, 4] = settings.process_std_w**2 * dt
     if dt > 0:
-        if inc is not None:
-            disp = _rotation(yaw)[:2, :2] @ inc[:2]
-        else:
-            disp = float(f.x[3, 0]) * dt * np.array([c, s])
+        # the robot's displacement in the map frame, which the map's drift turns
+        disp = rot @ inc[:2] if inc is not None else float(f.x[3, 0]) * dt * np.array([c, s])
         _couple_drift(f.x[:, 0], F, disp)
         f.F, f.Q = F, Q
         f.predict()
