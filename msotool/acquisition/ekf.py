@@ -333,7 +333,6 @@ def run_ekf(
     last_agreed = -1  # the last scan whose keyframe match agreed with the wheels
     gated_event = -1  # the event index of a scan whose match was dropped as a slip candidate
     clone = 0
-    wheels_at_clone = odom_at[0] if odom_at is not None and inside[0] else None
     for i, t in enumerate(all_t):
         blind = True  # the prediction had no odometry (constant velocity): no evidence to gate with
         if i > 0:
@@ -378,8 +377,8 @@ def run_ekf(
                     if laser.keyframe[p] == ref and laser.relative_ok[p] and np.isfinite(wheels_at[p, 0]):
                         laser_step = between(laser.relative[p], laser.relative[j])
                         less = _less_motion(laser_step, between(wheels_at[p], odom_at[i]), rel_r)
-                    elif wheels_at_clone is not None:
-                        less = _less_motion(laser.relative[j], between(wheels_at_clone, odom_at[i]), rel_r)
+                    elif np.isfinite(wheels_at[ref, 0]):  # since the keyframe
+                        less = _less_motion(laser.relative[j], between(wheels_at[ref], odom_at[i]), rel_r)
                 if rel_bad and verdict == "bad match":
                     warnings["ekf: laser match dropped, the map sides with the wheels"] += 1
                 elif rel_bad and verdict is None and not less and rejected_run < MAX_REJECTED:
@@ -447,7 +446,6 @@ def run_ekf(
                 else:
                     f.clone_as_matched(laser.relative[j], laser.relative_cov[j])
                 clone = j
-                wheels_at_clone = odom_at[i] if odom_at is not None and inside[i] else None
         f.x[2, 0] = float(wrap_angle(f.x[2, 0]))
         out[i] = f.x[POSE, 0]
     return EkfResult(all_t, out, accepted, gated)
