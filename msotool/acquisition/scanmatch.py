@@ -566,10 +566,8 @@ def laser_odometry(
         if m.ok and seed_motion is not None and settings.seed_gate_sigma is not None:
             # wheels do not err by this much in one scan interval, a confident wrong match does (a moving
             # robot as the only feature along a corridor): take the wheels' motion instead
-            dev = m.pose - init
-            dev[2] = float(wrap_angle(dev[2]))
             k = settings.seed_gate_sigma
-            if math.hypot(dev[0], dev[1]) > k * sd_xy or abs(dev[2]) > k * sd_th:
+            if _far(m.pose, init, k * sd_xy, k * sd_th):
                 warnings["scanmatch: match far from the wheel odometry, dropped"] += 1
                 m = Match(init, np.diag([fail_var] * 3), False, m.inliers, m.degenerate)
                 dropped = True
