@@ -27,32 +27,39 @@ class ScanMatchSettings:
 
     max_iterations: int = 30
     max_correspondence_m: float = 0.3
-    min_inliers: int = 40
-    min_inlier_ratio: float = 0.3
-    keyframe_distance_m: float = 0.3
-    keyframe_angle_rad: float = 0.3
+    min_inliers: int = 25
+    min_inlier_ratio: float = 0.2
+    keyframe_distance_m: float = 0.1
+    keyframe_angle_rad: float = 0.05
     failure_std_m: float = 10.0  # std assigned to a failed match: a large covariance, not a wrong pose
     std_xy_m: float = 0.002  # floor of a match's std (added to the ICP covariance)
     std_yaw_rad: float = 0.001
     covariance_scale: float = 10.0  # the ICP covariance sigma^2 H^-1 is this much too confident
-    match_range_max_m: float = 8.0  # returns farther than this are not used for matching
-    degenerate_std_m: float = (
-        0.05  # a match direction predicted less precise than this keeps the seed's motion
-    )
-    degenerate_ratio: float = 0.1  # ... and so does one measured by less than this share of the inliers
+    match_range_max_m: float = 50.0  # returns farther than this are not used for matching
+    degenerate_std_m: float = 0.2  # a match direction predicted less precise than this keeps the seed's motion
+    degenerate_ratio: float = 0.02  # ... and so does one measured by less than this share of the inliers
     seed_std_m: float = 0.03  # the wheels' motion as a prior of the match: std per scan interval ...
     seed_std_rad: float = 0.03
     seed_std_fraction: float = 0.2  # ... plus this fraction of the motion
     match_noise_m: float = 0.02  # the residual std that weighs the scan against that prior
     moving_margin_m: float | None = 0.15  # a return this far inside the other scan's free space moved
     seed_gate_sigma: float | None = None  # drop matches this many seed stds off the wheels (None: keep)
-    scan_to_map: bool = True  # refine each keyframe match against the robot's own map built so far
+    scan_to_map: bool = False  # refine each keyframe match against the robot's own map built so far
     map_rebuild_scans: int = 5  # the map view scans are matched against is rebuilt this often
     map_prior_std_m: float = 0.05  # the keyframe chain's motion as a prior of the map match
     map_prior_std_rad: float = 0.05
     map_degenerate_std_m: float = 0.005  # degenerate_std_m of the map match
     map_max_correction_m: float = 0.1  # a map match moving the seed's pose farther than this is dropped
     map_max_correction_rad: float = 0.05
+    # scan-to-submap laser odometry
+    local_map_scans: int = 30  # the local map holds the points of this many scans ...
+    voxel_m: float = 0.1  # ... one per voxel of this side
+    field_sigma_m: float = 0.1  # width of the likelihood field's peaks
+    search_linear_m: float = 0.3  # half-width of the correlative search around the predicted pose ...
+    search_angular_rad: float = 0.1
+    search_motion_fraction: float = 0.3  # ... plus this share of the predicted motion
+    max_speed_m_s: float = 2.0  # a wheel increment faster than this is a glitch, not a motion
+    max_turn_rate_rad_s: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -63,12 +70,14 @@ class EkfSettings:
     process_std_yaw_rad: float = 0.02
     process_std_v: float = 0.1
     process_std_w: float = 0.2
-    odom_std_v: float = 0.2  # m/s; used where the message's twist covariance is not sane
-    odom_std_w: float = 0.4  # rad/s
-    gate_chi2: float = 16.0  # Mahalanobis gate on the laser correction
-    calibrate_odometry: bool = True  # fit wheel scale and yaw model online against laser odometry
+    odom_std_v: float = 0.5  # m/s: the least noise assumed of the wheels (more where the message says so)
+    odom_std_w: float = 1.0  # rad/s
+    gate_chi2: float = 100.0  # Mahalanobis gate on one laser match (10 sigma: a wrong match, not noise)
+    consistency_scans: int = 20  # the window over which laser and wheels must agree ...
+    consistency_chi2: float = 1000.0  # ... to within this sum of squared Mahalanobis distances
+    calibrate_odometry: bool = False  # fit wheel scale and yaw model online against laser odometry
     calibration_memory_s: float = 30.0  # forgetting time constant of that fit
-    adaptive_noise: bool = True  # wheel noise measured against the keyframe matches, not odom_std_*
+    adaptive_noise: bool = False  # wheel noise measured against the keyframe matches, not odom_std_*
     map_drift_std_m: float = 0.003  # per √s: random walk of the robot's own map against the truth
     map_drift_std_rad: float = 0.001  # per √s: of its yaw (which moves its x, y as the robot drives)
 

@@ -14,12 +14,13 @@ import numpy as np
 
 from ..config import AcquisitionSettings
 from ..errors import InputError
+from .. import se2
 from ..model import Grid, Odometry, Pose2D, RobotLog, Scans, Trajectory, Window, wrap_angle
 from .ekf import LaserMatches, Wheels, run_ekf, sane_variances
 from .mapping import LogOddsMap, crop_grid
-from .scanmap import refine_against_map
-from .scanmatch import BASE_FRAMES, between, compose, laser_odometry, sensor_offset
-from .wheels import calibrate_odometry, scan_time_offset_s, twist_noise, wheel_rates
+from .laser_odometry import laser_odometry, plausible_increments
+from .scanmatch import BASE_FRAMES, between, compose, sensor_offset
+from .wheels import SLIP_LEVER_M, calibrate_odometry, measured_noise, scan_time_offset_s, twist_noise
 from .window import make_window
 
 __all__ = ["Acquired", "acquire"]
@@ -122,17 +123,19 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
     ekf_s = settings.ekf
     # --- wheel odometry --------------------------------------------------------------------------
     odom_traj: Trajectory | None = None
-    od_stamps = od_poses = od_var = None
+    od_stamps = od_poses = od_var = od_plausible = None
     if log.odom is not None and len(log.odom) >= 2:
         oi = usable_odometry(log.odom, "odom", warnings)
         if len(oi) >= 2:
             od_stamps = log.odom.stamps[oi].astype(np.float64)
             raw = _odom_poses(log.odom, oi)
             od_poses = between(raw[0], raw)  # the first odometry pose is the map frame's origin
-            od_var = sane_variances(
-                log.odom.twist_cov[oi], np.array([ekf_s.odom_std_v**2, ekf_s.odom_std_w**2])
-            )
+            # a driver's twist covariance is its claim; real wheels stall, slip and glitch, so the
+            # settings' std is a floor, not only a fallback
+            floor = np.array([ekf_s.odom_std_v**2, ekf_s.odom_std_w**2])
+            od_var = np.maximum(sane_variances(log.odom.twist_cov[oi], floor), floor)
             odom_traj = _traj(od_stamps, od_poses)
+            od_plausible = plausible_increments(od_stamps, od_poses, settings.scanmatch)
 
     # --- scans and laser odometry ----------------------------------------------------------------
     scans = log.scans if log.scans is not None and len(log.scans) > 0 else None
@@ -178,7 +181,7 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         seed = None
         if od_stamps is not None and od_poses is not None:
             seed = _interp_poses(sc_stamps, od_stamps, od_poses)
-        lodo = laser_odometry(scans, si, offset, settings.scanmatch, seed, warnings)
+        lodo = laser_odometry(scans, si, offset, settings.scanmatch, settings.resolution_m, seed, warnings)
         usable = lodo.ok & ~lodo.degenerate
         if od_stamps is not None and od_poses is not None:
             scan_delay_s = scan_time_offset_s(
@@ -199,33 +202,20 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
                 od_stamps, od_poses, sc_stamps, lodo.poses, usable, ekf_s.calibration_memory_s, warnings
             )
         if ekf_s.adaptive_noise and od_stamps is not None and od_poses_fused is not None:
-            rates = wheel_rates(od_stamps, od_poses_fused, sc_stamps, lodo, usable)
-            if rates is not None:
-                od_inc_var = rates[None, :] * np.diff(od_stamps)[:, None]
-        if settings.scanmatch.scan_to_map:
-            mm = refine_against_map(
-                scans,
-                si,
-                offset,
-                settings.scanmatch,
-                settings.mapping,
-                settings.resolution_m,
-                lodo,
-                seed,
-                warnings,
+            noise = measured_noise(
+                od_stamps, od_poses_fused, sc_stamps, lodo.poses, usable, od_plausible
             )
-            # a failed or degenerate map match measures no more than the keyframe match already did
-            use = mm.ok & ~mm.degenerate
-            use[0] = False  # the first scan defines the map frame
-            matches = dataclasses.replace(matches, map_pose=mm.poses, map_cov=mm.cov, map_ok=use)
-            laser_traj = _traj(sc_stamps, _laser_path(mm.poses, use, lodo.poses))
+            if noise is not None:
+                step = se2.between(od_poses_fused[:-1], od_poses_fused[1:])
+                travel = np.hypot(step[:, 0], step[:, 1]) + SLIP_LEVER_M * np.abs(step[:, 2])
+                od_inc_var = noise[0][None, :] * (travel + np.diff(od_stamps))[:, None]
 
     # --- fusion ----------------------------------------------------------------------------------
     wheels = None
     if od_stamps is not None and od_poses_fused is not None and od_var is not None:
         if od_inc_var is None:
             od_inc_var = twist_noise(od_stamps, od_var, ekf_s)
-        wheels = Wheels(od_stamps, od_poses_fused, od_inc_var)
+        wheels = Wheels(od_stamps, od_poses_fused, od_inc_var, od_plausible)
     res = run_ekf(ekf_s, warnings, wheels, matches)
     if len(res.stamps) == 0:
         raise InputError(f"robot {log.name}: no odometry and no laser scans to locate it with")

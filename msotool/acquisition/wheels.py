@@ -13,7 +13,9 @@ import numpy as np
 
 from ..config import EkfSettings
 from ..model import wrap_angle
-from .scanmatch import LaserOdometry, between
+from .. import se2
+from .laser_odometry import LaserOdometry
+from .scanmatch import between
 
 MAX_SCAN_OFFSET_S = 0.25
 BIAS_HORIZON_S = 10.0
@@ -316,3 +318,51 @@ def _two_sided_sums(rows: np.ndarray, t: np.ndarray, memory_s: float) -> np.ndar
     for k in range(n - 2, -1, -1):
         bwd[k] = decay[k] * (bwd[k + 1] + rows[k + 1])
     return fwd + bwd
+
+
+def measured_noise(
+    odom_stamps: np.ndarray,
+    odom_poses: np.ndarray,
+    scan_stamps: np.ndarray,
+    laser_poses: np.ndarray,
+    usable: np.ndarray,
+    plausible: np.ndarray,
+) -> np.ndarray | None:
+    """The wheels' noise (variance per metre travelled and per second: body x, body y, yaw — [2, 3]) as
+    their disagreement with the laser over each scan interval, robustly (a trimmed mean square):
+    stalls, glitches and slips are the wheels' real noise too, but must not set its scale alone."""
+    n = len(scan_stamps) - NOISE_SPAN
+    if n < MIN_NOISE_INTERVALS:
+        return None
+    a, b = np.arange(n), np.arange(n) + NOISE_SPAN
+    # over spans of several scans: a bias (a yaw drift while turning) shows as the noise it is to the EKF
+    cum_bad = np.concatenate([[0], np.cumsum(~usable)])
+    ok = (cum_bad[b + 1] - cum_bad[a]) == 0
+    w = se2.interpolate(scan_stamps, odom_stamps, odom_poses)
+    wheel = se2.between(w[a], w[b])
+    laser = se2.between(laser_poses[a], laser_poses[b])
+    k = np.searchsorted(odom_stamps, scan_stamps[b], side="left")
+    j = np.searchsorted(odom_stamps, scan_stamps[a], side="right") - 1
+    bad_inc = np.concatenate([[0], np.cumsum(~plausible)])
+    ok &= (bad_inc[np.clip(k, 0, len(plausible))] - bad_inc[np.clip(j, 0, len(plausible))]) == 0
+    if int(ok.sum()) < MIN_NOISE_INTERVALS:
+        return None
+    err = se2.between(laser[ok], wheel[ok])
+    steps = se2.between(laser_poses[:-1], laser_poses[1:])
+    travel = np.concatenate([[0], np.cumsum(np.hypot(steps[:, 0], steps[:, 1]) + SLIP_LEVER_M * np.abs(steps[:, 2]))])
+    dist = (travel[b] - travel[a])[ok]
+    dt = (scan_stamps[b] - scan_stamps[a])[ok]
+    # error std grows with the square root of travel and time: per-interval variance = a·dist + b·dt,
+    # fitted as the robust spread of err / sqrt(dist + dt·1 m/s)
+    scale = np.sqrt(dist + dt * 1.0)
+    e2 = (err / scale[:, None]) ** 2
+    # the mean square of all but the worst share: heavy tails (stalls) kept, single wild errors not
+    keep = e2 <= np.quantile(e2, 1.0 - TRIM_SHARE, axis=0)
+    var = np.maximum((e2 * keep).sum(axis=0) / np.maximum(keep.sum(axis=0), 1), NOISE_FLOOR**2)
+    return np.vstack([var, var])
+
+
+MIN_NOISE_INTERVALS = 20
+NOISE_SPAN = 10  # scans
+TRIM_SHARE = 0.05
+SLIP_LEVER_M = 0.2  # a turn counts as this much travel

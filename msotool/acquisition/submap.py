@@ -1,0 +1,177 @@
+"""The local map laser odometry matches against: the points of the last few scans, in the odometry frame.
+
+Two views of the same points: a likelihood field (each cell's closeness to the nearest point) for the
+correlative search, and the points with their surface normals in a k-d tree for point-to-line ICP.
+Matching against many scans rather than one keyframe is what keeps a sparse 180° scan of a long corridor
+matchable: the walls seen a few metres back are still in the map.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .. import se2
+
+FIELD_MARGIN_M = 2.0  # the field extends this far beyond the points (a scan seen from a little farther)
+
+
+@dataclass(frozen=True)
+class LikelihoodField:
+    """exp(-d² / 2σ²) of each cell's distance d to the nearest map point, float32 [rows, cols]."""
+
+    values: np.ndarray
+    origin_xy: tuple[float, float]  # world position of the lower-left corner of cell (0, 0)
+    resolution_m: float
+
+    def cells(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(row, col) of world points [..., 2], clipped to the border (its cells are zero)."""
+        r = self.resolution_m
+        col = np.floor((xy[..., 0] - self.origin_xy[0]) / r).astype(np.int64)
+        row = np.floor((xy[..., 1] - self.origin_xy[1]) / r).astype(np.int64)
+        h, w = self.values.shape
+        return np.clip(row, 0, h - 1), np.clip(col, 0, w - 1)
+
+
+@dataclass(frozen=True)
+class ScanPoints:
+    """One scan's returns in the base frame, with unit surface normals (NaN where none could be fit)."""
+
+    xy: np.ndarray  # [N, 2]
+    normals: np.ndarray  # [N, 2]
+
+    def __len__(self) -> int:
+        return int(self.xy.shape[0])
+
+    def moved(self, pose: np.ndarray) -> ScanPoints:
+        c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
+        rot = np.array([[c, -s], [s, c]])
+        return ScanPoints(se2.transform_points(pose, self.xy), self.normals @ rot.T)
+
+
+class LocalMap:
+    """The points of the last ``max_scans`` scans added, in the odometry frame."""
+
+    def __init__(self, resolution_m: float, max_scans: int, field_sigma_m: float) -> None:
+        self.resolution_m = resolution_m
+        self.field_sigma_m = field_sigma_m
+        self._scans: deque[ScanPoints] = deque(maxlen=max_scans)
+        self._field: LikelihoodField | None = None
+        self._tree: tuple[cKDTree, np.ndarray, np.ndarray] | None = None
+
+    def __len__(self) -> int:
+        return sum(len(s) for s in self._scans)
+
+    def add(self, points_world: ScanPoints) -> None:
+        self._scans.append(points_world)
+        self._field = None
+        self._tree = None
+
+    def points(self) -> tuple[np.ndarray, np.ndarray]:
+        xy = np.concatenate([s.xy for s in self._scans])
+        normals = np.concatenate([s.normals for s in self._scans])
+        return xy, normals
+
+    def field(self) -> LikelihoodField:
+        if self._field is None:
+            self._field = _likelihood_field(self.points()[0], self.resolution_m, self.field_sigma_m)
+        return self._field
+
+    def tree(self) -> tuple[cKDTree, np.ndarray, np.ndarray]:
+        """A k-d tree over the points that have a normal, with those points and normals."""
+        if self._tree is None:
+            xy, normals = self.points()
+            ok = np.isfinite(normals[:, 0])
+            self._tree = (cKDTree(xy[ok]), xy[ok], normals[ok])
+        return self._tree
+
+
+def _likelihood_field(xy: np.ndarray, res: float, sigma_m: float) -> LikelihoodField:
+    lo = xy.min(axis=0) - FIELD_MARGIN_M
+    hi = xy.max(axis=0) + FIELD_MARGIN_M
+    origin = (math.floor(lo[0] / res) * res, math.floor(lo[1] / res) * res)
+    w = int(math.ceil((hi[0] - origin[0]) / res)) + 1
+    h = int(math.ceil((hi[1] - origin[1]) / res)) + 1
+    free = np.full((h, w), 255, dtype=np.uint8)
+    col = ((xy[:, 0] - origin[0]) / res).astype(np.int64)
+    row = ((xy[:, 1] - origin[1]) / res).astype(np.int64)
+    free[row, col] = 0
+    dist = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * np.float32(res)
+    values = np.exp(-(dist * dist) / np.float32(2.0 * sigma_m * sigma_m)).astype(np.float32)
+    values[0, :] = values[-1, :] = 0.0  # the border is where points off the field are clipped to
+    values[:, 0] = values[:, -1] = 0.0
+    return LikelihoodField(values, origin, res)
+
+
+def scan_points(
+    ranges_m: np.ndarray,
+    angles_rad: np.ndarray,
+    range_min_m: float,
+    range_max_m: float,
+    offset: np.ndarray,
+    voxel_m: float,
+) -> ScanPoints:
+    """A scan's returns (no-returns and out-of-range beams left out) in the base frame, one per voxel,
+    with normals fitted over neighbouring beams (NaN where they do not lie on a line)."""
+    r = np.asarray(ranges_m, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(r) & (r >= range_min_m) & (r <= range_max_m)
+    a = angles_rad + offset[2]
+    xy = np.column_stack([offset[0] + r * np.cos(a), offset[1] + r * np.sin(a)])
+    normals = _beam_normals(xy, ok, r)
+    xy, normals = xy[ok], normals[ok]
+    if len(xy) == 0:
+        return ScanPoints(xy, normals)
+    # one point per voxel: near walls are sampled densely by the beams, far ones sparsely; without
+    # thinning the near ones would dominate every match
+    keys = np.floor(xy / voxel_m).astype(np.int64)
+    _, first = np.unique(keys[:, 0] * 1_000_003 + keys[:, 1], return_index=True)
+    first.sort()
+    return ScanPoints(xy[first], normals[first])
+
+
+NORMAL_HALF = 2  # a normal is fitted to 2 * NORMAL_HALF + 1 consecutive beams
+
+
+def _beam_normals(xy: np.ndarray, ok: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+    """Unit normals (pointing to the sensor side) from a line fit over neighbouring valid beams."""
+    n = len(xy)
+    out = np.full((n, 2), np.nan)
+    k = NORMAL_HALF
+    if n < 2 * k + 1:
+        return out
+    idx = np.arange(n)[:, None] + np.arange(-k, k + 1)[None, :]
+    valid = (idx >= 0) & (idx < n)
+    idx = np.clip(idx, 0, n - 1)
+    valid &= ok[idx]
+    pts = xy[idx]  # [n, 2k+1, 2]
+    pts = np.where(valid[..., None], pts, np.nan)
+    cnt = valid.sum(axis=1)
+    with np.errstate(invalid="ignore"):
+        mean = np.nanmean(pts, axis=1)
+        d = pts - mean[:, None, :]
+        sxx = np.nansum(d[..., 0] ** 2, axis=1)
+        syy = np.nansum(d[..., 1] ** 2, axis=1)
+        sxy = np.nansum(d[..., 0] * d[..., 1], axis=1)
+    # the smaller eigenvector of the scatter matrix is the normal; the ratio of eigenvalues says how line-like
+    tr, det = sxx + syy, sxx * syy - sxy * sxy
+    disc = np.sqrt(np.maximum(tr * tr / 4 - det, 0.0))
+    lmin, lmax = tr / 2 - disc, tr / 2 + disc
+    nx, ny = sxy, lmin - sxx
+    bad = np.hypot(nx, ny) < 1e-12
+    nx, ny = np.where(bad, lmin - syy, nx), np.where(bad, sxy, ny)
+    norm = np.hypot(nx, ny)
+    # a neighbourhood spread over more than a few beams' spacing at this range is a corner or a gap
+    spread = np.sqrt(np.maximum(lmax, 0.0) / np.maximum(cnt, 1))
+    line = (cnt >= k + 2) & (lmin <= 0.01 * np.maximum(lmax, 1e-12)) & (spread < 0.1 + 0.05 * ranges)
+    good = ok & line & (norm > 0)
+    nx, ny = nx / np.where(norm > 0, norm, 1), ny / np.where(norm > 0, norm, 1)
+    flip = (nx * xy[:, 0] + ny * xy[:, 1]) > 0
+    nx, ny = np.where(flip, -nx, nx), np.where(flip, -ny, ny)
+    out[good, 0], out[good, 1] = nx[good], ny[good]
+    return out
