@@ -19,6 +19,7 @@ import numpy as np
 from .submap import LikelihoodField
 
 BLOCK = 4  # fine cells per coarse cell along each axis
+PRIOR_WIDTH = 2.0  # the motion prior's std, in window half-widths
 MAX_YAW_STEP_RAD = math.radians(1.0)
 BATCH = 64  # coarse candidates refined together
 MAX_YAWS = 121  # a wider search is first done at a coarser yaw step, then finely around its best
@@ -90,6 +91,14 @@ def _search(
     rr = np.clip(row[:, None, :] + coarse[None, :, None], 0, h - 1)  # [Y, C, N]
     cc = np.clip(col[:, None, :] + coarse[None, :, None], 0, w - 1)
     bound = coarse_vals[rr[:, :, None, :], cc[:, None, :, :]].sum(axis=-1) / n  # [Y, Cy, Cx]
+    # the motion prior (Olson's p(x | u)): a Gaussian as wide as the window; in a coarse block it is at
+    # most its value at the block's offset nearest the guess
+    sig_lin = PRIOR_WIDTH * max(linear_m, res) / res
+    sig_ang = PRIOR_WIDTH * max(angular_rad, step)
+    yaw_prior = np.exp(-0.5 * ((yaws - guess[2]) / sig_ang) ** 2)
+    near = np.clip(0, coarse, coarse + BLOCK - 1).astype(np.float64)
+    lin_prior = np.exp(-0.5 * (near / sig_lin) ** 2)
+    bound = bound * yaw_prior[:, None, None] * lin_prior[None, :, None] * lin_prior[None, None, :]
     order = np.argsort(-bound, axis=None, kind="stable")
     best_score, best = -1.0, (n_yaw, 0, 0)
     fine = np.arange(BLOCK)
@@ -105,6 +114,12 @@ def _search(
         r = np.clip(row[yi][:, None, None, :] + dy[..., None], 0, h - 1)
         cl = np.clip(col[yi][:, None, None, :] + dx[..., None], 0, w - 1)
         scores = field.values[r, cl].sum(axis=-1) / n  # [B, F, F]
+        scores = (
+            scores
+            * yaw_prior[yi][:, None, None]
+            * np.exp(-0.5 * (dy / sig_lin) ** 2)
+            * np.exp(-0.5 * (dx / sig_lin) ** 2)
+        )
         scores = np.where(vals[:, None, None] > best_score, scores, -1.0)
         k = int(np.argmax(scores))
         b, fy, fx = np.unravel_index(k, scores.shape)

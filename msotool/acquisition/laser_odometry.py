@@ -93,9 +93,12 @@ def predict(
     return guess, SearchWindow(lin, min(ang, math.pi)), use_wheels
 
 
-def icp(local_map: LocalMap, scan: ScanPoints, init: np.ndarray, settings: ScanMatchSettings) -> Match:
+def icp(
+    local_map: LocalMap, scan: ScanPoints, init: np.ndarray, guess: np.ndarray, settings: ScanMatchSettings
+) -> Match:
     """Point-to-line ICP of the scan's points against the local map's, from ``init``; covariance
-    σ² H⁻¹ scaled, and the motion along directions the scene does not constrain taken from ``init``."""
+    σ² H⁻¹ scaled, and the motion along directions the scene does not constrain taken from ``init``
+    (``guess``, the prediction, is kept for the caller's record)."""
     tree, mxy, mnor = local_map.tree()
     x = np.array(init, dtype=np.float64)
     fail = Match(x, np.eye(3) * settings.failure_std_m**2, False, 0, False)
@@ -173,7 +176,7 @@ def register_scan(
         m = Match(guess, np.eye(3) * settings.failure_std_m**2, False, 0, False)
     else:
         best = search(tracker.local_map.field(), scan.xy, guess, window)
-        m = icp(tracker.local_map, scan, best.pose, settings)
+        m = icp(tracker.local_map, scan, best.pose, guess, settings)
         if not m.ok:
             warnings["laser odometry: match failed"] += 1
         elif m.degenerate:
