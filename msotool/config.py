@@ -36,7 +36,9 @@ class ScanMatchSettings:
     std_yaw_rad: float = 0.001
     covariance_scale: float = 10.0  # the ICP covariance sigma^2 H^-1 is this much too confident
     match_range_max_m: float = 50.0  # returns farther than this are not used for matching
-    degenerate_std_m: float = 0.2  # a match direction predicted less precise than this keeps the seed's motion
+    degenerate_std_m: float = (
+        0.2  # a match direction predicted less precise than this keeps the seed's motion
+    )
     degenerate_ratio: float = 0.02  # ... and so does one measured by less than this share of the inliers
     seed_std_m: float = 0.03  # the wheels' motion as a prior of the match: std per scan interval ...
     seed_std_rad: float = 0.03
@@ -92,6 +94,7 @@ class MappingSettings:
     logodds_max: float = 3.5
     occupied_above: float = 0.65  # probability
     free_below: float = 0.25
+    no_return_clear_m: float | None = 3.0  # a no-return beam clears this far (None: to range_max)
 
 
 @dataclass(frozen=True)

@@ -6,20 +6,20 @@ the first fused pose is (0, 0, 0)) and one window per transmission tick at which
 
 from __future__ import annotations
 
-import dataclasses
 from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import se2
 from ..config import AcquisitionSettings
 from ..errors import InputError
-from .. import se2
 from ..model import Grid, Odometry, Pose2D, RobotLog, Scans, Trajectory, Window, wrap_angle
+from ..se2 import between, compose
 from .ekf import LaserMatches, Wheels, run_ekf, sane_variances
-from .mapping import LogOddsMap, crop_grid
 from .laser_odometry import laser_odometry, plausible_increments
-from .scanmatch import BASE_FRAMES, between, compose, sensor_offset
+from .mapping import LogOddsMap, crop_grid
+from .mount import BASE_FRAMES, sensor_offset
 from .wheels import SLIP_LEVER_M, calibrate_odometry, measured_noise, scan_time_offset_s, twist_noise
 from .window import make_window
 
@@ -201,10 +201,13 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
             od_poses_fused = calibrate_odometry(
                 od_stamps, od_poses, sc_stamps, lodo.poses, usable, ekf_s.calibration_memory_s, warnings
             )
-        if ekf_s.adaptive_noise and od_stamps is not None and od_poses_fused is not None:
-            noise = measured_noise(
-                od_stamps, od_poses_fused, sc_stamps, lodo.poses, usable, od_plausible
-            )
+        if (
+            ekf_s.adaptive_noise
+            and od_stamps is not None
+            and od_poses_fused is not None
+            and od_plausible is not None
+        ):
+            noise = measured_noise(od_stamps, od_poses_fused, sc_stamps, lodo.poses, usable, od_plausible)
             if noise is not None:
                 step = se2.between(od_poses_fused[:-1], od_poses_fused[1:])
                 travel = np.hypot(step[:, 0], step[:, 1]) + SLIP_LEVER_M * np.abs(step[:, 2])
@@ -306,16 +309,6 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
         warnings["no scans and no recorded map: empty grid"] += 1
         grid = Grid(np.full((1, 1), -1, dtype=np.int8), settings.resolution_m, (0.0, 0.0, 0.0))
     return Acquired(log.name, ekf_traj, odom_traj, laser_traj, grid, tuple(windows), n_scans, warnings)
-
-
-def _laser_path(map_poses: np.ndarray, use: np.ndarray, chain: np.ndarray) -> np.ndarray:
-    """The laser odometry as the EKF is fed it: the map match where it is used, elsewhere the previous
-    pose moved by the keyframe chain (a degenerate map match's jitter is no part of the path)."""
-    out = map_poses.copy()
-    for j in range(1, len(out)):
-        if not use[j]:
-            out[j] = compose(out[j - 1], between(chain[j - 1], chain[j]))
-    return out
 
 
 def _snapshot(

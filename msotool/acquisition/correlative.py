@@ -74,9 +74,9 @@ def _search(
     step: float,
 ) -> Correlation:
     res = field.resolution_m
-    n_yaw = max(0, int(math.ceil(angular_rad / step)))
+    n_yaw = max(0, math.ceil(angular_rad / step))
     yaws = guess[2] + step * np.arange(-n_yaw, n_yaw + 1)
-    n_lin = max(1, int(math.ceil(linear_m / (res * BLOCK))))
+    n_lin = max(1, math.ceil(linear_m / (res * BLOCK)))
     coarse = np.arange(-n_lin, n_lin) * BLOCK  # fine-cell offsets of the coarse blocks' corners
     coarse_vals = _coarse_field(field)
     h, w = field.values.shape
@@ -126,6 +126,6 @@ def _search(
         if scores[b, fy, fx] > best_score:
             best_score = float(scores[b, fy, fx])
             best = (int(yi[b]), int(dy[b, fy, 0]), int(dx[b, 0, fx]))
-    yi, dy, dx = best
-    pose = np.array([guess[0] + dx * res, guess[1] + dy * res, yaws[yi]])
+    by, boy, box = best
+    pose = np.array([guess[0] + box * res, guess[1] + boy * res, yaws[by]])
     return Correlation(pose, max(best_score, 0.0))

@@ -256,7 +256,9 @@ def _predict(
     dt = float(t[i] - t[i - 1])
     if wheels is None or odom_at is None or not (wheels.stamps[0] <= t[i - 1] and t[i] <= wheels.stamps[-1]):
         # no wheels here: stand still with a widening prior (the laser moves the pose)
-        q = np.array([settings.process_std_xy_m**2, settings.process_std_xy_m**2, settings.process_std_yaw_rad**2])
+        q = np.array(
+            [settings.process_std_xy_m**2, settings.process_std_xy_m**2, settings.process_std_yaw_rad**2]
+        )
         f.predict(np.zeros(3), q * max(dt, 0.0) + np.array([1.0, 1.0, 0.25]) * max(dt, 0.0))
         return
     inc, ok = _wheel_increment(wheels, odom_at, i, t)

@@ -215,7 +215,9 @@ def laser_odometry(
     stamps = scans.stamps[order].astype(np.float64)
     angles = scans.angles
     rmax = min(scans.range_max, settings.match_range_max_m)
-    tracker = Tracker(LocalMap(resolution_m, settings.local_map_scans, settings.field_sigma_m), np.zeros(3), np.zeros(3))
+    tracker = Tracker(
+        LocalMap(resolution_m, settings.local_map_scans, settings.field_sigma_m), np.zeros(3), np.zeros(3)
+    )
     poses, cov = np.zeros((n, 3)), np.zeros((n, 3, 3))
     ok, degenerate = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     off = np.asarray(offset, dtype=np.float64)

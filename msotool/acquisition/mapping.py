@@ -5,7 +5,9 @@ pulled back 1.5 cells, in angle order), filled in one call with ``cv2.fillPoly``
 point: all beams' cells at once, each cell updated at most once per scan, with hits taking precedence
 over misses, and the log-odds added in place by ``cv2.add`` under that mask. Beams without
 information (NaN, -inf, outside [range_min, range_max]) put their vertex at the sensor, so the polygon
-leaves their wedge untouched; +inf beams are free up to range_max and hit nothing.
+leaves their wedge untouched; +inf beams (no return) are free up to ``no_return_clear_m`` and hit
+nothing: a real lidar also returns nothing from glass, black or far surfaces, so a no-return is evidence
+of free space only near the sensor (nav2's obstacle layer ignores them by default).
 """
 
 from __future__ import annotations
@@ -29,13 +31,15 @@ FREE_SHORTFALL_CELLS = 1.0  # free space ends this far before a return (noise cl
 
 
 def beam_endpoints(
-    ranges_m: np.ndarray, range_min_m: float, range_max_m: float
+    ranges_m: np.ndarray, range_min_m: float, range_max_m: float, no_return_m: float | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """REP 117 per beam: (free length m, hit mask). Invalid beams get length 0 and no hit."""
+    """REP 117 per beam: (free length m, hit mask). Invalid beams get length 0 and no hit; a no-return
+    (+inf) is free up to ``no_return_m`` (at most range_max; None: range_max)."""
     r = np.asarray(ranges_m, dtype=np.float64)
     valid = (r >= range_min_m) & (r <= range_max_m)  # False for NaN and ±inf
     length = np.where(valid, r, 0.0)
-    length[r == np.inf] = range_max_m
+    clear = range_max_m if no_return_m is None else min(range_max_m, no_return_m)
+    length[r == np.inf] = clear
     return length, valid
 
 
@@ -112,7 +116,7 @@ class LogOddsMap:
         all of them is computed at once; each scan then costs one polygon fill and two in-place adds."""
         if len(sensor_poses) == 0:
             return
-        length, hit = beam_endpoints(ranges_m, range_min_m, range_max_m)
+        length, hit = beam_endpoints(ranges_m, range_min_m, range_max_m, self.settings.no_return_clear_m)
         res = self.resolution_m
         sx, sy = sensor_poses[:, 0:1], sensor_poses[:, 1:2]
         a = angles_rad[None, :] + sensor_poses[:, 2:3]

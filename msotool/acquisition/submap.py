@@ -95,8 +95,8 @@ def _likelihood_field(xy: np.ndarray, res: float, sigma_m: float) -> LikelihoodF
     lo = xy.min(axis=0) - FIELD_MARGIN_M
     hi = xy.max(axis=0) + FIELD_MARGIN_M
     origin = (math.floor(lo[0] / res) * res, math.floor(lo[1] / res) * res)
-    w = int(math.ceil((hi[0] - origin[0]) / res)) + 1
-    h = int(math.ceil((hi[1] - origin[1]) / res)) + 1
+    w = math.ceil((hi[0] - origin[0]) / res) + 1
+    h = math.ceil((hi[1] - origin[1]) / res) + 1
     free = np.full((h, w), 255, dtype=np.uint8)
     col = ((xy[:, 0] - origin[0]) / res).astype(np.int64)
     row = ((xy[:, 1] - origin[1]) / res).astype(np.int64)

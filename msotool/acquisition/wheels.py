@@ -7,15 +7,13 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass
 
 import numpy as np
 
+from .. import se2
 from ..config import EkfSettings
 from ..model import wrap_angle
-from .. import se2
-from .laser_odometry import LaserOdometry
-from .scanmatch import between
+from ..se2 import between
 
 MAX_SCAN_OFFSET_S = 0.25
 BIAS_HORIZON_S = 10.0
@@ -61,110 +59,6 @@ def _span_disagreement(
     e = between(w[kf], w[rows]) - relative[rows]
     e[:, 2] = wrap_angle(e[:, 2])
     return e, scan_stamps[rows] - scan_stamps[kf]
-
-
-@dataclass(frozen=True)
-class KeyframeNoise:
-    """What the keyframe spans tell about the two sensors."""
-
-    wheel_rates: np.ndarray  # [3] variance per s of the wheels' random walk: body x, body y, yaw
-    match_var: np.ndarray  # [3] variance of a keyframe match (the disagreement at no elapsed time)
-
-
-def keyframe_noise(
-    odom_stamps: np.ndarray,
-    odom_poses: np.ndarray,
-    scan_stamps: np.ndarray,
-    keyframe: np.ndarray,
-    relative: np.ndarray,
-    usable: np.ndarray,
-) -> KeyframeNoise | None:
-    """The wheels' drift rates and the matches' noise, measured where the laser does not drift: within
-    each keyframe's span, every match against the keyframe has a bounded error, so the wheels'
-    disagreement with the matches grows only by the wheels' own drift. A line ``e² = n0 + q·τ`` over
-    (time since the keyframe τ, squared disagreement e²) gives the rate q and the match variance n0;
-    disagreements beyond 9 times the fit (wheel slips) are left out. None where there are too few
-    matches."""
-    spans = _span_disagreement(odom_stamps, odom_poses, scan_stamps, keyframe, relative, usable)
-    if spans is None:
-        return None
-    e, tau = spans
-    a = np.column_stack([np.ones_like(tau), tau])
-    fit = np.zeros((3, 2))
-    bound = np.zeros(3)
-    for c in range(3):
-        e2 = e[:, c] ** 2
-        scale = float(np.median(e2)) / 0.455  # the clip never goes below the typical disagreement
-        keep = np.ones(len(tau), dtype=bool)
-        for _ in range(3):
-            fit[c] = np.linalg.lstsq(a[keep], e2[keep], rcond=None)[0]
-            keep = e2 <= 9.0 * np.maximum(a @ fit[c], scale)
-        # the wheels are trusted no more than the evidence allows: the rate's upper bound (2 standard
-        # errors), so a short recording cannot claim drift-free wheels
-        res = e2[keep] - a[keep] @ fit[c]
-        spread = float(np.sum((tau[keep] - tau[keep].mean()) ** 2))
-        se = math.sqrt(float(np.mean(res**2)) / max(spread, 1e-12))
-        bound[c] = max(fit[c, 1], 0.0) + SLOPE_BOUND_SE * se
-        # a systematic drift left over by the calibration grows with τ, not √τ: over the time the EKF
-        # leans on the wheels it is worth b²·horizon of random walk
-        long = tau >= 0.5
-        if long.sum() >= 10:
-            b = float(np.median(e[long, c] / tau[long]))
-            bound[c] += b * b * BIAS_HORIZON_S
-    return KeyframeNoise(np.maximum(bound, NOISE_FLOOR**2), np.maximum(fit[:, 0], 0.0))
-
-
-def long_yaw_rate(
-    odom_stamps: np.ndarray,
-    odom_poses: np.ndarray,
-    scan_stamps: np.ndarray,
-    chain_poses: np.ndarray,
-    keyframe: np.ndarray,
-    match_var_yaw: float,
-    lag_s: float = LONG_LAG_S,
-) -> float:
-    """The wheels' yaw random-walk rate (rad² per s) over ``lag_s``: a slow drift (a gyro's) that no
-    keyframe span is long enough to show. Over a window, the keyframe chain's yaw error is one match
-    error per keyframe change (``match_var_yaw`` each, measured by :func:`keyframe_noise`), so what the
-    wheels and the chain disagree by beyond that is the wheels'. Medians keep slips out."""
-    if len(scan_stamps) < 3 or len(odom_stamps) < 2 or scan_stamps[-1] - scan_stamps[0] < 2.0 * lag_s:
-        return 0.0
-    inside = (scan_stamps >= odom_stamps[0]) & (scan_stamps <= odom_stamps[-1])
-    t = scan_stamps[inside]
-    yaw_w = np.interp(t, odom_stamps, np.unwrap(odom_poses[:, 2]))
-    yaw_l = np.unwrap(chain_poses[inside, 2])
-    changes = np.cumsum(np.r_[0, np.diff(keyframe[inside]) != 0])
-    i = np.arange(len(t))
-    j = np.searchsorted(t, t + lag_s)
-    ok = j < len(t)
-    i, j = i[ok], j[ok]
-    if len(i) < 10:
-        return 0.0
-    d2 = ((yaw_w[j] - yaw_w[i]) - (yaw_l[j] - yaw_l[i])) ** 2
-    chain_var = (changes[j] - changes[i] + 2) * match_var_yaw
-    lag = t[j] - t[i]
-    return max(float(np.median(d2) / 0.455 - np.median(chain_var)) / float(np.median(lag)), 0.0)
-
-
-def wheel_rates(
-    odom_stamps: np.ndarray,
-    odom_poses: np.ndarray,
-    scan_stamps: np.ndarray,
-    chain: LaserOdometry,
-    usable: np.ndarray,
-) -> np.ndarray | None:
-    """The wheels' random-walk rates (per s: body x, body y, yaw) against the keyframe matches: the
-    keyframe spans' (:func:`keyframe_noise`), the yaw's at least its slow rate (:func:`long_yaw_rate`).
-    None where there are too few matches."""
-    noise = keyframe_noise(odom_stamps, odom_poses, scan_stamps, chain.keyframe, chain.relative, usable)
-    if noise is None:
-        return None
-    rates = noise.wheel_rates.copy()
-    slow = long_yaw_rate(
-        odom_stamps, odom_poses, scan_stamps, chain.poses, chain.keyframe, float(noise.match_var[2])
-    )
-    rates[2] = max(rates[2], slow)
-    return rates
 
 
 def scan_time_offset_s(
@@ -349,7 +243,9 @@ def measured_noise(
         return None
     err = se2.between(laser[ok], wheel[ok])
     steps = se2.between(laser_poses[:-1], laser_poses[1:])
-    travel = np.concatenate([[0], np.cumsum(np.hypot(steps[:, 0], steps[:, 1]) + SLIP_LEVER_M * np.abs(steps[:, 2]))])
+    travel = np.concatenate(
+        [[0], np.cumsum(np.hypot(steps[:, 0], steps[:, 1]) + SLIP_LEVER_M * np.abs(steps[:, 2]))]
+    )
     dist = (travel[b] - travel[a])[ok]
     dt = (scan_stamps[b] - scan_stamps[a])[ok]
     # error std grows with the square root of travel and time: per-interval variance = a·dist + b·dt,
