@@ -8,7 +8,7 @@ them. Message ``header.stamp`` equals the log time. Frames: ``<ns>/odom`` -> ``<
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +20,7 @@ from ..errors import UsageError
 from ..model import Grid
 from ..sim.robot import NO_DRIFT
 from ..sim.scenario import SimRobot, SimSession
-from .atomic import write_text
+from .atomic import atomic_open, write_text
 from .mapfile import save_map
 from .sidecars import save_dropouts, save_initial_poses
 
@@ -34,6 +34,9 @@ BIG = 1e6  # covariance of the dimensions a planar robot does not estimate
 _POSE_COV = np.diag([1e-3, 1e-3, BIG, BIG, BIG, 1e-3]).ravel()
 _TWIST_COV = np.diag([1e-4, BIG, BIG, BIG, BIG, 1e-3]).ravel()
 _ZERO_COV = np.zeros(36)
+
+# (angle_min rad, angle_increment rad, range_min m, range_max m, scan_time s) of a LaserScan
+ScanGeometry = tuple[float, float, float, float, float]
 
 
 class _Msgs:
@@ -98,17 +101,17 @@ class _Msgs:
         )
         return T[TF](transforms=[ts])
 
-    def scan(self, ns: int, frame: str, ranges: np.ndarray, sess: SimSession) -> Any:
-        spec = sess.lidar
+    def scan(self, ns: int, frame: str, ranges: np.ndarray, geometry: ScanGeometry) -> Any:
+        angle_min, increment, range_min, range_max, scan_time = geometry
         return self.T[SCAN](
             header=self.header(ns, frame),
-            angle_min=0.0,
-            angle_max=float(spec.angle_increment * (spec.beams - 1)),
-            angle_increment=float(spec.angle_increment),
+            angle_min=float(angle_min),
+            angle_max=float(angle_min + increment * (len(ranges) - 1)),
+            angle_increment=float(increment),
             time_increment=0.0,
-            scan_time=float(1.0 / spec.rate_hz),
-            range_min=spec.range_min_m,
-            range_max=spec.range_max_m,
+            scan_time=float(scan_time),
+            range_min=float(range_min),
+            range_max=float(range_max),
             ranges=np.ascontiguousarray(ranges, dtype=np.float32),
             intensities=np.zeros(0, dtype=np.float32),
         )
@@ -130,6 +133,17 @@ class _Msgs:
         )
 
 
+_ROS2: _Msgs | None = None
+
+
+def ros2_messages() -> _Msgs:
+    """The one ROS 2 message builder (its typestore also serialises what it built)."""
+    global _ROS2
+    if _ROS2 is None:
+        _ROS2 = _Msgs(ros1=False)
+    return _ROS2
+
+
 def robot_topics(name: str) -> dict[str, str]:
     """Topic -> message type of one simulated robot's recording."""
     return {
@@ -146,6 +160,7 @@ def _messages(sess: SimSession, r: SimRobot, m: _Msgs) -> Iterator[tuple[str, in
     """(topic, log_ns, message) in log-time order; ties keep the order of robot_topics."""
     n = r.name
     lid = sess.lidar
+    geometry = (0.0, lid.angle_increment, lid.range_min_m, lid.range_max_m, 1.0 / lid.rate_hz)
 
     def ns_of(t_s: float) -> int:
         return sess.t0_ns + round(t_s * 1e9)
@@ -169,17 +184,19 @@ def _messages(sess: SimSession, r: SimRobot, m: _Msgs) -> Iterator[tuple[str, in
             o = r.odom[i]
             yield f"/{n}/tf", k, m.tf(k, odom_f, base, float(o[0]), float(o[1]), float(o[2]))
         elif rank == 4:
-            yield f"/{n}/scan", k, m.scan(k, scan_f, r.scans[i], sess)
+            yield f"/{n}/scan", k, m.scan(k, scan_f, r.scans[i], geometry)
         else:
             yield f"/{n}/map", k, m.grid(k, f"{n}/map", r.maps[i][1])
 
 
-def _write_mcap(path: Path, sess: SimSession, r: SimRobot) -> None:
+def write_mcap(path: str | Path, topics: dict[str, str], messages: Iterable[tuple[str, int, Any]]) -> None:
+    """Write ROS 2 CDR ``messages`` ((topic, log ns, message) in log-time order) as a bare MCAP file
+    with zstd chunks and ros2msg schemas, atomically. ``topics`` maps each topic to its message type;
+    every message's log and publish time is the given log ns."""
     from mcap.writer import CompressionType, Writer
 
-    m = _Msgs(ros1=False)
-    topics = robot_topics(r.name)
-    with open(path, "wb") as fh:
+    m = ros2_messages()
+    with atomic_open(path, "wb") as fh:
         w = Writer(fh, compression=CompressionType.ZSTD, chunk_size=4 * 1024 * 1024)
         w.start(profile="ros2", library="msotool")
         schemas: dict[str, int] = {}
@@ -191,10 +208,14 @@ def _write_mcap(path: Path, sess: SimSession, r: SimRobot) -> None:
                 )
             channels[topic] = w.register_channel(topic, "cdr", schemas[typ])
         seqs = dict.fromkeys(topics, 0)
-        for topic, k, msg in _messages(sess, r, m):
+        for topic, k, msg in messages:
             w.add_message(channels[topic], k, m.serialize(msg, topics[topic]), k, seqs[topic])
             seqs[topic] += 1
         w.finish()
+
+
+def _write_mcap(path: Path, sess: SimSession, r: SimRobot) -> None:
+    write_mcap(path, robot_topics(r.name), _messages(sess, r, ros2_messages()))
 
 
 def _write_rosbag2(path: Path, sess: SimSession, r: SimRobot) -> None:
