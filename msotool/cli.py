@@ -243,6 +243,109 @@ def batch(
         click.echo(f"{len(rows)} runs, {failed} failed: {out}/results.csv, {out}/summary.md")
 
 
+@main.group()
+def convert() -> None:
+    """Convert other log formats into ROS 2 MCAP recordings."""
+
+
+def _noise(text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    try:
+        scale, yaw = (float(v) for v in text.split(","))
+    except ValueError:
+        raise UsageError(f"--odom-noise: expected SCALE,YAW_DEG_PER_S, got {text!r}") from None
+    return scale, yaw
+
+
+@convert.command("carmen")
+@click.argument("log", type=click.Path())
+@click.option("-o", "--out", "out", required=True, type=click.Path(dir_okay=False), help="OUT.mcap")
+@click.option("--robot", default="r0", show_default=True, help="Robot name (topic namespace).")
+@click.option("--truth", type=click.Path(), help="A corrected log of the same run: its poses as ground truth.")
+@click.option(
+    "--poses-as",
+    type=click.Choice(["odom", "ground_truth"]),
+    default="odom",
+    show_default=True,
+    help="What the laser lines' pose fields are (ground_truth for SLAM-corrected logs).",
+)
+@click.option("--odom-noise", metavar="SCALE,YAW_DEG_PER_S", help="Make drifting odometry from the poses.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of --odom-noise.")
+@click.option("--max-range", type=float, help="Readings at or above are no-returns (default: detected).")
+@click.option("--rate", "rate_hz", type=float, default=1.0, show_default=True, help="Scan rate (Hz) for broken stamps.")
+@click.option("--force", is_flag=True, help="Replace an existing OUT.mcap.")
+@click.pass_context
+@handle_errors
+def convert_carmen(
+    ctx: click.Context,
+    log: str,
+    out: str,
+    robot: str,
+    truth: str | None,
+    poses_as: str,
+    odom_noise: str | None,
+    seed: int,
+    max_range: float | None,
+    rate_hz: float,
+    force: bool,
+) -> None:
+    """A CARMEN log (.log, .clf, .gz) as one robot's ROS 2 MCAP recording."""
+    from .io.carmen import ConvertOptions, convert_file
+
+    if Path(out).exists() and not force:
+        raise UsageError("output exists (use --force to replace it)", out)
+    if rate_hz <= 0 or (max_range is not None and max_range <= 0):
+        raise UsageError("--rate and --max-range must be positive")
+    opts = ConvertOptions(robot, poses_as, max_range, _noise(odom_noise), seed, rate_hz)
+    rec, warnings = convert_file(log, out, opts, truth)
+    for w in warnings:
+        click.echo(f"warning: {w}", err=True)
+    if not ctx.find_root().obj.get("quiet"):
+        n_odom = len(rec.odom) if rec.odom is not None else 0
+        n_gt = len(rec.ground_truth) if rec.ground_truth is not None else 0
+        n_scan = sum(len(la.scans) for la in rec.lasers)
+        click.echo(f"{out}: {n_scan} scans, {n_odom} odometry, {n_gt} ground-truth poses", err=True)
+
+
+@main.command()
+@click.argument("recording", type=click.Path())
+@click.option("-o", "--out", "out", required=True, type=click.Path(file_okay=False), help="Session folder.")
+@click.option("--robots", type=int, default=3, show_default=True, help="Number of stretches (robots).")
+@click.option("--overlap", type=float, default=0.3, show_default=True, help="Share of a stretch overlapping the next.")
+@click.option("--segments", metavar="A:B,C:D,...", help="Explicit stretches as fractions of the run.")
+@click.option("--map-range", type=float, default=10.0, show_default=True, help="Reference map: clearing range m.")
+@click.option("--force", is_flag=True, help="Write into an existing, non-empty folder.")
+@click.pass_context
+@handle_errors
+def split(
+    ctx: click.Context,
+    recording: str,
+    out: str,
+    robots: int,
+    overlap: float,
+    segments: str | None,
+    map_range: float,
+    force: bool,
+) -> None:
+    """One robot's run as a multi-robot session folder with ground truth, ready for `msotool run`."""
+    from .tools.split import SplitOptions, even_segments, parse_segments, split_recording
+
+    if map_range <= 0:
+        raise UsageError("--map-range must be positive")
+    segs = parse_segments(segments) if segments else even_segments(robots, overlap)
+    stretches, warnings = split_recording(recording, out, SplitOptions(segs, map_range_m=map_range), force)
+    for w in warnings:
+        click.echo(f"warning: {w}", err=True)
+    if not ctx.find_root().obj.get("quiet"):
+        for s in stretches:
+            click.echo(
+                f"{s.robot}: {s.segment[0]:g}-{s.segment[1]:g} of the run, {s.scans} scans, "
+                f"{s.end_s - s.start_s:.1f} s",
+                err=True,
+            )
+
+
 @contextlib.contextmanager
 def _stage_status(ctx: click.Context, first: str) -> Iterator[Callable[[str], None]]:
     """A spinner on stderr naming the current stage (only when stderr is a terminal)."""

@@ -1,0 +1,1 @@
+"""Tools that turn data into msotool sessions (read through io/, write session folders)."""
