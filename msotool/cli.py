@@ -262,7 +262,9 @@ def _noise(text: str | None) -> tuple[float, float] | None:
 @click.argument("log", type=click.Path())
 @click.option("-o", "--out", "out", required=True, type=click.Path(dir_okay=False), help="OUT.mcap")
 @click.option("--robot", default="r0", show_default=True, help="Robot name (topic namespace).")
-@click.option("--truth", type=click.Path(), help="A corrected log of the same run: its poses as ground truth.")
+@click.option(
+    "--truth", type=click.Path(), help="A corrected log of the same run: its poses as ground truth."
+)
 @click.option(
     "--poses-as",
     type=click.Choice(["odom", "ground_truth"]),
@@ -273,7 +275,9 @@ def _noise(text: str | None) -> tuple[float, float] | None:
 @click.option("--odom-noise", metavar="SCALE,YAW_DEG_PER_S", help="Make drifting odometry from the poses.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of --odom-noise.")
 @click.option("--max-range", type=float, help="Readings at or above are no-returns (default: detected).")
-@click.option("--rate", "rate_hz", type=float, default=1.0, show_default=True, help="Scan rate (Hz) for broken stamps.")
+@click.option(
+    "--rate", "rate_hz", type=float, default=1.0, show_default=True, help="Scan rate (Hz) for broken stamps."
+)
 @click.option("--force", is_flag=True, help="Replace an existing OUT.mcap.")
 @click.pass_context
 @handle_errors
@@ -312,9 +316,13 @@ def convert_carmen(
 @click.argument("recording", type=click.Path())
 @click.option("-o", "--out", "out", required=True, type=click.Path(file_okay=False), help="Session folder.")
 @click.option("--robots", type=int, default=3, show_default=True, help="Number of stretches (robots).")
-@click.option("--overlap", type=float, default=0.3, show_default=True, help="Share of a stretch overlapping the next.")
+@click.option(
+    "--overlap", type=float, default=0.3, show_default=True, help="Share of a stretch overlapping the next."
+)
 @click.option("--segments", metavar="A:B,C:D,...", help="Explicit stretches as fractions of the run.")
-@click.option("--map-range", type=float, default=10.0, show_default=True, help="Reference map: clearing range m.")
+@click.option(
+    "--map-range", type=float, default=10.0, show_default=True, help="Reference map: clearing range m."
+)
 @click.option("--force", is_flag=True, help="Write into an existing, non-empty folder.")
 @click.pass_context
 @handle_errors

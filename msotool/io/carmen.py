@@ -29,7 +29,7 @@ from ..errors import InputError, UsageError
 from ..model import Pose2D, Scans, Trajectory, wrap_angle
 from .writer import Laser, RobotRecording, write_robot_mcap
 
-LASER_KINDS = ("FLASER", "RLASER", "ROBOTLASER1", "ROBOTLASER2") + tuple(f"RAWLASER{i}" for i in range(1, 5))
+LASER_KINDS = ("FLASER", "RLASER", "ROBOTLASER1", "ROBOTLASER2", *(f"RAWLASER{i}" for i in range(1, 5)))
 _TAIL = 3  # timestamp host logger_timestamp
 
 
@@ -138,7 +138,16 @@ def _flaser(c: _Line) -> LaserLine:
     start, inc = flaser_angles(n)
     kind = c.fields[0]
     return LaserLine(
-        c.number, kind, 1 if kind == "FLASER" else 2, ranges, start, inc, None, laser_pose, robot_pose, c.stamp()
+        c.number,
+        kind,
+        1 if kind == "FLASER" else 2,
+        ranges,
+        start,
+        inc,
+        None,
+        laser_pose,
+        robot_pose,
+        c.stamp(),
     )
 
 
@@ -154,9 +163,7 @@ def _config_laser(c: _Line) -> LaserLine:
         laser_pose, robot_pose = c.pose(), c.pose()
         c.floats(5)  # tv rv forward_safety_dist side_safety_dist turn_axis
     laser = int(kind[-1])
-    return LaserLine(
-        c.number, kind, laser, ranges, start, res, max_range, laser_pose, robot_pose, c.stamp()
-    )
+    return LaserLine(c.number, kind, laser, ranges, start, res, max_range, laser_pose, robot_pose, c.stamp())
 
 
 def _odom(c: _Line) -> OdomLine:
@@ -256,9 +263,9 @@ def stamps_usable(stamps: np.ndarray) -> bool:
     return bool(s.size and np.isfinite(s).all() and (s > 0).all() and (np.diff(s) > 0).all())
 
 
-def line_order_stamps(laser_lines: np.ndarray, other_lines: np.ndarray, rate_hz: float) -> tuple[
-    np.ndarray, np.ndarray
-]:
+def line_order_stamps(
+    laser_lines: np.ndarray, other_lines: np.ndarray, rate_hz: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Synthesized stamps (scans, other records) from line order: the scans (file lines ``laser_lines``,
     sorted) at ``rate_hz`` from 1 s + one period on; the other records (``other_lines``, sorted) evenly in
     the gap between the scans around them (before the first scan: in the period before it; after the
@@ -321,11 +328,17 @@ def record_stamps(
         return out, t[pos:]
     keys = sorted(lines)
     all_lines = np.concatenate([lines[k] for k in keys] + [odom_lines])
-    all_stamps = np.concatenate([[ln.stamp for ln in groups[k]] for k in keys] + [[o.stamp for o in log.odom]])
-    fixable = np.concatenate([np.full(lines[k].size, k != main) for k in keys] + [np.ones(odom_lines.size, bool)])
+    all_stamps = np.concatenate(
+        [[ln.stamp for ln in groups[k]] for k in keys] + [[o.stamp for o in log.odom]]
+    )
+    fixable = np.concatenate(
+        [np.full(lines[k].size, k != main) for k in keys] + [np.ones(odom_lines.size, bool)]
+    )
     fixed, repaired = _repair(all_lines, np.asarray(all_stamps, dtype=np.float64), fixable)
     if repaired:
-        warnings.append(f"{log.path}: {repaired} records stamped zero or out of order took the stamp before them")
+        warnings.append(
+            f"{log.path}: {repaired} records stamped zero or out of order took the stamp before them"
+        )
     out, pos = {}, 0
     for k in keys:
         out[k] = fixed[pos : pos + lines[k].size]
@@ -475,7 +488,9 @@ def convert_log(
         )
         for k in sorted(groups)
     )
-    lasers = tuple(replace(la, scans=replace(la.scans, frame_id=f"{name}/laser" + la.suffix[4:])) for la in lasers)
+    lasers = tuple(
+        replace(la, scans=replace(la.scans, frame_id=f"{name}/laser" + la.suffix[4:])) for la in lasers
+    )
     poses = robot_poses(groups[main], stamps[main])
     logged_odom = odom_lines(log, odom_stamps) or poses
     odom: Trajectory | None = logged_odom

@@ -17,7 +17,6 @@ A tool, not a stage: it reads a recording through :mod:`msotool.io` and writes a
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -169,7 +168,12 @@ class Stretch:
 
 
 def _stretch(
-    k: int, seg: Segment, log: RobotLog, parts: tuple[Scans, Odometry, Odometry], opts: SplitOptions, t0: float
+    k: int,
+    seg: Segment,
+    log: RobotLog,
+    parts: tuple[Scans, Odometry, Odometry],
+    opts: SplitOptions,
+    t0: float,
 ) -> tuple[Stretch, RobotRecording, list[str]]:
     scans, odom, gt = parts
     span = scans.stamps[-1] - scans.stamps[0]
@@ -220,7 +224,9 @@ def split_recording(
         stretches.append(info)
         warnings += w
     save_initial_poses(out / "initial_poses.yaml", {s.robot: s.initial_pose for s in stretches})
-    grid = reference_map(scans, gt.trajectory(), _mount(log, scans), options.resolution_m, options.map_range_m)
+    grid = reference_map(
+        scans, gt.trajectory(), _mount(log, scans), options.resolution_m, options.map_range_m
+    )
     save_map(grid, out / "reference.yaml")
     write_text(out / "split.yaml", split_yaml(path, options, stretches))
     return stretches, warnings
