@@ -18,6 +18,9 @@ from typing import Protocol
 
 import numpy as np
 
+from . import se2
+from .se2 import Pose2D
+
 UNKNOWN = -1
 FREE = 0
 OCCUPIED = 100
@@ -26,12 +29,8 @@ OCCUPIED = 100
 FREE_MAX_PCT = 25
 OCCUPIED_MIN_PCT = 65
 
-Pose2D = tuple[float, float, float]
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Wrap angles (rad) to [-pi, pi)."""
-    return (np.asarray(a, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
+# the planar pose and angle wrapping live in se2; named here too as every stage imports them from model
+wrap_angle = se2.wrap
 
 
 @dataclass(frozen=True)
@@ -126,16 +125,15 @@ class Trajectory:
     def xy(self) -> np.ndarray:
         return np.column_stack([self.x, self.y])
 
+    @property
+    def poses(self) -> np.ndarray:
+        """The poses as one array [N, 3] of (x, y, yaw)."""
+        return np.column_stack([self.x, self.y, self.yaw])
+
     def in_frame(self, pose: Pose2D) -> Trajectory:
         """This trajectory, given in a frame at ``pose``, expressed in that frame's parent (the world)."""
-        x0, y0, th = pose
-        c, s = np.cos(th), np.sin(th)
-        return Trajectory(
-            self.stamps,
-            x0 + c * self.x - s * self.y,
-            y0 + s * self.x + c * self.y,
-            wrap_angle(self.yaw + th),
-        )
+        p = se2.compose(np.asarray(pose, dtype=np.float64), self.poses)
+        return Trajectory(self.stamps, p[:, 0], p[:, 1], p[:, 2])
 
     def path_length_m(self) -> float:
         if len(self) < 2:

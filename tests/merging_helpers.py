@@ -5,7 +5,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from msotool.merging.geometry import invert, place_grid
+from msotool.merging.geometry import place_grid
+from msotool.se2 import invert
 from msotool.model import FREE, OCCUPIED, UNKNOWN, Grid, Pose2D
 
 RES = 0.05

@@ -19,7 +19,8 @@ from msotool.merging import (
     resolve_frames,
     uipm,
 )
-from msotool.merging.geometry import box_of, compose, invert
+from msotool.merging.geometry import box_of
+from msotool.se2 import compose, invert
 from msotool.model import FREE, OCCUPIED, UNKNOWN, Frame, Grid, Window
 
 RES = 0.05

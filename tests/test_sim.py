@@ -18,7 +18,7 @@ from msotool.cli import main
 from msotool.io.mapfile import load_map
 from msotool.io.sidecars import load_dropouts, load_initial_poses
 from msotool.io.writer import robot_topics, write_session
-from msotool.model import wrap_angle
+from msotool.se2 import wrap as wrap_angle
 from msotool.sim.explore import INFLATION_M
 from msotool.sim.people import PERSON_RADIUS_M
 from msotool.sim.robot import NO_DRIFT, RADIUS_M

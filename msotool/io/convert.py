@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import se2
 from ..model import Grid, Odometry, RecordedMap, Scans, Transform2D
 from .topics import GRID, ODOM, SCAN
 
@@ -300,9 +301,8 @@ def make_accumulator(topic: str, kind: str) -> Accumulator:
 
 def compose(a: Transform2D, b: Transform2D) -> Transform2D:
     """a ∘ b: the transform a.parent → b.child."""
-    c, s = math.cos(a.yaw), math.sin(a.yaw)
-    yaw = float(np.asarray((a.yaw + b.yaw + math.pi) % (2 * math.pi) - math.pi))
-    return Transform2D(a.parent, b.child, a.x + c * b.x - s * b.y, a.y + s * b.x + c * b.y, yaw)
+    x, y, yaw = se2.compose((a.x, a.y, a.yaw), (b.x, b.y, b.yaw))
+    return Transform2D(a.parent, b.child, x, y, yaw)
 
 
 def sensor_mount(

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..model import Grid, Pose2D, RunResult, Trajectory
+from ..se2 import compose
 from .atomic import write_bytes
 
 WORLD_FRAME = "map"
@@ -84,13 +85,6 @@ def _pose(x: float, y: float, yaw: float) -> Any:
             x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0)
         ),
     )
-
-
-def compose(a: Pose2D, b: Pose2D) -> Pose2D:
-    """Pose ``b`` given in frame ``a``, expressed in ``a``'s parent."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    yaw = (a[2] + b[2] + math.pi) % (2 * math.pi) - math.pi
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], yaw)
 
 
 def grid_message(grid: Grid, stamp_s: float, frame_id: str, origin: Pose2D | None = None) -> Any:

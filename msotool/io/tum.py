@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..model import Trajectory, wrap_angle
+from ..model import Trajectory
+from ..se2 import wrap
 from .atomic import write_text
 
 
@@ -59,4 +60,4 @@ def load_tum(path: str | Path) -> Trajectory:
     a = np.array(rows, dtype=np.float64).reshape(-1, 8)
     qx, qy, qz, qw = a[:, 4], a[:, 5], a[:, 6], a[:, 7]
     yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    return Trajectory(a[:, 0].copy(), a[:, 1].copy(), a[:, 2].copy(), np.asarray(wrap_angle(yaw)))
+    return Trajectory(a[:, 0].copy(), a[:, 1].copy(), a[:, 2].copy(), wrap(yaw))

@@ -3,7 +3,7 @@
 from .baselines import kipm, max_merge, uipm
 from .evidence import EvidenceMap
 from .frames import frame_errors, resolve_frames
-from .geometry import WorldBox, box_of, compose, invert, place_grid, transform_points, union_box
+from .geometry import WorldBox, box_of, place_grid, union_box
 from .mlif import apply_mlif
 
 __all__ = [
@@ -11,14 +11,11 @@ __all__ = [
     "WorldBox",
     "apply_mlif",
     "box_of",
-    "compose",
     "frame_errors",
-    "invert",
     "kipm",
     "max_merge",
     "place_grid",
     "resolve_frames",
-    "transform_points",
     "uipm",
     "union_box",
 ]

@@ -24,7 +24,8 @@ import numpy as np
 
 from ..config import MergingSettings
 from ..model import UNKNOWN, Frame, Grid, Pose2D
-from .geometry import box_of, compose, grid_pixel_matrix, matrix_pose, union_box, warp_cells
+from ..se2 import compose
+from .geometry import box_of, grid_pixel_matrix, matrix_pose, union_box, warp_cells
 
 MATCH_CONF = 0.3  # OpenCV stitching's BestOf2NearestMatcher default (m-explore keeps it)
 NUM_MATCHES_THRESH1 = 6  # fewer matches than this: no transform for the pair (OpenCV's default)

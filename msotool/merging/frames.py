@@ -35,15 +35,14 @@ from scipy.spatial import cKDTree
 
 from ..config import MergingSettings
 from ..model import Frame, Grid, Pose2D
+from ..se2 import between, wrap1
 from .baselines import max_merge
 from .evidence import FREE_MAX, OCCUPIED_MIN
 from .geometry import (
     WorldBox,
     box_of,
-    compose,
     grid_box,
     grid_pixel_matrix,
-    invert,
     matrix_pose,
     place_grid,
     pose_matrix,
@@ -163,7 +162,7 @@ def refine_known_frames(
         out = _refine_in_order(grids, frames, order, settings)
         moved = 0.0
         for r in order:
-            d = compose(invert(frames[r].pose), out[r].pose)
+            d = between(frames[r].pose, out[r].pose)
             moved += math.hypot(d[0], d[1]) + abs(d[2]) * 1.0  # 1 rad counts as 1 m
         if best is None or moved < best[0] - 1e-9:
             best = (moved, out)
@@ -187,7 +186,7 @@ def _refine_in_order(
             local_search(grids[r], target, verify(grids[r], target, icp_pose)),
         ]
         cand = max(cands, key=lambda v: v.score)
-        d = compose(invert(out[r].pose), cand.pose)
+        d = between(out[r].pose, cand.pose)
         near = math.hypot(d[0], d[1]) <= settings.refine_max_m
         near = near and abs(math.degrees(d[2])) <= settings.refine_max_deg
         if cand.score > start.score and near and _passes(cand, settings):
@@ -215,7 +214,7 @@ def frame_errors(
     for r, f in frames.items():
         if f.source == "unplaced" or r not in truth:
             continue
-        d = compose(invert(compose(invert(ta), truth[r])), compose(invert(fa), f.pose))
+        d = between(between(ta, truth[r]), between(fa, f.pose))
         out[r] = (math.hypot(d[0], d[1]), abs(math.degrees(d[2])))
     return out
 
@@ -304,7 +303,7 @@ def ambiguity(
     alts: list[Placement] = []
     for yaw in [byaw, *yaws]:
         for _, p in translation_candidates(source, spectra, yaw, 8, _RIVAL_SUPPRESS_CELLS):
-            dyaw = abs((p[2] - byaw + math.pi) % (2 * math.pi) - math.pi)
+            dyaw = abs(wrap1(p[2] - byaw))
             if math.hypot(p[0] - bx, p[1] - by) > 1.0 or dyaw > math.radians(10):
                 v = verify(source, target, p)
                 if (
@@ -372,8 +371,8 @@ def rotation_candidates(
     for k in order:
         base = k * math.pi / _HOUGH_BINS
         for extra in (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi):
-            a = (base + extra + math.pi) % (2 * math.pi) - math.pi
-            if all(abs((a - b + math.pi) % (2 * math.pi) - math.pi) > math.radians(3) for b in out):
+            a = wrap1(base + extra)
+            if all(abs(wrap1(a - b)) > math.radians(3) for b in out):
                 out.append(a)
     return out
 

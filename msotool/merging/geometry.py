@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from ..model import UNKNOWN, Grid, Pose2D
+from ..se2 import wrap1
 
 _EPS = 1e-6  # cells: tolerance when snapping bounds to the grid (float noise must not add a column)
 
@@ -33,19 +34,8 @@ def pose_matrix(pose: Pose2D) -> np.ndarray:
 
 def matrix_pose(m: np.ndarray) -> Pose2D:
     """The pose of a 3x3 rigid (or similarity: the scale is dropped) matrix."""
-    yaw = math.atan2(float(m[1, 0]), float(m[0, 0]))
-    yaw = (yaw + math.pi) % (2.0 * math.pi) - math.pi
-    return (float(m[0, 2]), float(m[1, 2]), float(yaw))
-
-
-def compose(a: Pose2D, b: Pose2D) -> Pose2D:
-    """a ⊕ b: the pose b (given in frame a) expressed in a's parent frame."""
-    return matrix_pose(pose_matrix(a) @ pose_matrix(b))
-
-
-def invert(a: Pose2D) -> Pose2D:
-    """The inverse pose: a ⊕ invert(a) = identity."""
-    return matrix_pose(np.linalg.inv(pose_matrix(a)))
+    yaw = wrap1(math.atan2(float(m[1, 0]), float(m[0, 0])))
+    return (float(m[0, 2]), float(m[1, 2]), yaw)
 
 
 def grid_pixel_matrix(grid: Grid) -> np.ndarray:
@@ -183,10 +173,3 @@ def world_points_to_cells(xy: np.ndarray, box: WorldBox) -> tuple[np.ndarray, np
     cols = np.floor(xy[:, 0] / box.resolution).astype(np.int64) - box.j0
     rows = np.floor(xy[:, 1] / box.resolution).astype(np.int64) - box.i0
     return rows, cols
-
-
-def transform_points(pose: Pose2D, xy: np.ndarray) -> np.ndarray:
-    """Points [N, 2] of a child frame (e.g. a robot's map frame) expressed in the parent (the world)."""
-    m = pose_matrix(pose)
-    pts = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-    return pts @ m[:2, :2].T + m[:2, 2]

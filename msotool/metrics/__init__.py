@@ -6,6 +6,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from .. import se2
 from ..config import MetricsSettings
 from ..model import Grid, RunResult
 from . import exploration, maps
@@ -60,7 +61,7 @@ def evaluate_maps(
             alignment = {"found": False}
         else:
             # the correction moves the built map from where its origin put it to where it fits
-            c = _compose(placed.origin, _invert(built.origin))
+            c = se2.compose(placed.origin, se2.invert(built.origin))
             alignment = {"found": True, "origin": list(placed.origin), "correction": list(c), "sts": score}
     prec, rec = maps.occupied_precision_recall(placed, reference, tolerance_cells)
     return {
@@ -75,17 +76,6 @@ def evaluate_maps(
             "occupied_recall": rec,
         },
     }
-
-
-def _compose(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[float, float, float]:
-    c, s = np.cos(a[2]), np.sin(a[2])
-    yaw = (a[2] + b[2] + np.pi) % (2 * np.pi) - np.pi
-    return (float(a[0] + c * b[0] - s * b[1]), float(a[1] + s * b[0] + c * b[1]), float(yaw))
-
-
-def _invert(a: tuple[float, float, float]) -> tuple[float, float, float]:
-    c, s = np.cos(a[2]), np.sin(a[2])
-    return (float(-c * a[0] - s * a[1]), float(s * a[0] - c * a[1]), float(-a[2]))
 
 
 def _grid_info(grid: Grid) -> dict[str, object]:
