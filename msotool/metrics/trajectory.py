@@ -87,6 +87,8 @@ def _se2(traj: Trajectory, idx: np.ndarray) -> np.ndarray:
 
 
 def _between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a⁻¹ b as evo's relative poses (yaw not wrapped). Not se2.between: its other rounding moves the
+    reports' RPE in the last digits, and the cos of an unwrapped yaw feeds the next relative pose."""
     c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
     dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
     return np.column_stack([c * dx + s * dy, -s * dx + c * dy, b[:, 2] - a[:, 2]])
