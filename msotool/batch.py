@@ -95,10 +95,8 @@ def expand(recordings: list[str], base: dict[str, Any], grid: dict[str, list[Any
     hashes = {r: input_hash(r) for r in recordings}
     for rec in recordings:
         for values in itertools.product(*(grid[k] for k in keys)):
-            data = dict(base)
-            for k, v in zip(keys, values, strict=True):
-                data = config._merge(data, _nested(k, v))
-            settings = config.from_dict(data)
+            swept = [_nested(k, v) for k, v in zip(keys, values, strict=True)]
+            settings = config.for_run([rec], [base, *swept])
             blob = json.dumps([hashes[rec], config.settings_hash(settings), __version__])
             key = hashlib.sha256(blob.encode()).hexdigest()[:16]
             specs.append(RunSpec(key, rec, dict(zip(keys, values, strict=True)), config.to_dict(settings)))

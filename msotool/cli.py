@@ -155,11 +155,6 @@ def simulate(
         )
 
 
-def _session_settings_files(paths: tuple[str, ...]) -> list[str]:
-    """A session folder's ``msotool.yaml`` (used unless flags override its keys)."""
-    return [str(Path(p) / "msotool.yaml") for p in paths if (Path(p) / "msotool.yaml").is_file()]
-
-
 @main.command()
 @click.argument("paths", nargs=-1, required=True)
 @click.option("-o", "--out", "out", required=True, type=click.Path(path_type=Path), help="Output folder.")
@@ -199,9 +194,10 @@ def run(
 
     if out.exists() and not force:
         raise UsageError("output folder exists (use --force to replace it)", str(out))
-    files = _session_settings_files(paths) + ([config_file] if config_file else [])
     flags = [f"method={method}"] * bool(method) + [f"seed={seed}"] * (seed is not None)
-    settings = config.load(files, list(overrides) + flags)
+    settings = config.for_run(
+        paths, files=[config_file] if config_file else [], overrides=[*overrides, *flags]
+    )
     with _stage_status(ctx, "reading recordings") as status:
         t_read = time.perf_counter()
         session = open_session(list(paths), settings)

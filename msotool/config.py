@@ -12,13 +12,17 @@ import hashlib
 import json
 import types
 import typing
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 import yaml
 
 from .errors import SettingsError
 from .model import RobotTopics as TopicOverrides
+
+SESSION_FILE = "msotool.yaml"  # a session folder's own settings, under every other layer but the defaults
 
 
 @dataclass(frozen=True)
@@ -292,16 +296,45 @@ def load(
     """Defaults, then ``base``, then each file in order, then each ``--set`` override."""
     data: dict[str, Any] = dict(base or {})
     for f in files:
-        try:
-            from_dict(load_yaml(f))  # validate the file alone so its errors name it
-        except SettingsError as exc:
-            if exc.path is None:
-                raise SettingsError(exc.message, f) from None
-            raise
-        data = _merge(data, load_yaml(f))
+        data = _merge(data, _checked_yaml(f))
     for o in overrides:
         data = _merge(data, parse_override(o))
     return from_dict(data)
+
+
+def for_run(
+    paths: Sequence[str],
+    layers: Sequence[dict[str, Any]] = (),
+    files: Sequence[str] = (),
+    overrides: Sequence[str] = (),
+) -> Settings:
+    """A run's settings from its PATHs and settings layers, each laid over the ones before: the defaults,
+    each session folder's ``msotool.yaml``, ``layers`` (a sweep's settings, then its grid values),
+    ``files`` (``-c``), then ``overrides`` (``--set key=value``). ``msotool run`` and ``msotool batch``
+    both use it, so a session folder gets the same settings either way."""
+    data: dict[str, Any] = {}
+    for f in session_files(paths):
+        data = _merge(data, _checked_yaml(f))
+    for layer in layers:
+        data = _merge(data, layer)
+    return load(list(files), list(overrides), data)
+
+
+def session_files(paths: Sequence[str]) -> list[str]:
+    """The ``msotool.yaml`` of each PATH that is a session folder holding one, in PATH order."""
+    return [str(Path(p) / SESSION_FILE) for p in paths if (Path(p) / SESSION_FILE).is_file()]
+
+
+def _checked_yaml(path: str) -> dict[str, Any]:
+    """A settings file, validated alone so that its errors name it."""
+    data = load_yaml(path)
+    try:
+        from_dict(data)
+    except SettingsError as exc:
+        if exc.path is None:
+            raise SettingsError(exc.message, path) from None
+        raise
+    return data
 
 
 def settings_hash(settings: Settings) -> str:

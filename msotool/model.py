@@ -13,13 +13,18 @@ Conventions used everywhere in msotool:
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
+from enum import StrEnum
+from typing import TYPE_CHECKING, Protocol, TypedDict
 
 import numpy as np
 
 from . import se2
 from .se2 import Pose2D
+
+if TYPE_CHECKING:  # config builds on model (topic overrides); the settings come from it at run time
+    from .config import Settings
 
 UNKNOWN = -1
 FREE = 0
@@ -294,19 +299,58 @@ class LayerChange:
     changed: np.ndarray  # bool mask over the global grid's cells
 
 
+class EventKind(StrEnum):
+    """What one row of events.jsonl records (its ``kind``); docs/outputs.md lists each kind's fields."""
+
+    JOIN = "join"
+    EXIT = "exit"
+    SEND = "send"
+    DELIVER = "deliver"
+    DROP = "drop"
+    BROADCAST = "broadcast"
+    MASTER_CHANGE = "master_change"
+    LINK_DOWN = "link_down"
+    LINK_UP = "link_up"
+
+
+@dataclass(frozen=True)
+class TransmissionEvent:
+    """One event of the DSCT replay: when, what, which robot, and the fields of its kind."""
+
+    t_s: float  # seconds from session start
+    kind: EventKind
+    robot: str | None
+    details: Mapping[str, object] = field(default_factory=dict)  # e.g. "to", "bytes", "reason"
+
+    def row(self) -> dict[str, object]:
+        """The event as its events.jsonl row."""
+        return {"t_s": self.t_s, "kind": self.kind.value, "robot": self.robot, **self.details}
+
+
+# report.json's transmission rows (dicts, as written); "from" is a keyword, hence the functional form
+MasterChange = TypedDict("MasterChange", {"t_s": float, "from": str | None, "to": str})
+
+
+class RobotAt(TypedDict):
+    """A robot's join or exit."""
+
+    t_s: float
+    robot: str
+
+
 @dataclass(frozen=True)
 class TransmissionSummary:
     """The DSCT replay, as the report needs it."""
 
-    events: tuple[dict[str, object], ...]  # events.jsonl rows, in time order
+    events: tuple[TransmissionEvent, ...]  # in time order
     sent: int
     delivered: int
     dropped: int
     bytes_sent: int
     bytes_full_maps: int
-    master_changes: tuple[dict[str, object], ...]  # {"t_s", "from", "to"}
-    joins: tuple[dict[str, object], ...]  # {"t_s", "robot"}
-    exits: tuple[dict[str, object], ...]  # {"t_s", "robot"}
+    master_changes: tuple[MasterChange, ...]
+    joins: tuple[RobotAt, ...]
+    exits: tuple[RobotAt, ...]
     coverage_t_s: np.ndarray  # float64 [K] times from session start
     coverage_cells: np.ndarray  # int64 [K] known cells of the master's global map at those times
 
@@ -316,7 +360,7 @@ class RunResult:
     """Everything ``msotool run`` produced, before it is written out."""
 
     method: str
-    settings: dict[str, object]  # config.to_dict(settings)
+    settings: Settings  # the run's whole settings tree
     settings_hash: str
     inputs: tuple[dict[str, str], ...]  # {"path", "sha256"}
     robots: dict[str, RobotResult]

@@ -183,7 +183,7 @@ def run(
     t = time.perf_counter()
     result = RunResult(
         method=settings.method,
-        settings=config.to_dict(settings),
+        settings=settings,
         settings_hash=config.settings_hash(settings),
         inputs=_inputs_hashes(session),
         robots=robots,
@@ -231,7 +231,7 @@ def write_run(result: RunResult, out: Path, force: bool = False) -> None:
         shutil.rmtree(tmp)
     tmp.mkdir(parents=True)
     save_map(result.global_grid, tmp / "map.yaml")
-    events = "".join(json.dumps(e, sort_keys=True) + "\n" for e in result.transmission.events)
+    events = "".join(json.dumps(e.row(), sort_keys=True) + "\n" for e in result.transmission.events)
     atomic.write_text(tmp / "events.jsonl", events)
     atomic.write_text(tmp / "frames.yaml", frames_yaml({n: r.frame for n, r in result.robots.items()}))
     for n, r in result.robots.items():

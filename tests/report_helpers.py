@@ -9,11 +9,13 @@ from collections import Counter
 
 import numpy as np
 
-from msotool.config import Settings, settings_hash, to_dict
+from msotool import se2
+from msotool.config import Settings, settings_hash
 from msotool.metrics import compute_map_metrics
 from msotool.metrics.maps import cell_centres, resample
 from msotool.model import (
     UNKNOWN,
+    EventKind,
     Frame,
     Grid,
     LayerChange,
@@ -21,6 +23,7 @@ from msotool.model import (
     RobotResult,
     RunResult,
     Trajectory,
+    TransmissionEvent,
     TransmissionSummary,
 )
 
@@ -43,15 +46,16 @@ def reference_grid(resolution_m: float = 0.05) -> Grid:
     return Grid(cells, resolution_m, (-0.5, -0.5, 0.0))
 
 
-def _compose(a: Pose2D, b: Pose2D) -> Pose2D:
-    c, s = np.cos(a[2]), np.sin(a[2])
-    return (a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], float(a[2] + b[2]))
-
-
 def _to_frame(frame: Pose2D, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    c, s = np.cos(frame[2]), np.sin(frame[2])
-    dx, dy = x - frame[0], y - frame[1]
-    return c * dx + s * dy, -s * dx + c * dy
+    local = se2.transform_points(se2.invert(frame), np.column_stack([x, y]))
+    return local[:, 0], local[:, 1]
+
+
+def _event(row: dict[str, object]) -> TransmissionEvent:
+    """A typed event from its events.jsonl row."""
+    details = {k: v for k, v in row.items() if k not in ("t_s", "kind", "robot")}
+    robot = row.get("robot")
+    return TransmissionEvent(float(row["t_s"]), EventKind(row["kind"]), robot, details)  # type: ignore[arg-type]
 
 
 def _truth(t: np.ndarray, centre: tuple[float, float], radius: tuple[float, float]) -> Trajectory:
@@ -89,7 +93,7 @@ def make_run_result(with_reference: bool = True, with_truth: bool = True) -> Run
         gshape = (140, 140)
         gorigin: Pose2D = (-3.5, -3.5, 0.0)
         own = Grid(np.zeros(gshape, np.int8), 0.05, gorigin)
-        placed = Grid(own.cells, own.resolution, _compose(frame_pose, gorigin))
+        placed = Grid(own.cells, own.resolution, se2.compose(frame_pose, gorigin))
         cells = resample(ref, placed)
         cx, cy = cell_centres(placed)
         d = np.min(
@@ -158,7 +162,7 @@ def make_run_result(with_reference: bool = True, with_truth: bool = True) -> Run
     sent = sum(1 for e in events if e["kind"] in ("deliver", "drop"))
     dropped = sum(1 for e in events if e["kind"] == "drop")
     summary = TransmissionSummary(
-        events=tuple(events),
+        events=tuple(_event(e) for e in events),
         sent=sent,
         delivered=sent - dropped,
         dropped=dropped,
@@ -176,7 +180,7 @@ def make_run_result(with_reference: bool = True, with_truth: bool = True) -> Run
     )
     return RunResult(
         method="mso",
-        settings=to_dict(settings),
+        settings=settings,
         settings_hash=settings_hash(settings),
         inputs=({"path": "sample_logs/twin_rooms/tb3_0.mcap", "sha256": "0" * 64},),
         robots=robots,

@@ -38,6 +38,17 @@ def test_keys_depend_on_inputs_and_settings(tmp_path: Path) -> None:
         expand([str(a)], {}, {"merging.layers.votin": [True]})
 
 
+def test_a_sweep_applies_each_session_folders_settings_under_its_own(tmp_path: Path) -> None:
+    folder = tmp_path / "session"
+    folder.mkdir()
+    (folder / "msotool.yaml").write_text("seed: 7\ntransmission: {period_s: 0.5}\n")
+    (spec,) = expand([str(folder)], {"transmission": {"latency_s": 0.2}}, {"transmission.period_s": [2.0]})
+    # what `msotool run` would use for the folder, then the sweep's settings, then its grid
+    assert spec.settings["seed"] == 7
+    assert spec.settings["transmission"]["latency_s"] == 0.2
+    assert spec.settings["transmission"]["period_s"] == 2.0
+
+
 def test_bad_sweep_file(tmp_path: Path) -> None:
     f = tmp_path / "sweep.yaml"
     f.write_text("recordings: []\n")

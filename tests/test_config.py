@@ -20,6 +20,27 @@ def test_defaults_and_overrides() -> None:
     assert s.method == "kipm"
 
 
+def test_a_run_layers_session_folder_sweep_file_and_set(tmp_path: Path) -> None:
+    folder = tmp_path / "session"
+    folder.mkdir()
+    (folder / "msotool.yaml").write_text("seed: 3\ntransmission: {period_s: 0.5, latency_s: 0.2}\nmethod: kipm\n")
+    c = tmp_path / "c.yaml"
+    c.write_text("transmission: {latency_s: 0.3}\n")
+    only_folder = config.for_run([str(folder)])
+    assert (only_folder.seed, only_folder.transmission.period_s, only_folder.method) == (3, 0.5, "kipm")
+    s = config.for_run([str(folder)], [{"seed": 4}], [str(c)], ["method=uipm"])
+    # defaults < the folder's msotool.yaml < layers < -c file < --set
+    assert (s.seed, s.transmission.period_s, s.transmission.latency_s, s.method) == (4, 0.5, 0.3, "uipm")
+    assert config.for_run([str(tmp_path / "elsewhere.mcap")]) == config.Settings()
+
+
+def test_a_bad_session_settings_file_is_named(tmp_path: Path) -> None:
+    (tmp_path / "msotool.yaml").write_text("transmision: {period_s: 1}\n")
+    with pytest.raises(SettingsError) as err:
+        config.for_run([str(tmp_path)])
+    assert err.value.path == str(tmp_path / "msotool.yaml") and "transmission" in err.value.message
+
+
 def test_file_then_set_precedence(tmp_path: Path) -> None:
     f = tmp_path / "s.yaml"
     f.write_text("transmission: {period_s: 0.5, latency_s: 0.2}\nrobots: {tb3_1: {number: 0}}\n")

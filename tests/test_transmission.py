@@ -32,7 +32,8 @@ def run(net: NetworkEvents | None, end_s: float = 30.0, spans=None, settings=S, 
 
 
 def kinds(rep, kind: str) -> list[dict]:
-    return [e for e in rep.summary.events if e["kind"] == kind]
+    """The events of one kind, as their events.jsonl rows."""
+    return [e.row() for e in rep.summary.events if e.kind == kind]
 
 
 def master_at(rep, t_s: float) -> str | None:
@@ -191,7 +192,7 @@ def test_outages_are_logged_for_the_timeline_in_time_order() -> None:
         up = [(e["t_s"], e["robot"]) for e in kinds(rep, "link_up")]
         assert down == [(10.2, "r2"), (20.0, "r1")], topology
         assert up == [(16.0, "r2")], topology  # r1's outage lasts past the session's end
-        times = [e["t_s"] for e in rep.summary.events]
+        times = [e.t_s for e in rep.summary.events]
         assert times == sorted(times), topology
 
 
@@ -290,7 +291,7 @@ def test_counts_bytes_and_delivered_windows_agree_with_events() -> None:
     assert s.bytes_full_maps == full > s.bytes_sent
     assert len(rep.delivered) == rep.global_map.known_cells() == s.coverage_cells[-1]
     assert np.all(np.diff(s.coverage_t_s) >= 0)
-    t = [e["t_s"] for e in s.events]
+    t = [e.t_s for e in s.events]
     assert t == sorted(t)
 
 
@@ -305,7 +306,7 @@ def test_one_snapshot_per_broadcast_shared_by_all_receivers() -> None:
 def test_replay_is_deterministic() -> None:
     net = NetworkEvents(outages=(LinkOutage("r1", 3.0, 9.0),), failures={"r0": 14.0})
     a, b = run(net), run(net)
-    assert json.dumps(a.summary.events) == json.dumps(b.summary.events)
+    assert json.dumps([e.row() for e in a.summary.events]) == json.dumps([e.row() for e in b.summary.events])
     assert np.array_equal(a.summary.coverage_cells, b.summary.coverage_cells)
 
 

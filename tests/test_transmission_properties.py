@@ -53,6 +53,11 @@ def replay_all(sched, topology: str = "dsct"):
     return rep, links, tx
 
 
+def rows(rep) -> list[dict]:
+    """A replay's events as their events.jsonl rows."""
+    return [e.row() for e in rep.summary.events]
+
+
 def quiet(links: Links, t: float, q: float) -> bool:
     """No robot changed state (join, failure, link up or down) in [t - q, t]."""
     for r in links.robots:
@@ -74,7 +79,7 @@ PROPS = settings(
 def test_no_delivery_while_either_end_is_down_and_failed_robots_stay_silent(sched) -> None:
     for topology in ("dsct", "static"):
         rep, links, _tx = replay_all(sched, topology)
-        for e in rep.summary.events:
+        for e in rows(rep):
             t, r = float(e["t_s"]), str(e["robot"])
             if e["kind"] == "deliver":
                 assert links.up(r, t) and links.up(str(e["to"]), t), e
@@ -86,7 +91,7 @@ def test_no_delivery_while_either_end_is_down_and_failed_robots_stay_silent(sche
                 assert t < links.fail_s[r] and links.up(r, t), e  # a failed robot never sends again
         s = rep.summary
         assert s.sent == s.delivered + s.dropped
-        t_all = [float(e["t_s"]) for e in s.events]
+        t_all = [e.t_s for e in s.events]
         assert t_all == sorted(t_all)
 
 
@@ -97,8 +102,8 @@ def test_after_every_timeout_one_master_the_least_numbered_live_robot(sched) -> 
     number = {r: i for i, r in enumerate(sched[0])}
     q = 3 * tx.heartbeat_timeout_s + 2 * tx.broadcast_period_s + 2 * tx.latency_s + tx.period_s
     slack = tx.heartbeat_timeout_s + tx.broadcast_period_s + 2 * tx.latency_s
-    changes = [e for e in rep.summary.events if e["kind"] == "master_change"]
-    bcasts = [e for e in rep.summary.events if e["kind"] == "broadcast"]
+    changes = [e for e in rows(rep) if e["kind"] == "master_change"]
+    bcasts = [e for e in rows(rep) if e["kind"] == "broadcast"]
     checked = 0
     for t in np.arange(q, END_S, 0.5):
         if not quiet(links, t, q):
@@ -130,7 +135,7 @@ def test_new_master_starts_from_the_last_map_it_received(sched) -> None:
     rep, _links, _tx = replay_all(sched)
     held: dict[str, object] = {}
     cells: dict[object, int] = {}
-    for e in rep.summary.events:
+    for e in rows(rep):
         if e["kind"] == "broadcast":
             for r in e["to"]:  # type: ignore[attr-defined]
                 held[r] = e["snapshot"]

@@ -23,7 +23,7 @@ from matplotlib.transforms import Affine2D
 
 from ..metrics.exploration import tegm_s
 from ..metrics.maps import fpr_regions, free_mask, occupied_mask
-from ..model import Grid, RunResult
+from ..model import EventKind, Grid, RobotAt, RunResult, TransmissionEvent
 
 DPI = 120  # crisp when the page shows a 7-inch figure ~850 px wide
 UNKNOWN_RGB = (206, 210, 216)
@@ -334,10 +334,10 @@ def fig_coverage(result: RunResult, fraction: float = 0.99) -> bytes:
                 bbox={"boxstyle": "round,pad=0.2", "facecolor": "white", "edgecolor": "none", "alpha": 0.85},
             )
         for mc in tx.master_changes:
-            ax.axvline(float(mc["t_s"]), color="0.4", lw=1, ls="-.")  # type: ignore[arg-type]
+            ax.axvline(mc["t_s"], color="0.4", lw=1, ls="-.")
             ax.annotate(
                 f"master → {mc['to']}",
-                (float(mc["t_s"]), 0),  # type: ignore[arg-type]
+                (mc["t_s"], 0),
                 xytext=(4, 18),
                 textcoords="offset points",
                 fontsize=8,
@@ -354,14 +354,6 @@ def fig_coverage(result: RunResult, fraction: float = 0.99) -> bytes:
     return _png(fig)
 
 
-def _kind(event: dict[str, object]) -> str:
-    for key in ("event", "type", "kind"):
-        v = event.get(key)
-        if isinstance(v, str):
-            return v.lower()
-    return ""
-
-
 @dataclass
 class RobotTimeline:
     """What the DSCT timeline shows of one robot."""
@@ -375,15 +367,11 @@ class RobotTimeline:
     exits: list[float] = field(default_factory=list)
 
 
-_OUTAGE_START = ("link_down", "outage_start", "link_lost", "disconnect", "outage")
-_OUTAGE_END = ("link_up", "outage_end", "link_restored", "reconnect")
-
-
-def _event_last_heard(events: Sequence[dict[str, object]], exit_: dict[str, object]) -> float | None:
+def _event_last_heard(events: Sequence[TransmissionEvent], exit_: RobotAt) -> float | None:
     """``last_heard_s`` of the exit event matching a summary exit (same robot and time), if logged."""
     for e in events:
-        if _kind(e) == "exit" and e.get("robot") == exit_.get("robot") and e.get("t_s") == exit_.get("t_s"):
-            v = e.get("last_heard_s")
+        if e.kind is EventKind.EXIT and e.robot == exit_["robot"] and e.t_s == exit_["t_s"]:
+            v = e.details.get("last_heard_s")
             return float(v) if isinstance(v, (int, float)) else None
     return None
 
@@ -393,57 +381,51 @@ def timeline(result: RunResult) -> dict[str, RobotTimeline]:
     tx = result.transmission
     end = max(
         [result.session_duration_s]
-        + [float(e.get("t_s", 0.0)) for e in tx.events]  # type: ignore[arg-type]
+        + [e.t_s for e in tx.events]
         + [float(t) for t in np.asarray(tx.coverage_t_s)[-1:]]
     )
     names = sorted(result.robots)
     tl = {n: RobotTimeline() for n in names}
 
-    def row(name: object) -> RobotTimeline | None:
-        if not isinstance(name, str):
+    def row(name: str | None) -> RobotTimeline | None:
+        if name is None:
             return None
         if name not in tl:
             tl[name] = RobotTimeline()
         return tl[name]
 
     for j in tx.joins:
-        if (r := row(j.get("robot"))) is not None:
-            r.joins.append(float(j["t_s"]))  # type: ignore[arg-type]
+        if (r := row(j["robot"])) is not None:
+            r.joins.append(float(j["t_s"]))
     for x in tx.exits:
-        if (r := row(x.get("robot"))) is not None:
-            r.exits.append(float(x["t_s"]))  # type: ignore[arg-type]
+        if (r := row(x["robot"])) is not None:
+            r.exits.append(float(x["t_s"]))
     open_outage: dict[str, float] = {}
     first_master: str | None = None
     for e in tx.events:
-        kind, t = _kind(e), float(e.get("t_s", 0.0))  # type: ignore[arg-type]
-        name = e.get("robot")
-        r = row(name)
-        if kind in ("outage",) and "end_s" in e and r is not None:
-            r.outages.append((t, float(e["end_s"])))  # type: ignore[arg-type]
-        elif any(kind.startswith(k) for k in _OUTAGE_START) and r is not None:
-            open_outage.setdefault(str(name), t)
-        elif any(kind.startswith(k) for k in _OUTAGE_END) and r is not None:
-            if str(name) in open_outage:
-                r.outages.append((open_outage.pop(str(name)), t))
-        elif "drop" in kind and r is not None:
+        t, name, r = e.t_s, e.robot, row(e.robot)  # every robot named gets a row
+        if e.kind is EventKind.LINK_DOWN and name is not None:
+            open_outage.setdefault(name, t)
+        elif e.kind is EventKind.LINK_UP and name is not None and r is not None:
+            if name in open_outage:
+                r.outages.append((open_outage.pop(name), t))
+        elif e.kind is EventKind.DROP and r is not None:
             r.drops.append(t)
-        elif "deliver" in kind and r is not None:
+        elif e.kind is EventKind.DELIVER and r is not None:
             r.deliveries.append(t)
-        elif first_master is None and (
-            (kind == "master_change" and e.get("from") is None and isinstance(e.get("to"), str))
-            or kind in ("master", "master_elected", "elected")
-        ):
-            first_master = str(e.get("to") or name)
+        elif first_master is None and e.kind is EventKind.MASTER_CHANGE and e.details.get("from") is None:
+            to = e.details.get("to")
+            first_master = to if isinstance(to, str) else name
     for name, t in open_outage.items():
         tl[name].outages.append((t, end))
     explicit = {n for n, r in tl.items() if r.outages}
     for x in tx.exits:
         # without link events, a robot's silence shows from when it was last heard until it is back (or,
         # if it never comes back, until it was declared gone)
-        name, last = x.get("robot"), _event_last_heard(tx.events, x)
-        if not isinstance(name, str) or name in explicit or last is None:
+        name, last = x["robot"], _event_last_heard(tx.events, x)
+        if name in explicit or last is None:
             continue
-        t_exit = float(x["t_s"])  # type: ignore[arg-type]
+        t_exit = float(x["t_s"])
         back = [j for j in tl[name].joins if j >= t_exit]
         tl[name].outages.append((last, min(back) if back else t_exit))
     for r in tl.values():
@@ -455,18 +437,18 @@ def timeline(result: RunResult) -> dict[str, RobotTimeline]:
             stop = min([x for x in r.exits if a <= x <= nxt] or [min(nxt, end)])
             r.alive.append((a, stop))
     # master spans: the first master, then each change
-    changes = sorted(tx.master_changes, key=lambda m: float(m["t_s"]))  # type: ignore[arg-type]
+    changes = sorted(tx.master_changes, key=lambda m: m["t_s"])
     current = first_master
     if current is None and changes:
-        current = str(changes[0].get("from")) if changes[0].get("from") else None
+        current = changes[0]["from"] or None
     if current is None and names:
         current = min(names, key=lambda n: (min(tl[n].joins) if tl[n].joins else 0.0, n))
     t_prev = 0.0
     for m in changes:
-        t = float(m["t_s"])  # type: ignore[arg-type]
+        t = float(m["t_s"])
         if current is not None and (r := row(current)) is not None:
             r.master.append((t_prev, t))
-        current, t_prev = (str(m["to"]) if m.get("to") is not None else None), t
+        current, t_prev = m["to"], t
     if current is not None and (r := row(current)) is not None:
         r.master.append((t_prev, end))
     return tl

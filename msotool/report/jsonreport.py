@@ -1,4 +1,4 @@
-"""report.json (DESIGN.md §4): stable keys, extras added freely, never renamed."""
+"""report.json (docs/outputs.md): stable keys, extras added freely, never renamed."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..config import MetricsSettings, from_dict
+from ..config import to_dict
 from ..errors import MsoError
 from ..metrics import compute_run_metrics
 from ..metrics.maps import cell_counts
@@ -40,13 +40,6 @@ def jsonable(value: Any) -> Any:
 def warning_lines(counts: Mapping[str, int]) -> list[str]:
     """Warnings as sorted lines, each with its count when it happened more than once."""
     return [f"{k} (×{n})" if n > 1 else k for k, n in sorted(counts.items())]
-
-
-def _metrics_settings(result: RunResult) -> MetricsSettings:
-    try:
-        return from_dict(result.settings).metrics  # type: ignore[arg-type]
-    except MsoError:
-        return MetricsSettings()
 
 
 def _trajectory_errors(robot: RobotResult, rpe_delta_m: float) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -91,7 +84,7 @@ def robots_block(result: RunResult, rpe_delta_m: float) -> dict[str, Any]:
 
 def report_dict(result: RunResult) -> dict[str, Any]:
     """The report of a run as JSON data, with DESIGN.md §4's keys (and a few extras)."""
-    ms = _metrics_settings(result)
+    ms = result.settings.metrics
     tx = result.transmission
     metrics = dict(result.metrics) if result.metrics else compute_run_metrics(result, {}, ms)
     for key in ("fpr", "tegm_s", "aer_cells_per_s"):
@@ -100,7 +93,7 @@ def report_dict(result: RunResult) -> dict[str, Any]:
     report: dict[str, Any] = {
         "msotool_version": __version__,
         "method": result.method,
-        "settings": result.settings,
+        "settings": to_dict(result.settings),
         "settings_hash": result.settings_hash,
         "inputs": list(result.inputs),
         "robots": robots_block(result, ms.rpe_delta_m),

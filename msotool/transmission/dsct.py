@@ -41,7 +41,16 @@ import numpy as np
 
 from ..config import TransmissionSettings
 from ..errors import SettingsError
-from ..model import MapMerger, NetworkEvents, TransmissionSummary, Window
+from ..model import (
+    EventKind,
+    MapMerger,
+    MasterChange,
+    NetworkEvents,
+    RobotAt,
+    TransmissionEvent,
+    TransmissionSummary,
+    Window,
+)
 from .links import Links, SenderQueues, build_links
 
 _EPS = 1e-9
@@ -66,7 +75,6 @@ class Replay:
     summary: TransmissionSummary
     global_map: MapMerger
     delivered: tuple[Window, ...]
-    roster: tuple[RobotEntry, ...] = ()  # every robot with its DSCT number and address
 
 
 def robot_address(number: int) -> str:
@@ -165,12 +173,12 @@ class _Sim:
         self.queues = SenderQueues(links)
         self.heap: list[tuple[float, int, int, int, str, Any]] = []
         self.seq = 0
-        self.events: list[dict[str, object]] = []
+        self.events: list[TransmissionEvent] = []
         self.st = _State()
         self.sent = self.delivered_n = self.dropped = self.bytes_sent = self.bytes_full = 0
-        self.master_changes: list[dict[str, object]] = []
-        self.joins: list[dict[str, object]] = []
-        self.exits: list[dict[str, object]] = []
+        self.master_changes: list[MasterChange] = []
+        self.joins: list[RobotAt] = []
+        self.exits: list[RobotAt] = []
         self.cov_t: list[float] = [0.0]
         self.cov_k: list[int] = [0]
         self.delivered: list[Window] = []
@@ -183,10 +191,8 @@ class _Sim:
         heapq.heappush(self.heap, (round(t_s, 9), prio, num, self.seq, kind, payload))
         self.seq += 1
 
-    def log(self, t_s: float, kind: str, robot: str | None, **extra: object) -> dict[str, object]:
-        ev: dict[str, object] = {"t_s": round(float(t_s), 9), "kind": kind, "robot": robot, **extra}
-        self.events.append(ev)
-        return ev
+    def log(self, t_s: float, kind: EventKind, robot: str | None, **details: object) -> None:
+        self.events.append(TransmissionEvent(round(float(t_s), 9), kind, robot, details))
 
     def entry(self, r: str) -> RobotEntry:
         return RobotEntry(r, self.number[r], robot_address(self.number[r]))
@@ -210,7 +216,7 @@ class _Sim:
     def add_member(self, r: str, t_s: float) -> None:
         e = self.entry(r)
         self.st.members[r] = e
-        self.log(t_s, "join", r, number=e.number, address=e.address, master=self.st.master)
+        self.log(t_s, EventKind.JOIN, r, number=e.number, address=e.address, master=self.st.master)
         self.joins.append({"t_s": round(float(t_s), 9), "robot": r})
 
     def remove_member(self, r: str, t_s: float, reason: str, last_heard_s: float | None) -> None:
@@ -219,7 +225,7 @@ class _Sim:
         least = min((self.number[m] for m in self.st.members if m != self.st.master), default=None)
         self.log(
             t_s,
-            "exit",
+            EventKind.EXIT,
             r,
             reason=reason,
             master=self.st.master,
@@ -286,7 +292,7 @@ class _Sim:
         self.sent += 1
         self.bytes_sent += int(w.nbytes)
         self.bytes_full += int(w.full_map_nbytes)
-        self.log(t_s, "send", r, to=dest, bytes=int(w.nbytes), window_t_s=round(w.t_s, 9))
+        self.log(t_s, EventKind.SEND, r, to=dest, bytes=int(w.nbytes), window_t_s=round(w.t_s, 9))
         arrive = self.queues.arrival_s(r, t_s, int(w.nbytes))
         self.push(arrive, _ARRIVE, r, "arrive", _Message(r, dest, t_s, w))
 
@@ -295,7 +301,7 @@ class _Sim:
         self.dropped += 1
         self.log(
             t_s,
-            "drop",
+            EventKind.DROP,
             msg.sender,
             to=msg.dest,
             reason=reason,
@@ -324,7 +330,7 @@ class _Sim:
             self.delivered_n += 1
             self.log(
                 t_s,
-                "deliver",
+                EventKind.DELIVER,
                 msg.sender,
                 to=msg.dest,
                 bytes=int(msg.window.nbytes),
@@ -364,7 +370,7 @@ class _Sim:
             self.hear_master(r, t_s)
         self.log(
             t_s,
-            "broadcast",
+            EventKind.BROADCAST,
             m,
             to=to,
             snapshot=sid,
@@ -411,11 +417,10 @@ class _Sim:
         st.master_map = held[0].copy() if held is not None else self.new_map()
         st.dirty, st.snapshot = True, None
         inherited_cells = int(st.master_map.known_cells())
-        ev = {"t_s": round(float(t_s), 9), "from": old, "to": new}
-        self.master_changes.append(ev)
+        self.master_changes.append({"t_s": round(float(t_s), 9), "from": old, "to": new})
         self.log(
             t_s,
-            "master_change",
+            EventKind.MASTER_CHANGE,
             new,
             **{"from": old, "to": new},
             inherited_snapshot=held[1] if held is not None else None,
@@ -442,7 +447,7 @@ class _Sim:
             return
         m0 = self.st.master = initial_master(self.robots, links, s.startup_s)
         first = min(links.join_s[r] for r in self.robots)
-        self.log(max(first, 0.0), "master_change", m0, **{"from": None, "to": m0}, reason="initial")
+        self.log(max(first, 0.0), EventKind.MASTER_CHANGE, m0, **{"from": None, "to": m0}, reason="initial")
         for r in self.robots:
             for a, b in links.up_intervals(r):
                 self.push(float(a), _LINK, r, "up")
@@ -500,55 +505,47 @@ def _ideal(
     links: Links,
     settings: TransmissionSettings,
     new_map: Callable[[], MapMerger],
-) -> tuple[MapMerger, list[Window], list[dict[str, object]], list[float], list[int]]:
+) -> tuple[MapMerger, list[Window], list[TransmissionEvent], list[float], list[int]]:
     """Every window of a live robot merged at its own time, nothing lost."""
     number = {r: i for i, r in enumerate(robots)}
     ws = [w for r in robots for w in windows.all(r) if links.alive(r, w.t_s)]
     ws.sort(key=lambda w: (w.t_s, number[w.robot]))
     gmap = new_map()
     master = initial_master(robots, links, settings.startup_s) if robots else None
-    events: list[dict[str, object]] = []
+    events: list[TransmissionEvent] = []
     if master is not None:
-        events.append(
-            {
-                "t_s": 0.0,
-                "kind": "master_change",
-                "robot": master,
-                "from": None,
-                "to": master,
-                "reason": "initial",
-            }
-        )
+        initial = {"from": None, "to": master, "reason": "initial"}
+        events.append(TransmissionEvent(0.0, EventKind.MASTER_CHANGE, master, initial))
     cov_t, cov_k = [0.0], [0]
     for w in ws:
         gmap.merge(w)
         t = round(float(w.t_s), 9)
         if w.robot != master:
-            base = {"t_s": t, "robot": w.robot, "to": master, "bytes": int(w.nbytes), "window_t_s": t}
-            events.append({**base, "kind": "send"})
-            events.append({**base, "kind": "deliver", "sent_s": t})
+            base = {"to": master, "bytes": int(w.nbytes), "window_t_s": t}
+            events.append(TransmissionEvent(t, EventKind.SEND, w.robot, base))
+            events.append(TransmissionEvent(t, EventKind.DELIVER, w.robot, {**base, "sent_s": t}))
         cov_t.append(float(w.t_s))
         cov_k.append(int(gmap.known_cells()))
     return gmap, ws, events, cov_t, cov_k
 
 
-def _link_events(links: Links, robots: Sequence[str]) -> list[dict[str, object]]:
+def _link_events(links: Links, robots: Sequence[str]) -> list[TransmissionEvent]:
     """``link_down``/``link_up`` events of every outage (what the timeline draws; the robots only learn of
     them through silence)."""
-    out: list[dict[str, object]] = []
+    out: list[TransmissionEvent] = []
     for r in robots:
         for start, end in np.asarray(links.down_s.get(r, np.zeros((0, 2)))).reshape(-1, 2):
-            out.append({"t_s": round(float(start), 9), "kind": "link_down", "robot": r})
+            out.append(TransmissionEvent(round(float(start), 9), EventKind.LINK_DOWN, r))
             if end < links.end_s:
-                out.append({"t_s": round(float(end), 9), "kind": "link_up", "robot": r})
-    return sorted(out, key=lambda e: (e["t_s"], robots.index(str(e["robot"]))))
+                out.append(TransmissionEvent(round(float(end), 9), EventKind.LINK_UP, r))
+    return sorted(out, key=lambda e: (e.t_s, robots.index(str(e.robot))))
 
 
 def _with_link_events(
-    events: Sequence[dict[str, object]], outages: list[dict[str, object]]
-) -> list[dict[str, object]]:
+    events: Sequence[TransmissionEvent], outages: list[TransmissionEvent]
+) -> list[TransmissionEvent]:
     """``events`` (time-ordered) with the outage events merged in; an outage sorts before what it causes."""
-    return list(heapq.merge(outages, events, key=lambda e: float(e["t_s"])))  # type: ignore[arg-type]
+    return list(heapq.merge(outages, events, key=lambda e: e.t_s))
 
 
 def replay(
@@ -577,11 +574,10 @@ def replay(
     robots = numbering(order, list(spans))
     links = build_links(network, spans, settings, end_s=end_s, message_times_s=message_times_s)
     win = _Windows(windows)
-    roster = tuple(RobotEntry(r, i, robot_address(i)) for i, r in enumerate(robots))
     outages = _link_events(links, robots)
     if settings.topology == "ideal":
         gmap, ws, events, cov_t, cov_k = _ideal(robots, win, links, settings, new_map)
-        master = events[0]["to"] if events else None
+        master = events[0].robot if events else None
         events = _with_link_events(events, outages)
         sent = [w for w in ws if w.robot != master]
         cov_t.append(links.end_s)
@@ -599,7 +595,7 @@ def replay(
             coverage_t_s=np.asarray(cov_t, dtype=np.float64),
             coverage_cells=np.asarray(cov_k, dtype=np.int64),
         )
-        return Replay(summary, gmap, tuple(ws), roster)
+        return Replay(summary, gmap, tuple(ws))
     sim = _Sim(robots, win, links, settings, new_map)
     sim.run()
     summary = TransmissionSummary(
@@ -615,4 +611,4 @@ def replay(
         coverage_t_s=np.asarray(sim.cov_t, dtype=np.float64),
         coverage_cells=np.asarray(sim.cov_k, dtype=np.int64),
     )
-    return Replay(summary, sim.ensure_map(), tuple(sim.delivered), roster)
+    return Replay(summary, sim.ensure_map(), tuple(sim.delivered))
