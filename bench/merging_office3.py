@@ -20,9 +20,9 @@ from msotool.acquisition.mapping import crop_grid
 from msotool.config import LayerSettings, MergingSettings
 from msotool.io.recordings import open_session
 from msotool.merging import EvidenceMap, apply_mlif, frame_errors, kipm, resolve_frames, uipm
-from msotool.se2 import compose, invert
 from msotool.metrics.maps import fpr, occupied_off_reference, sts
 from msotool.model import Frame, Grid, Window
+from msotool.se2 import compose, invert
 
 
 def main(session_dir: str) -> None:

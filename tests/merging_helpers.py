@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 
 from msotool.merging.geometry import place_grid
-from msotool.se2 import invert
 from msotool.model import FREE, OCCUPIED, UNKNOWN, Grid, Pose2D
+from msotool.se2 import invert
 
 RES = 0.05
 

@@ -23,7 +23,7 @@ def test_defaults_and_overrides() -> None:
 def test_a_run_layers_session_folder_sweep_file_and_set(tmp_path: Path) -> None:
     folder = tmp_path / "session"
     folder.mkdir()
-    (folder / "msotool.yaml").write_text("seed: 3\ntransmission: {period_s: 0.5, latency_s: 0.2}\nmethod: kipm\n")
+    (folder / "msotool.yaml").write_text("seed: 3\ntransmission: {period_s: 0.5}\nmethod: kipm\n")
     c = tmp_path / "c.yaml"
     c.write_text("transmission: {latency_s: 0.3}\n")
     only_folder = config.for_run([str(folder)])

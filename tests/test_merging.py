@@ -20,8 +20,8 @@ from msotool.merging import (
     uipm,
 )
 from msotool.merging.geometry import box_of
-from msotool.se2 import compose, invert
 from msotool.model import FREE, OCCUPIED, UNKNOWN, Frame, Grid, Window
+from msotool.se2 import compose, invert
 
 RES = 0.05
 ALL_OFF = LayerSettings(connectivity=False, path_clearing=False, voting=False, smoothing=False)
