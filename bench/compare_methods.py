@@ -92,14 +92,14 @@ def frames_table(sessions: list[Path]) -> list[str]:
             if not session.initial_poses:
                 continue
             frames = {n: r.frame for n, r in pipeline.run(session, settings).robots.items()}
-            placed = sorted(n for n, f in frames.items() if f.source != "unplaced")
+            placed = sorted(n for n, f in frames.items() if f.placed)
             errors = frame_errors(frames, session.initial_poses, placed[0]) if placed else {}
             for n in sorted(frames):
                 f = frames[n]
                 e_m, e_deg = errors.get(n, (float("nan"), float("nan")))
                 cells = [s.name, method, n, f.source, f"{f.confidence:.3f}", f"{e_m:.3f}", f"{e_deg:.2f}"]
                 print("| " + " | ".join(cells) + " |")
-                if f.source != "unplaced" and (e_m > 0.1 or e_deg > 2.0):
+                if f.placed and (e_m > 0.1 or e_deg > 2.0):
                     failures.append(f"{s.name} {method} {n}: placed {e_m:.3f} m / {e_deg:.2f} deg off")
     return failures
 

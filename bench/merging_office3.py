@@ -49,12 +49,12 @@ def main(session_dir: str) -> None:
     t = time.perf_counter()
     est = resolve_frames(grids, {}, MergingSettings(frames="estimated"))
     t_frames = time.perf_counter() - t
-    anchor = next(r for r, f in est.items() if f.source != "unplaced" and f.confidence == 1.0)
+    anchor = next(r for r, f in est.items() if f.placed and f.confidence == 1.0)
     print(f"frames (estimated, {t_frames:.1f} s, anchor {anchor}):")
     for r, (dm, ddeg) in frame_errors(est, truth, anchor).items():
         print(f"  {r}: {est[r].source} ω={est[r].confidence:.3f}  error {dm:.3f} m {ddeg:.2f}°")
     for r, f in est.items():
-        if f.source == "unplaced":
+        if not f.placed:
             print(f"  {r}: unplaced (best ω {f.confidence:.3f})")
 
     known = {r: Frame(p, "known", 1.0) for r, p in truth.items()}

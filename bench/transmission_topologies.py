@@ -46,7 +46,7 @@ def main() -> None:
     )
     grids = {n: a.grid for n, a in acquired.items()}
     frames = resolve_frames(grids, pipeline.known_poses(session, settings, None), settings.merging)
-    placed = {n: f.pose for n, f in frames.items() if f.source != "unplaced"}
+    placed = {n: f.pose for n, f in frames.items() if f.placed}
     spans = {
         n: ((log.start_ns - session.start_ns) * 1e-9, (log.end_ns - session.start_ns) * 1e-9)
         for n, log in session.robots.items()

@@ -33,6 +33,7 @@ OCCUPIED = 100
 # the one definition every module uses.
 FREE_MAX_PCT = 25
 OCCUPIED_MIN_PCT = 65
+UNPLACED = "unplaced"  # Frame.source of a robot that could not be placed
 
 # the planar pose and angle wrapping live in se2; named here too as every stage imports them from model
 wrap_angle = se2.wrap
@@ -271,8 +272,18 @@ class Frame:
     """A robot's map frame in the world: where its map's (0, 0, 0) lies."""
 
     pose: Pose2D
-    source: str  # "known" | "estimated" | "unplaced"
+    source: str  # "known" | "estimated" | "refined" | "unplaced"
     confidence: float  # 1.0 for known poses; the acceptance index for estimated ones
+    reason: str = field(default="", compare=False)  # why an unplaced robot could not be placed, if known
+
+    @classmethod
+    def unplaced(cls, confidence: float = 0.0, reason: str = "") -> Frame:
+        """The frame of a robot that could not be placed in the world (it is left out of the map)."""
+        return cls(se2.IDENTITY, UNPLACED, confidence, reason)
+
+    @property
+    def placed(self) -> bool:
+        return self.source != UNPLACED
 
 
 @dataclass(frozen=True)

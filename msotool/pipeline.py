@@ -114,16 +114,15 @@ def run(
         missing = sorted(set(grids) - set(known))
         if missing:
             raise UsageError(f"merging.frames is 'known' but no initial pose for {', '.join(missing)}")
-    why: dict[str, str] = {}
     if settings.method == "uipm":
         # known poses only move the finished estimate onto the world (for scoring), never guide it
         baseline_grid, frames = uipm(grids, settings.merging, known=known, seed=settings.seed)
     else:
-        frames = resolve_frames(grids, known, settings.merging, reasons=why)
-    placed = {n: f.pose for n, f in frames.items() if f.source != "unplaced"}
+        frames = resolve_frames(grids, known, settings.merging)
+    placed = {n: f.pose for n, f in frames.items() if f.placed}
     for n, f in frames.items():
-        if f.source == "unplaced":
-            reason = f" ({why[n]})" if n in why else ""
+        if not f.placed:
+            reason = f" ({f.reason})" if f.reason else ""
             warnings[f"{n}: could not be placed in the world{reason}; left out of the global map"] += 1
     timings["frames"] = time.perf_counter() - t
 
@@ -165,7 +164,7 @@ def run(
     robots: dict[str, RobotResult] = {}
     for n, a in acquired.items():
         log = session.robots[n]
-        frame = frames.get(n, Frame((0.0, 0.0, 0.0), "unplaced", 0.0))
+        frame = frames.get(n, Frame.unplaced())
         gt = log.ground_truth.trajectory() if log.ground_truth is not None and len(log.ground_truth) else None
         robots[n] = RobotResult(
             name=n,
@@ -206,7 +205,7 @@ def frames_yaml(frames: Mapping[str, Frame]) -> str:
     lines = ["robots:"]
     for n in sorted(frames):
         f = frames[n]
-        if f.source == "unplaced":
+        if not f.placed:
             lines.append(f"  # {n}: could not be placed")
             continue
         x, y, th = (round(float(v), 6) + 0.0 for v in f.pose)

@@ -145,7 +145,7 @@ def session_mcap_bytes(result: RunResult) -> bytes:
     put("/map", "nav_msgs/msg/OccupancyGrid", grid_message(result.global_grid, stamp_s, WORLD_FRAME))
     for name in sorted(result.robots):
         r = result.robots[name]
-        placed = r.frame.source != "unplaced"
+        placed = r.frame.placed
         frame_id = WORLD_FRAME if placed else f"{name}/map"
         pose: Pose2D = r.frame.pose if placed else (0.0, 0.0, 0.0)
         grid_msg = grid_message(r.grid, stamp_s, frame_id, compose(pose, r.grid.origin))

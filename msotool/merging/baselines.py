@@ -48,7 +48,7 @@ def max_merge(placed: list[tuple[Grid, Pose2D]], resolution_m: float | None = No
 
 def kipm(grids: Mapping[str, Grid], frames: Mapping[str, Frame]) -> Grid:
     """m-explore's known-initial-poses merge of final maps (robots without a placed frame are left out)."""
-    placed = [(g, frames[r].pose) for r, g in grids.items() if r in frames and frames[r].source != "unplaced"]
+    placed = [(g, frames[r].pose) for r, g in grids.items() if r in frames and frames[r].placed]
     return max_merge(placed)
 
 
@@ -119,7 +119,7 @@ def uipm(
     Frames are in the map frame of the reference robot (the first non-empty robot, by sorted name, of the
     biggest matched component), as m-explore's merged map is. If ``known`` holds that robot's pose, the
     whole result is moved by it into the world, so it can be scored against a world-frame reference (the
-    estimate itself never uses it). A dropped robot's frame is ``Frame((0, 0, 0), "unplaced", c)``, with
+    estimate itself never uses it). A dropped robot's frame is ``Frame.unplaced(c)``, with
     the best pairwise confidence c it reached.
     """
     names = sorted(grids)
@@ -148,7 +148,7 @@ def uipm(
             frames[r] = (
                 Frame((0.0, 0.0, 0.0), "estimated", 1.0)
                 if i == first
-                else Frame((0.0, 0.0, 0.0), "unplaced", float(best[i]))
+                else Frame.unplaced(float(best[i]))
             )
     else:
         root = comp[0]
@@ -156,21 +156,21 @@ def uipm(
         g_root = grid_pixel_matrix(grids[names[root]])
         for i, r in enumerate(names):
             if i not in to_root:
-                frames[r] = Frame((0.0, 0.0, 0.0), "unplaced", float(best[i]))
+                frames[r] = Frame.unplaced(float(best[i]))
                 continue
             # map_i -> pixels_i -> pixels_root -> map_root (= world); drop any scale RANSAC found
             m = g_root @ to_root[i] @ np.linalg.inv(grid_pixel_matrix(grids[r]))
             frames[r] = Frame(
                 matrix_pose(m), "estimated", 1.0 if i == root else float(conf[i, root] or best[i])
             )
-    ref = next((r for r, f in frames.items() if f.source != "unplaced" and f.pose == (0.0, 0.0, 0.0)), None)
+    ref = next((r for r, f in frames.items() if f.placed and f.pose == (0.0, 0.0, 0.0)), None)
     if known is not None and ref is not None and ref in known:
         tie = (float(known[ref][0]), float(known[ref][1]), float(known[ref][2]))
         frames = {
-            r: f if f.source == "unplaced" else Frame(compose(tie, f.pose), f.source, f.confidence)
+            r: Frame(compose(tie, f.pose), f.source, f.confidence) if f.placed else f
             for r, f in frames.items()
         }
-    placed = [(grids[r], f.pose) for r, f in frames.items() if f.source != "unplaced"]
+    placed = [(grids[r], f.pose) for r, f in frames.items() if f.placed]
     return max_merge(placed, grids[names[0]].resolution), frames
 
 

@@ -19,7 +19,7 @@ Estimation (better than m-explore's single AKAZE + RANSAC guess that silently fa
    ``min_overlap_cells`` and its walls meet the placed walls (``min_wall_fit``, since free-on-free
    agreement dominates ω, a map of noise would pass on ω alone) and no clearly different placement
    matches nearly as many walls (``max_ambiguity``: identical rooms side by side); otherwise its frame is
-   ``source="unplaced"`` and it is reported, never merged.
+   unplaced (``Frame.placed`` false, ``Frame.reason`` says why) and it is reported, never merged.
 """
 
 from __future__ import annotations
@@ -71,14 +71,13 @@ def resolve_frames(
     grids: Mapping[str, Grid],
     known: Mapping[str, Pose2D],
     settings: MergingSettings,
-    reasons: dict[str, str] | None = None,
 ) -> dict[str, Frame]:
     """Frames for every robot of ``grids``: known (confidence 1), estimated (confidence ω) or unplaced.
 
     ``settings.frames``: ``known`` uses only known poses (others unplaced), ``estimated`` estimates all but
     the anchor (whose known pose, if any, ties the estimate to the world), ``auto`` estimates only where no
     pose is known (and, with ``refine_known``, nudges the known frames to fit the maps: source "refined").
-    ``reasons``, if given, receives for each unplaced robot why (for the report's warnings).
+    An unplaced robot's frame says why in ``reason`` where the estimation tried it (for the warnings).
     """
     names = sorted(grids)
     if not names:
@@ -90,7 +89,7 @@ def resolve_frames(
     if settings.frames == "known":
         for r in names:
             frames[r] = (
-                Frame(given[r], "known", 1.0) if r in given else Frame((0.0, 0.0, 0.0), "unplaced", 0.0)
+                Frame(given[r], "known", 1.0) if r in given else Frame.unplaced()
             )
         return frames
     if settings.frames == "auto":
@@ -109,7 +108,7 @@ def resolve_frames(
     todo = [r for r in names if r not in frames]
     last: dict[str, Placement | None] = dict.fromkeys(todo)
     while todo:
-        target = max_merge([(grids[r], f.pose) for r, f in frames.items() if f.source != "unplaced"])
+        target = max_merge([(grids[r], f.pose) for r, f in frames.items() if f.placed])
         results = {r: estimate_pose(grids[r], target, settings) for r in todo}
         last.update(results)
         ok = {r: p for r, p in results.items() if p is not None and _passes(p, settings)}
@@ -120,9 +119,7 @@ def resolve_frames(
         todo.remove(r)
     for r in todo:
         p = last[r]
-        frames[r] = Frame((0.0, 0.0, 0.0), "unplaced", 0.0 if p is None else round(p.acceptance, 4))
-        if reasons is not None:
-            reasons[r] = _why_not(p, settings)
+        frames[r] = Frame.unplaced(0.0 if p is None else round(p.acceptance, 4), _why_not(p, settings))
     return {r: frames[r] for r in names}
 
 
@@ -208,11 +205,11 @@ def frame_errors(
 ) -> dict[str, tuple[float, float]]:
     """Per placed robot: (position error m, heading error deg) of its frame relative to ``anchor``'s."""
     out: dict[str, tuple[float, float]] = {}
-    if anchor not in frames or anchor not in truth or frames[anchor].source == "unplaced":
+    if anchor not in frames or anchor not in truth or not frames[anchor].placed:
         return out
     fa, ta = frames[anchor].pose, truth[anchor]
     for r, f in frames.items():
-        if f.source == "unplaced" or r not in truth:
+        if not f.placed or r not in truth:
             continue
         d = between(between(ta, truth[r]), between(fa, f.pose))
         out[r] = (math.hypot(d[0], d[1]), abs(math.degrees(d[2])))

@@ -176,7 +176,7 @@ def fig_global(result: RunResult) -> bytes:
     bounds = view_bounds([g, ref])
     fig, ax = _map_figure(bounds)
     rgb = map_rgb(g.cells)
-    seeds = [r.ekf.in_frame(r.frame.pose).xy for r in result.robots.values() if r.frame.source != "unplaced"]
+    seeds = [r.ekf.in_frame(r.frame.pose).xy for r in result.robots.values() if r.frame.placed]
     extra: list[Any] = []
     if seeds:
         _, stray = fpr_regions(g, np.vstack(seeds))
@@ -278,7 +278,7 @@ def fig_trajectories(result: RunResult) -> bytes:
             gt = r.ground_truth.xy
             ax.plot(gt[:, 0], gt[:, 1], color=col, alpha=0.3, lw=SOURCE_STYLES["ground_truth"][2], zorder=2)
             all_xy.append(gt)
-        if r.frame.source == "unplaced":
+        if not r.frame.placed:
             continue
         for src in ("odom", "laser", "ekf"):
             traj = getattr(r, src)
