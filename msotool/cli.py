@@ -69,7 +69,7 @@ def _print_json(data: Any) -> None:
 
 @main.command()
 @click.argument("paths", nargs=-1, required=True)
-@click.option("--json", "as_json", is_flag=True, help="Print JSON (DESIGN.md §3).")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @click.pass_context
 @handle_errors
 def inspect(ctx: click.Context, paths: tuple[str, ...], as_json: bool) -> None:
@@ -228,7 +228,7 @@ def run(
 def batch(
     ctx: click.Context, sweep: str, out: Path, workers: int, scheduler: str | None, resume: bool
 ) -> None:
-    """Sweep settings over many recordings (SWEEP.yaml, DESIGN.md §7) on a Dask cluster."""
+    """Sweep settings over many recordings (SWEEP.yaml, README.md) on a Dask cluster."""
     from .batch import run_sweep
 
     if workers < 1:

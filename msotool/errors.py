@@ -1,4 +1,4 @@
-"""Exception classes; the CLI maps them to exit codes (DESIGN.md §3)."""
+"""Exception classes; the CLI maps them to exit codes (README.md, Commands)."""
 
 from __future__ import annotations
 
@@ -31,7 +31,3 @@ class InputError(MsoError):
     """Input data that cannot be used (exit 3)."""
 
     exit_code = 3
-
-
-class RecordingError(InputError):
-    """A recording that cannot be read at all (exit 3)."""

@@ -149,7 +149,7 @@ def test_every_report_key_is_explained_in_outputs_md() -> None:
         {part for path in _leaf_paths(report) for part in path if part not in dynamic and part not in words}
     )
     assert not missing, f"report.json keys not explained in docs/outputs.md: {missing}"
-    # the metrics' encoding, as DESIGN.md §5 asks
+    # the metrics' encoding, as docs/outputs.md states
     from msotool.metrics import maps
 
     for name, value in (

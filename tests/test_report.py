@@ -1,4 +1,4 @@
-"""report.json keys (DESIGN.md §4), write_outputs' files, the page's self-containment, determinism."""
+"""report.json keys (docs/outputs.md), write_outputs' files, the page's self-containment, determinism."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Open any recording of DESIGN.md §2 (MCAP, rosbag2, rosbag1, session folders) into a :class:`Session`.
+"""Open any recording (MCAP, rosbag2, rosbag1, session folders: README.md, Inputs) into a :class:`Session`.
 
 Reading goes through rosbags' AnyReader. Where rosbags refuses a damaged file, the reader falls back to
 scanning it itself: mcap's non-seeking stream reader for a cut-off MCAP, a record scan for a ROS 1 bag
@@ -637,7 +637,7 @@ def _gaps(log_ns: np.ndarray, t0_ns: int, role: str) -> list[dict[str, Any]]:
 
 
 def inspect_session(session: Session) -> dict[str, Any]:
-    """The JSON of DESIGN.md §3 for an opened session (plus per-robot ``gaps`` and ``warnings``)."""
+    """``inspect --json`` for an opened session (plus per-robot ``gaps`` and ``warnings``)."""
     recordings = [
         {
             "path": r.path,
@@ -687,7 +687,7 @@ def inspect_session(session: Session) -> dict[str, Any]:
 
 
 def inspect_paths(paths: list[str]) -> dict[str, Any]:
-    """``msotool inspect --json``: what the PATHs hold (DESIGN.md §3)."""
+    """``msotool inspect --json``: what the PATHs hold."""
     return inspect_session(open_session(list(paths)))
 
 

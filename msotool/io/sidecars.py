@@ -1,4 +1,4 @@
-"""Session-folder sidecars (DESIGN.md §2): ``initial_poses.yaml`` and ``dropouts.yaml``.
+"""Session-folder sidecars (README.md, Inputs): ``initial_poses.yaml`` and ``dropouts.yaml``.
 
 Both are validated on load; any problem is an :class:`InputError` naming the file and the entry.
 """

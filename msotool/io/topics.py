@@ -1,4 +1,4 @@
-"""Robot discovery and topic roles (DESIGN.md §2): pure functions over (topic, message type) pairs."""
+"""Robot discovery and topic roles (README.md, Inputs): pure functions over (topic, message type) pairs."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ SCAN = "sensor_msgs/LaserScan"
 ODOM = "nav_msgs/Odometry"
 GRID = "nav_msgs/OccupancyGrid"
 TF = "tf2_msgs/TFMessage"
-KNOWN_TYPES = (SCAN, ODOM, GRID, TF)
 
 GROUND_TRUTH_NAMES = ("ground_truth", "odom_gt", "base_pose_ground_truth", "groundtruth", "gt")
 LASER_ODOM_NAMES = ("laser_odom", "odom_rf2o", "scan_odom", "rf2o", "icp_odom")

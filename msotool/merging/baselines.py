@@ -146,9 +146,7 @@ def uipm(
         first = next((i for i, r in enumerate(names) if grids[r].known_cells > 0), 0)
         for i, r in enumerate(names):
             frames[r] = (
-                Frame((0.0, 0.0, 0.0), "estimated", 1.0)
-                if i == first
-                else Frame.unplaced(float(best[i]))
+                Frame((0.0, 0.0, 0.0), "estimated", 1.0) if i == first else Frame.unplaced(float(best[i]))
             )
     else:
         root = comp[0]

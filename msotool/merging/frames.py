@@ -88,9 +88,7 @@ def resolve_frames(
     }
     if settings.frames == "known":
         for r in names:
-            frames[r] = (
-                Frame(given[r], "known", 1.0) if r in given else Frame.unplaced()
-            )
+            frames[r] = Frame(given[r], "known", 1.0) if r in given else Frame.unplaced()
         return frames
     if settings.frames == "auto":
         for r, pose in given.items():

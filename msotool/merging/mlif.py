@@ -151,13 +151,12 @@ def smoothing_layer(
     path: np.ndarray,
     has_free: np.ndarray,
     max_hole_cells: int = 0,
-    close_free: bool = False,
 ) -> np.ndarray:
     """Rule 4: closing of obstacles (not on robot paths), then removal of specks that fit in the kernel.
 
     Closing fills gaps and notches narrower than the kernel: onto unknown cells, and onto cells robots saw
-    free only where they are a one-cell gap in a wall or seal the outline of a hole (or everywhere, with
-    ``close_free``: on the sample sessions that thickens walls into free space and costs ~0.01 StS).
+    free only where they are a one-cell gap in a wall or seal the outline of a hole (closing free cells
+    everywhere thickens walls into free space: ~0.01 StS on the sample sessions).
     Holes: unknown regions of at most ``max_hole_cells`` enclosed by obstacles alone (no free cell next
     to them, not at the map's edge) are the never-seen insides of solid obstacles (a table, a pillar) and
     become occupied; this is the closing's limit for a large kernel, bounded in size so an unexplored
@@ -179,11 +178,10 @@ def smoothing_layer(
         if max_hole_cells > 0
         else np.zeros(cells.shape, dtype=bool)
     )
-    if not close_free:
-        # free cells the closing covered stay free unless they are a gap in a wall (obstacles on opposite
-        # sides) or seal a hole's outline: filling notches and corners would thicken walls into free space
-        sealing = cv2.dilate(holes.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        closed &= (cells != FREE) | sealing | wall_gaps(occ.astype(bool), 1)
+    # free cells the closing covered stay free unless they are a gap in a wall (obstacles on opposite
+    # sides) or seal a hole's outline: filling notches and corners would thicken walls into free space
+    sealing = cv2.dilate(holes.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    closed &= (cells != FREE) | sealing | wall_gaps(occ.astype(bool), 1)
     closed |= holes
     _, labels, stats, _ = cv2.connectedComponentsWithStats(closed.astype(np.uint8), connectivity=8)
     small = (stats[:, cv2.CC_STAT_WIDTH] <= k) & (stats[:, cv2.CC_STAT_HEIGHT] <= k)

@@ -21,7 +21,7 @@ def compute_map_metrics(
     settings: MetricsSettings | None = None,
     duration_s: float | None = None,
 ) -> dict[str, float | None]:
-    """``RunResult.metrics``: DESIGN.md §4's metrics block (plus extras).
+    """``RunResult.metrics``: report.json's metrics block (docs/outputs.md, Metrics; plus extras).
 
     ``seeds_xy``: the robots' fused paths in the world frame, stacked [N, 2] (FPR's seeds).
     ``sts``, ``ssim``, ``coverage`` and the occupied precision/recall only with a ``reference``;

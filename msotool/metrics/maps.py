@@ -1,4 +1,4 @@
-"""Map metrics (DESIGN.md §5): StS (paper eq. 11), FPR (eq. 12), SSIM, coverage, occupied precision/recall.
+"""Map metrics (docs/outputs.md): StS (paper eq. 11), FPR (eq. 12), SSIM, coverage, occupied precision/recall.
 
 Cells are classified once, as nav2's trinary save does (:data:`msotool.model.FREE_MAX_PCT`,
 :data:`msotool.model.OCCUPIED_MIN_PCT`): unknown (-1) and the undecided band 26..64 % count as unknown.

@@ -85,7 +85,7 @@ def notes(report: dict[str, Any]) -> list[str]:
 
 
 def print_inspect(report: dict[str, Any], console: Console | None = None) -> None:
-    """Print the ``inspect`` report (DESIGN.md §3 dict) as rich tables and notes on stdout."""
+    """Print the ``inspect`` report (``inspect --json``'s dict) as rich tables and notes on stdout."""
     console = console or Console(soft_wrap=False)
     console.print(recordings_table(report))
     console.print(robots_table(report))

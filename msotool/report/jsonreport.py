@@ -83,7 +83,7 @@ def robots_block(result: RunResult, rpe_delta_m: float) -> dict[str, Any]:
 
 
 def report_dict(result: RunResult) -> dict[str, Any]:
-    """The report of a run as JSON data, with DESIGN.md §4's keys (and a few extras)."""
+    """The report of a run as JSON data, with the keys docs/outputs.md lists (and a few extras)."""
     ms = result.settings.metrics
     tx = result.transmission
     metrics = dict(result.metrics) if result.metrics else compute_run_metrics(result, {}, ms)
