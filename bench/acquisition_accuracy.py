@@ -29,7 +29,7 @@ LASER_TOLERANCE_M = 0.01
 def _session_paths(spec: str, tmp: str) -> str:
     if not spec.startswith("sim:"):
         return spec
-    from msotool.io.writer import write_session
+    from msotool.sim.recorder import write_session
     from msotool.sim.scenario import simulate
 
     _, scenario, seed = spec.split(":")

@@ -140,7 +140,7 @@ def simulate(
     """Simulate a multi-robot session (office3, office5, building7, office, building) into a folder."""
     import time
 
-    from .io.writer import write_session
+    from .sim.recorder import write_session
     from .sim.scenario import simulate as run_simulation
 
     quiet = bool(ctx.find_root().obj.get("quiet"))

@@ -17,10 +17,10 @@ from scipy import ndimage
 from msotool.cli import main
 from msotool.io.mapfile import load_map
 from msotool.io.sidecars import load_dropouts, load_initial_poses
-from msotool.io.writer import robot_topics, write_session
 from msotool.se2 import wrap as wrap_angle
 from msotool.sim.explore import INFLATION_M
 from msotool.sim.people import PERSON_RADIUS_M
+from msotool.sim.recorder import robot_topics, write_session
 from msotool.sim.robot import NO_DRIFT, RADIUS_M
 from msotool.sim.scenario import DT_S, SimSession, simulate
 from msotool.sim.worlds import WORLDS

@@ -1,6 +1,6 @@
 """Top-level simulation: robots exploring a world with people walking and a network that fails.
 
-``simulate(...)`` returns a :class:`SimSession` of arrays; ``msotool.io.writer`` turns it into recordings.
+``simulate(...)`` returns a :class:`SimSession` of arrays; ``msotool.sim.recorder`` turns it into recordings.
 Times inside the session are seconds from its start ``t0_ns`` (the first message of all recordings).
 """
 

@@ -14,21 +14,16 @@ from typing import Any
 
 import numpy as np
 import yaml
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ..errors import UsageError
-from ..model import Grid
-from ..sim.robot import NO_DRIFT
-from ..sim.scenario import SimRobot, SimSession
-from .atomic import write_text
-from .mapfile import save_map
-from .sidecars import save_dropouts, save_initial_poses
+from ..io.atomic import write_text
+from ..io.mapfile import save_map
+from ..io.rosmsg import GRID, ODOM, SCAN, TF, Messages
+from ..io.sidecars import save_dropouts, save_initial_poses
+from .robot import NO_DRIFT
+from .scenario import SimRobot, SimSession
 
 FORMATS = ("mcap", "rosbag2", "rosbag1")
-SCAN = "sensor_msgs/msg/LaserScan"
-ODOM = "nav_msgs/msg/Odometry"
-GRID = "nav_msgs/msg/OccupancyGrid"
-TF = "tf2_msgs/msg/TFMessage"
 BIG = 1e6  # covariance of the dimensions a planar robot does not estimate
 
 _POSE_COV = np.diag([1e-3, 1e-3, BIG, BIG, BIG, 1e-3]).ravel()
@@ -36,42 +31,11 @@ _TWIST_COV = np.diag([1e-4, BIG, BIG, BIG, BIG, 1e-3]).ravel()
 _ZERO_COV = np.zeros(36)
 
 
-class _Msgs:
-    """Builds typestore message objects (ROS 1 or ROS 2 flavour)."""
-
-    def __init__(self, ros1: bool) -> None:
-        self.ros1 = ros1
-        self.ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
-        if TF not in self.ts.types:  # the ROS 1 store lacks tf2_msgs
-            self.ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", TF))
-        self.T = self.ts.types
-        self.seq = 0
-
-    def serialize(self, msg: object, typename: str) -> bytes:
-        if self.ros1:
-            return bytes(self.ts.serialize_ros1(msg, typename))
-        return bytes(self.ts.serialize_cdr(msg, typename))
-
-    def header(self, ns: int, frame: str) -> Any:
-        stamp = self.T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
-        if self.ros1:
-            self.seq += 1
-            return self.T["std_msgs/msg/Header"](seq=self.seq, stamp=stamp, frame_id=frame)
-        return self.T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
-
-    def pose(self, x: float, y: float, yaw: float, z: float = 0.0) -> Any:
-        return self.T["geometry_msgs/msg/Pose"](
-            position=self.T["geometry_msgs/msg/Point"](x=x, y=y, z=z),
-            orientation=self._quat(yaw),
-        )
-
-    def _quat(self, yaw: float) -> Any:
-        return self.T["geometry_msgs/msg/Quaternion"](
-            x=0.0, y=0.0, z=float(np.sin(yaw / 2)), w=float(np.cos(yaw / 2))
-        )
+class _Msgs(Messages):
+    """The simulator's messages: odometry, tf, scans on top of the shared builders."""
 
     def odometry(self, ns: int, frame: str, child: str, row: np.ndarray, cov: bool) -> Any:
-        T = self.T
+        T = self.types
         v3 = T["geometry_msgs/msg/Vector3"]
         twist = T["geometry_msgs/msg/Twist"](
             linear=v3(x=float(row[3]), y=0.0, z=0.0), angular=v3(x=0.0, y=0.0, z=float(row[4]))
@@ -89,9 +53,9 @@ class _Msgs:
         )
 
     def tf(self, ns: int, parent: str, child: str, x: float, y: float, yaw: float, z: float = 0.0) -> Any:
-        T = self.T
+        T = self.types
         tr = T["geometry_msgs/msg/Transform"](
-            translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=z), rotation=self._quat(yaw)
+            translation=T["geometry_msgs/msg/Vector3"](x=x, y=y, z=z), rotation=self.quaternion(yaw)
         )
         ts = T["geometry_msgs/msg/TransformStamped"](
             header=self.header(ns, parent), child_frame_id=child, transform=tr
@@ -100,7 +64,7 @@ class _Msgs:
 
     def scan(self, ns: int, frame: str, ranges: np.ndarray, sess: SimSession) -> Any:
         spec = sess.lidar
-        return self.T[SCAN](
+        return self.types[SCAN](
             header=self.header(ns, frame),
             angle_min=0.0,
             angle_max=float(spec.angle_increment * (spec.beams - 1)),
@@ -111,22 +75,6 @@ class _Msgs:
             range_max=spec.range_max_m,
             ranges=np.ascontiguousarray(ranges, dtype=np.float32),
             intensities=np.zeros(0, dtype=np.float32),
-        )
-
-    def grid(self, ns: int, frame: str, grid: Grid) -> Any:
-        T = self.T
-        stamp = self.T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
-        info = T["nav_msgs/msg/MapMetaData"](
-            map_load_time=stamp,
-            resolution=float(grid.resolution),
-            width=grid.width,
-            height=grid.height,
-            origin=self.pose(float(grid.origin[0]), float(grid.origin[1]), float(grid.origin[2])),
-        )
-        return T[GRID](
-            header=self.header(ns, frame),
-            info=info,
-            data=np.ascontiguousarray(grid.cells.ravel(), dtype=np.int8),
         )
 
 
@@ -171,7 +119,7 @@ def _messages(sess: SimSession, r: SimRobot, m: _Msgs) -> Iterator[tuple[str, in
         elif rank == 4:
             yield f"/{n}/scan", k, m.scan(k, scan_f, r.scans[i], sess)
         else:
-            yield f"/{n}/map", k, m.grid(k, f"{n}/map", r.maps[i][1])
+            yield f"/{n}/map", k, m.grid(r.maps[i][1], k, f"{n}/map")
 
 
 def _write_mcap(path: Path, sess: SimSession, r: SimRobot) -> None:
@@ -186,9 +134,7 @@ def _write_mcap(path: Path, sess: SimSession, r: SimRobot) -> None:
         channels: dict[str, int] = {}
         for topic, typ in topics.items():
             if typ not in schemas:
-                schemas[typ] = w.register_schema(
-                    typ, "ros2msg", m.ts.generate_msgdef(typ, ros_version=2)[0].encode()
-                )
+                schemas[typ] = w.register_schema(typ, "ros2msg", m.msgdef(typ))
             channels[topic] = w.register_channel(topic, "cdr", schemas[typ])
         seqs = dict.fromkeys(topics, 0)
         for topic, k, msg in _messages(sess, r, m):
