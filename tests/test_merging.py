@@ -332,10 +332,9 @@ def test_frame_estimation_refuses_an_ambiguous_placement_among_identical_rooms()
     plan = identical_rooms(4)
     a = robot_map(plan, (0.0, 0.0, 0.0), 0.3, 0.3, 12.8, 6.2)  # the whole row
     b = robot_map(plan, (4.5, 1.5, 0.4), 3.4, 2.6, 6.6, 6.2)  # one room, identical to the others
-    why: dict[str, str] = {}
-    fr = resolve_frames({"a": a, "b": b}, {}, MergingSettings(), why)
+    fr = resolve_frames({"a": a, "b": b}, {}, MergingSettings())
     assert fr["b"].source == "unplaced"
-    assert "ambiguous" in why["b"]
+    assert "ambiguous" in fr["b"].reason
     loose = resolve_frames({"a": a, "b": b}, {}, MergingSettings(max_ambiguity=1.0))
     assert loose["b"].source == "estimated"  # without the check it would have placed it somewhere
 
@@ -436,8 +435,7 @@ def test_frame_estimation_leaves_unplaced_a_map_whose_true_place_is_unmapped_in_
     plan = identical_rooms(6)
     a = robot_map(plan, (0.0, 0.0, 0.0), 0.3, 0.3, 9.6, 6.2)
     b = robot_map(plan, (15.0, 4.0, 2.0), 12.4, 0.3, 18.7, 6.2)
-    why: dict[str, str] = {}
-    fr = resolve_frames({"a": a, "b": b}, {}, MergingSettings(), why)
+    fr = resolve_frames({"a": a, "b": b}, {}, MergingSettings())
     assert fr["a"].pose == (0.0, 0.0, 0.0)
     assert fr["b"].source == "unplaced"
-    assert "ambiguous" in why["b"]
+    assert "ambiguous" in fr["b"].reason
