@@ -69,7 +69,7 @@ def _print_json(data: Any) -> None:
 
 @main.command()
 @click.argument("paths", nargs=-1, required=True)
-@click.option("--json", "as_json", is_flag=True, help="Print JSON (DESIGN.md §3).")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @click.pass_context
 @handle_errors
 def inspect(ctx: click.Context, paths: tuple[str, ...], as_json: bool) -> None:
@@ -140,7 +140,7 @@ def simulate(
     """Simulate a multi-robot session (office3, office5, building7, office, building) into a folder."""
     import time
 
-    from .io.writer import write_session
+    from .sim.recorder import write_session
     from .sim.scenario import simulate as run_simulation
 
     quiet = bool(ctx.find_root().obj.get("quiet"))
@@ -153,11 +153,6 @@ def simulate(
             f"({time.monotonic() - t:.1f} s)",
             err=True,
         )
-
-
-def _session_settings_files(paths: tuple[str, ...]) -> list[str]:
-    """A session folder's ``msotool.yaml`` (used unless flags override its keys)."""
-    return [str(Path(p) / "msotool.yaml") for p in paths if (Path(p) / "msotool.yaml").is_file()]
 
 
 @main.command()
@@ -199,9 +194,10 @@ def run(
 
     if out.exists() and not force:
         raise UsageError("output folder exists (use --force to replace it)", str(out))
-    files = _session_settings_files(paths) + ([config_file] if config_file else [])
     flags = [f"method={method}"] * bool(method) + [f"seed={seed}"] * (seed is not None)
-    settings = config.load(files, list(overrides) + flags)
+    settings = config.for_run(
+        paths, files=[config_file] if config_file else [], overrides=[*overrides, *flags]
+    )
     with _stage_status(ctx, "reading recordings") as status:
         t_read = time.perf_counter()
         session = open_session(list(paths), settings)
@@ -232,7 +228,7 @@ def run(
 def batch(
     ctx: click.Context, sweep: str, out: Path, workers: int, scheduler: str | None, resume: bool
 ) -> None:
-    """Sweep settings over many recordings (SWEEP.yaml, DESIGN.md §7) on a Dask cluster."""
+    """Sweep settings over many recordings (SWEEP.yaml, README.md) on a Dask cluster."""
     from .batch import run_sweep
 
     if workers < 1:

@@ -13,10 +13,18 @@ Conventions used everywhere in msotool:
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
+from enum import StrEnum
+from typing import TYPE_CHECKING, Protocol, TypedDict
 
 import numpy as np
+
+from . import se2
+from .se2 import Pose2D
+
+if TYPE_CHECKING:  # config builds on model (topic overrides); the settings come from it at run time
+    from .config import Settings
 
 UNKNOWN = -1
 FREE = 0
@@ -25,13 +33,10 @@ OCCUPIED = 100
 # the one definition every module uses.
 FREE_MAX_PCT = 25
 OCCUPIED_MIN_PCT = 65
+UNPLACED = "unplaced"  # Frame.source of a robot that could not be placed
 
-Pose2D = tuple[float, float, float]
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray:
-    """Wrap angles (rad) to [-pi, pi)."""
-    return (np.asarray(a, dtype=np.float64) + np.pi) % (2.0 * np.pi) - np.pi
+# the planar pose and angle wrapping live in se2; named here too as every stage imports them from model
+wrap_angle = se2.wrap
 
 
 @dataclass(frozen=True)
@@ -126,16 +131,15 @@ class Trajectory:
     def xy(self) -> np.ndarray:
         return np.column_stack([self.x, self.y])
 
+    @property
+    def poses(self) -> np.ndarray:
+        """The poses as one array [N, 3] of (x, y, yaw)."""
+        return np.column_stack([self.x, self.y, self.yaw])
+
     def in_frame(self, pose: Pose2D) -> Trajectory:
         """This trajectory, given in a frame at ``pose``, expressed in that frame's parent (the world)."""
-        x0, y0, th = pose
-        c, s = np.cos(th), np.sin(th)
-        return Trajectory(
-            self.stamps,
-            x0 + c * self.x - s * self.y,
-            y0 + s * self.x + c * self.y,
-            wrap_angle(self.yaw + th),
-        )
+        p = se2.compose(np.asarray(pose, dtype=np.float64), self.poses)
+        return Trajectory(self.stamps, p[:, 0], p[:, 1], p[:, 2])
 
     def path_length_m(self) -> float:
         if len(self) < 2:
@@ -268,8 +272,18 @@ class Frame:
     """A robot's map frame in the world: where its map's (0, 0, 0) lies."""
 
     pose: Pose2D
-    source: str  # "known" | "estimated" | "unplaced"
+    source: str  # "known" | "estimated" | "refined" | "unplaced"
     confidence: float  # 1.0 for known poses; the acceptance index for estimated ones
+    reason: str = field(default="", compare=False)  # why an unplaced robot could not be placed, if known
+
+    @classmethod
+    def unplaced(cls, confidence: float = 0.0, reason: str = "") -> Frame:
+        """The frame of a robot that could not be placed in the world (it is left out of the map)."""
+        return cls(se2.IDENTITY, UNPLACED, confidence, reason)
+
+    @property
+    def placed(self) -> bool:
+        return self.source != UNPLACED
 
 
 @dataclass(frozen=True)
@@ -296,19 +310,58 @@ class LayerChange:
     changed: np.ndarray  # bool mask over the global grid's cells
 
 
+class EventKind(StrEnum):
+    """What one row of events.jsonl records (its ``kind``); docs/outputs.md lists each kind's fields."""
+
+    JOIN = "join"
+    EXIT = "exit"
+    SEND = "send"
+    DELIVER = "deliver"
+    DROP = "drop"
+    BROADCAST = "broadcast"
+    MASTER_CHANGE = "master_change"
+    LINK_DOWN = "link_down"
+    LINK_UP = "link_up"
+
+
+@dataclass(frozen=True)
+class TransmissionEvent:
+    """One event of the DSCT replay: when, what, which robot, and the fields of its kind."""
+
+    t_s: float  # seconds from session start
+    kind: EventKind
+    robot: str | None
+    details: Mapping[str, object] = field(default_factory=dict)  # e.g. "to", "bytes", "reason"
+
+    def row(self) -> dict[str, object]:
+        """The event as its events.jsonl row."""
+        return {"t_s": self.t_s, "kind": self.kind.value, "robot": self.robot, **self.details}
+
+
+# report.json's transmission rows (dicts, as written); "from" is a keyword, hence the functional form
+MasterChange = TypedDict("MasterChange", {"t_s": float, "from": str | None, "to": str})
+
+
+class RobotAt(TypedDict):
+    """A robot's join or exit."""
+
+    t_s: float
+    robot: str
+
+
 @dataclass(frozen=True)
 class TransmissionSummary:
     """The DSCT replay, as the report needs it."""
 
-    events: tuple[dict[str, object], ...]  # events.jsonl rows, in time order
+    events: tuple[TransmissionEvent, ...]  # in time order
     sent: int
     delivered: int
     dropped: int
     bytes_sent: int
     bytes_full_maps: int
-    master_changes: tuple[dict[str, object], ...]  # {"t_s", "from", "to"}
-    joins: tuple[dict[str, object], ...]  # {"t_s", "robot"}
-    exits: tuple[dict[str, object], ...]  # {"t_s", "robot"}
+    master_changes: tuple[MasterChange, ...]
+    joins: tuple[RobotAt, ...]
+    exits: tuple[RobotAt, ...]
     coverage_t_s: np.ndarray  # float64 [K] times from session start
     coverage_cells: np.ndarray  # int64 [K] known cells of the master's global map at those times
 
@@ -318,7 +371,7 @@ class RunResult:
     """Everything ``msotool run`` produced, before it is written out."""
 
     method: str
-    settings: dict[str, object]  # config.to_dict(settings)
+    settings: Settings  # the run's whole settings tree
     settings_hash: str
     inputs: tuple[dict[str, str], ...]  # {"path", "sha256"}
     robots: dict[str, RobotResult]

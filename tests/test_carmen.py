@@ -152,7 +152,6 @@ def main_wall_directions_deg(grid: Grid) -> tuple[float, float]:
     return float(np.degrees(angles[i1])), float(d[i2])
 
 
-@pytest.mark.slow
 def test_split_csail_into_three_then_run_scores_every_robot(tmp_path: Path) -> None:
     _need(CSAIL)
     rec = tmp_path / "csail.mcap"

@@ -24,7 +24,7 @@ import numpy as np
 import yaml
 
 from ..acquisition.mapping import LogOddsMap
-from ..acquisition.scanmatch import between, compose, sensor_offset
+from ..acquisition.scanmatch import sensor_offset
 from ..config import MappingSettings
 from ..errors import InputError, UsageError
 from ..io.atomic import write_text
@@ -32,7 +32,8 @@ from ..io.mapfile import save_map
 from ..io.recordings import open_session
 from ..io.sidecars import save_initial_poses
 from ..io.writer import Laser, RobotRecording, write_robot_mcap
-from ..model import Grid, Odometry, Pose2D, RobotLog, Scans, Trajectory, wrap_angle
+from ..model import Grid, Odometry, Pose2D, RobotLog, Scans, Trajectory
+from ..se2 import between, compose, interpolate
 
 Segment = tuple[float, float]
 
@@ -75,11 +76,9 @@ def parse_segments(text: str) -> tuple[Segment, ...]:
 def interpolate_pose(traj: Trajectory, t: float) -> tuple[Pose2D, bool]:
     """The pose at ``t``: linear in x, y and (unwrapped) yaw between the samples around it; outside the
     samples, the nearest one. Second value: whether ``t`` was inside."""
-    yaw = np.unwrap(traj.yaw)
     inside = bool(traj.stamps[0] <= t <= traj.stamps[-1])
-    x = float(np.interp(t, traj.stamps, traj.x))
-    y = float(np.interp(t, traj.stamps, traj.y))
-    return (x, y, float(wrap_angle(np.interp(t, traj.stamps, yaw)))), inside
+    x, y, yaw = interpolate(t, traj.stamps, _poses(traj))[0]
+    return (float(x), float(y), float(yaw)), inside
 
 
 def _poses(traj: Trajectory) -> np.ndarray:
