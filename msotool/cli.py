@@ -197,8 +197,9 @@ def run(
     from .io.sidecars import load_dropouts, load_initial_poses
     from .report import report_dict
 
-    if out.exists() and not force:
-        raise UsageError("output folder exists (use --force to replace it)", str(out))
+    from .io.outdir import check_out
+
+    check_out(out, paths, force=force)  # before any work: a refused OUT costs nothing
     files = _session_settings_files(paths) + ([config_file] if config_file else [])
     flags = [f"method={method}"] * bool(method) + [f"seed={seed}"] * (seed is not None)
     settings = config.load(files, list(overrides) + flags)

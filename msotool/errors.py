@@ -35,3 +35,9 @@ class InputError(MsoError):
 
 class RecordingError(InputError):
     """A recording that cannot be read at all (exit 3)."""
+
+
+class OutputError(MsoError):
+    """An output that cannot be written: read-only or full disk, a parent that is a file (exit 3)."""
+
+    exit_code = 3

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import shutil
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping
@@ -16,11 +15,12 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from . import config
 from .acquisition import Acquired, acquire
 from .config import Settings
-from .errors import InputError, UsageError
+from .errors import InputError, OutputError, UsageError
 from .merging import EvidenceMap, apply_mlif, kipm, resolve_frames, uipm
 from .metrics import compute_run_metrics
 from .model import Frame, LayerChange, Pose2D, RobotLog, RobotResult, RunResult, Session
@@ -93,6 +93,8 @@ def run(
     if not session.robots:
         raise InputError("no robot found in the recordings", ",".join(r.path for r in session.recordings))
 
+    for rec in session.recordings:  # what the reader recovered, dropped or reordered
+        warnings.update(f"reader: {Path(rec.path).name}: {w}" for w in rec.warnings)
     t0_s = session.start_ns * 1e-9
     duration_s = session.duration_s
     period = settings.transmission.period_s
@@ -202,46 +204,56 @@ def run(
 
 
 def frames_yaml(frames: Mapping[str, Frame]) -> str:
-    """``frames.yaml`` in initial_poses.yaml's format, with each frame's source and confidence as comments."""
-    lines = ["robots:"]
+    """``frames.yaml`` in initial_poses.yaml's format, emitted by a YAML emitter (names are data).
+
+    Each frame's source and confidence are comments above, the names JSON-quoted (a comment holds no
+    newline); an unplaced robot is only a comment.
+    """
+    notes = ["# source and confidence of each robot's frame:"]
+    robots: dict[str, dict[str, list[float]]] = {}
     for n in sorted(frames):
         f = frames[n]
         if f.source == "unplaced":
-            lines.append(f"  # {n}: could not be placed")
+            notes.append(f"# {json.dumps(n)}: could not be placed")
             continue
-        x, y, th = (round(float(v), 6) + 0.0 for v in f.pose)
-        lines.append(
-            f"  {n}: {{initial_pose: [{x}, {y}, {th}]}}  # {f.source}, confidence {f.confidence:.3f}"
-        )
-    return "\n".join(lines) + "\n"
+        robots[n] = {"initial_pose": [round(float(v), 6) + 0.0 for v in f.pose]}
+        notes.append(f"# {json.dumps(n)}: {f.source}, confidence {f.confidence:.3f}")
+    body = yaml.safe_dump({"robots": robots}, sort_keys=True, default_flow_style=None, allow_unicode=True)
+    return "\n".join(notes) + "\n" + body
 
 
 def write_run(result: RunResult, out: Path, force: bool = False) -> None:
-    """Write every output of a run into ``out``: built in a temporary folder, then moved into place."""
-    from .io import atomic
+    """Write every output of a run into ``out``: built in ``.<out>.partial``, then swapped into place.
+
+    ``out`` is checked first (``outdir.check_out``): an existing one is replaced only with ``force`` and
+    only if msotool wrote it. Robot folders get safe, unique names (``outdir.robot_dirs``).
+    """
+    from .io import outdir
+
+    out = outdir.check_out(out, [r["path"] for r in result.inputs], force=force)
+    try:
+        outdir.replace_dir(out, lambda tmp: _write_outputs(result, tmp))
+    except OSError as exc:
+        raise OutputError(f"cannot write the outputs: {exc.strerror or exc}", str(out)) from None
+
+
+def _write_outputs(result: RunResult, tmp: Path) -> None:
+    from .io import atomic, outdir
     from .io.mapfile import save_map
     from .io.tum import save_tum
     from .report import write_outputs
 
-    out = Path(out)
-    if out.exists() and not force:
-        raise UsageError("output folder exists (use --force to replace it)", str(out))
-    tmp = out.parent / f".{out.name}.partial"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
     save_map(result.global_grid, tmp / "map.yaml")
     events = "".join(json.dumps(e, sort_keys=True) + "\n" for e in result.transmission.events)
     atomic.write_text(tmp / "events.jsonl", events)
     atomic.write_text(tmp / "frames.yaml", frames_yaml({n: r.frame for n, r in result.robots.items()}))
+    dirs = outdir.robot_dirs(result.robots)
+    outdir.check_dirs(dirs)
     for n, r in result.robots.items():
-        d = tmp / "robots" / n
+        d = tmp / "robots" / dirs[n]
         d.mkdir(parents=True, exist_ok=True)
         save_map(r.grid, d / "map.yaml")
         for label, traj in (("odom", r.odom), ("laser", r.laser), ("ekf", r.ekf)):
             if traj is not None and len(traj):
                 save_tum(d / f"{label}.tum", traj)
     write_outputs(result, tmp)
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)

@@ -45,6 +45,7 @@ _RC = {
     "svg.hashsalt": "msotool",
     "path.simplify": True,
     "image.interpolation": "auto",
+    "text.parse_math": False,  # robot names are data: a '$' in one is not mathtext
 }
 
 
@@ -579,6 +580,11 @@ def fig_sweep(
     ok = [r for r in rows if r.get("status") == "ok"]
     if not ok:
         return None
+    with matplotlib.style.context(["default", _RC]):
+        return _sweep_png(ok, swept, metrics)
+
+
+def _sweep_png(ok: Sequence[dict[str, Any]], swept: Sequence[str], metrics: Sequence[str]) -> bytes:
     labels = [
         " · ".join([str(r["recording"]).rstrip("/").split("/")[-1]] + [f"{k}={r.get(k)}" for k in swept])
         for r in ok

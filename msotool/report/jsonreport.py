@@ -74,11 +74,15 @@ def _trajectory_errors(robot: RobotResult, rpe_delta_m: float) -> tuple[dict[str
 
 
 def robots_block(result: RunResult, rpe_delta_m: float) -> dict[str, Any]:
+    from ..io.outdir import robot_dirs
+
+    dirs = robot_dirs(result.robots)
     out: dict[str, Any] = {}
     for name in sorted(result.robots):
         r = result.robots[name]
         ate, rpe = _trajectory_errors(r, rpe_delta_m)
         entry: dict[str, Any] = {"scans": r.scans, "path_length_m": r.ekf.path_length_m()}
+        entry["dir"] = f"robots/{dirs[name]}"  # the robot's folder in OUT (the name made safe)
         if r.ground_truth is not None:
             entry["ate_m"] = ate
             entry["rpe_m"] = rpe

@@ -1,0 +1,156 @@
+"""A generator of broken and hostile inputs (docs/reliability.md), and a bounded way to run msotool on them.
+
+Every case is built from real recordings written by rosbags' and mcap's writers (``io_helpers``); none is a
+stored blob. ``run_bounded`` runs the CLI in a subprocess limited in memory and CPU time by
+``resource.setrlimit``, so a case that would exhaust either fails its test instead of the machine.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+from io_helpers import T0_NS, Rec, robot_recs, scan_msg, write
+
+ROOT = Path(__file__).resolve().parents[1]
+PEAK_RSS_BYTES = 1 << 30  # what a case may use at most (issue: no case above 1 GB)
+ADDRESS_SPACE_BYTES = 4 << 30  # the hard cap: numpy, BLAS and threads reserve more than they use
+CPU_SECONDS = 60
+
+HOSTILE_NAMES = (
+    "..",
+    ".",
+    "$\\alpha^2$",  # matplotlib mathtext
+    "a: {initial_pose: [0, 0, 0]}",  # YAML in a name
+    "x" * 300,  # longer than a file name may be
+    "ünï",
+    "new\nline",
+)
+RENAMED = ("../../x", "/abs/dir")  # names that only settings can give (a topic namespace has no '/')
+
+
+@dataclass(frozen=True)
+class Done:
+    """What a bounded run did: exit code, output, and its peak resident memory (None if killed)."""
+
+    code: int
+    stdout: str
+    stderr: str
+    peak_rss_bytes: int | None
+
+
+# the child reports its own peak memory at exit (click's sys.exit runs atexit hooks)
+_CHILD = """
+import atexit, os, resource, sys
+def _rss():
+    with open(os.environ["CORPUS_RSS_FILE"], "w") as fh:
+        fh.write(str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024))
+atexit.register(_rss)
+sys.argv = ["msotool", *sys.argv[1:]]
+from msotool.cli import main
+main()
+"""
+
+
+def _limits() -> None:
+    """In the child: cap the address space and the CPU time (a runaway case is killed, not the host)."""
+    resource.setrlimit(resource.RLIMIT_AS, (ADDRESS_SPACE_BYTES, ADDRESS_SPACE_BYTES))
+    resource.setrlimit(resource.RLIMIT_CPU, (CPU_SECONDS, CPU_SECONDS))
+
+
+def run_bounded(*args: str, cwd: Path | None = None, timeout_s: float = 120.0) -> Done:
+    """``msotool ARGS`` in a subprocess with bounded memory and CPU time (and a wall-clock timeout)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        rss_file = Path(tmp) / "rss"
+        env = {**os.environ, "PYTHONPATH": str(ROOT), "CORPUS_RSS_FILE": str(rss_file)}
+        proc = subprocess.run(
+            [sys.executable, "-c", _CHILD, *args],
+            capture_output=True,
+            text=True,
+            cwd=cwd,
+            env=env,
+            timeout=timeout_s,
+            preexec_fn=_limits,
+        )
+        rss = int(rss_file.read_text()) if rss_file.is_file() else None
+    return Done(proc.returncode, proc.stdout, proc.stderr, rss)
+
+
+def tiny_robot(ns: str, scans: int = 20) -> list[Rec]:
+    """A few seconds of one robot: enough for a run, small enough for many."""
+    return robot_recs(ns, scans=scans, odoms=int(scans * 2.5))
+
+
+def session(folder: Path, robots: tuple[str, ...] = ("r0", "r1"), fmt: str = "mcap") -> Path:
+    """A session folder with one recording per robot (``<name>.mcap``)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for r in robots:
+        write(folder / f"{r}.mcap", fmt, tiny_robot(r))
+    return folder
+
+
+def hostile_names_session(folder: Path, abs_target: Path) -> list[str]:
+    """One recording whose namespaces are hostile names, plus settings renaming two robots to paths.
+
+    Every robot gets a known initial pose (so every one is placed and written to frames.yaml). Returns the
+    robot names msotool must report.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    recs: list[Rec] = []
+    for n in (*HOSTILE_NAMES, "r0", "r1"):
+        recs += tiny_robot(n)
+    write(folder / "rec.mcap", "mcap", recs)
+    renamed = ("../../x", str(abs_target))
+    robots: dict[str, dict[str, object]] = {
+        n: {"initial_pose": [float(i), 0.0, 0.0]} for i, n in enumerate(HOSTILE_NAMES)
+    }
+    for i, (new, old) in enumerate(zip(renamed, ("r0", "r1"), strict=True)):
+        robots[new] = {"topics": {"scan": f"/{old}/scan", "odom": f"/{old}/odom"}, "initial_pose": [0, i + 1, 0]}
+    settings = {"merging": {"frames": "known"}, "robots": robots}
+    (folder / "msotool.yaml").write_text(yaml.safe_dump(settings, allow_unicode=True), encoding="utf-8")
+    return sorted([*HOSTILE_NAMES, *renamed])
+
+
+def bad_scan_recording(path: Path, field: str, value: float) -> Path:
+    """A robot whose 5th scan has ``field`` set to ``value`` (0, NaN, ...); the others are sane."""
+    recs = tiny_robot("")
+    scans = [r for r in recs if r.topic == "/scan"]
+    bad = scans[4]
+    msg = scan_msg(bad.log_ns, bad.msg.ranges)
+    setattr(msg, field, value)
+    recs[recs.index(bad)] = Rec(bad.topic, bad.msgtype, bad.log_ns, msg)
+    return write(path, "mcap", recs)
+
+
+def files_outside(root: Path, before: dict[Path, float]) -> list[Path]:
+    """Files under ``root`` that are new or changed since ``before`` (a snapshot by ``snapshot``)."""
+    now = snapshot(root)
+    return sorted(p for p, m in now.items() if before.get(p) != m)
+
+
+def snapshot(root: Path) -> dict[Path, float]:
+    """Every file under ``root`` with its modification time."""
+    return {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file()}
+
+
+Builder = Callable[[Path], list[str]]
+
+__all__ = [
+    "HOSTILE_NAMES",
+    "T0_NS",
+    "Done",
+    "bad_scan_recording",
+    "files_outside",
+    "hostile_names_session",
+    "run_bounded",
+    "session",
+    "snapshot",
+    "tiny_robot",
+]

@@ -1,0 +1,225 @@
+"""Reliability (docs/reliability.md): no input, option or name deletes or writes outside OUT; no silent loss."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+import yaml
+from corpus import (
+    PEAK_RSS_BYTES,
+    hostile_names_session,
+    run_bounded,
+    session,
+    snapshot,
+)
+
+from msotool import pipeline
+from msotool.config import Settings
+from msotool.errors import UsageError
+from msotool.io import outdir
+from msotool.io.recordings import open_session
+from msotool.io.sidecars import load_initial_poses
+
+
+def one_line_error(stderr: str) -> str:
+    lines = [ln for ln in stderr.splitlines() if ln.strip() and "Warning" not in ln and "savefig" not in ln]
+    assert len(lines) == 1, stderr
+    assert lines[0].startswith("error: ")
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return session(tmp_path_factory.mktemp("tiny") / "sess")
+
+
+@pytest.fixture(scope="module")
+def tiny_result(tiny: Path) -> pipeline.RunResult:
+    settings = Settings()
+    return pipeline.run(open_session([str(tiny)], settings), settings)
+
+
+# ---------------------------------------------------------------------------------------------- --force
+
+
+@pytest.mark.parametrize("out", [".", ""])
+def test_out_that_is_the_working_directory_is_refused(tiny: Path, out: str) -> None:
+    before = snapshot(tiny)
+    done = run_bounded("run", ".", "-o", out, "--force", cwd=tiny)
+    assert done.code == 2
+    assert "working directory" in one_line_error(done.stderr) or "empty" in done.stderr
+    assert snapshot(tiny) == before
+
+
+@pytest.mark.parametrize("which", ["input", "parent"])
+def test_out_that_is_an_input_or_holds_one_is_refused(tiny: Path, which: str) -> None:
+    out = tiny if which == "input" else tiny.parent
+    before = snapshot(tiny.parent)
+    done = run_bounded("run", str(tiny), "-o", str(out), "--force")
+    assert done.code == 2
+    assert "holds the input" in one_line_error(done.stderr)
+    assert snapshot(tiny.parent) == before
+
+
+def test_out_that_is_an_input_file_is_refused(tiny: Path) -> None:
+    rec = tiny / "r0.mcap"
+    with pytest.raises(UsageError, match="holds the input"):
+        outdir.check_out(rec, [str(rec)], force=True)
+
+
+def test_force_replaces_only_a_folder_msotool_wrote(tiny_result: pipeline.RunResult, tmp_path: Path) -> None:
+    mine = tmp_path / "thesis"
+    mine.mkdir()
+    (mine / "chapter1.tex").write_text("precious")
+    with pytest.raises(UsageError, match=r"only a folder msotool wrote"):
+        pipeline.write_run(tiny_result, mine, force=True)
+    assert (mine / "chapter1.tex").read_text() == "precious"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["thesis"]  # no .partial either
+    out = tmp_path / "out"
+    pipeline.write_run(tiny_result, out)
+    assert (out / outdir.MARKER).is_file()
+    (out / "note").write_text("x")
+    pipeline.write_run(tiny_result, out, force=True)  # ours: replaced whole
+    assert not (out / "note").exists() and (out / "report.json").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "thesis"]
+
+
+def test_force_refuses_a_file_and_a_symlink(tiny_result: pipeline.RunResult, tmp_path: Path) -> None:
+    f = tmp_path / "f"
+    f.write_text("keep")
+    link = tmp_path / "link"
+    link.symlink_to(tmp_path)
+    for p in (f, link):
+        with pytest.raises(UsageError, match="not a folder"):
+            pipeline.write_run(tiny_result, p, force=True)
+    assert f.read_text() == "keep" and link.is_symlink()
+
+
+def test_a_failure_inside_a_run_keeps_the_old_output_and_leaves_no_partial(
+    tiny_result: pipeline.RunResult, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "out"
+    pipeline.write_run(tiny_result, out)
+    before = snapshot(out)
+
+    def broken(*_a: object) -> None:  # a failure in the figures, after maps and trajectories were written
+        raise ValueError("figure failed")
+
+    monkeypatch.setattr("msotool.report.write_outputs", broken)
+    with pytest.raises(ValueError, match="figure failed"):
+        pipeline.write_run(tiny_result, out, force=True)
+    assert snapshot(out) == before  # the old output is untouched: removed only after the new one is whole
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_a_killed_runs_partial_is_replaced_but_a_users_folder_of_that_name_is_not(
+    tiny_result: pipeline.RunResult, tmp_path: Path
+) -> None:
+    stale = tmp_path / ".out.partial"
+    stale.mkdir()
+    (stale / outdir.MARKER).write_text("")
+    pipeline.write_run(tiny_result, tmp_path / "out")
+    assert not stale.exists()
+    users = tmp_path / ".again.partial"
+    users.mkdir()
+    (users / "keep").write_text("x")
+    with pytest.raises(UsageError, match="not written by msotool"):
+        pipeline.write_run(tiny_result, tmp_path / "again")
+    assert (users / "keep").read_text() == "x"
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_read_only_parent_is_exit_3_before_any_work(tiny: Path, tmp_path: Path) -> None:
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    done = run_bounded("run", str(tiny), "-o", str(ro / "out"))
+    assert done.code == 3 and "cannot write" in one_line_error(done.stderr)
+
+
+def test_out_parent_that_is_a_file_is_one_line(tiny: Path, tmp_path: Path) -> None:
+    f = tmp_path / "file"
+    f.write_text("")
+    done = run_bounded("run", str(tiny), "-o", str(f / "out"))
+    assert done.code == 3 and "cannot write" in one_line_error(done.stderr)
+    assert f.read_text() == ""
+
+
+# ---------------------------------------------------------------------------------------------- names
+
+
+@pytest.fixture(scope="module")
+def hostile_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, list[str], object]:
+    root = tmp_path_factory.mktemp("names")
+    abs_target = root / "abs" / "dir"
+    names = hostile_names_session(root / "sess", abs_target)
+    before = snapshot(root)
+    out = root / "work" / "out"
+    out.parent.mkdir()
+    done = run_bounded("-v", "run", str(root / "sess"), "-o", str(out))
+    assert done.code == 0, done.stderr
+    return root, out, names, (before, done)
+
+
+def test_hostile_robot_names_write_nothing_outside_out(hostile_run: tuple) -> None:  # type: ignore[type-arg]
+    root, out, _names, (before, _done) = hostile_run
+    changed = [p for p, m in snapshot(root).items() if before.get(p) != m]
+    assert changed and all(out in p.parents for p in changed), [p for p in changed if out not in p.parents]
+    assert not (root / "abs").exists() and not (root / "x").exists()
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        [
+            *(".msotool-output", "events.jsonl", "figures", "frames.yaml", "map.pgm", "map.yaml"),
+            *("report.html", "report.json", "robots", "session.mcap"),
+        ]
+    )
+
+
+def test_hostile_robot_names_are_safe_unique_folders(hostile_run: tuple) -> None:  # type: ignore[type-arg]
+    _root, out, names, _ = hostile_run
+    report = json.loads((out / "report.json").read_text())
+    assert sorted(report["robots"]) == names  # the real names, as data
+    dirs = [report["robots"][n]["dir"] for n in names]
+    assert len(set(dirs)) == len(names)
+    on_disk = sorted(p.name for p in (out / "robots").iterdir())
+    assert on_disk == sorted(d.removeprefix("robots/") for d in dirs)
+    for d in on_disk:
+        assert len(d) <= outdir.NAME_MAX and not d.startswith(".") and d.isascii()
+        assert (out / "robots" / d / "map.yaml").is_file() and (out / "robots" / d / "ekf.tum").is_file()
+
+
+def test_frames_yaml_is_yaml_with_the_real_names(hostile_run: tuple) -> None:  # type: ignore[type-arg]
+    _root, out, names, _ = hostile_run
+    doc = yaml.safe_load((out / "frames.yaml").read_text(encoding="utf-8"))
+    assert sorted(doc["robots"]) == names
+    assert doc["robots"]["a: {initial_pose: [0, 0, 0]}"] == {"initial_pose": [3.0, 0.0, 0.0]}
+    assert sorted(load_initial_poses(out / "frames.yaml")) == names  # reusable as --initial-poses
+
+
+def test_html_escapes_names(hostile_run: tuple) -> None:  # type: ignore[type-arg]
+    _root, out, _names, _ = hostile_run
+    page = (out / "report.html").read_text(encoding="utf-8")
+    assert "$\\alpha^2$" in page and "a: {initial_pose" in page
+
+
+def test_the_run_stays_within_its_memory(hostile_run: tuple) -> None:  # type: ignore[type-arg]
+    _root, _out, _names, (_before, done) = hostile_run
+    assert done.peak_rss_bytes is not None and done.peak_rss_bytes < PEAK_RSS_BYTES
+
+
+@pytest.mark.parametrize(
+    "name", ["..", ".", "/abs", "../../x", "x" * 300, "$m$", "a:b", "new\nline", "ünï", "", "CON", "a/b"]
+)
+def test_safe_name_is_one_plain_component(name: str) -> None:
+    d = outdir.safe_name(name)
+    assert d not in ("", ".", "..") and "/" not in d and not d.startswith(".")
+    assert len(d) <= outdir.NAME_MAX and d.isascii()
+    outdir.check_dirs({name: d})
+
+
+def test_robot_dirs_are_unique_even_case_insensitively() -> None:
+    dirs = outdir.robot_dirs(["tb3", "TB3", "a/b", "a_b", "a?b"])
+    assert len({d.lower() for d in dirs.values()}) == 5
+    assert dirs["TB3"] == "TB3" and dirs["a_b"] == "a_b"
