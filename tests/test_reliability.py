@@ -223,3 +223,17 @@ def test_robot_dirs_are_unique_even_case_insensitively() -> None:
     dirs = outdir.robot_dirs(["tb3", "TB3", "a/b", "a_b", "a?b"])
     assert len({d.lower() for d in dirs.values()}) == 5
     assert dirs["TB3"] == "TB3" and dirs["a_b"] == "a_b"
+
+
+def test_simulate_force_overwrites_only_what_simulate_wrote(tmp_path: Path) -> None:
+    real = tmp_path / "tb3_0.mcap"
+    real.write_bytes(b"a real recording")
+    (tmp_path / "initial_poses.yaml").write_text("robots: {}\n")
+    done = run_bounded("simulate", "office3", "--duration", "3", "-o", str(tmp_path), "--force")
+    assert done.code == 2 and outdir.MARKER in one_line_error(done.stderr)
+    assert real.read_bytes() == b"a real recording"
+    fresh = tmp_path / "sim"
+    for _ in range(2):  # a folder simulate wrote may be overwritten
+        done = run_bounded("simulate", "office3", "--duration", "3", "-o", str(fresh), "--force")
+        assert done.code == 0, done.stderr
+    assert (fresh / outdir.MARKER).is_file() and (fresh / "tb3_0.mcap").stat().st_size > 1000

@@ -20,6 +20,7 @@ from ..errors import UsageError
 from ..model import Grid
 from ..sim.robot import NO_DRIFT
 from ..sim.scenario import SimRobot, SimSession
+from . import outdir
 from .atomic import write_text
 from .mapfile import save_map
 from .sidecars import save_dropouts, save_initial_poses
@@ -235,11 +236,21 @@ def write_session(
     out = Path(out_dir)
     if out.exists() and any(out.iterdir()) and not force:
         raise UsageError("output directory exists and is not empty (use --force to overwrite)", str(out))
+    targets = [out / recording_name(r.name, fmt) for r in sess.robots.values()]
+    sidecars = [
+        out / n
+        for n in ("initial_poses.yaml", "dropouts.yaml", "reference.yaml", "reference.pgm", "simulation.yaml")
+    ]
+    if any(p.exists() or p.is_symlink() for p in targets + sidecars) and not outdir.is_ours(out):
+        # --force overwrites recordings only in a folder msotool simulate wrote (they may be real ones)
+        raise UsageError(
+            f"--force overwrites only a folder msotool wrote (no {outdir.MARKER} in it)", str(out)
+        )
     out.mkdir(parents=True, exist_ok=True)
+    write_text(out / outdir.MARKER, "written by msotool simulate; --force may overwrite its recordings\n")
     writer = {"mcap": _write_mcap, "rosbag2": _write_rosbag2, "rosbag1": _write_rosbag1}[fmt]
     paths = []
-    for r in sess.robots.values():
-        p = out / recording_name(r.name, fmt)
+    for r, p in zip(sess.robots.values(), targets, strict=True):
         _remove(p)
         writer(p, sess, r)
         paths.append(p)
