@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
-from io_helpers import T0_NS, Rec, robot_recs, scan_msg, write
+from io_helpers import HUMBLE, T0_NS, Rec, robot_recs, scan_msg, write
 
 ROOT = Path(__file__).resolve().parents[1]
 PEAK_RSS_BYTES = 1 << 30  # what a case may use at most (issue: no case above 1 GB)
@@ -112,7 +112,10 @@ def hostile_names_session(folder: Path, abs_target: Path) -> list[str]:
         n: {"initial_pose": [float(i), 0.0, 0.0]} for i, n in enumerate(HOSTILE_NAMES)
     }
     for i, (new, old) in enumerate(zip(renamed, ("r0", "r1"), strict=True)):
-        robots[new] = {"topics": {"scan": f"/{old}/scan", "odom": f"/{old}/odom"}, "initial_pose": [0, i + 1, 0]}
+        robots[new] = {
+            "topics": {"scan": f"/{old}/scan", "odom": f"/{old}/odom"},
+            "initial_pose": [0, i + 1, 0],
+        }
     settings = {"merging": {"frames": "known"}, "robots": robots}
     (folder / "msotool.yaml").write_text(yaml.safe_dump(settings, allow_unicode=True), encoding="utf-8")
     return sorted([*HOSTILE_NAMES, *renamed])
@@ -127,6 +130,40 @@ def bad_scan_recording(path: Path, field: str, value: float) -> Path:
     setattr(msg, field, value)
     recs[recs.index(bad)] = Rec(bad.topic, bad.msgtype, bad.log_ns, msg)
     return write(path, "mcap", recs)
+
+
+def chunked_mcap(path: Path, recs: list[Rec], chunk_size: int = 2048, compression: str = "zstd") -> list[int]:
+    """A bare MCAP of ``recs`` in many small chunks (mcap's writer); returns each chunk record's offset."""
+    from mcap.writer import CompressionType, Writer
+
+    recs = sorted(recs, key=lambda r: r.log_ns)
+    with open(path, "wb") as fh:
+        w = Writer(fh, chunk_size=chunk_size, compression=CompressionType[compression.upper()])
+        w.start("ros2", "corpus")
+        channels: dict[str, int] = {}
+        for r in recs:
+            if r.topic not in channels:
+                sid = w.register_schema(r.msgtype, "ros2msg", HUMBLE.generate_msgdef(r.msgtype)[0].encode())
+                channels[r.topic] = w.register_channel(r.topic, "cdr", sid)
+            data = HUMBLE.serialize_cdr(r.msg, r.msgtype).tobytes()
+            w.add_message(channels[r.topic], r.log_ns, data, r.log_ns)
+        w.finish()
+    return chunk_offsets(path)
+
+
+def chunk_offsets(path: Path) -> list[int]:
+    """Offsets of the top-level chunk records of an MCAP file (by walking its record framing)."""
+    data = path.read_bytes()
+    pos, out = 8, []
+    while pos + 9 <= len(data):
+        op = data[pos]
+        length = int.from_bytes(data[pos + 1 : pos + 9], "little")
+        if op == 0x06:
+            out.append(pos)
+        if op == 0x02:
+            break
+        pos += 9 + length
+    return out
 
 
 def files_outside(root: Path, before: dict[Path, float]) -> list[Path]:

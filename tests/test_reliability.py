@@ -10,15 +10,18 @@ import pytest
 import yaml
 from corpus import (
     PEAK_RSS_BYTES,
+    chunked_mcap,
     hostile_names_session,
     run_bounded,
     session,
     snapshot,
+    tiny_robot,
 )
+from io_helpers import Rec, write
 
 from msotool import pipeline
 from msotool.config import Settings
-from msotool.errors import UsageError
+from msotool.errors import InputError, UsageError
 from msotool.io import outdir
 from msotool.io.recordings import open_session
 from msotool.io.sidecars import load_initial_poses
@@ -237,3 +240,135 @@ def test_simulate_force_overwrites_only_what_simulate_wrote(tmp_path: Path) -> N
         done = run_bounded("simulate", "office3", "--duration", "3", "-o", str(fresh), "--force")
         assert done.code == 0, done.stderr
     assert (fresh / outdir.MARKER).is_file() and (fresh / "tb3_0.mcap").stat().st_size > 1000
+
+
+# ---------------------------------------------------------------------------------------------- MCAP damage
+
+
+def _rows(session_: object, robot: str = "rec") -> int:
+    """Scans plus odometry messages read of a robot (the tiny robot has 60 + 150)."""
+    log = session_.robots[robot]  # type: ignore[attr-defined]
+    return len(log.scans or ()) + len(log.odom or ())
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_a_chunk_with_a_bad_crc_is_skipped_and_reading_goes_on(tmp_path: Path, compression: str) -> None:
+    path = tmp_path / "rec.mcap"
+    offsets = chunked_mcap(path, tiny_robot("", scans=60), compression=compression)
+    assert len(offsets) >= 6
+    data = bytearray(path.read_bytes())
+    data[offsets[2] + 9 + 60] ^= 0xFF  # a bit flip inside the third chunk's records
+    path.write_bytes(bytes(data))
+    session = open_session([str(path)])
+    assert 180 < _rows(session) < 210  # the damaged chunk's few messages are lost, not the chunks after it
+    (w,) = [w for w in session.recordings[0].warnings if "damaged" in w]
+    assert "1 damaged records skipped" in w
+
+
+def test_broken_framing_resyncs_at_the_next_chunk(tmp_path: Path) -> None:
+    path = tmp_path / "rec.mcap"
+    offsets = chunked_mcap(path, tiny_robot("", scans=60))
+    data = bytearray(path.read_bytes())
+    data[offsets[3] : offsets[3] + 9] = b"\xee" * 9  # opcode and length of the fourth chunk destroyed
+    path.write_bytes(bytes(data))
+    session = open_session([str(path)])
+    assert 180 < _rows(session) < 210
+    assert any("bytes of broken framing skipped" in w for w in session.recordings[0].warnings)
+
+
+def test_a_chunk_bomb_is_refused_without_allocating(tmp_path: Path) -> None:
+    """A chunk declaring 2**40 uncompressed bytes: skipped, not decompressed."""
+    path = tmp_path / "rec.mcap"
+    offsets = chunked_mcap(path, tiny_robot("", scans=60))
+    data = bytearray(path.read_bytes())
+    at = offsets[3] + 9 + 16  # uncompressed_size
+    data[at : at + 8] = (1 << 40).to_bytes(8, "little")
+    path.write_bytes(bytes(data))
+    done = run_bounded("inspect", "--json", str(path))
+    assert done.code == 0, done.stderr
+    assert done.peak_rss_bytes is not None and done.peak_rss_bytes < PEAK_RSS_BYTES
+    report = json.loads(done.stdout)
+    assert any("1 damaged records" in w for w in report["recordings"][0]["warnings"])
+
+
+def test_a_recording_with_no_readable_message_is_left_out_not_the_run(tmp_path: Path) -> None:
+    sess = session(tmp_path / "sess")
+    bad = sess / "r2.mcap"
+    offsets = chunked_mcap(bad, tiny_robot("r2"))
+    data = bytearray(bad.read_bytes())
+    for off in offsets:  # every chunk damaged
+        data[off + 9 + 60] ^= 0xFF
+    bad.write_bytes(bytes(data))
+    session_ = open_session([str(sess)])
+    assert sorted(session_.robots) == ["r0", "r1"]
+    (info,) = [r for r in session_.recordings if r.path == str(bad)]
+    assert info.warnings and info.warnings[0].startswith("left out: no readable message")
+    with pytest.raises(InputError, match="no readable message"):
+        open_session([str(bad)])  # alone, it is an error (exit 3)
+
+
+# ---------------------------------------------------------------------------------------------- warnings
+
+
+def test_every_reader_warning_reaches_report_html_and_run_v(tmp_path: Path) -> None:
+    sess = session(tmp_path / "sess")
+    rec = sess / "r1.mcap"
+    offsets = chunked_mcap(rec, tiny_robot("r1", scans=40))
+    data = bytearray(rec.read_bytes())
+    data[offsets[2] + 9 + 60] ^= 0xFF
+    rec.write_bytes(bytes(data))
+    out = tmp_path / "out"
+    done = run_bounded("-v", "run", str(sess), "-o", str(out))
+    assert done.code == 0, done.stderr
+    line = "reader: r1.mcap: r1.mcap: 1 damaged records skipped (CRC, size or decompression)"
+    assert line in json.loads((out / "report.json").read_text())["warnings"]
+    assert line in (out / "report.html").read_text()
+    assert f"warning: {line}" in done.stderr
+
+
+def test_a_topic_with_no_decodable_message_is_a_warning(tmp_path: Path) -> None:
+    recs = tiny_robot("")
+    # the odometry topic declared as Odometry but holding strings: nothing of it decodes
+    from io_helpers import ODOM_T, string_msg
+
+    bad = [Rec("/odom", ODOM_T, r.log_ns, string_msg("x")) for r in recs if r.topic == "/odom"]
+    keep = [r for r in recs if r.topic != "/odom"]
+    path = tmp_path / "rec.mcap"
+    _write_mixed(path, keep, bad)
+    session_ = open_session([str(path)])
+    warnings = session_.robots["rec"].warnings
+    assert warnings["odom_undecodable_dropped"] == len(bad)
+    assert warnings["odom_topic_/odom_has_no_decodable_message"] == 1
+
+
+def _write_mixed(path: Path, recs: list[Rec], lying: list[Rec]) -> None:
+    """An MCAP whose ``lying`` messages are serialized as std_msgs/String but declared as their msgtype."""
+    from io_helpers import HUMBLE, STRING_T
+    from mcap.writer import Writer
+
+    with open(path, "wb") as fh:
+        w = Writer(fh)
+        w.start("ros2", "corpus")
+        channels: dict[str, int] = {}
+        for r in sorted(recs + lying, key=lambda r: r.log_ns):
+            if r.topic not in channels:
+                sid = w.register_schema(r.msgtype, "ros2msg", HUMBLE.generate_msgdef(r.msgtype)[0].encode())
+                channels[r.topic] = w.register_channel(r.topic, "cdr", sid)
+            real_type = STRING_T if r in lying else r.msgtype
+            w.add_message(
+                channels[r.topic], r.log_ns, HUMBLE.serialize_cdr(r.msg, real_type).tobytes(), r.log_ns
+            )
+        w.finish()
+
+
+# ---------------------------------------------------------------------------------------------- one robot twice
+
+
+def test_two_recordings_of_one_robot_at_the_same_time_are_an_error(tmp_path: Path) -> None:
+    sess = session(tmp_path / "sess", robots=("r0",))
+    write(sess / "copy.mcap", "mcap", tiny_robot("r0"))  # the same namespace, recorded at the same time
+    done = run_bounded("run", str(sess), "-o", str(tmp_path / "out"))
+    assert done.code == 3
+    line = one_line_error(done.stderr)
+    assert "robot 'r0' is in two recordings" in line and "copy.mcap" in line and "r0.mcap" in line
+    assert not (tmp_path / "out").exists()

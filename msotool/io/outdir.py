@@ -97,7 +97,9 @@ def _swap(tmp: Path, out: Path, old: Path) -> None:
     try:
         if out.exists():
             if not is_ours(out) and any(out.iterdir()):
-                raise UsageError(f"--force replaces only a folder msotool wrote (no {MARKER} in it)", str(out))
+                raise UsageError(
+                    f"--force replaces only a folder msotool wrote (no {MARKER} in it)", str(out)
+                )
             out.rename(old)
         try:
             tmp.rename(out)

@@ -29,7 +29,7 @@ from ..model import (
 )
 from . import convert
 from . import topics as tp
-from .mcap_recover import StreamState, has_end_magic, is_mcap, stream_messages
+from .mcap_recover import StreamState, is_mcap, stream_messages
 from .rosbag1_recover import BagFormatError, ScanState, scan_bag
 
 RECORDING_SUFFIXES = (".mcap", ".bag", ".db3")
@@ -260,6 +260,9 @@ def _read_mcap_stream(path: Path, out: Collected) -> StreamState:
             out.undecodable[channel.topic] += 1
             continue
         out.add(channel.topic, int(message.log_time), msg)
+    for channel in state.channels.values():  # channels without a message still name their topics
+        schema = state.schemas.get(channel.schema_id)
+        out.types.setdefault(channel.topic, _ros2_type(schema.name) if schema is not None else "")
     return state
 
 
@@ -310,51 +313,74 @@ def _rosbag2_mcap_files(path: Path) -> list[Path]:
         return sorted(path.glob("*.mcap"))
 
 
+class NothingReadable(InputError):
+    """A recording that holds no readable message at all (left out of a session with other recordings)."""
+
+
 def read_recording(target: Target) -> Collected:
     """Read one recording into per-topic arrays, recovering what a damaged file still holds."""
     _check_file(target)
     path = target.path
+    if target.format == "mcap":
+        return _read_mcaps(path, [path])
+    if target.format == "rosbag2" and (mcaps := _rosbag2_mcap_files(path)):
+        return _read_mcaps(path, mcaps)
     out = Collected()
     try:
-        if target.format == "mcap" and not has_end_magic(path):
-            raise EOFError("no MCAP footer (file cut off)")
         _read_anyreader(target, out)
         return out
     except InputError:
         raise
     except Exception as exc:
         first_error = exc
-
-    out = Collected()
-    if target.format == "rosbag1":
-        try:
-            state = _read_bag_scan(path, out)
-        except BagFormatError as exc:
-            raise InputError(str(exc), str(path)) from None
-        msg = f"index unreadable ({_reason(first_error)}): recovered {state.messages} messages"
-        msg += " by scanning chunks"
-        if state.truncated_at is not None:
-            msg += f", file truncated at byte {state.size} (incomplete from byte {state.truncated_at})"
-        if state.skipped_chunks:
-            msg += f", {state.skipped_chunks} damaged chunks skipped"
-        out.warnings.append(msg)
-        if state.messages == 0:
-            raise InputError(f"no readable message ({_reason(first_error)})", str(path))
-        return out
-
-    mcaps = [path] if target.format == "mcap" else _rosbag2_mcap_files(path)
-    if not mcaps or not all(p.is_file() for p in mcaps):
+    if target.format != "rosbag1":
         raise InputError(f"cannot read recording ({_reason(first_error)})", str(path))
-    for file in mcaps:
+    out = Collected()
+    try:
+        state = _read_bag_scan(path, out)
+    except BagFormatError as exc:
+        raise InputError(str(exc), str(path)) from None
+    msg = f"index unreadable ({_reason(first_error)}): recovered {state.messages} messages"
+    msg += " by scanning chunks"
+    if state.truncated_at is not None:
+        msg += f", file truncated at byte {state.size} (incomplete from byte {state.truncated_at})"
+    if state.skipped_chunks:
+        msg += f", {state.skipped_chunks} damaged chunks skipped"
+    out.warnings.append(msg)
+    if state.messages == 0:
+        raise NothingReadable(f"no readable message ({_reason(first_error)})", str(path))
+    return out
+
+
+def _read_mcaps(path: Path, files: list[Path]) -> Collected:
+    """Every MCAP file of a recording, CRC-checked chunk by chunk; damage is skipped and counted."""
+    out = Collected()
+    damage = []
+    for file in files:
+        if not file.is_file():
+            raise InputError(f"storage file {file.name} is missing", str(path))
         stream = _read_mcap_stream(file, out)
-        if stream.messages == 0 and not stream.complete:
-            raise InputError(f"no readable message ({stream.error or _reason(first_error)})", str(file))
-        if not stream.complete:
+        if stream.error:
+            raise InputError(f"not an MCAP file ({stream.error})", str(file))
+        if stream.damaged_chunks:
+            out.warnings.append(
+                f"{file.name}: {stream.damaged_chunks} damaged records skipped (CRC, size or decompression)"
+            )
+            damage.append("damaged records")
+        if stream.orphans:
+            out.warnings.append(f"{file.name}: {stream.orphans} messages of an undefined channel dropped")
+        if stream.damaged_bytes:
+            out.warnings.append(f"{file.name}: {stream.damaged_bytes} bytes of broken framing skipped")
+        if stream.truncated_at is not None:
             out.warnings.append(
                 f"{file.name}: recovered {stream.messages} messages, file truncated at byte {stream.size}"
+                f" (incomplete from byte {stream.truncated_at})"
             )
-        else:
-            out.warnings.append(f"{file.name}: read by streaming ({_reason(first_error)})")
+            damage.append("file cut off")
+        elif not stream.complete:
+            out.warnings.append(f"{file.name}: no footer")
+    if out.messages == 0 and damage:
+        raise NothingReadable(f"no readable message ({', '.join(damage)})", str(path))
     return out
 
 
@@ -419,9 +445,13 @@ def _parts(target: Target, got: Collected, settings: Settings | None) -> list[_P
         results: dict[str, Any] = {}
         spans: list[int] = []
         for role, topic in tp.roles_of(topics):
+            if got.undecodable.get(topic):
+                warnings[f"{role}_undecodable_dropped"] += got.undecodable[topic]
             acc = got.accs.get(topic)
             if acc is None:
                 results[role] = None
+                if got.undecodable.get(topic):  # every message of the topic: say so, not just a count
+                    warnings[f"{role}_topic_{topic}_has_no_decodable_message"] += 1
                 continue
             first_use = topic not in cache
             if first_use:
@@ -431,8 +461,6 @@ def _parts(target: Target, got: Collected, settings: Settings | None) -> list[_P
                 spans += [acc.first_ns, acc.last_ns]
             for kind, n in acc.warnings.items() if first_use else ():
                 warnings[f"{role}_{kind}"] += n
-            if got.undecodable.get(topic):
-                warnings[f"{role}_undecodable_dropped"] += got.undecodable[topic]
         tf_accs = [got.accs[t] for t in found.static_tf.get(name, []) if t in got.accs]
         static = _static_tf_for(name, names, tf_accs)
         scans = results.get("scan")
@@ -557,22 +585,55 @@ class _Read:
 def _read_all(paths: list[str], settings: Settings | None) -> tuple[list[Target], list[_Read]]:
     targets = resolve_paths(paths)
     reads = []
+    left_out: list[NothingReadable] = []
     for target in targets:
-        got = read_recording(target)
-        parts = _parts(target, got, settings)
-        if not any(p.scans is not None or p.odom is not None or p.laser_odom is not None for p in parts):
-            raise InputError("no LaserScan or Odometry message could be read", str(target.path))
-        info = RecordingInfo(
-            path=str(target.path),
-            format=target.format,
-            start_ns=int(got.start_ns or 0),
-            end_ns=int(got.end_ns or 0),
-            messages=int(got.messages),
-            robots=tuple(p.name for p in parts),
-            warnings=_recording_warnings(got, parts),
-        )
-        reads.append(_Read(target, info, parts))
+        try:
+            reads.append(_read_one(target, settings))
+        except NothingReadable as exc:  # one unreadable recording must not cost the others
+            left_out.append(exc)
+            warning = f"left out: {exc.message}"
+            info = RecordingInfo(str(target.path), target.format, 0, 0, 0, (), (warning,))
+            reads.append(_Read(target, info, []))
+    if len(left_out) == len(targets):
+        raise left_out[0]
+    _check_same_robot(reads)
     return targets, reads
+
+
+def _read_one(target: Target, settings: Settings | None) -> _Read:
+    got = read_recording(target)
+    parts = _parts(target, got, settings)
+    if not any(p.scans is not None or p.odom is not None or p.laser_odom is not None for p in parts):
+        lines = "; ".join(_recording_warnings(got, parts))
+        detail = f" ({lines})" if lines else ""
+        raise NothingReadable(f"no LaserScan or Odometry message could be read{detail}", str(target.path))
+    info = RecordingInfo(
+        path=str(target.path),
+        format=target.format,
+        start_ns=int(got.start_ns or 0),
+        end_ns=int(got.end_ns or 0),
+        messages=int(got.messages),
+        robots=tuple(p.name for p in parts),
+        warnings=_recording_warnings(got, parts),
+    )
+    return _Read(target, info, parts)
+
+
+def _check_same_robot(reads: list[_Read]) -> None:
+    """Two recordings whose data of one robot overlap in time are two robots, not one split: an error.
+
+    A robot split over consecutive recordings (a bag split by size or time) is joined; the same name on
+    recordings that run at the same time is a mistake (a copied namespace, a file given twice).
+    """
+    spans: dict[str, list[tuple[int, int, str]]] = {}
+    for r in reads:
+        for p in r.parts:
+            spans.setdefault(p.name, []).append((p.start_ns, p.end_ns, r.info.path))
+    for name, items in sorted(spans.items()):
+        items.sort()
+        for (_s0, e0, f0), (s1, _e1, f1) in zip(items, items[1:], strict=False):
+            if s1 < e0:
+                raise InputError(f"robot {name!r} is in two recordings at the same time: {f0} and {f1}", f1)
 
 
 def _sidecars(folders: list[Path]) -> dict[str, Any]:
