@@ -372,3 +372,38 @@ def test_two_recordings_of_one_robot_at_the_same_time_are_an_error(tmp_path: Pat
     line = one_line_error(done.stderr)
     assert "robot 'r0' is in two recordings" in line and "copy.mcap" in line and "r0.mcap" in line
     assert not (tmp_path / "out").exists()
+
+
+# ---------------------------------------------------------------------------------------------- rosbag2 without metadata
+
+
+@pytest.mark.parametrize("fmt", ["rosbag2", "rosbag2-mcap"])
+@pytest.mark.parametrize("how", ["direct", "in a session folder"])
+def test_rosbag2_without_metadata_is_read_with_a_warning(tmp_path: Path, fmt: str, how: str) -> None:
+    sess = tmp_path / "sess"
+    sess.mkdir()
+    bag = write(sess / "tb3_4", fmt, tiny_robot("tb3_4"))
+    (bag / "metadata.yaml").unlink()  # what a killed `ros2 bag record` leaves
+    session_ = open_session([str(bag if how == "direct" else sess)])
+    assert _rows(session_, "tb3_4") == 20 + 50
+    (info,) = session_.recordings
+    assert info.warnings[0].startswith("no metadata.yaml (a recording not closed?): read its storage file")
+
+
+def test_a_bare_db3_file_is_read(tmp_path: Path) -> None:
+    bag = write(tmp_path / "bag", "rosbag2", tiny_robot(""))
+    (db3,) = bag.glob("*.db3")
+    alone = tmp_path / "rec.db3"
+    db3.rename(alone)
+    assert _rows(open_session([str(alone)])) == 20 + 50
+
+
+@pytest.mark.parametrize("special", ["/dev/null", "/dev/zero", "fifo"])
+def test_special_files_are_refused_with_exit_3(tmp_path: Path, special: str) -> None:
+    path = special
+    if special == "fifo":
+        path = str(tmp_path / "rec.mcap")
+        os.mkfifo(path)
+    for cmd in (["inspect", path], ["run", path, "-o", str(tmp_path / "out")]):
+        done = run_bounded(*cmd, timeout_s=60)
+        assert done.code == 3 and "device, FIFO or socket" in one_line_error(done.stderr)

@@ -8,6 +8,7 @@ no decoded message is kept.
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -44,6 +45,7 @@ class Target:
     path: Path
     format: str  # "mcap" | "rosbag2" | "rosbag1"
     folder: Path | None = None
+    bare: tuple[Path, ...] = ()  # a rosbag2 directory without metadata.yaml: its storage files
 
 
 @dataclass
@@ -93,6 +95,47 @@ def _target_of_file(path: Path, folder: Path | None) -> Target:
     raise InputError("not a recording (expected .mcap, .bag, .db3 or a rosbag2 directory)", str(path))
 
 
+def _bare_storage(path: Path, strict: bool) -> tuple[Path, ...]:
+    """The storage files of a rosbag2 directory without metadata.yaml (what a killed recorder leaves).
+
+    ``.db3`` files are rosbag2's alone; ``.mcap`` files count only when named as the recorder names them
+    (``<dir>_<n>.mcap``) if ``strict``, since a session folder of bare MCAP files looks the same.
+    """
+    if not path.is_dir() or (path / "metadata.yaml").exists():
+        return ()
+    files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in (".db3", ".mcap"))
+    if not files or len({p.suffix.lower() for p in files}) > 1:
+        return ()
+    if files[0].suffix.lower() == ".mcap" and strict:
+        pattern = re.compile(re.escape(path.name) + r"(_\d+)?\.mcap", re.IGNORECASE)
+        if not all(pattern.fullmatch(p.name) for p in files):
+            return ()
+    return tuple(files)
+
+
+def _regular(path: Path, raw: str) -> None:
+    """Refuse devices, FIFOs and sockets: reading one would block or never end."""
+    if not (path.is_file() or path.is_dir()):
+        raise InputError("not a regular file or folder (a device, FIFO or socket)", raw)
+
+
+def _folder_targets(path: Path, raw: str) -> list[Target]:
+    """The recordings a session folder holds (its files, rosbag2 directories with or without metadata)."""
+    found = []
+    for child in sorted(path.iterdir()):
+        if _is_rosbag2_dir(child):
+            found.append(Target(child, "rosbag2", path))
+        elif bare := _bare_storage(child, strict=False):
+            found.append(Target(child, "rosbag2", path, bare))
+        elif child.is_file() and child.suffix.lower() == ".db3":
+            found.append(Target(child, "rosbag2", path, (child,)))
+        elif child.is_file() and child.suffix.lower() in RECORDING_SUFFIXES:
+            found.append(_target_of_file(child, path))
+    if not found:
+        raise InputError("no recording found (expected .mcap, .bag, .db3 files or rosbag2 directories)", raw)
+    return found
+
+
 def resolve_paths(paths: list[str]) -> list[Target]:
     """Expand PATHs into recordings; session folders contribute each recording they hold."""
     if not paths:
@@ -102,27 +145,22 @@ def resolve_paths(paths: list[str]) -> list[Target]:
         path = Path(raw)
         if not path.exists():
             raise InputError("no such file or directory", raw)
+        _regular(path, raw)
         if path.is_file() and path.name == "metadata.yaml":
             path = path.parent
         if _is_rosbag2_dir(path):
             targets.append(Target(path, "rosbag2", None))
+        elif bare := _bare_storage(path, strict=True):
+            targets.append(Target(path, "rosbag2", None, bare))
         elif path.is_file():
             if path.suffix.lower() == ".db3" and _is_rosbag2_dir(path.parent):
                 targets.append(Target(path.parent, "rosbag2", None))
+            elif path.suffix.lower() == ".db3":
+                targets.append(Target(path, "rosbag2", None, (path,)))
             else:
                 targets.append(_target_of_file(path, None))
         else:
-            found = []
-            for child in sorted(path.iterdir()):
-                if _is_rosbag2_dir(child):
-                    found.append(Target(child, "rosbag2", path))
-                elif child.is_file() and child.suffix.lower() in RECORDING_SUFFIXES:
-                    found.append(_target_of_file(child, path))
-            if not found:
-                raise InputError(
-                    "no recording found (expected .mcap, .bag, .db3 files or rosbag2 directories)", raw
-                )
-            targets.extend(found)
+            targets.extend(_folder_targets(path, raw))
     unique: dict[Path, Target] = {}
     for t in targets:
         unique.setdefault(t.path.resolve(), t)
@@ -321,6 +359,8 @@ def read_recording(target: Target) -> Collected:
     """Read one recording into per-topic arrays, recovering what a damaged file still holds."""
     _check_file(target)
     path = target.path
+    if target.bare:
+        return _read_bare(path, list(target.bare))
     if target.format == "mcap":
         return _read_mcaps(path, [path])
     if target.format == "rosbag2" and (mcaps := _rosbag2_mcap_files(path)):
@@ -350,6 +390,61 @@ def read_recording(target: Target) -> Collected:
     if state.messages == 0:
         raise NothingReadable(f"no readable message ({_reason(first_error)})", str(path))
     return out
+
+
+def _read_bare(path: Path, files: list[Path]) -> Collected:
+    """A rosbag2 recording without metadata.yaml, read from its storage files (as ``ros2 bag reindex``)."""
+    if files[0].suffix.lower() == ".mcap":
+        out = _read_mcaps(path, files)
+    else:
+        out = Collected()
+        for f in files:
+            _read_sqlite(f, out)
+    what = "file" if len(files) == 1 else f"{len(files)} files"
+    if path.is_dir():
+        out.warnings.insert(
+            0, f"no metadata.yaml (a recording not closed?): read its storage {what} directly"
+        )
+    return out
+
+
+def _read_sqlite(path: Path, out: Collected) -> None:
+    """One rosbag2 SQLite storage file, read from its tables (no metadata.yaml needed)."""
+    import sqlite3
+
+    try:
+        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        try:
+            _read_sqlite_tables(con, out)
+        finally:
+            con.close()
+    except sqlite3.Error as exc:
+        raise InputError(f"not a readable rosbag2 SQLite file ({exc})", str(path)) from None
+
+
+def _read_sqlite_tables(con: Any, out: Collected) -> None:
+    tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    topics = {tid: (name, mtype) for tid, name, mtype in con.execute("SELECT id, name, type FROM topics")}
+    dec = _Decoder(ros1=False)
+    if "message_definitions" in tables:
+        rows = con.execute("SELECT topic_type, encoding, encoded_message_definition FROM message_definitions")
+        for mtype, enc, text in rows:
+            dec.register(mtype, text if enc == "ros2msg" else "")
+    for name, mtype in topics.values():
+        out.types.setdefault(name, mtype)
+    wanted = set(tp.wanted_topics(dict(topics.values())))
+    for tid, log_ns, raw in con.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp"):
+        out.messages += 1
+        out.span(int(log_ns))
+        name, mtype = topics.get(tid, ("", ""))
+        if name not in wanted:
+            continue
+        try:
+            msg = dec.decode(raw, mtype)
+        except Exception:
+            out.undecodable[name] += 1
+            continue
+        out.add(name, int(log_ns), msg)
 
 
 def _read_mcaps(path: Path, files: list[Path]) -> Collected:
