@@ -20,9 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from . import __version__, config
+from . import __version__, config, yamlsafe
 from .errors import MsoError, SettingsError
 from .io import atomic
 from .report.figures import fig_sweep
@@ -55,11 +53,9 @@ def load_sweep(path: str | Path) -> tuple[list[str], dict[str, Any], dict[str, l
     """(recordings, base settings, grid) of a SWEEP.yaml; recordings resolved against the file's folder."""
     path = Path(path)
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except OSError as exc:
-        raise SettingsError(f"cannot read sweep: {exc.strerror}", str(path)) from None
-    except yaml.YAMLError as exc:
-        raise SettingsError(f"sweep is not valid YAML: {exc}", str(path)) from None
+        doc = yamlsafe.load_file(path) or {}
+    except yamlsafe.YamlError as exc:
+        raise SettingsError(f"sweep: {exc}", str(path)) from None
     if not isinstance(doc, dict):
         raise SettingsError("a sweep must be a mapping", str(path))
     unknown = set(doc) - {"recordings", "settings", "grid"}

@@ -48,7 +48,28 @@ def handle_errors(func: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class OneLineGroup(click.Group):
+    """click's usage errors as one ``error:`` line with exit 2, like msotool's own (no usage block)."""
+
+    def main(self, *args: Any, **kwargs: Any) -> Any:
+        kwargs["standalone_mode"] = False
+        try:
+            rv = super().main(*args, **kwargs)
+        except click.exceptions.NoArgsIsHelpError as exc:  # bare `msotool`: the help, as click shows it
+            click.echo(exc.format_message(), err=True)
+            sys.exit(2)
+        except click.UsageError as exc:
+            where = exc.ctx.command_path if exc.ctx is not None else "msotool"
+            message = " ".join(exc.format_message().split())
+            _fail(f"{message} (see {where} --help)", 2)
+        except click.ClickException as exc:
+            _fail(" ".join(exc.format_message().split()), exc.exit_code)
+        except click.Abort:
+            _fail("interrupted", 130)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+@click.group(cls=OneLineGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="msotool")
 @click.option("-v", "--verbose", count=True, help="More output.")
 @click.option("-q", "--quiet", is_flag=True, help="Only errors.")
@@ -193,11 +214,10 @@ def run(
 
     from . import config, pipeline
     from .io.mapfile import load_map
+    from .io.outdir import check_out
     from .io.recordings import open_session
     from .io.sidecars import load_dropouts, load_initial_poses
     from .report import report_dict
-
-    from .io.outdir import check_out
 
     check_out(out, paths, force=force)  # before any work: a refused OUT costs nothing
     files = _session_settings_files(paths) + ([config_file] if config_file else [])

@@ -15,8 +15,7 @@ import typing
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-import yaml
-
+from . import yamlsafe
 from .errors import SettingsError
 from .model import RobotTopics as TopicOverrides
 
@@ -259,9 +258,9 @@ def parse_override(text: str) -> dict[str, Any]:
     if not parts:
         raise SettingsError(f"--set {text}: empty key")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else None
-    except yaml.YAMLError as exc:
-        raise SettingsError(f"--set {text}: value is not valid YAML ({exc})") from None
+        value = yamlsafe.load_text(raw) if raw.strip() else None
+    except yamlsafe.YamlError as exc:
+        raise SettingsError(f"--set {text}: value is {exc}") from None
     out: dict[str, Any] = {parts[-1]: value}
     for p in reversed(parts[:-1]):
         out = {p: out}
@@ -271,12 +270,9 @@ def parse_override(text: str) -> dict[str, Any]:
 def load_yaml(path: str) -> dict[str, Any]:
     """A settings file as a mapping (errors name the file)."""
     try:
-        with open(path, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh)
-    except OSError as exc:
-        raise SettingsError(f"cannot read settings: {exc.strerror}", path) from None
-    except yaml.YAMLError as exc:
-        raise SettingsError(f"not valid YAML: {exc}", path) from None
+        data = yamlsafe.load_file(path)
+    except yamlsafe.YamlError as exc:
+        raise SettingsError(f"settings: {exc}", path) from None
     if data is None:
         return {}
     if not isinstance(data, dict):

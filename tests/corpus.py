@@ -177,7 +177,91 @@ def snapshot(root: Path) -> dict[Path, float]:
     return {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file()}
 
 
-Builder = Callable[[Path], list[str]]
+LAUGHS = "a: &a [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
+    f"{c}: &{c} [{', '.join([f'*{p}'] * 10)}]\n" for p, c in zip("abcdefgh", "bcdefghi", strict=True)
+)  # "billion laughs": 10**9 leaves from under 400 bytes
+
+
+@dataclass(frozen=True)
+class Case:
+    """One corpus case: ``build(tmp)`` makes its inputs and returns msotool's arguments."""
+
+    name: str
+    build: Callable[[Path], list[str]]
+    code: int  # the exit code msotool must give
+    words: str  # what its one line must say (exit != 0) or "" (processed)
+
+
+def _sess_with(tmp: Path, sidecar: str, text: str | bytes) -> Path:
+    sess = session(tmp / "sess", robots=("r0",))
+    data = text.encode() if isinstance(text, str) else text
+    (sess / sidecar).write_bytes(data)
+    return sess
+
+
+def _run(sess: Path, tmp: Path, *extra: str) -> list[str]:
+    return ["run", str(sess), "-o", str(tmp / "out"), *extra]
+
+
+def _bag_bomb(tmp: Path) -> list[str]:
+    bag = write(tmp / "bag", "rosbag2", tiny_robot(""))
+    (bag / "metadata.yaml").write_text(LAUGHS)
+    return ["inspect", str(bag)]
+
+
+def _settings(key: str, value: str) -> Callable[[Path], list[str]]:
+    def build(tmp: Path) -> list[str]:
+        return _run(session(tmp / "sess", robots=("r0",)), tmp, "--set", f"{key}={value}")
+
+    return build
+
+
+CASES: tuple[Case, ...] = (
+    *(
+        Case(
+            f"alias bomb in {f}",
+            lambda t, f=f: _run(_sess_with(t, f, LAUGHS), t),
+            2 if f == "msotool.yaml" else 3,
+            "aliases" if f == "msotool.yaml" else "nodes",
+        )
+        for f in ("msotool.yaml", "dropouts.yaml", "initial_poses.yaml")
+    ),
+    Case("alias bomb in rosbag2 metadata.yaml", _bag_bomb, 3, "nodes"),
+    Case("binary msotool.yaml", lambda t: _run(_sess_with(t, "msotool.yaml", bytes(range(256))), t), 2, "UTF-8"),
+    Case(
+        "python tag in msotool.yaml",
+        lambda t: _run(_sess_with(t, "msotool.yaml", "seed: !!python/object:os.system [ls]\n"), t),
+        2,
+        "constructor",
+    ),
+    Case(
+        "YAML syntax error in initial_poses.yaml",
+        lambda t: _run(_sess_with(t, "initial_poses.yaml", "robots: {r0: [\n  - : :\n"), t),
+        3,
+        "not valid YAML at line",
+    ),
+    Case(
+        "--initial-poses /dev/zero",
+        lambda t: _run(session(t / "sess", robots=("r0",)), t, "--initial-poses", "/dev/zero"),
+        3,
+        "not a regular file",
+    ),
+    Case("recording /dev/null", lambda t: ["inspect", "/dev/null"], 3, "device, FIFO or socket"),
+    Case("--method best", lambda t: _run(session(t / "sess", robots=("r0",)), t, "--method", "best"), 2, "best"),
+    Case("-o .", lambda t: ["run", str(session(t / "sess", robots=("r0",))), "-o", ".", "--force"], 2, "working"),
+    *(
+        Case(f"--set {k}={v}", _settings(k, v), 2, k)
+        for k, v in (
+            ("acquisition.resolution_m", "0"),
+            ("acquisition.resolution_m", "-1"),
+            ("acquisition.resolution_m", ".nan"),
+            ("acquisition.resolution_m", "1e-5"),
+            ("acquisition.window_m", ".inf"),
+            ("metrics.tegm_fraction", "5"),
+            ("transmission.period_s", "0.001"),
+        )
+    ),
+)
 
 __all__ = [
     "HOSTILE_NAMES",

@@ -9,6 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 from corpus import (
+    CASES,
+    Case,
     PEAK_RSS_BYTES,
     chunked_mcap,
     hostile_names_session,
@@ -407,3 +409,20 @@ def test_special_files_are_refused_with_exit_3(tmp_path: Path, special: str) -> 
     for cmd in (["inspect", path], ["run", path, "-o", str(tmp_path / "out")]):
         done = run_bounded(*cmd, timeout_s=60)
         assert done.code == 3 and "device, FIFO or socket" in one_line_error(done.stderr)
+
+
+# ---------------------------------------------------------------------------------------------- the corpus
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
+def test_corpus_case(case: Case, tmp_path: Path) -> None:
+    """Each case: the right exit code, one line naming the problem, bounded memory, nothing outside OUT."""
+    args = case.build(tmp_path)
+    before = snapshot(tmp_path)
+    done = run_bounded(*args, cwd=tmp_path, timeout_s=90)
+    assert done.code == case.code, done.stderr
+    if case.code:
+        assert case.words in one_line_error(done.stderr)
+    assert done.peak_rss_bytes is not None and done.peak_rss_bytes < PEAK_RSS_BYTES
+    changed = [p for p, m in snapshot(tmp_path).items() if before.get(p) != m]
+    assert all((tmp_path / "out") in p.parents for p in changed), changed

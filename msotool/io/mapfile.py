@@ -14,8 +14,8 @@ from typing import Any
 
 import cv2
 import numpy as np
-import yaml
 
+from .. import yamlsafe
 from ..errors import InputError
 from ..model import FREE_MAX_PCT, OCCUPIED_MIN_PCT, Grid
 from .atomic import write_bytes, write_text
@@ -129,11 +129,9 @@ def load_map(yaml_path: str | Path) -> Grid:
     """Load a nav2 map (YAML + image) into a :class:`Grid`, following map_io's rules for every mode."""
     yaml_path = Path(yaml_path)
     try:
-        doc = yaml.safe_load(yaml_path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise InputError(f"cannot read map: {exc.strerror}", str(yaml_path)) from None
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        raise InputError(f"map YAML is not valid: {exc}", str(yaml_path)) from None
+        doc = yamlsafe.load_file(yaml_path)
+    except yamlsafe.YamlError as exc:
+        raise InputError(f"map YAML: {exc}", str(yaml_path)) from None
     if not isinstance(doc, dict):
         raise InputError("map YAML must be a mapping", str(yaml_path))
     try:

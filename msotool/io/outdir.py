@@ -1,4 +1,4 @@
-"""Output folders: which OUT may be written or replaced, the swap that replaces it, and safe robot folder names.
+"""Output folders: which OUT may be replaced, the swap that replaces it, and safe robot folder names.
 
 msotool only ever deletes what it wrote itself. Every output folder holds a marker file (``MARKER``);
 ``--force`` replaces a folder only if it has one, and never one that is the working directory, an input,

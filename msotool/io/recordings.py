@@ -8,6 +8,7 @@ no decoded message is kept.
 
 from __future__ import annotations
 
+import itertools
 import re
 from collections import Counter
 from dataclasses import dataclass, field, replace
@@ -35,6 +36,7 @@ from .rosbag1_recover import BagFormatError, ScanState, scan_bag
 
 RECORDING_SUFFIXES = (".mcap", ".bag", ".db3")
 SQLITE_MAGIC = b"SQLite format 3\x00"
+METADATA_MAX_BYTES = 16 << 20  # a rosbag2 metadata.yaml of many split files and topics is still small
 BASE_FRAMES = ("base_link", "base_footprint")
 
 
@@ -339,11 +341,23 @@ def _reason(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
-def _rosbag2_mcap_files(path: Path) -> list[Path]:
-    import yaml
+def _rosbag2_metadata(path: Path) -> dict[str, Any]:
+    """A rosbag2 directory's metadata, read by the bounded loader before rosbags reads it (alias bombs)."""
+    from .. import yamlsafe
 
     try:
-        meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        doc = yamlsafe.load_file(path / "metadata.yaml", max_bytes=METADATA_MAX_BYTES)
+    except yamlsafe.YamlError as exc:
+        raise InputError(f"metadata.yaml: {exc}", str(path)) from None
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+    if not isinstance(info, dict):
+        raise InputError("metadata.yaml: no rosbag2_bagfile_information mapping", str(path))
+    return info
+
+
+def _rosbag2_mcap_files(path: Path) -> list[Path]:
+    meta = _rosbag2_metadata(path)
+    try:
         if meta.get("storage_identifier") != "mcap":
             return []
         return [path / Path(p).name for p in meta.get("relative_file_paths", [])]
@@ -726,7 +740,7 @@ def _check_same_robot(reads: list[_Read]) -> None:
             spans.setdefault(p.name, []).append((p.start_ns, p.end_ns, r.info.path))
     for name, items in sorted(spans.items()):
         items.sort()
-        for (_s0, e0, f0), (s1, _e1, f1) in zip(items, items[1:], strict=False):
+        for (_s0, e0, f0), (s1, _e1, f1) in itertools.pairwise(items):
             if s1 < e0:
                 raise InputError(f"robot {name!r} is in two recordings at the same time: {f0} and {f1}", f1)
 

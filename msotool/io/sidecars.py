@@ -9,8 +9,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from .. import yamlsafe
 from ..errors import InputError
 from ..model import LinkOutage, NetworkEvents, Pose2D
 from .atomic import write_text
@@ -18,16 +17,12 @@ from .atomic import write_text
 
 def _load_yaml(path: str | Path) -> Any:
     p = Path(path)
+    if not p.exists():
+        raise InputError("no such file", str(p))
     try:
-        return yaml.safe_load(p.read_text())
-    except FileNotFoundError:
-        raise InputError("no such file", str(p)) from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read: {exc}", str(p)) from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise InputError(f"not valid YAML{where}", str(p)) from None
+        return yamlsafe.load_file(p)
+    except yamlsafe.YamlError as exc:
+        raise InputError(str(exc), str(p)) from None
 
 
 def _number(value: Any, what: str, path: str) -> float:
