@@ -10,6 +10,7 @@ import dataclasses
 import difflib
 import hashlib
 import json
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -244,9 +245,66 @@ def to_dict(settings: Any) -> Any:
     return settings
 
 
+# (low, high, low included, high included) of the settings whose range is narrower than "finite"
+RANGES: dict[str, tuple[float, float, bool, bool]] = {
+    "seed": (0, 2**32 - 1, True, True),
+    "acquisition.resolution_m": (0.005, 10.0, True, True),  # 5 mm cells: 4e8 cells on a 100 m site
+    "acquisition.window_m": (0.0, 1000.0, False, True),
+    "acquisition.scanmatch.max_iterations": (1, 1000, True, True),
+    "acquisition.scanmatch.map_rebuild_scans": (1, 10**6, True, True),
+    "acquisition.mapping.occupied_above": (0.0, 1.0, False, False),
+    "acquisition.mapping.free_below": (0.0, 1.0, False, False),
+    "transmission.period_s": (0.01, 3600.0, True, True),
+    "transmission.broadcast_period_s": (0.01, 3600.0, True, True),
+    "transmission.heartbeat_timeout_s": (0.0, 3600.0, False, True),
+    "transmission.latency_s": (0.0, 3600.0, True, True),
+    "transmission.bandwidth_bps": (0.0, math.inf, False, False),
+    "transmission.startup_s": (0.0, 3600.0, True, True),
+    "merging.estimation_confidence": (0.0, 1e6, True, True),
+    "merging.min_acceptance": (0.0, 1.0, True, True),
+    "merging.min_overlap_cells": (0, 10**9, True, True),
+    "merging.min_wall_fit": (0.0, 1.0, True, True),
+    "merging.max_ambiguity": (0.0, 1.0, True, True),
+    "merging.hypotheses_per_rotation": (1, 100, True, True),
+    "merging.refine_hypotheses": (1, 100, True, True),
+    "merging.layers.path_clearing_radius_m": (0.0, 10.0, True, True),
+    "merging.layers.smoothing_kernel_cells": (1, 99, True, True),
+    "merging.layers.smoothing_max_hole_m2": (0.0, 1e6, True, True),
+    "metrics.tegm_fraction": (0.0, 1.0, False, True),
+    "metrics.rpe_delta_m": (0.0, 1e6, False, True),
+    "metrics.precision_tolerance_cells": (0, 100, True, True),
+}
+
+
+def _range_text(lo: float, hi: float, lo_in: bool, hi_in: bool) -> str:
+    return f"must be {'≥' if lo_in else '>'} {lo:g} and {'≤' if hi_in else '<'} {hi:g}"
+
+
+def check_ranges(data: Any, key: str = "") -> None:
+    """Every number finite, and within its range where RANGES gives one (SettingsError naming the key)."""
+    if dataclasses.is_dataclass(data) and not isinstance(data, type):
+        for f in dataclasses.fields(data):
+            check_ranges(getattr(data, f.name), f"{key}.{f.name}" if key else f.name)
+    elif isinstance(data, dict):
+        for k, v in data.items():
+            check_ranges(v, f"{key}.{k}")
+    elif isinstance(data, tuple):
+        for i, v in enumerate(data):
+            check_ranges(v, f"{key}[{i}]")
+    elif isinstance(data, (int, float)) and not isinstance(data, bool):
+        if not math.isfinite(data):
+            raise SettingsError(f"{key}: {data!r} is not a finite number")
+        if key in RANGES:
+            lo, hi, lo_in, hi_in = RANGES[key]
+            if not ((lo <= data if lo_in else lo < data) and (data <= hi if hi_in else data < hi)):
+                raise SettingsError(f"{key}: {data!r} is out of range ({_range_text(lo, hi, lo_in, hi_in)})")
+
+
 def from_dict(data: dict[str, Any] | None) -> Settings:
-    """Settings from a (partial) mapping; missing keys take their defaults."""
-    return _build(Settings, data or {})  # type: ignore[no-any-return]
+    """Settings from a (partial) mapping; missing keys take their defaults; ranges checked."""
+    settings: Settings = _build(Settings, data or {})
+    check_ranges(settings)
+    return settings
 
 
 def parse_override(text: str) -> dict[str, Any]:

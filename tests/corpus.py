@@ -227,7 +227,9 @@ CASES: tuple[Case, ...] = (
         for f in ("msotool.yaml", "dropouts.yaml", "initial_poses.yaml")
     ),
     Case("alias bomb in rosbag2 metadata.yaml", _bag_bomb, 3, "nodes"),
-    Case("binary msotool.yaml", lambda t: _run(_sess_with(t, "msotool.yaml", bytes(range(256))), t), 2, "UTF-8"),
+    Case(
+        "binary msotool.yaml", lambda t: _run(_sess_with(t, "msotool.yaml", bytes(range(256))), t), 2, "UTF-8"
+    ),
     Case(
         "python tag in msotool.yaml",
         lambda t: _run(_sess_with(t, "msotool.yaml", "seed: !!python/object:os.system [ls]\n"), t),
@@ -247,8 +249,15 @@ CASES: tuple[Case, ...] = (
         "not a regular file",
     ),
     Case("recording /dev/null", lambda t: ["inspect", "/dev/null"], 3, "device, FIFO or socket"),
-    Case("--method best", lambda t: _run(session(t / "sess", robots=("r0",)), t, "--method", "best"), 2, "best"),
-    Case("-o .", lambda t: ["run", str(session(t / "sess", robots=("r0",))), "-o", ".", "--force"], 2, "working"),
+    Case(
+        "--method best", lambda t: _run(session(t / "sess", robots=("r0",)), t, "--method", "best"), 2, "best"
+    ),
+    Case(
+        "-o .",
+        lambda t: ["run", str(session(t / "sess", robots=("r0",))), "-o", ".", "--force"],
+        2,
+        "working",
+    ),
     *(
         Case(f"--set {k}={v}", _settings(k, v), 2, k)
         for k, v in (
