@@ -1,8 +1,9 @@
-"""Reliability (docs/reliability.md): no input, option or name deletes or writes outside OUT; no silent loss."""
+"""Reliability (docs/reliability.md): nothing deleted or written outside OUT; nothing lost silently."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -10,8 +11,9 @@ import pytest
 import yaml
 from corpus import (
     CASES,
-    Case,
     PEAK_RSS_BYTES,
+    Case,
+    bad_scan_recording,
     chunked_mcap,
     hostile_names_session,
     run_bounded,
@@ -47,7 +49,7 @@ def tiny_result(tiny: Path) -> pipeline.RunResult:
     return pipeline.run(open_session([str(tiny)], settings), settings)
 
 
-# ---------------------------------------------------------------------------------------------- --force
+# --- --force
 
 
 @pytest.mark.parametrize("out", [".", ""])
@@ -153,7 +155,7 @@ def test_out_parent_that_is_a_file_is_one_line(tiny: Path, tmp_path: Path) -> No
     assert f.read_text() == ""
 
 
-# ---------------------------------------------------------------------------------------------- names
+# --- names
 
 
 @pytest.fixture(scope="module")
@@ -244,7 +246,7 @@ def test_simulate_force_overwrites_only_what_simulate_wrote(tmp_path: Path) -> N
     assert (fresh / outdir.MARKER).is_file() and (fresh / "tb3_0.mcap").stat().st_size > 1000
 
 
-# ---------------------------------------------------------------------------------------------- MCAP damage
+# --- MCAP damage
 
 
 def _rows(session_: object, robot: str = "rec") -> int:
@@ -309,7 +311,7 @@ def test_a_recording_with_no_readable_message_is_left_out_not_the_run(tmp_path: 
         open_session([str(bad)])  # alone, it is an error (exit 3)
 
 
-# ---------------------------------------------------------------------------------------------- warnings
+# --- warnings
 
 
 def test_every_reader_warning_reaches_report_html_and_run_v(tmp_path: Path) -> None:
@@ -363,7 +365,7 @@ def _write_mixed(path: Path, recs: list[Rec], lying: list[Rec]) -> None:
         w.finish()
 
 
-# ---------------------------------------------------------------------------------------------- one robot twice
+# --- one robot twice
 
 
 def test_two_recordings_of_one_robot_at_the_same_time_are_an_error(tmp_path: Path) -> None:
@@ -376,7 +378,7 @@ def test_two_recordings_of_one_robot_at_the_same_time_are_an_error(tmp_path: Pat
     assert not (tmp_path / "out").exists()
 
 
-# ---------------------------------------------------------------------------------------------- rosbag2 without metadata
+# --- rosbag2 without metadata
 
 
 @pytest.mark.parametrize("fmt", ["rosbag2", "rosbag2-mcap"])
@@ -411,7 +413,7 @@ def test_special_files_are_refused_with_exit_3(tmp_path: Path, special: str) -> 
         assert done.code == 3 and "device, FIFO or socket" in one_line_error(done.stderr)
 
 
-# ---------------------------------------------------------------------------------------------- the corpus
+# --- the corpus
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c.name for c in CASES])
@@ -426,3 +428,46 @@ def test_corpus_case(case: Case, tmp_path: Path) -> None:
     assert done.peak_rss_bytes is not None and done.peak_rss_bytes < PEAK_RSS_BYTES
     changed = [p for p, m in snapshot(tmp_path).items() if before.get(p) != m]
     assert all((tmp_path / "out") in p.parents for p in changed), changed
+
+
+# --- bad numbers
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("angle_increment", 0.0),
+        ("angle_increment", math.nan),
+        ("range_max", math.nan),
+        ("angle_min", math.inf),
+    ],
+)
+def test_a_scan_with_unusable_geometry_is_dropped_and_counted(
+    tmp_path: Path, field: str, value: float
+) -> None:
+    path = bad_scan_recording(tmp_path / "rec.mcap", field, value)
+    log = open_session([str(path)]).robots["rec"]
+    assert len(log.scans or ()) == 19 and log.warnings["scan_bad_geometry_dropped"] == 1
+    assert (
+        log.scans is not None and math.isfinite(log.scans.angle_increment) and log.scans.angle_increment > 0
+    )
+
+
+def test_absurd_poses_and_times_are_dropped_and_counted(tmp_path: Path) -> None:
+    from io_helpers import ODOM_T, odom_msg
+
+    recs = tiny_robot("")
+    odoms = [r for r in recs if r.topic == "/odom"]
+    far = odoms[3]
+    recs[recs.index(far)] = Rec(far.topic, ODOM_T, far.log_ns, odom_msg(far.log_ns, 1e30, 0.0, 0.0, 0.0, 0.0))
+    year_2500 = 16_725_225_600 * 10**9  # (year 3000 does not fit in a uint64 of ns)
+    late = odoms[7]
+    recs[recs.index(late)] = Rec(late.topic, ODOM_T, year_2500, late.msg)
+    path = write(tmp_path / "rec.mcap", "mcap", recs)
+    session_ = open_session([str(path)])
+    log = session_.robots["rec"]
+    assert len(log.odom or ()) == 48
+    assert log.warnings["odom_absurd_pose_dropped"] == 1 and log.warnings["odom_log_time_absurd_dropped"] == 1
+    assert session_.duration_s < 10  # the year-2500 message does not stretch the session
+    done = run_bounded("run", str(path), "-o", str(tmp_path / "out"))
+    assert done.code == 0, done.stderr

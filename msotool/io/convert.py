@@ -15,6 +15,11 @@ from .topics import GRID, ODOM, SCAN
 _POSE_IDX = np.array([0, 1, 5, 6, 7, 11, 30, 31, 35])
 _TWIST_IDX = np.array([0, 5, 30, 35])
 _ODOM_COLS = 6 + 9 + 4  # stamp, x, y, yaw, vx, wz, pose cov, twist cov
+# what a message may say and still be believed (beyond these it is dropped and counted)
+MIN_TIME_S, MAX_TIME_S = 0.0, 4_102_444_800.0  # 1970 .. 2100
+MAX_BEAMS = 100_000  # real 2-D lidars give up to a few thousand beams
+MAX_POSE_M = 1e6  # an odometry pose 1000 km from its origin is a bad message
+MAX_SPEED = 1e3  # m/s and rad/s
 
 
 def yaw_of(q: Any) -> float:
@@ -93,10 +98,22 @@ class Accumulator:
         if stamp <= 0.0:  # unset header stamp: the log time is the best we know
             self.warnings["stamp_zero_used_log_time"] += 1
             return log_ns * 1e-9
+        if not stamp < MAX_TIME_S:
+            self.warnings["stamp_absurd_used_log_time"] += 1
+            return log_ns * 1e-9
         return stamp
 
     def add(self, log_ns: int, msg: Any) -> None:
         raise NotImplementedError
+
+
+def _sane_geometry(msg: Any, beams: int) -> bool:
+    """A scan whose angles and range limits can be used: finite, a non-zero step, a positive range_max."""
+    amin, amax, inc = float(msg.angle_min), float(msg.angle_max), float(msg.angle_increment)
+    rmin, rmax = float(msg.range_min), float(msg.range_max)
+    if not all(math.isfinite(v) for v in (amin, amax, inc, rmin, rmax)):
+        return False
+    return beams <= MAX_BEAMS and 0.0 < abs(inc) <= 2 * math.pi and 0.0 <= rmin < rmax and abs(amin) < 100.0
 
 
 class ScanAcc(Accumulator):
@@ -117,6 +134,9 @@ class ScanAcc(Accumulator):
         n = len(ranges)
         if n == 0:
             self.warnings["empty_dropped"] += 1
+            return
+        if not _sane_geometry(msg, n):
+            self.warnings["bad_geometry_dropped"] += 1
             return
         if self.ranges is None:
             self.ranges = Rows(n, np.float32)
@@ -209,6 +229,12 @@ class OdomAcc(Accumulator):
         if not finite.all():
             self.warnings["nonfinite_dropped"] += int(np.count_nonzero(~finite))
             rows, log_ns = rows[finite], log_ns[finite]
+        sane = (np.abs(rows[:, 1:3]) <= MAX_POSE_M).all(axis=1) & (np.abs(rows[:, 4:6]) <= MAX_SPEED).all(
+            axis=1
+        )
+        if not sane.all():
+            self.warnings["absurd_pose_dropped"] += int(np.count_nonzero(~sane))
+            rows, log_ns = rows[sane], log_ns[sane]
         if rows.shape[0] == 0:
             return None
         idx, back, rep = order_stamps(rows[:, 0])

@@ -50,6 +50,10 @@ class Target:
     bare: tuple[Path, ...] = ()  # a rosbag2 directory without metadata.yaml: its storage files
 
 
+def _sane_log_ns(log_ns: int) -> bool:
+    return convert.MIN_TIME_S * 1e9 <= log_ns < convert.MAX_TIME_S * 1e9
+
+
 @dataclass
 class Collected:
     """Everything read from one recording, per topic, before robots are assigned."""
@@ -61,8 +65,12 @@ class Collected:
     end_ns: int | None = None
     warnings: list[str] = field(default_factory=list)
     undecodable: Counter[str] = field(default_factory=Counter)
+    bad_time: Counter[str] = field(default_factory=Counter)  # topic -> messages logged before 1970/after 2100
 
     def add(self, topic: str, log_ns: int, msg: Any) -> None:
+        if not _sane_log_ns(log_ns):
+            self.bad_time[topic] += 1
+            return
         acc = self.accs.get(topic)
         if acc is None:
             acc = convert.make_accumulator(topic, tp.normalize_type(self.types[topic]))
@@ -73,6 +81,8 @@ class Collected:
             self.undecodable[topic] += 1
 
     def span(self, log_ns: int) -> None:
+        if not _sane_log_ns(log_ns):  # one absurd log time must not stretch the session to centuries
+            return
         if self.start_ns is None or log_ns < self.start_ns:
             self.start_ns = log_ns
         if self.end_ns is None or log_ns > self.end_ns:
@@ -213,9 +223,14 @@ def _read_anyreader(target: Target, out: Collected) -> None:
             # rosbags' end_time is one past the last message; keep the last message's time
             if out.end_ns > out.start_ns:
                 out.end_ns -= 1
+        sane = out.start_ns is None or (_sane_log_ns(out.start_ns) and _sane_log_ns(out.end_ns or 0))
+        if not sane:  # an absurd log time somewhere: the span of the sane messages read
+            out.start_ns = out.end_ns = None
         if not conns:
             return
         for conn, log_ns, raw in reader.messages(connections=conns):
+            if not sane:
+                out.span(log_ns)
             try:
                 msg = reader.deserialize(raw, conn.msgtype)
             except Exception:
@@ -556,6 +571,8 @@ def _parts(target: Target, got: Collected, settings: Settings | None) -> list[_P
         for role, topic in tp.roles_of(topics):
             if got.undecodable.get(topic):
                 warnings[f"{role}_undecodable_dropped"] += got.undecodable[topic]
+            if got.bad_time.get(topic):
+                warnings[f"{role}_log_time_absurd_dropped"] += got.bad_time[topic]
             acc = got.accs.get(topic)
             if acc is None:
                 results[role] = None
