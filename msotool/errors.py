@@ -31,3 +31,9 @@ class InputError(MsoError):
     """Input data that cannot be used (exit 3)."""
 
     exit_code = 3
+
+
+class OutputError(MsoError):
+    """An output that cannot be written: read-only or full disk, a parent that is a file (exit 3)."""
+
+    exit_code = 3

@@ -162,7 +162,8 @@ def test_split_csail_into_three_then_run_scores_every_robot(tmp_path: Path) -> N
     assert result.exit_code == 0, result.output
     names = ["r0", "r1", "r2"]
     assert sorted(p.name for p in session.iterdir()) == sorted(
-        [f"{n}.mcap" for n in names] + ["initial_poses.yaml", "reference.pgm", "reference.yaml", "split.yaml"]
+        [f"{n}.mcap" for n in names]
+        + [".msotool-output", "initial_poses.yaml", "reference.pgm", "reference.yaml", "split.yaml"]
     )
     info = yaml.safe_load((session / "split.yaml").read_text())["robots"]
     poses = yaml.safe_load((session / "initial_poses.yaml").read_text())["robots"]
@@ -319,3 +320,24 @@ def test_interpolated_initial_pose_turns_the_short_way() -> None:
 def test_read_log_counts_kinds(tmp_path: Path) -> None:
     log = read_log(_write(tmp_path / "k.log", ["# comment", _flaser(1.0, (0, 0, 0)), "SYNC 1 host 1"]))
     assert len(log.lasers) == 1 and log.skipped == Counter({"comment": 1, "SYNC": 1})
+
+
+def test_split_force_replaces_only_its_own_folder_and_never_over_its_input(tmp_path: Path) -> None:
+    lines = [_flaser(1.0 + 0.2 * i, (0.1 * i, 0.0, 0.01 * i), n=30) for i in range(60)]
+    rec = tmp_path / "c.mcap"
+    opts = ConvertOptions(poses_as="ground_truth", odom_noise=(0.05, 2.0), seed=7)
+    convert_file(_write(tmp_path / "c.log", lines), rec, opts)
+    session, mine = tmp_path / "session", tmp_path / "mine"
+    args = ["split", str(rec), "--robots", "2", "-o"]
+    assert CliRunner().invoke(main, [*args, str(session)]).exit_code == 0
+    assert (session / ".msotool-output").is_file() and (session / "r0.mcap").is_file()
+    again = CliRunner().invoke(main, [*args, str(session), "--force"])
+    assert again.exit_code == 0, again.output
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    refused = CliRunner().invoke(main, [*args, str(mine), "--force"])
+    assert refused.exit_code == 2 and "msotool wrote" in refused.output
+    assert sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
+    over_input = CliRunner().invoke(main, [*args, str(tmp_path), "--force"])
+    assert over_input.exit_code == 2 and "holds the input" in over_input.output
+    assert rec.is_file()

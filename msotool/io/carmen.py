@@ -173,6 +173,8 @@ def _odom(c: _Line) -> OdomLine:
 
 
 def _open_lines(path: Path) -> list[str]:
+    if path.exists() and not path.is_file():  # a FIFO or device would block read_bytes forever
+        raise CarmenError("not a regular file (a folder, device, FIFO or socket)", str(path))
     try:
         raw = path.read_bytes()
     except FileNotFoundError:

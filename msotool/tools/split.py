@@ -29,6 +29,7 @@ from ..config import MappingSettings
 from ..errors import InputError, UsageError
 from ..io.atomic import write_text
 from ..io.mapfile import save_map
+from ..io.outdir import check_out, replace_dir
 from ..io.recordings import open_session
 from ..io.sidecars import save_initial_poses
 from ..io.writer import Laser, RobotRecording, write_robot_mcap
@@ -209,25 +210,27 @@ def split_recording(
 ) -> tuple[list[Stretch], list[str]]:
     """Write the session folder: ``r<k>.mcap`` per stretch, ``initial_poses.yaml``, ``reference.pgm/yaml``
     and ``split.yaml`` (what was done). Returns the stretches and warnings."""
-    out = Path(out_dir)
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not force)):
-        raise UsageError("output folder exists and is not empty (use --force to overwrite)", str(out))
+    out = check_out(out_dir, [path], force=force)
     log, scans, odom, gt = _the_robot(path)
     stretches: list[Stretch] = []
     warnings: list[str] = []
-    t0 = 0.0
-    for k, seg in enumerate(options.segments):
-        info, rec, w = _stretch(k, seg, log, (scans, odom, gt), options, t0)
-        t0 = info.start_s if k == 0 else t0
-        write_robot_mcap(out / f"{info.robot}.mcap", rec)
-        stretches.append(info)
-        warnings += w
-    save_initial_poses(out / "initial_poses.yaml", {s.robot: s.initial_pose for s in stretches})
-    grid = reference_map(
-        scans, gt.trajectory(), _mount(log, scans), options.resolution_m, options.map_range_m
-    )
-    save_map(grid, out / "reference.yaml")
-    write_text(out / "split.yaml", split_yaml(path, options, stretches))
+
+    def build(tmp: Path) -> None:
+        t0 = 0.0
+        for k, seg in enumerate(options.segments):
+            info, rec, w = _stretch(k, seg, log, (scans, odom, gt), options, t0)
+            t0 = info.start_s if k == 0 else t0
+            write_robot_mcap(tmp / f"{info.robot}.mcap", rec)
+            stretches.append(info)
+            warnings.extend(w)
+        save_initial_poses(tmp / "initial_poses.yaml", {s.robot: s.initial_pose for s in stretches})
+        grid = reference_map(
+            scans, gt.trajectory(), _mount(log, scans), options.resolution_m, options.map_range_m
+        )
+        save_map(grid, tmp / "reference.yaml")
+        write_text(tmp / "split.yaml", split_yaml(path, options, stretches))
+
+    replace_dir(out, build)  # built whole in .partial, swapped in: --force replaces only our folder
     return stretches, warnings
 
 
