@@ -48,7 +48,28 @@ def handle_errors(func: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class OneLineGroup(click.Group):
+    """click's usage errors as one ``error:`` line with exit 2, like msotool's own (no usage block)."""
+
+    def main(self, *args: Any, **kwargs: Any) -> Any:
+        kwargs["standalone_mode"] = False
+        try:
+            rv = super().main(*args, **kwargs)
+        except click.exceptions.NoArgsIsHelpError as exc:  # bare `msotool`: the help, as click shows it
+            click.echo(exc.format_message(), err=True)
+            sys.exit(2)
+        except click.UsageError as exc:
+            where = exc.ctx.command_path if exc.ctx is not None else "msotool"
+            message = " ".join(exc.format_message().split())
+            _fail(f"{message} (see {where} --help)", 2)
+        except click.ClickException as exc:
+            _fail(" ".join(exc.format_message().split()), exc.exit_code)
+        except click.Abort:
+            _fail("interrupted", 130)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+@click.group(cls=OneLineGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="msotool")
 @click.option("-v", "--verbose", count=True, help="More output.")
 @click.option("-q", "--quiet", is_flag=True, help="Only errors.")
@@ -69,7 +90,7 @@ def _print_json(data: Any) -> None:
 
 @main.command()
 @click.argument("paths", nargs=-1, required=True)
-@click.option("--json", "as_json", is_flag=True, help="Print JSON (DESIGN.md §3).")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 @click.pass_context
 @handle_errors
 def inspect(ctx: click.Context, paths: tuple[str, ...], as_json: bool) -> None:
@@ -140,7 +161,7 @@ def simulate(
     """Simulate a multi-robot session (office3, office5, building7, office, building) into a folder."""
     import time
 
-    from .io.writer import write_session
+    from .sim.recorder import write_session
     from .sim.scenario import simulate as run_simulation
 
     quiet = bool(ctx.find_root().obj.get("quiet"))
@@ -153,11 +174,6 @@ def simulate(
             f"({time.monotonic() - t:.1f} s)",
             err=True,
         )
-
-
-def _session_settings_files(paths: tuple[str, ...]) -> list[str]:
-    """A session folder's ``msotool.yaml`` (used unless flags override its keys)."""
-    return [str(Path(p) / "msotool.yaml") for p in paths if (Path(p) / "msotool.yaml").is_file()]
 
 
 @main.command()
@@ -193,15 +209,16 @@ def run(
 
     from . import config, pipeline
     from .io.mapfile import load_map
+    from .io.outdir import check_out
     from .io.recordings import open_session
     from .io.sidecars import load_dropouts, load_initial_poses
     from .report import report_dict
 
-    if out.exists() and not force:
-        raise UsageError("output folder exists (use --force to replace it)", str(out))
-    files = _session_settings_files(paths) + ([config_file] if config_file else [])
+    check_out(out, paths, force=force)  # before any work: a refused OUT costs nothing
     flags = [f"method={method}"] * bool(method) + [f"seed={seed}"] * (seed is not None)
-    settings = config.load(files, list(overrides) + flags)
+    settings = config.for_run(
+        paths, files=[config_file] if config_file else [], overrides=[*overrides, *flags]
+    )
     with _stage_status(ctx, "reading recordings") as status:
         t_read = time.perf_counter()
         session = open_session(list(paths), settings)
@@ -232,7 +249,7 @@ def run(
 def batch(
     ctx: click.Context, sweep: str, out: Path, workers: int, scheduler: str | None, resume: bool
 ) -> None:
-    """Sweep settings over many recordings (SWEEP.yaml, DESIGN.md §7) on a Dask cluster."""
+    """Sweep settings over many recordings (SWEEP.yaml, README.md) on a Dask cluster."""
     from .batch import run_sweep
 
     if workers < 1:
@@ -241,6 +258,117 @@ def batch(
     failed = sum(r["status"] != "ok" for r in rows)
     if not ctx.find_root().obj.get("quiet"):
         click.echo(f"{len(rows)} runs, {failed} failed: {out}/results.csv, {out}/summary.md")
+
+
+@main.group()
+def convert() -> None:
+    """Convert other log formats into ROS 2 MCAP recordings."""
+
+
+def _noise(text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    try:
+        scale, yaw = (float(v) for v in text.split(","))
+    except ValueError:
+        raise UsageError(f"--odom-noise: expected SCALE,YAW_DEG_PER_S, got {text!r}") from None
+    return scale, yaw
+
+
+@convert.command("carmen")
+@click.argument("log", type=click.Path())
+@click.option("-o", "--out", "out", required=True, type=click.Path(dir_okay=False), help="OUT.mcap")
+@click.option("--robot", default="r0", show_default=True, help="Robot name (topic namespace).")
+@click.option(
+    "--truth", type=click.Path(), help="A corrected log of the same run: its poses as ground truth."
+)
+@click.option(
+    "--poses-as",
+    type=click.Choice(["odom", "ground_truth"]),
+    default="odom",
+    show_default=True,
+    help="What the laser lines' pose fields are (ground_truth for SLAM-corrected logs).",
+)
+@click.option("--odom-noise", metavar="SCALE,YAW_DEG_PER_S", help="Make drifting odometry from the poses.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of --odom-noise.")
+@click.option("--max-range", type=float, help="Readings at or above are no-returns (default: detected).")
+@click.option(
+    "--rate", "rate_hz", type=float, default=1.0, show_default=True, help="Scan rate (Hz) for broken stamps."
+)
+@click.option("--force", is_flag=True, help="Replace an existing OUT.mcap.")
+@click.pass_context
+@handle_errors
+def convert_carmen(
+    ctx: click.Context,
+    log: str,
+    out: str,
+    robot: str,
+    truth: str | None,
+    poses_as: str,
+    odom_noise: str | None,
+    seed: int,
+    max_range: float | None,
+    rate_hz: float,
+    force: bool,
+) -> None:
+    """A CARMEN log (.log, .clf, .gz) as one robot's ROS 2 MCAP recording."""
+    from .io.carmen import ConvertOptions, convert_file
+
+    if Path(out).exists() and not force:
+        raise UsageError("output exists (use --force to replace it)", out)
+    if rate_hz <= 0 or (max_range is not None and max_range <= 0):
+        raise UsageError("--rate and --max-range must be positive")
+    opts = ConvertOptions(robot, poses_as, max_range, _noise(odom_noise), seed, rate_hz)
+    rec, warnings = convert_file(log, out, opts, truth)
+    for w in warnings:
+        click.echo(f"warning: {w}", err=True)
+    if not ctx.find_root().obj.get("quiet"):
+        n_odom = len(rec.odom) if rec.odom is not None else 0
+        n_gt = len(rec.ground_truth) if rec.ground_truth is not None else 0
+        n_scan = sum(len(la.scans) for la in rec.lasers)
+        click.echo(f"{out}: {n_scan} scans, {n_odom} odometry, {n_gt} ground-truth poses", err=True)
+
+
+@main.command()
+@click.argument("recording", type=click.Path())
+@click.option("-o", "--out", "out", required=True, type=click.Path(file_okay=False), help="Session folder.")
+@click.option("--robots", type=int, default=3, show_default=True, help="Number of stretches (robots).")
+@click.option(
+    "--overlap", type=float, default=0.3, show_default=True, help="Share of a stretch overlapping the next."
+)
+@click.option("--segments", metavar="A:B,C:D,...", help="Explicit stretches as fractions of the run.")
+@click.option(
+    "--map-range", type=float, default=10.0, show_default=True, help="Reference map: clearing range m."
+)
+@click.option("--force", is_flag=True, help="Replace a folder msotool wrote before.")
+@click.pass_context
+@handle_errors
+def split(
+    ctx: click.Context,
+    recording: str,
+    out: str,
+    robots: int,
+    overlap: float,
+    segments: str | None,
+    map_range: float,
+    force: bool,
+) -> None:
+    """One robot's run as a multi-robot session folder with ground truth, ready for `msotool run`."""
+    from .tools.split import SplitOptions, even_segments, parse_segments, split_recording
+
+    if map_range <= 0:
+        raise UsageError("--map-range must be positive")
+    segs = parse_segments(segments) if segments else even_segments(robots, overlap)
+    stretches, warnings = split_recording(recording, out, SplitOptions(segs, map_range_m=map_range), force)
+    for w in warnings:
+        click.echo(f"warning: {w}", err=True)
+    if not ctx.find_root().obj.get("quiet"):
+        for s in stretches:
+            click.echo(
+                f"{s.robot}: {s.segment[0]:g}-{s.segment[1]:g} of the run, {s.scans} scans, "
+                f"{s.end_s - s.start_s:.1f} s",
+                err=True,
+            )
 
 
 @contextlib.contextmanager

@@ -10,15 +10,19 @@ import dataclasses
 import difflib
 import hashlib
 import json
+import math
 import types
 import typing
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
+from . import yamlsafe
 from .errors import SettingsError
 from .model import RobotTopics as TopicOverrides
+
+SESSION_FILE = "msotool.yaml"  # a session folder's own settings, under every other layer but the defaults
 
 
 @dataclass(frozen=True)
@@ -257,9 +261,66 @@ def to_dict(settings: Any) -> Any:
     return settings
 
 
+# (low, high, low included, high included) of the settings whose range is narrower than "finite"
+RANGES: dict[str, tuple[float, float, bool, bool]] = {
+    "seed": (0, 2**32 - 1, True, True),
+    "acquisition.resolution_m": (0.005, 10.0, True, True),  # 5 mm cells: 4e8 cells on a 100 m site
+    "acquisition.window_m": (0.0, 1000.0, False, True),
+    "acquisition.scanmatch.max_iterations": (1, 1000, True, True),
+    "acquisition.scanmatch.map_rebuild_scans": (1, 10**6, True, True),
+    "acquisition.mapping.occupied_above": (0.0, 1.0, False, False),
+    "acquisition.mapping.free_below": (0.0, 1.0, False, False),
+    "transmission.period_s": (0.01, 3600.0, True, True),
+    "transmission.broadcast_period_s": (0.01, 3600.0, True, True),
+    "transmission.heartbeat_timeout_s": (0.0, 3600.0, False, True),
+    "transmission.latency_s": (0.0, 3600.0, True, True),
+    "transmission.bandwidth_bps": (0.0, math.inf, False, False),
+    "transmission.startup_s": (0.0, 3600.0, True, True),
+    "merging.estimation_confidence": (0.0, 1e6, True, True),
+    "merging.min_acceptance": (0.0, 1.0, True, True),
+    "merging.min_overlap_cells": (0, 10**9, True, True),
+    "merging.min_wall_fit": (0.0, 1.0, True, True),
+    "merging.max_ambiguity": (0.0, 1.0, True, True),
+    "merging.hypotheses_per_rotation": (1, 100, True, True),
+    "merging.refine_hypotheses": (1, 100, True, True),
+    "merging.layers.path_clearing_radius_m": (0.0, 10.0, True, True),
+    "merging.layers.smoothing_kernel_cells": (1, 99, True, True),
+    "merging.layers.smoothing_max_hole_m2": (0.0, 1e6, True, True),
+    "metrics.tegm_fraction": (0.0, 1.0, False, True),
+    "metrics.rpe_delta_m": (0.0, 1e6, False, True),
+    "metrics.precision_tolerance_cells": (0, 100, True, True),
+}
+
+
+def _range_text(lo: float, hi: float, lo_in: bool, hi_in: bool) -> str:
+    return f"must be {'≥' if lo_in else '>'} {lo:g} and {'≤' if hi_in else '<'} {hi:g}"
+
+
+def check_ranges(data: Any, key: str = "") -> None:
+    """Every number finite, and within its range where RANGES gives one (SettingsError naming the key)."""
+    if dataclasses.is_dataclass(data) and not isinstance(data, type):
+        for f in dataclasses.fields(data):
+            check_ranges(getattr(data, f.name), f"{key}.{f.name}" if key else f.name)
+    elif isinstance(data, dict):
+        for k, v in data.items():
+            check_ranges(v, f"{key}.{k}")
+    elif isinstance(data, tuple):
+        for i, v in enumerate(data):
+            check_ranges(v, f"{key}[{i}]")
+    elif isinstance(data, (int, float)) and not isinstance(data, bool):
+        if not math.isfinite(data):
+            raise SettingsError(f"{key}: {data!r} is not a finite number")
+        if key in RANGES:
+            lo, hi, lo_in, hi_in = RANGES[key]
+            if not ((lo <= data if lo_in else lo < data) and (data <= hi if hi_in else data < hi)):
+                raise SettingsError(f"{key}: {data!r} is out of range ({_range_text(lo, hi, lo_in, hi_in)})")
+
+
 def from_dict(data: dict[str, Any] | None) -> Settings:
-    """Settings from a (partial) mapping; missing keys take their defaults."""
-    return _build(Settings, data or {})  # type: ignore[no-any-return]
+    """Settings from a (partial) mapping; missing keys take their defaults; ranges checked."""
+    settings: Settings = _build(Settings, data or {})
+    check_ranges(settings)
+    return settings
 
 
 def parse_override(text: str) -> dict[str, Any]:
@@ -271,9 +332,9 @@ def parse_override(text: str) -> dict[str, Any]:
     if not parts:
         raise SettingsError(f"--set {text}: empty key")
     try:
-        value = yaml.safe_load(raw) if raw.strip() else None
-    except yaml.YAMLError as exc:
-        raise SettingsError(f"--set {text}: value is not valid YAML ({exc})") from None
+        value = yamlsafe.load_text(raw) if raw.strip() else None
+    except yamlsafe.YamlError as exc:
+        raise SettingsError(f"--set {text}: value is {exc}") from None
     out: dict[str, Any] = {parts[-1]: value}
     for p in reversed(parts[:-1]):
         out = {p: out}
@@ -283,12 +344,9 @@ def parse_override(text: str) -> dict[str, Any]:
 def load_yaml(path: str) -> dict[str, Any]:
     """A settings file as a mapping (errors name the file)."""
     try:
-        with open(path, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh)
-    except OSError as exc:
-        raise SettingsError(f"cannot read settings: {exc.strerror}", path) from None
-    except yaml.YAMLError as exc:
-        raise SettingsError(f"not valid YAML: {exc}", path) from None
+        data = yamlsafe.load_file(path)
+    except yamlsafe.YamlError as exc:
+        raise SettingsError(f"settings: {exc}", path) from None
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -304,16 +362,45 @@ def load(
     """Defaults, then ``base``, then each file in order, then each ``--set`` override."""
     data: dict[str, Any] = dict(base or {})
     for f in files:
-        try:
-            from_dict(load_yaml(f))  # validate the file alone so its errors name it
-        except SettingsError as exc:
-            if exc.path is None:
-                raise SettingsError(exc.message, f) from None
-            raise
-        data = _merge(data, load_yaml(f))
+        data = _merge(data, _checked_yaml(f))
     for o in overrides:
         data = _merge(data, parse_override(o))
     return from_dict(data)
+
+
+def for_run(
+    paths: Sequence[str],
+    layers: Sequence[dict[str, Any]] = (),
+    files: Sequence[str] = (),
+    overrides: Sequence[str] = (),
+) -> Settings:
+    """A run's settings from its PATHs and settings layers, each laid over the ones before: the defaults,
+    each session folder's ``msotool.yaml``, ``layers`` (a sweep's settings, then its grid values),
+    ``files`` (``-c``), then ``overrides`` (``--set key=value``). ``msotool run`` and ``msotool batch``
+    both use it, so a session folder gets the same settings either way."""
+    data: dict[str, Any] = {}
+    for f in session_files(paths):
+        data = _merge(data, _checked_yaml(f))
+    for layer in layers:
+        data = _merge(data, layer)
+    return load(list(files), list(overrides), data)
+
+
+def session_files(paths: Sequence[str]) -> list[str]:
+    """The ``msotool.yaml`` of each PATH that is a session folder holding one, in PATH order."""
+    return [str(Path(p) / SESSION_FILE) for p in paths if (Path(p) / SESSION_FILE).is_file()]
+
+
+def _checked_yaml(path: str) -> dict[str, Any]:
+    """A settings file, validated alone so that its errors name it."""
+    data = load_yaml(path)
+    try:
+        from_dict(data)
+    except SettingsError as exc:
+        if exc.path is None:
+            raise SettingsError(exc.message, path) from None
+        raise
+    return data
 
 
 def settings_hash(settings: Settings) -> str:

@@ -1,4 +1,4 @@
-"""Exception classes; the CLI maps them to exit codes (DESIGN.md §3)."""
+"""Exception classes; the CLI maps them to exit codes (README.md, Commands)."""
 
 from __future__ import annotations
 
@@ -33,5 +33,7 @@ class InputError(MsoError):
     exit_code = 3
 
 
-class RecordingError(InputError):
-    """A recording that cannot be read at all (exit 3)."""
+class OutputError(MsoError):
+    """An output that cannot be written: read-only or full disk, a parent that is a file (exit 3)."""
+
+    exit_code = 3

@@ -15,7 +15,7 @@ import yaml
 from msotool import config
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
-PAGES = ("README.md", "stages.md", "settings.md", "outputs.md")
+PAGES = ("README.md", "stages.md", "settings.md", "outputs.md", "datasets.md")
 SETTINGS_HEADER = re.compile(r"^\|\s*key\s*\|\s*default\s*\|\s*unit\s*\|\s*meaning\s*\|\s*$")
 ROBOT_PLACEHOLDER = "<name>"
 
@@ -149,7 +149,7 @@ def test_every_report_key_is_explained_in_outputs_md() -> None:
         {part for path in _leaf_paths(report) for part in path if part not in dynamic and part not in words}
     )
     assert not missing, f"report.json keys not explained in docs/outputs.md: {missing}"
-    # the metrics' encoding, as DESIGN.md §5 asks
+    # the metrics' encoding, as docs/outputs.md states
     from msotool.metrics import maps
 
     for name, value in (

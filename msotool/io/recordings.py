@@ -1,4 +1,4 @@
-"""Open any recording of DESIGN.md §2 (MCAP, rosbag2, rosbag1, session folders) into a :class:`Session`.
+"""Open any recording (MCAP, rosbag2, rosbag1, session folders: README.md, Inputs) into a :class:`Session`.
 
 Reading goes through rosbags' AnyReader. Where rosbags refuses a damaged file, the reader falls back to
 scanning it itself: mcap's non-seeking stream reader for a cut-off MCAP, a record scan for a ROS 1 bag
@@ -8,6 +8,8 @@ no decoded message is kept.
 
 from __future__ import annotations
 
+import itertools
+import re
 from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -29,11 +31,12 @@ from ..model import (
 )
 from . import convert
 from . import topics as tp
-from .mcap_recover import StreamState, has_end_magic, is_mcap, stream_messages
+from .mcap_recover import StreamState, is_mcap, stream_messages
 from .rosbag1_recover import BagFormatError, ScanState, scan_bag
 
 RECORDING_SUFFIXES = (".mcap", ".bag", ".db3")
 SQLITE_MAGIC = b"SQLite format 3\x00"
+METADATA_MAX_BYTES = 16 << 20  # a rosbag2 metadata.yaml of many split files and topics is still small
 BASE_FRAMES = ("base_link", "base_footprint")
 
 
@@ -44,6 +47,11 @@ class Target:
     path: Path
     format: str  # "mcap" | "rosbag2" | "rosbag1"
     folder: Path | None = None
+    bare: tuple[Path, ...] = ()  # a rosbag2 directory without metadata.yaml: its storage files
+
+
+def _sane_log_ns(log_ns: int) -> bool:
+    return convert.MIN_TIME_S * 1e9 <= log_ns < convert.MAX_TIME_S * 1e9
 
 
 @dataclass
@@ -57,8 +65,12 @@ class Collected:
     end_ns: int | None = None
     warnings: list[str] = field(default_factory=list)
     undecodable: Counter[str] = field(default_factory=Counter)
+    bad_time: Counter[str] = field(default_factory=Counter)  # topic -> messages logged before 1970/after 2100
 
     def add(self, topic: str, log_ns: int, msg: Any) -> None:
+        if not _sane_log_ns(log_ns):
+            self.bad_time[topic] += 1
+            return
         acc = self.accs.get(topic)
         if acc is None:
             acc = convert.make_accumulator(topic, tp.normalize_type(self.types[topic]))
@@ -69,6 +81,8 @@ class Collected:
             self.undecodable[topic] += 1
 
     def span(self, log_ns: int) -> None:
+        if not _sane_log_ns(log_ns):  # one absurd log time must not stretch the session to centuries
+            return
         if self.start_ns is None or log_ns < self.start_ns:
             self.start_ns = log_ns
         if self.end_ns is None or log_ns > self.end_ns:
@@ -93,6 +107,47 @@ def _target_of_file(path: Path, folder: Path | None) -> Target:
     raise InputError("not a recording (expected .mcap, .bag, .db3 or a rosbag2 directory)", str(path))
 
 
+def _bare_storage(path: Path, strict: bool) -> tuple[Path, ...]:
+    """The storage files of a rosbag2 directory without metadata.yaml (what a killed recorder leaves).
+
+    ``.db3`` files are rosbag2's alone; ``.mcap`` files count only when named as the recorder names them
+    (``<dir>_<n>.mcap``) if ``strict``, since a session folder of bare MCAP files looks the same.
+    """
+    if not path.is_dir() or (path / "metadata.yaml").exists():
+        return ()
+    files = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in (".db3", ".mcap"))
+    if not files or len({p.suffix.lower() for p in files}) > 1:
+        return ()
+    if files[0].suffix.lower() == ".mcap" and strict:
+        pattern = re.compile(re.escape(path.name) + r"(_\d+)?\.mcap", re.IGNORECASE)
+        if not all(pattern.fullmatch(p.name) for p in files):
+            return ()
+    return tuple(files)
+
+
+def _regular(path: Path, raw: str) -> None:
+    """Refuse devices, FIFOs and sockets: reading one would block or never end."""
+    if not (path.is_file() or path.is_dir()):
+        raise InputError("not a regular file or folder (a device, FIFO or socket)", raw)
+
+
+def _folder_targets(path: Path, raw: str) -> list[Target]:
+    """The recordings a session folder holds (its files, rosbag2 directories with or without metadata)."""
+    found = []
+    for child in sorted(path.iterdir()):
+        if _is_rosbag2_dir(child):
+            found.append(Target(child, "rosbag2", path))
+        elif bare := _bare_storage(child, strict=False):
+            found.append(Target(child, "rosbag2", path, bare))
+        elif child.is_file() and child.suffix.lower() == ".db3":
+            found.append(Target(child, "rosbag2", path, (child,)))
+        elif child.is_file() and child.suffix.lower() in RECORDING_SUFFIXES:
+            found.append(_target_of_file(child, path))
+    if not found:
+        raise InputError("no recording found (expected .mcap, .bag, .db3 files or rosbag2 directories)", raw)
+    return found
+
+
 def resolve_paths(paths: list[str]) -> list[Target]:
     """Expand PATHs into recordings; session folders contribute each recording they hold."""
     if not paths:
@@ -102,27 +157,22 @@ def resolve_paths(paths: list[str]) -> list[Target]:
         path = Path(raw)
         if not path.exists():
             raise InputError("no such file or directory", raw)
+        _regular(path, raw)
         if path.is_file() and path.name == "metadata.yaml":
             path = path.parent
         if _is_rosbag2_dir(path):
             targets.append(Target(path, "rosbag2", None))
+        elif bare := _bare_storage(path, strict=True):
+            targets.append(Target(path, "rosbag2", None, bare))
         elif path.is_file():
             if path.suffix.lower() == ".db3" and _is_rosbag2_dir(path.parent):
                 targets.append(Target(path.parent, "rosbag2", None))
+            elif path.suffix.lower() == ".db3":
+                targets.append(Target(path, "rosbag2", None, (path,)))
             else:
                 targets.append(_target_of_file(path, None))
         else:
-            found = []
-            for child in sorted(path.iterdir()):
-                if _is_rosbag2_dir(child):
-                    found.append(Target(child, "rosbag2", path))
-                elif child.is_file() and child.suffix.lower() in RECORDING_SUFFIXES:
-                    found.append(_target_of_file(child, path))
-            if not found:
-                raise InputError(
-                    "no recording found (expected .mcap, .bag, .db3 files or rosbag2 directories)", raw
-                )
-            targets.extend(found)
+            targets.extend(_folder_targets(path, raw))
     unique: dict[Path, Target] = {}
     for t in targets:
         unique.setdefault(t.path.resolve(), t)
@@ -173,9 +223,14 @@ def _read_anyreader(target: Target, out: Collected) -> None:
             # rosbags' end_time is one past the last message; keep the last message's time
             if out.end_ns > out.start_ns:
                 out.end_ns -= 1
+        sane = out.start_ns is None or (_sane_log_ns(out.start_ns) and _sane_log_ns(out.end_ns or 0))
+        if not sane:  # an absurd log time somewhere: the span of the sane messages read
+            out.start_ns = out.end_ns = None
         if not conns:
             return
         for conn, log_ns, raw in reader.messages(connections=conns):
+            if not sane:
+                out.span(log_ns)
             try:
                 msg = reader.deserialize(raw, conn.msgtype)
             except Exception:
@@ -260,6 +315,9 @@ def _read_mcap_stream(path: Path, out: Collected) -> StreamState:
             out.undecodable[channel.topic] += 1
             continue
         out.add(channel.topic, int(message.log_time), msg)
+    for channel in state.channels.values():  # channels without a message still name their topics
+        schema = state.schemas.get(channel.schema_id)
+        out.types.setdefault(channel.topic, _ros2_type(schema.name) if schema is not None else "")
     return state
 
 
@@ -298,11 +356,23 @@ def _reason(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
-def _rosbag2_mcap_files(path: Path) -> list[Path]:
-    import yaml
+def _rosbag2_metadata(path: Path) -> dict[str, Any]:
+    """A rosbag2 directory's metadata, read by the bounded loader before rosbags reads it (alias bombs)."""
+    from .. import yamlsafe
 
     try:
-        meta = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        doc = yamlsafe.load_file(path / "metadata.yaml", max_bytes=METADATA_MAX_BYTES)
+    except yamlsafe.YamlError as exc:
+        raise InputError(f"metadata.yaml: {exc}", str(path)) from None
+    info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+    if not isinstance(info, dict):
+        raise InputError("metadata.yaml: no rosbag2_bagfile_information mapping", str(path))
+    return info
+
+
+def _rosbag2_mcap_files(path: Path) -> list[Path]:
+    meta = _rosbag2_metadata(path)
+    try:
         if meta.get("storage_identifier") != "mcap":
             return []
         return [path / Path(p).name for p in meta.get("relative_file_paths", [])]
@@ -310,51 +380,131 @@ def _rosbag2_mcap_files(path: Path) -> list[Path]:
         return sorted(path.glob("*.mcap"))
 
 
+class NothingReadable(InputError):
+    """A recording that holds no readable message at all (left out of a session with other recordings)."""
+
+
 def read_recording(target: Target) -> Collected:
     """Read one recording into per-topic arrays, recovering what a damaged file still holds."""
     _check_file(target)
     path = target.path
+    if target.bare:
+        return _read_bare(path, list(target.bare))
+    if target.format == "mcap":
+        return _read_mcaps(path, [path])
+    if target.format == "rosbag2" and (mcaps := _rosbag2_mcap_files(path)):
+        return _read_mcaps(path, mcaps)
     out = Collected()
     try:
-        if target.format == "mcap" and not has_end_magic(path):
-            raise EOFError("no MCAP footer (file cut off)")
         _read_anyreader(target, out)
         return out
     except InputError:
         raise
     except Exception as exc:
         first_error = exc
-
-    out = Collected()
-    if target.format == "rosbag1":
-        try:
-            state = _read_bag_scan(path, out)
-        except BagFormatError as exc:
-            raise InputError(str(exc), str(path)) from None
-        msg = f"index unreadable ({_reason(first_error)}): recovered {state.messages} messages"
-        msg += " by scanning chunks"
-        if state.truncated_at is not None:
-            msg += f", file truncated at byte {state.size} (incomplete from byte {state.truncated_at})"
-        if state.skipped_chunks:
-            msg += f", {state.skipped_chunks} damaged chunks skipped"
-        out.warnings.append(msg)
-        if state.messages == 0:
-            raise InputError(f"no readable message ({_reason(first_error)})", str(path))
-        return out
-
-    mcaps = [path] if target.format == "mcap" else _rosbag2_mcap_files(path)
-    if not mcaps or not all(p.is_file() for p in mcaps):
+    if target.format != "rosbag1":
         raise InputError(f"cannot read recording ({_reason(first_error)})", str(path))
-    for file in mcaps:
+    out = Collected()
+    try:
+        state = _read_bag_scan(path, out)
+    except BagFormatError as exc:
+        raise InputError(str(exc), str(path)) from None
+    msg = f"index unreadable ({_reason(first_error)}): recovered {state.messages} messages"
+    msg += " by scanning chunks"
+    if state.truncated_at is not None:
+        msg += f", file truncated at byte {state.size} (incomplete from byte {state.truncated_at})"
+    if state.skipped_chunks:
+        msg += f", {state.skipped_chunks} damaged chunks skipped"
+    out.warnings.append(msg)
+    if state.messages == 0:
+        raise NothingReadable(f"no readable message ({_reason(first_error)})", str(path))
+    return out
+
+
+def _read_bare(path: Path, files: list[Path]) -> Collected:
+    """A rosbag2 recording without metadata.yaml, read from its storage files (as ``ros2 bag reindex``)."""
+    if files[0].suffix.lower() == ".mcap":
+        out = _read_mcaps(path, files)
+    else:
+        out = Collected()
+        for f in files:
+            _read_sqlite(f, out)
+    what = "file" if len(files) == 1 else f"{len(files)} files"
+    if path.is_dir():
+        out.warnings.insert(
+            0, f"no metadata.yaml (a recording not closed?): read its storage {what} directly"
+        )
+    return out
+
+
+def _read_sqlite(path: Path, out: Collected) -> None:
+    """One rosbag2 SQLite storage file, read from its tables (no metadata.yaml needed)."""
+    import sqlite3
+
+    try:
+        con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+        try:
+            _read_sqlite_tables(con, out)
+        finally:
+            con.close()
+    except sqlite3.Error as exc:
+        raise InputError(f"not a readable rosbag2 SQLite file ({exc})", str(path)) from None
+
+
+def _read_sqlite_tables(con: Any, out: Collected) -> None:
+    tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    topics = {tid: (name, mtype) for tid, name, mtype in con.execute("SELECT id, name, type FROM topics")}
+    dec = _Decoder(ros1=False)
+    if "message_definitions" in tables:
+        rows = con.execute("SELECT topic_type, encoding, encoded_message_definition FROM message_definitions")
+        for mtype, enc, text in rows:
+            dec.register(mtype, text if enc == "ros2msg" else "")
+    for name, mtype in topics.values():
+        out.types.setdefault(name, mtype)
+    wanted = set(tp.wanted_topics(dict(topics.values())))
+    for tid, log_ns, raw in con.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp"):
+        out.messages += 1
+        out.span(int(log_ns))
+        name, mtype = topics.get(tid, ("", ""))
+        if name not in wanted:
+            continue
+        try:
+            msg = dec.decode(raw, mtype)
+        except Exception:
+            out.undecodable[name] += 1
+            continue
+        out.add(name, int(log_ns), msg)
+
+
+def _read_mcaps(path: Path, files: list[Path]) -> Collected:
+    """Every MCAP file of a recording, CRC-checked chunk by chunk; damage is skipped and counted."""
+    out = Collected()
+    damage = []
+    for file in files:
+        if not file.is_file():
+            raise InputError(f"storage file {file.name} is missing", str(path))
         stream = _read_mcap_stream(file, out)
-        if stream.messages == 0 and not stream.complete:
-            raise InputError(f"no readable message ({stream.error or _reason(first_error)})", str(file))
-        if not stream.complete:
+        if stream.error:
+            raise InputError(f"not an MCAP file ({stream.error})", str(file))
+        if stream.damaged_chunks:
+            out.warnings.append(
+                f"{file.name}: {stream.damaged_chunks} damaged records skipped (CRC, size or decompression)"
+            )
+            damage.append("damaged records")
+        if stream.orphans:
+            out.warnings.append(f"{file.name}: {stream.orphans} messages of an undefined channel dropped")
+        if stream.damaged_bytes:
+            out.warnings.append(f"{file.name}: {stream.damaged_bytes} bytes of broken framing skipped")
+        if stream.truncated_at is not None:
             out.warnings.append(
                 f"{file.name}: recovered {stream.messages} messages, file truncated at byte {stream.size}"
+                f" (incomplete from byte {stream.truncated_at})"
             )
-        else:
-            out.warnings.append(f"{file.name}: read by streaming ({_reason(first_error)})")
+            damage.append("file cut off")
+        elif not stream.complete:
+            out.warnings.append(f"{file.name}: no footer")
+    if out.messages == 0 and damage:
+        raise NothingReadable(f"no readable message ({', '.join(damage)})", str(path))
     return out
 
 
@@ -419,9 +569,15 @@ def _parts(target: Target, got: Collected, settings: Settings | None) -> list[_P
         results: dict[str, Any] = {}
         spans: list[int] = []
         for role, topic in tp.roles_of(topics):
+            if got.undecodable.get(topic):
+                warnings[f"{role}_undecodable_dropped"] += got.undecodable[topic]
+            if got.bad_time.get(topic):
+                warnings[f"{role}_log_time_absurd_dropped"] += got.bad_time[topic]
             acc = got.accs.get(topic)
             if acc is None:
                 results[role] = None
+                if got.undecodable.get(topic):  # every message of the topic: say so, not just a count
+                    warnings[f"{role}_topic_{topic}_has_no_decodable_message"] += 1
                 continue
             first_use = topic not in cache
             if first_use:
@@ -431,8 +587,6 @@ def _parts(target: Target, got: Collected, settings: Settings | None) -> list[_P
                 spans += [acc.first_ns, acc.last_ns]
             for kind, n in acc.warnings.items() if first_use else ():
                 warnings[f"{role}_{kind}"] += n
-            if got.undecodable.get(topic):
-                warnings[f"{role}_undecodable_dropped"] += got.undecodable[topic]
         tf_accs = [got.accs[t] for t in found.static_tf.get(name, []) if t in got.accs]
         static = _static_tf_for(name, names, tf_accs)
         scans = results.get("scan")
@@ -557,22 +711,55 @@ class _Read:
 def _read_all(paths: list[str], settings: Settings | None) -> tuple[list[Target], list[_Read]]:
     targets = resolve_paths(paths)
     reads = []
+    left_out: list[NothingReadable] = []
     for target in targets:
-        got = read_recording(target)
-        parts = _parts(target, got, settings)
-        if not any(p.scans is not None or p.odom is not None or p.laser_odom is not None for p in parts):
-            raise InputError("no LaserScan or Odometry message could be read", str(target.path))
-        info = RecordingInfo(
-            path=str(target.path),
-            format=target.format,
-            start_ns=int(got.start_ns or 0),
-            end_ns=int(got.end_ns or 0),
-            messages=int(got.messages),
-            robots=tuple(p.name for p in parts),
-            warnings=_recording_warnings(got, parts),
-        )
-        reads.append(_Read(target, info, parts))
+        try:
+            reads.append(_read_one(target, settings))
+        except NothingReadable as exc:  # one unreadable recording must not cost the others
+            left_out.append(exc)
+            warning = f"left out: {exc.message}"
+            info = RecordingInfo(str(target.path), target.format, 0, 0, 0, (), (warning,))
+            reads.append(_Read(target, info, []))
+    if len(left_out) == len(targets):
+        raise left_out[0]
+    _check_same_robot(reads)
     return targets, reads
+
+
+def _read_one(target: Target, settings: Settings | None) -> _Read:
+    got = read_recording(target)
+    parts = _parts(target, got, settings)
+    if not any(p.scans is not None or p.odom is not None or p.laser_odom is not None for p in parts):
+        lines = "; ".join(_recording_warnings(got, parts))
+        detail = f" ({lines})" if lines else ""
+        raise NothingReadable(f"no LaserScan or Odometry message could be read{detail}", str(target.path))
+    info = RecordingInfo(
+        path=str(target.path),
+        format=target.format,
+        start_ns=int(got.start_ns or 0),
+        end_ns=int(got.end_ns or 0),
+        messages=int(got.messages),
+        robots=tuple(p.name for p in parts),
+        warnings=_recording_warnings(got, parts),
+    )
+    return _Read(target, info, parts)
+
+
+def _check_same_robot(reads: list[_Read]) -> None:
+    """Two recordings whose data of one robot overlap in time are two robots, not one split: an error.
+
+    A robot split over consecutive recordings (a bag split by size or time) is joined; the same name on
+    recordings that run at the same time is a mistake (a copied namespace, a file given twice).
+    """
+    spans: dict[str, list[tuple[int, int, str]]] = {}
+    for r in reads:
+        for p in r.parts:
+            spans.setdefault(p.name, []).append((p.start_ns, p.end_ns, r.info.path))
+    for name, items in sorted(spans.items()):
+        items.sort()
+        for (_s0, e0, f0), (s1, _e1, f1) in itertools.pairwise(items):
+            if s1 < e0:
+                raise InputError(f"robot {name!r} is in two recordings at the same time: {f0} and {f1}", f1)
 
 
 def _sidecars(folders: list[Path]) -> dict[str, Any]:
@@ -637,7 +824,7 @@ def _gaps(log_ns: np.ndarray, t0_ns: int, role: str) -> list[dict[str, Any]]:
 
 
 def inspect_session(session: Session) -> dict[str, Any]:
-    """The JSON of DESIGN.md §3 for an opened session (plus per-robot ``gaps`` and ``warnings``)."""
+    """``inspect --json`` for an opened session (plus per-robot ``gaps`` and ``warnings``)."""
     recordings = [
         {
             "path": r.path,
@@ -687,7 +874,7 @@ def inspect_session(session: Session) -> dict[str, Any]:
 
 
 def inspect_paths(paths: list[str]) -> dict[str, Any]:
-    """``msotool inspect --json``: what the PATHs hold (DESIGN.md §3)."""
+    """``msotool inspect --json``: what the PATHs hold."""
     return inspect_session(open_session(list(paths)))
 
 

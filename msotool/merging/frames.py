@@ -19,7 +19,7 @@ Estimation (better than m-explore's single AKAZE + RANSAC guess that silently fa
    ``min_overlap_cells`` and its walls meet the placed walls (``min_wall_fit``, since free-on-free
    agreement dominates ω, a map of noise would pass on ω alone) and no clearly different placement
    matches nearly as many walls (``max_ambiguity``: identical rooms side by side); otherwise its frame is
-   ``source="unplaced"`` and it is reported, never merged.
+   unplaced (``Frame.placed`` false, ``Frame.reason`` says why) and it is reported, never merged.
 """
 
 from __future__ import annotations
@@ -35,15 +35,14 @@ from scipy.spatial import cKDTree
 
 from ..config import MergingSettings
 from ..model import Frame, Grid, Pose2D
+from ..se2 import between, wrap1
 from .baselines import max_merge
 from .evidence import FREE_MAX, OCCUPIED_MIN
 from .geometry import (
     WorldBox,
     box_of,
-    compose,
     grid_box,
     grid_pixel_matrix,
-    invert,
     matrix_pose,
     place_grid,
     pose_matrix,
@@ -72,14 +71,13 @@ def resolve_frames(
     grids: Mapping[str, Grid],
     known: Mapping[str, Pose2D],
     settings: MergingSettings,
-    reasons: dict[str, str] | None = None,
 ) -> dict[str, Frame]:
     """Frames for every robot of ``grids``: known (confidence 1), estimated (confidence ω) or unplaced.
 
     ``settings.frames``: ``known`` uses only known poses (others unplaced), ``estimated`` estimates all but
     the anchor (whose known pose, if any, ties the estimate to the world), ``auto`` estimates only where no
     pose is known (and, with ``refine_known``, nudges the known frames to fit the maps: source "refined").
-    ``reasons``, if given, receives for each unplaced robot why (for the report's warnings).
+    An unplaced robot's frame says why in ``reason`` where the estimation tried it (for the warnings).
     """
     names = sorted(grids)
     if not names:
@@ -90,9 +88,7 @@ def resolve_frames(
     }
     if settings.frames == "known":
         for r in names:
-            frames[r] = (
-                Frame(given[r], "known", 1.0) if r in given else Frame((0.0, 0.0, 0.0), "unplaced", 0.0)
-            )
+            frames[r] = Frame(given[r], "known", 1.0) if r in given else Frame.unplaced()
         return frames
     if settings.frames == "auto":
         for r, pose in given.items():
@@ -110,7 +106,7 @@ def resolve_frames(
     todo = [r for r in names if r not in frames]
     last: dict[str, Placement | None] = dict.fromkeys(todo)
     while todo:
-        target = max_merge([(grids[r], f.pose) for r, f in frames.items() if f.source != "unplaced"])
+        target = max_merge([(grids[r], f.pose) for r, f in frames.items() if f.placed])
         results = {r: estimate_pose(grids[r], target, settings) for r in todo}
         last.update(results)
         ok = {r: p for r, p in results.items() if p is not None and _passes(p, settings)}
@@ -121,9 +117,7 @@ def resolve_frames(
         todo.remove(r)
     for r in todo:
         p = last[r]
-        frames[r] = Frame((0.0, 0.0, 0.0), "unplaced", 0.0 if p is None else round(p.acceptance, 4))
-        if reasons is not None:
-            reasons[r] = _why_not(p, settings)
+        frames[r] = Frame.unplaced(0.0 if p is None else round(p.acceptance, 4), _why_not(p, settings))
     return {r: frames[r] for r in names}
 
 
@@ -163,7 +157,7 @@ def refine_known_frames(
         out = _refine_in_order(grids, frames, order, settings)
         moved = 0.0
         for r in order:
-            d = compose(invert(frames[r].pose), out[r].pose)
+            d = between(frames[r].pose, out[r].pose)
             moved += math.hypot(d[0], d[1]) + abs(d[2]) * 1.0  # 1 rad counts as 1 m
         if best is None or moved < best[0] - 1e-9:
             best = (moved, out)
@@ -187,7 +181,7 @@ def _refine_in_order(
             local_search(grids[r], target, verify(grids[r], target, icp_pose)),
         ]
         cand = max(cands, key=lambda v: v.score)
-        d = compose(invert(out[r].pose), cand.pose)
+        d = between(out[r].pose, cand.pose)
         near = math.hypot(d[0], d[1]) <= settings.refine_max_m
         near = near and abs(math.degrees(d[2])) <= settings.refine_max_deg
         if cand.score > start.score and near and _passes(cand, settings):
@@ -209,13 +203,13 @@ def frame_errors(
 ) -> dict[str, tuple[float, float]]:
     """Per placed robot: (position error m, heading error deg) of its frame relative to ``anchor``'s."""
     out: dict[str, tuple[float, float]] = {}
-    if anchor not in frames or anchor not in truth or frames[anchor].source == "unplaced":
+    if anchor not in frames or anchor not in truth or not frames[anchor].placed:
         return out
     fa, ta = frames[anchor].pose, truth[anchor]
     for r, f in frames.items():
-        if f.source == "unplaced" or r not in truth:
+        if not f.placed or r not in truth:
             continue
-        d = compose(invert(compose(invert(ta), truth[r])), compose(invert(fa), f.pose))
+        d = between(between(ta, truth[r]), between(fa, f.pose))
         out[r] = (math.hypot(d[0], d[1]), abs(math.degrees(d[2])))
     return out
 
@@ -304,7 +298,7 @@ def ambiguity(
     alts: list[Placement] = []
     for yaw in [byaw, *yaws]:
         for _, p in translation_candidates(source, spectra, yaw, 8, _RIVAL_SUPPRESS_CELLS):
-            dyaw = abs((p[2] - byaw + math.pi) % (2 * math.pi) - math.pi)
+            dyaw = abs(wrap1(p[2] - byaw))
             if math.hypot(p[0] - bx, p[1] - by) > 1.0 or dyaw > math.radians(10):
                 v = verify(source, target, p)
                 if (
@@ -372,8 +366,8 @@ def rotation_candidates(
     for k in order:
         base = k * math.pi / _HOUGH_BINS
         for extra in (0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi):
-            a = (base + extra + math.pi) % (2 * math.pi) - math.pi
-            if all(abs((a - b + math.pi) % (2 * math.pi) - math.pi) > math.radians(3) for b in out):
+            a = wrap1(base + extra)
+            if all(abs(wrap1(a - b)) > math.radians(3) for b in out):
                 out.append(a)
     return out
 

@@ -1,4 +1,4 @@
-"""report.json (DESIGN.md §4): stable keys, extras added freely, never renamed."""
+"""report.json (docs/outputs.md): stable keys, extras added freely, never renamed."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from .. import __version__
-from ..config import MetricsSettings, from_dict
+from ..config import to_dict
 from ..errors import MsoError
 from ..metrics import compute_run_metrics
 from ..metrics.maps import cell_counts
@@ -42,13 +42,6 @@ def warning_lines(counts: Mapping[str, int]) -> list[str]:
     return [f"{k} (×{n})" if n > 1 else k for k, n in sorted(counts.items())]
 
 
-def _metrics_settings(result: RunResult) -> MetricsSettings:
-    try:
-        return from_dict(result.settings).metrics  # type: ignore[arg-type]
-    except MsoError:
-        return MetricsSettings()
-
-
 def _trajectory_errors(robot: RobotResult, rpe_delta_m: float) -> tuple[dict[str, Any], dict[str, Any]]:
     """ATE and RPE (m) of each trajectory source against ground truth; {} without ground truth."""
     gt = robot.ground_truth
@@ -74,11 +67,15 @@ def _trajectory_errors(robot: RobotResult, rpe_delta_m: float) -> tuple[dict[str
 
 
 def robots_block(result: RunResult, rpe_delta_m: float) -> dict[str, Any]:
+    from ..io.outdir import robot_dirs
+
+    dirs = robot_dirs(result.robots)
     out: dict[str, Any] = {}
     for name in sorted(result.robots):
         r = result.robots[name]
         ate, rpe = _trajectory_errors(r, rpe_delta_m)
         entry: dict[str, Any] = {"scans": r.scans, "path_length_m": r.ekf.path_length_m()}
+        entry["dir"] = f"robots/{dirs[name]}"  # the robot's folder in OUT (the name made safe)
         if r.ground_truth is not None:
             entry["ate_m"] = ate
             entry["rpe_m"] = rpe
@@ -90,8 +87,8 @@ def robots_block(result: RunResult, rpe_delta_m: float) -> dict[str, Any]:
 
 
 def report_dict(result: RunResult) -> dict[str, Any]:
-    """The report of a run as JSON data, with DESIGN.md §4's keys (and a few extras)."""
-    ms = _metrics_settings(result)
+    """The report of a run as JSON data, with the keys docs/outputs.md lists (and a few extras)."""
+    ms = result.settings.metrics
     tx = result.transmission
     metrics = dict(result.metrics) if result.metrics else compute_run_metrics(result, {}, ms)
     for key in ("fpr", "tegm_s", "aer_cells_per_s"):
@@ -100,7 +97,7 @@ def report_dict(result: RunResult) -> dict[str, Any]:
     report: dict[str, Any] = {
         "msotool_version": __version__,
         "method": result.method,
-        "settings": result.settings,
+        "settings": to_dict(result.settings),
         "settings_hash": result.settings_hash,
         "inputs": list(result.inputs),
         "robots": robots_block(result, ms.rpe_delta_m),
