@@ -24,7 +24,7 @@ import numpy as np
 import yaml
 
 from ..acquisition.mapping import LogOddsMap
-from ..acquisition.scanmatch import sensor_offset
+from ..acquisition.mount import sensor_offset
 from ..config import MappingSettings
 from ..errors import InputError, UsageError
 from ..io.atomic import write_text
