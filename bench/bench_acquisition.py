@@ -2,13 +2,15 @@
 
 Prints, in one run: the vectorised grid update for 360-beam scans at 0.05 m, a naive pure-Python
 per-beam Bresenham log-odds loop on the same scans as the reference, and point-to-line ICP laser
-odometry (the scan matchers timed as the best of 3 runs). Scans are ray-cast in the synthetic room of
+odometry (scan-to-submap: correlative search + point-to-line ICP against the last scans, timed as the
+best of 3 runs). Scans are ray-cast in the synthetic room of
 the tests (walls 1-8 m away), so the figures are for realistic indoor scans.
-Run: ``python3 bench/bench_acquisition.py``.
+Run: ``python3 bench/bench_acquisition.py [--duration-s 120]``.
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
 from collections import Counter
@@ -21,10 +23,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from acquisition_helpers import synthetic_robot
 
+from msotool.acquisition.laser_odometry import laser_odometry
 from msotool.acquisition.mapping import LogOddsMap, beam_endpoints
-from msotool.acquisition.scanmap import refine_against_map
-from msotool.acquisition.scanmatch import compose, laser_odometry, sensor_offset
+from msotool.acquisition.mount import sensor_offset
 from msotool.config import MappingSettings, ScanMatchSettings
+from msotool.se2 import compose
 
 REFERENCE_NAIVE_PER_S = 90.0  # the naive loop's speed on the machine issue 4's targets were set on
 
@@ -75,7 +78,10 @@ def best_of(run: Callable[[], object], repeats: int = 3) -> float:
 
 
 def main() -> None:
-    log = synthetic_robot(seed=0, duration_s=120.0, beams=360)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration-s", type=float, default=120.0, help="simulated drive length (default 120)")
+    args = ap.parse_args()
+    log = synthetic_robot(seed=0, duration_s=args.duration_s, beams=360)
     scans = log.scans
     gt = log.ground_truth
     assert scans is not None and gt is not None
@@ -116,27 +122,27 @@ def main() -> None:
     naive = k_naive / (time.process_time() - t)
 
     w: Counter[str] = Counter()
-    lodo = laser_odometry(scans, np.arange(n), off, ScanMatchSettings(), None, w)
-    match = n / best_of(lambda: laser_odometry(scans, np.arange(n), off, ScanMatchSettings(), None, w))
-    # scan-to-map refinement (acquisition.scanmatch.scan_to_map) on top of the keyframe chain
-    refine = n / best_of(
-        lambda: refine_against_map(scans, np.arange(n), off, ScanMatchSettings(), st, 0.05, lodo, None, w)
-    )
-    both = 1.0 / (1.0 / match + 1.0 / refine)
+    seed = base  # the wheels' poses at the scans (ground truth here: the matching cost, not its accuracy)
+
+    def match_all(with_seed: bool) -> object:
+        st = ScanMatchSettings()
+        return laser_odometry(scans, np.arange(n), off, st, 0.05, seed if with_seed else None, w)
+
+    match = n / best_of(lambda: match_all(True))
+    unseeded = n / best_of(lambda: match_all(False))
 
     beams = scans.ranges.shape[1]
     print(f"scans: {n} x {beams} beams, grid 0.05 m, walls 0.5-8 m away")
     print(f"grid update (vectorised, cv2.fillPoly visibility polygon): {fast:8.0f} scans/s per core")
     print(f"  the same, one scan per call:                              {single:8.0f} scans/s per core")
     print(f"grid update (naive pure-Python per-beam Bresenham):         {naive:8.0f} scans/s per core")
-    print(f"scan matching (point-to-line ICP against keyframes):        {match:8.0f} scans/s per core")
-    print(f"  scan-to-map refinement alone:                             {refine:8.0f} scans/s per core")
-    print(f"  keyframe ICP + scan-to-map (scanmatch.scan_to_map: true): {both:8.0f} scans/s per core")
+    print(f"laser odometry (scan-to-submap), seeded by the wheels:     {match:8.0f} scans/s per core")
+    print(f"  the same without wheels (the laser's own motion):        {unseeded:8.0f} scans/s per core")
     # this machine's speed varies 2-3x from day to day; issue 4 set its targets where the naive loop ran
     # 90 scans/s, and matching is interpreter-bound as that loop is: the figures at that speed
     k = REFERENCE_NAIVE_PER_S / naive
     print(f"at the targets' reference speed (naive loop {REFERENCE_NAIVE_PER_S:.0f}/s, x{k:.2f}):")
-    print(f"  grid update {fast * k:.0f}, keyframe ICP {match * k:.0f}, ICP + scan-to-map {both * k:.0f}")
+    print(f"  grid update {fast * k:.0f}, laser odometry {match * k:.0f} (without wheels {unseeded * k:.0f})")
 
 
 if __name__ == "__main__":
