@@ -185,13 +185,10 @@ def test_split_csail_into_three_then_run_scores_every_robot(tmp_path: Path) -> N
     for n in names:
         ate = report["robots"][n]["ate_m"]
         assert set(ate) == {"odom", "laser", "ekf"} and ate["odom"] is not None and 0 < ate["odom"] < 20
-        shifted = any("scan stamps" in w and "shifted" in w for w in report["robots"][n]["warnings"])
-        # acquisition may move a robot's scan stamps onto its odometry's clock (r2: 120 ms, set off by the
-        # raw log's 85° yaw step); its laser and EKF poses then match no ground-truth stamp within evo's
-        # 10 ms and their ATE is null. CARMEN stamps scans and odometry alike: without that shift, every
-        # source is scored.
-        if not shifted:
-            assert ate["laser"] is not None and ate["ekf"] is not None
+        # CARMEN stamps a scan and its odometry alike: no stamp shift, and every source is scored
+        assert not any("scan stamps" in w for w in report["robots"][n]["warnings"])
+        assert ate["laser"] is not None and ate["ekf"] is not None
+        assert ate["ekf"] < ate["odom"]
     assert report["metrics"]["sts"] is not None and -1.0 <= report["metrics"]["sts"] <= 1.0
 
 

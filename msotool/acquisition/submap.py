@@ -121,6 +121,7 @@ def scan_points(
     r = np.asarray(ranges_m, dtype=np.float64)
     with np.errstate(invalid="ignore"):
         ok = np.isfinite(r) & (r >= range_min_m) & (r <= range_max_m)
+    r = np.where(ok, r, 0.0)  # no-returns and NaN beams take no part (and spread no NaN or inf)
     a = angles_rad + offset[2]
     xy = np.column_stack([offset[0] + r * np.cos(a), offset[1] + r * np.sin(a)])
     normals = _beam_normals(xy, ok, r)
@@ -150,14 +151,13 @@ def _beam_normals(xy: np.ndarray, ok: np.ndarray, ranges: np.ndarray) -> np.ndar
     idx = np.clip(idx, 0, n - 1)
     valid &= ok[idx]
     pts = xy[idx]  # [n, 2k+1, 2]
-    pts = np.where(valid[..., None], pts, np.nan)
+    wv = valid.astype(np.float64)[..., None]
     cnt = valid.sum(axis=1)
-    with np.errstate(invalid="ignore"):
-        mean = np.nanmean(pts, axis=1)
-        d = pts - mean[:, None, :]
-        sxx = np.nansum(d[..., 0] ** 2, axis=1)
-        syy = np.nansum(d[..., 1] ** 2, axis=1)
-        sxy = np.nansum(d[..., 0] * d[..., 1], axis=1)
+    mean = (pts * wv).sum(axis=1) / np.maximum(cnt, 1)[:, None]
+    d = (pts - mean[:, None, :]) * wv
+    sxx = np.sum(d[..., 0] ** 2, axis=1)
+    syy = np.sum(d[..., 1] ** 2, axis=1)
+    sxy = np.sum(d[..., 0] * d[..., 1], axis=1)
     # the smaller eigenvector of the scatter matrix is the normal; the ratio of eigenvalues says how line-like
     tr, det = sxx + syy, sxx * syy - sxy * sxy
     disc = np.sqrt(np.maximum(tr * tr / 4 - det, 0.0))
