@@ -8,14 +8,13 @@ others. ``OUT/results.csv`` has a row per run; ``OUT/summary.md`` and ``OUT/summ
 
 from __future__ import annotations
 
-import base64
 import csv
 import hashlib
-import html
 import io
 import itertools
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,12 +22,20 @@ from typing import Any
 import yaml
 
 from . import __version__, config
+from . import batchstats as stats
 from .errors import MsoError, SettingsError
 from .io import atomic
-from .report.figures import fig_sweep
 
-METRICS = ("sts", "fpr", "ssim", "coverage", "tegm_s", "aer_cells_per_s")
-_FIXED = ("key", "recording", "status", "error", "total_s")  # results.csv columns besides swept and metrics
+METRICS = stats.METRICS
+TIMINGS = (
+    "read",
+    "acquisition",
+    "frames",
+    "transmission",
+    "merging",
+    "metrics",
+    "total",
+)  # report's timings_s
 
 
 @dataclass(frozen=True)
@@ -51,8 +58,45 @@ def _nested(dotted: str, value: Any) -> dict[str, Any]:
     return out
 
 
-def load_sweep(path: str | Path) -> tuple[list[str], dict[str, Any], dict[str, list[Any]]]:
-    """(recordings, base settings, grid) of a SWEEP.yaml; recordings resolved against the file's folder."""
+@dataclass(frozen=True)
+class Sweep:
+    """A SWEEP.yaml: recordings, base settings, grids (each a cartesian product) and the baseline."""
+
+    recordings: list[str]
+    settings: dict[str, Any]
+    grids: list[dict[str, list[Any]]]
+    baseline: dict[str, Any]
+
+
+def _grids(raw: Any, path: Path) -> list[dict[str, list[Any]]]:
+    """``grid:`` as a list of grids: one mapping is one grid; a list of mappings is their union."""
+    items = raw if isinstance(raw, list) else [raw or {}]
+    grids = []
+    for i, g in enumerate(items):
+        where = f"grid[{i}]" if isinstance(raw, list) else "grid"
+        if not isinstance(g, dict):
+            raise SettingsError(f"{where} must be a mapping of setting -> list of values", str(path))
+        for k, v in g.items():
+            if not isinstance(v, list) or not v:
+                raise SettingsError(f"{where}.{k} must be a non-empty list", str(path))
+        grids.append({str(k): list(v) for k, v in g.items()})
+    return grids
+
+
+def _check_baseline(baseline: Any, grids: list[dict[str, list[Any]]], path: Path) -> dict[str, Any]:
+    if not isinstance(baseline, dict):
+        raise SettingsError("'baseline' must be a mapping of swept setting -> value", str(path))
+    for k, v in baseline.items():
+        lists = [g[k] for g in grids if k in g]
+        if not lists:
+            raise SettingsError(f"baseline.{k} is not a swept setting", str(path))
+        if not any(stats.same(v, x) for vals in lists for x in vals):
+            raise SettingsError(f"baseline.{k}: {v!r} is not one of the swept values", str(path))
+    return {str(k): v for k, v in baseline.items()}
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    """A SWEEP.yaml, its recordings resolved against the file's folder."""
     path = Path(path)
     try:
         doc = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
@@ -62,21 +106,41 @@ def load_sweep(path: str | Path) -> tuple[list[str], dict[str, Any], dict[str, l
         raise SettingsError(f"sweep is not valid YAML: {exc}", str(path)) from None
     if not isinstance(doc, dict):
         raise SettingsError("a sweep must be a mapping", str(path))
-    unknown = set(doc) - {"recordings", "settings", "grid"}
+    unknown = set(doc) - {"recordings", "settings", "grid", "baseline"}
     if unknown:
-        raise SettingsError(f"unknown sweep key {sorted(unknown)[0]} (recordings, settings, grid)", str(path))
+        raise SettingsError(
+            f"unknown sweep key {sorted(unknown)[0]} (recordings, settings, grid, baseline)", str(path)
+        )
     recs = doc.get("recordings") or []
     if not isinstance(recs, list) or not recs:
         raise SettingsError("'recordings' must be a non-empty list", str(path))
     recordings = [str(p) if Path(p).is_absolute() else str(path.parent / p) for p in recs]
     base = doc.get("settings") or {}
-    grid = doc.get("grid") or {}
-    if not isinstance(base, dict) or not isinstance(grid, dict):
-        raise SettingsError("'settings' and 'grid' must be mappings", str(path))
-    for k, v in grid.items():
-        if not isinstance(v, list) or not v:
-            raise SettingsError(f"grid.{k} must be a non-empty list", str(path))
-    return recordings, base, {str(k): list(v) for k, v in grid.items()}
+    if not isinstance(base, dict):
+        raise SettingsError("'settings' must be a mapping", str(path))
+    grids = _grids(doc.get("grid"), path)
+    return Sweep(recordings, base, grids, _check_baseline(doc.get("baseline") or {}, grids, path))
+
+
+def dotted(data: dict[str, Any], key: str) -> Any:
+    """The value at a dotted key of a settings mapping."""
+    cur: Any = data
+    for part in key.split("."):
+        cur = cur.get(part) if isinstance(cur, dict) else None
+    return cur
+
+
+def design(sweep: Sweep) -> stats.Design:
+    """The sweep as batchstats sees it: grid values as the settings hold them (2 → 2.0), base values."""
+    base = config.to_dict(config.from_dict(sweep.settings))
+
+    def norm(k: str, v: Any) -> Any:
+        return dotted(config.to_dict(config.from_dict(config._merge(sweep.settings, _nested(k, v)))), k)
+
+    grids = tuple({k: tuple(norm(k, v) for v in vals) for k, vals in g.items()} for g in sweep.grids)
+    keys = list(dict.fromkeys(k for g in sweep.grids for k in g))
+    baseline = {k: norm(k, v) for k, v in sweep.baseline.items()}
+    return stats.Design(grids, {k: dotted(base, k) for k in keys}, baseline)
 
 
 def input_hash(recording: str) -> str:
@@ -88,25 +152,38 @@ def input_hash(recording: str) -> str:
     return file_sha256(p)
 
 
-def expand(recordings: list[str], base: dict[str, Any], grid: dict[str, list[Any]]) -> list[RunSpec]:
-    """Every (recording × grid combination) as a keyed run; settings are validated here, before any run."""
-    keys = sorted(grid)
-    specs = []
+def expand(
+    recordings: list[str], base: dict[str, Any], grid: dict[str, list[Any]] | list[dict[str, list[Any]]]
+) -> list[RunSpec]:
+    """Every (recording × grid point) as a keyed run, each once; settings are validated here, before any run.
+
+    ``grid`` is one grid or a list of grids (their union: a point in several grids is run once). A spec's
+    ``swept`` holds every swept key of every grid, with this run's value of it.
+    """
+    grids = grid if isinstance(grid, list) else [grid]
+    every = list(dict.fromkeys(k for g in grids for k in g))
+    specs: dict[str, RunSpec] = {}
     hashes = {r: input_hash(r) for r in recordings}
     for rec in recordings:
-        for values in itertools.product(*(grid[k] for k in keys)):
-            data = dict(base)
-            for k, v in zip(keys, values, strict=True):
-                data = config._merge(data, _nested(k, v))
-            settings = config.from_dict(data)
-            blob = json.dumps([hashes[rec], config.settings_hash(settings), __version__])
-            key = hashlib.sha256(blob.encode()).hexdigest()[:16]
-            specs.append(RunSpec(key, rec, dict(zip(keys, values, strict=True)), config.to_dict(settings)))
-    return specs
+        for g in grids:
+            keys = list(g)
+            for values in itertools.product(*(g[k] for k in keys)):
+                data = dict(base)
+                for k, v in zip(keys, values, strict=True):
+                    data = config._merge(data, _nested(k, v))
+                settings = config.from_dict(data)
+                blob = json.dumps([hashes[rec], config.settings_hash(settings), __version__])
+                key = hashlib.sha256(blob.encode()).hexdigest()[:16]
+                full = config.to_dict(settings)
+                specs.setdefault(key, RunSpec(key, rec, {k: dotted(full, k) for k in every}, full))
+    return list(specs.values())
 
 
-def run_one(spec: RunSpec, out_dir: str) -> dict[str, Any]:
-    """Run one spec into ``out_dir/runs/<key>`` (a Dask task); returns its results row, never raises."""
+def run_one(spec: RunSpec, out_dir: str, report: bool = True) -> dict[str, Any]:
+    """Run one spec into ``out_dir/runs/<key>`` (a Dask task); returns its results row, never raises.
+
+    ``report=False`` skips the run's figures and report.html (``--no-report``).
+    """
     from . import pipeline
     from .io.recordings import open_session
 
@@ -117,9 +194,8 @@ def run_one(spec: RunSpec, out_dir: str) -> dict[str, Any]:
         t_read = time.perf_counter()
         session = open_session([spec.recording], settings)
         result = pipeline.run(session, settings, read_s=time.perf_counter() - t_read)
-        pipeline.write_run(result, run_dir, force=True)
-        row.update(status="ok", error="", **{m: result.metrics.get(m) for m in METRICS})
-        row["total_s"] = round(result.timings_s.get("total", 0.0), 3)
+        pipeline.write_run(result, run_dir, force=True, figures=report)
+        row = completed_row(spec, Path(out_dir)) or row  # the row a resume reads back: the same numbers
     except MsoError as exc:
         row.update(status="failed", error=str(exc))
     except Exception as exc:  # a bug in one run must not stop the sweep
@@ -129,22 +205,50 @@ def run_one(spec: RunSpec, out_dir: str) -> dict[str, Any]:
     return row
 
 
+def row_from_report(spec: RunSpec, report: dict[str, Any]) -> dict[str, Any]:
+    """A completed run's results row from its report.json: swept values, every metric, every timing."""
+    metrics = report.get("metrics", {})
+    row: dict[str, Any] = {"key": spec.key, "recording": spec.recording, **spec.swept}
+    row.update(status="ok", error="")
+    row.update({m: metrics.get(m) for m in stats.METRICS if m != "ate_m"})
+    ates = [r["ate_m"].get("ekf") for r in report.get("robots", {}).values() if r.get("ate_m")]
+    ates = [a for a in ates if a is not None]
+    row["ate_m"] = sum(ates) / len(ates) if ates else None  # the robots' mean EKF ATE (ground truth only)
+    timings = report.get("timings_s", {})
+    row.update({f"{t}_s": round(float(timings.get(t, 0.0)), 3) for t in TIMINGS})
+    return row
+
+
 def completed_row(spec: RunSpec, out_dir: Path) -> dict[str, Any] | None:
     """The results row of a run already complete under ``out_dir``, else None."""
     report = out_dir / "runs" / spec.key / "report.json"
     if not report.is_file():
         return None
-    data = json.loads(report.read_text())
-    row: dict[str, Any] = {
-        "key": spec.key,
-        "recording": spec.recording,
-        **spec.swept,
-        "status": "ok",
-        "error": "",
-    }
-    row.update({m: data.get("metrics", {}).get(m) for m in METRICS})
-    row["total_s"] = round(data.get("timings_s", {}).get("total", 0.0), 3)
-    return row
+    return row_from_report(spec, json.loads(report.read_text(encoding="utf-8")))
+
+
+Progress = Callable[[dict[str, int], dict[str, Any] | None], None]
+
+
+def _cluster(workers: int, scheduler: str | None) -> tuple[Any, Any]:
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler), None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def _submit_all(
+    todo: list[RunSpec], out: Path, client: Any, report: bool, on_row: Callable[[dict[str, Any]], None]
+) -> None:
+    from dask.distributed import as_completed
+
+    futures = [
+        client.submit(run_one, s, str(out), report, key=f"msotool-run-{s.key}", pure=False) for s in todo
+    ]
+    for fut in as_completed(futures):
+        on_row(fut.result())
 
 
 def run_sweep(
@@ -153,88 +257,104 @@ def run_sweep(
     workers: int = 2,
     scheduler: str | None = None,
     resume: bool = True,
+    report: bool = True,
+    progress: Progress | None = None,
 ) -> list[dict[str, Any]]:
-    """Run a sweep on a Dask cluster (a LocalCluster of ``workers`` processes unless ``scheduler``)."""
-    from dask.distributed import Client, LocalCluster
+    """Run a sweep on a Dask cluster (a LocalCluster of ``workers`` processes unless ``scheduler``).
 
+    ``progress(counts, row)`` is told the counts (total, done, failed, skipped) before the first run
+    (``row`` None) and after each run completes.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    specs = expand(*load_sweep(sweep_file))
+    sweep = load_sweep(sweep_file)
+    specs = expand(sweep.recordings, sweep.settings, sweep.grids)
+    plan = design(sweep)
     rows: dict[str, dict[str, Any]] = {}
-    todo = []
     for spec in specs:
         done = completed_row(spec, out) if resume else None
         if done is not None:
             rows[spec.key] = done
-        else:
-            todo.append(spec)
+    todo = [s for s in specs if s.key not in rows]
+    counts = {"total": len(specs), "done": 0, "failed": 0, "skipped": len(rows)}
+    tell = progress or (lambda _c, _r: None)
+    tell(dict(counts), None)
+
+    def on_row(row: dict[str, Any]) -> None:
+        rows[row["key"]] = row
+        counts["done" if row["status"] == "ok" else "failed"] += 1
+        tell(dict(counts), row)
+
     if todo:
-        if scheduler:
-            client = Client(scheduler)
-            cluster = None
-        else:
-            cluster = LocalCluster(
-                n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
-            )
-            client = Client(cluster)
+        client, cluster = _cluster(workers, scheduler)
         try:
-            futures = [
-                client.submit(run_one, s, str(out), key=f"msotool-run-{s.key}", pure=False) for s in todo
-            ]
-            for spec, fut in zip(todo, futures, strict=True):
-                rows[spec.key] = fut.result()
+            _submit_all(todo, out, client, report, on_row)
         finally:
             client.close()
             if cluster is not None:
                 cluster.close()
     ordered = [rows[s.key] for s in specs]
-    write_results(ordered, out)
+    write_results(ordered, out, plan)
     return ordered
 
 
-def _columns(rows: list[dict[str, Any]]) -> list[str]:
-    swept = sorted({k for r in rows for k in r} - {*_FIXED, *METRICS})
-    return ["key", "recording", *swept, "status", *METRICS, "total_s", "error"]
+def columns(rows: list[dict[str, Any]], swept: list[str]) -> list[str]:
+    """results.csv's columns: the run, every swept key, its status, every metric, every timing, its error."""
+    return ["key", "recording", *swept, "status", *stats.METRICS, *(f"{t}_s" for t in TIMINGS), "error"]
 
 
-def write_results(rows: list[dict[str, Any]], out: Path) -> None:
-    """results.csv, summary.md and summary.html of a sweep."""
-    cols = _columns(rows)
+def _cell(v: Any) -> Any:
+    return "" if v is None else v
+
+
+def results_csv(rows: list[dict[str, Any]], cols: list[str]) -> str:
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
     w.writeheader()
     for r in rows:
-        w.writerow({c: ("" if r.get(c) is None else r.get(c)) for c in cols})
-    atomic.write_text(out / "results.csv", buf.getvalue())
+        w.writerow({c: _cell(r.get(c)) for c in cols})
+    return buf.getvalue()
 
-    def fmt(v: Any) -> str:
-        return f"{v:.4f}" if isinstance(v, float) else ("–" if v is None or v == "" else str(v))
 
-    shown = [c for c in cols if c not in ("key", "error")]
-    md = ["# Sweep summary", "", f"{len(rows)} runs, {sum(r['status'] == 'ok' for r in rows)} ok.", ""]
-    md.append("| " + " | ".join(shown) + " |")
-    md.append("|" + "---|" * len(shown))
-    md += ["| " + " | ".join(fmt(r.get(c)) for c in shown) + " |" for r in rows]
-    failed = [r for r in rows if r["status"] != "ok"]
-    if failed:
-        md += ["", "## Failed runs", ""] + [f"- `{r['key']}` {r['recording']}: {r['error']}" for r in failed]
-    atomic.write_text(out / "summary.md", "\n".join(md) + "\n")
+def results_jsonl(rows: list[dict[str, Any]], cols: list[str]) -> str:
+    """One JSON object per run, typed (numbers, booleans, null): ``pandas.read_json(..., lines=True)``."""
+    return "".join(json.dumps({c: r.get(c) for c in cols}, allow_nan=False) + "\n" for r in rows)
 
-    head = "".join(f"<th>{html.escape(c)}</th>" for c in shown)
-    body = "".join(
-        "<tr>" + "".join(f"<td>{html.escape(fmt(r.get(c)))}</td>" for c in shown) + "</tr>" for r in rows
-    )
-    png = fig_sweep(rows, [c for c in cols if c not in (*_FIXED, *METRICS)])
-    figure = ""
-    if png is not None:
-        atomic.write_bytes(out / "sweep.png", png)
-        data = base64.b64encode(png).decode()
-        figure = f"<p><img alt='metrics of each run' src='data:image/png;base64,{data}'></p>"
-    page = (
-        "<!doctype html><html><head><meta charset='utf-8'><title>msotool sweep</title><style>"
-        "body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}img{max-width:100%}"
-        "td,th{border:1px solid #ccc;padding:4px 8px;text-align:right}</style></head><body>"
-        f"<h1>Sweep summary</h1><p>{len(rows)} runs</p>{figure}"
-        f"<table><tr>{head}</tr>{body}</table></body></html>"
+
+def _thumbnails(rows: list[dict[str, Any]], out: Path) -> dict[str, bytes]:
+    """A small picture of each completed run's merged map (runs/<key>/map.yaml), by run key."""
+    from .io.mapfile import load_map
+    from .report.sweepfigs import thumbnail
+
+    thumbs = {}
+    for r in rows:
+        path = out / "runs" / r["key"] / "map.yaml"
+        if r["status"] == "ok" and path.is_file():
+            try:
+                thumbs[r["key"]] = thumbnail(load_map(path))
+            except MsoError:  # a damaged map: the run's row still says what it measured
+                continue
+    return thumbs
+
+
+def write_results(rows: list[dict[str, Any]], out: Path, plan: stats.Design) -> None:
+    """results.csv, results.jsonl, summary.json, summary.md, summary.html and figures/ of a sweep."""
+    from .report import summary, sweepfigs
+
+    cols = columns(rows, plan.keys)
+    atomic.write_text(out / "results.csv", results_csv(rows, cols))
+    atomic.write_text(out / "results.jsonl", results_jsonl(rows, cols))
+    tables = stats.aggregate(rows, plan)
+    pairs = stats.paired(rows, plan)
+    contributions = stats.ablation(pairs)
+    figures = sweepfigs.sweep_figures(rows, plan, tables)
+    for name, png in figures.items():
+        atomic.write_bytes(out / "figures" / f"{name}.png", png)
+    reports = {r["key"] for r in rows if (out / "runs" / r["key"] / "report.html").is_file()}
+    doc = summary.summary_dict(rows, plan, tables, pairs, contributions)
+    atomic.write_text(out / "summary.json", json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    atomic.write_text(out / "summary.md", summary.render_md(rows, plan, tables, pairs, contributions))
+    page = summary.render_html(
+        rows, plan, tables, pairs, contributions, figures, _thumbnails(rows, out), reports
     )
     atomic.write_text(out / "summary.html", page)

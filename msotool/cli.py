@@ -227,20 +227,84 @@ def run(
 @click.option("--workers", type=int, default=2, show_default=True, help="LocalCluster worker processes.")
 @click.option("--scheduler", metavar="ADDRESS", help="An existing Dask scheduler, e.g. tcp://host:8786.")
 @click.option("--resume/--no-resume", default=True, show_default=True, help="Skip runs already complete.")
+@click.option("--no-report", is_flag=True, help="Skip each run's figures and report.html (numbers only).")
 @click.pass_context
 @handle_errors
 def batch(
-    ctx: click.Context, sweep: str, out: Path, workers: int, scheduler: str | None, resume: bool
+    ctx: click.Context,
+    sweep: str,
+    out: Path,
+    workers: int,
+    scheduler: str | None,
+    resume: bool,
+    no_report: bool,
 ) -> None:
-    """Sweep settings over many recordings (SWEEP.yaml, DESIGN.md §7) on a Dask cluster."""
+    """Sweep settings over many recordings (SWEEP.yaml) on a Dask cluster; compare them in summary.*."""
     from .batch import run_sweep
 
     if workers < 1:
         raise UsageError("--workers must be at least 1")
-    rows = run_sweep(sweep, out, workers=workers, scheduler=scheduler, resume=resume)
-    failed = sum(r["status"] != "ok" for r in rows)
+    with _batch_progress(ctx) as progress:
+        rows = run_sweep(
+            sweep,
+            out,
+            workers=workers,
+            scheduler=scheduler,
+            resume=resume,
+            report=not no_report,
+            progress=progress,
+        )
+    failed = [r for r in rows if r["status"] != "ok"]
     if not ctx.find_root().obj.get("quiet"):
-        click.echo(f"{len(rows)} runs, {failed} failed: {out}/results.csv, {out}/summary.md")
+        click.echo(
+            f"{len(rows)} runs, {len(failed)} failed: {out}/summary.html, {out}/summary.md, {out}/results.csv"
+        )
+    if failed:
+        bug = any(str(r.get("error", "")).startswith("internal error") for r in failed)
+        _fail(
+            f"{out / 'results.csv'}: {len(failed)} of {len(rows)} runs failed (errors in summary.md)",
+            1 if bug else 3,
+        )
+
+
+def _run_label(row: dict[str, Any]) -> str:
+    name = str(row.get("recording", "")).rstrip("/").split("/")[-1]
+    return f"{name} {row.get('key', '')}"
+
+
+@contextlib.contextmanager
+def _batch_progress(ctx: click.Context) -> Iterator[Callable[[dict[str, int], dict[str, Any] | None], None]]:
+    """A sweep's progress on stderr: a bar on a terminal, else one timestamped line per finished run."""
+    if ctx.find_root().obj.get("quiet"):
+        yield lambda _c, _r: None
+        return
+    if not sys.stderr.isatty():
+
+        def line(counts: dict[str, int], row: dict[str, Any] | None) -> None:
+            finished = counts["done"] + counts["failed"] + counts["skipped"]
+            what = "start" if row is None else f"{_run_label(row)} {row['status']}"
+            stamp = time.strftime("%H:%M:%S")
+            click.echo(
+                f"{stamp} batch {finished}/{counts['total']}: done {counts['done']}, "
+                f"failed {counts['failed']}, skipped {counts['skipped']} ({what})",
+                err=True,
+            )
+
+        yield line
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=Console(stderr=True)) as bar:
+        task = bar.add_task("runs", total=None)
+
+        def update(counts: dict[str, int], row: dict[str, Any] | None) -> None:
+            finished = counts["done"] + counts["failed"] + counts["skipped"]
+            text = f"done {counts['done']} · failed {counts['failed']} · skipped {counts['skipped']}"
+            bar.update(task, total=counts["total"], completed=finished, description=text)
+
+        yield update
 
 
 @contextlib.contextmanager

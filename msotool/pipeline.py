@@ -216,8 +216,11 @@ def frames_yaml(frames: Mapping[str, Frame]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_run(result: RunResult, out: Path, force: bool = False) -> None:
-    """Write every output of a run into ``out``: built in a temporary folder, then moved into place."""
+def write_run(result: RunResult, out: Path, force: bool = False, figures: bool = True) -> None:
+    """Write every output of a run into ``out``: built in a temporary folder, then moved into place.
+
+    ``figures=False`` leaves out report.html and figures/ (a sweep that only needs the numbers).
+    """
     from .io import atomic
     from .io.mapfile import save_map
     from .io.tum import save_tum
@@ -241,7 +244,7 @@ def write_run(result: RunResult, out: Path, force: bool = False) -> None:
         for label, traj in (("odom", r.odom), ("laser", r.laser), ("ekf", r.ekf)):
             if traj is not None and len(traj):
                 save_tum(d / f"{label}.tum", traj)
-    write_outputs(result, tmp)
+    write_outputs(result, tmp, figures=figures)
     if out.exists():
         shutil.rmtree(out)
     tmp.rename(out)

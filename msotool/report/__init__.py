@@ -9,8 +9,11 @@ from ..model import RunResult
 from .jsonreport import dumps, report_dict
 
 
-def write_outputs(result: RunResult, out_dir: Path) -> None:
-    """Write report.json, report.html, figures/*.png and session.mcap into ``out_dir`` (each atomically)."""
+def write_outputs(result: RunResult, out_dir: Path, figures: bool = True) -> None:
+    """Write report.json, report.html, figures/*.png and session.mcap into ``out_dir`` (each atomically).
+
+    ``figures=False`` writes only report.json and session.mcap: the numbers, without the slow drawing.
+    """
     from ..io.export import write_session_mcap
     from .figures import all_figures
     from .html import render
@@ -19,11 +22,12 @@ def write_outputs(result: RunResult, out_dir: Path) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     report = report_dict(result)
     write_text(out_dir / "report.json", dumps(report))
-    fraction = float(report["settings"].get("metrics", {}).get("tegm_fraction", 0.99))
-    figures = all_figures(result, fraction)
-    for name, png in figures.items():
-        write_bytes(out_dir / "figures" / f"{name}.png", png)
-    write_text(out_dir / "report.html", render(report, figures))
+    if figures:
+        fraction = float(report["settings"].get("metrics", {}).get("tegm_fraction", 0.99))
+        pngs = all_figures(result, fraction)
+        for name, png in pngs.items():
+            write_bytes(out_dir / "figures" / f"{name}.png", png)
+        write_text(out_dir / "report.html", render(report, pngs))
     write_session_mcap(result, out_dir / "session.mcap")
 
 

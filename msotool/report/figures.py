@@ -570,30 +570,3 @@ def all_figures(result: RunResult, tegm_fraction: float = 0.99, tolerance_cells:
         if layers is not None:
             out["layers"] = layers
     return out
-
-
-def fig_sweep(
-    rows: Sequence[dict[str, Any]], swept: Sequence[str], metrics: Sequence[str] = ("sts", "fpr", "tegm_s")
-) -> bytes | None:
-    """A sweep's runs side by side: one horizontal bar per completed run for each metric."""
-    ok = [r for r in rows if r.get("status") == "ok"]
-    if not ok:
-        return None
-    labels = [
-        " · ".join([str(r["recording"]).rstrip("/").split("/")[-1]] + [f"{k}={r.get(k)}" for k in swept])
-        for r in ok
-    ]
-    fig = _figure(4.0 * len(metrics), 0.8 + 0.32 * len(ok))
-    axes = fig.subplots(1, len(metrics), sharey=True, squeeze=False)[0]
-    y = np.arange(len(ok))
-    for ax, m in zip(axes, metrics, strict=True):
-        values = [float(r[m]) if isinstance(r.get(m), (int, float)) else np.nan for r in ok]
-        bars = ax.barh(y, values, color=[robot_colour(i % 10) for i in range(len(ok))])
-        ax.bar_label(bars, fmt="%.3g", padding=2, fontsize=8)
-        ax.locator_params(axis="x", nbins=4)
-        ax.margins(x=0.15)
-        ax.set_title(m)
-        ax.grid(axis="x", alpha=0.3)
-    axes[0].set_yticks(y, labels)
-    axes[0].invert_yaxis()
-    return _png(fig)
