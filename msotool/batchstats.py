@@ -154,7 +154,7 @@ def stat(values: Sequence[float]) -> Stat:
 
 def _best(stats: Sequence[dict[str, Stat]], metric: str) -> set[int]:
     means = [(i, m) for i, s in enumerate(stats) if (m := s[metric].mean) is not None]
-    if len(means) < 2:
+    if len(means) < 2 or len({m for _, m in means}) == 1:  # all tied: nothing to mark
         return set()
     pick = max if HIGHER_IS_BETTER.get(metric, True) else min
     target = pick(m for _, m in means)

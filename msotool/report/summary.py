@@ -33,6 +33,7 @@ Rows = Sequence[stats.Row]
 def fmt(v: float | None, signed: bool = False) -> str:
     if v is None:
         return "–"
+    v += 0.0  # -0.0 (a negated tie) reads as 0
     return f"{v:+.4g}" if signed else f"{v:.4g}"
 
 

@@ -12,6 +12,7 @@ from typing import Any
 
 import matplotlib.style
 import numpy as np
+from matplotlib.figure import Figure
 
 from .. import batchstats as stats
 from ..model import Grid
@@ -51,11 +52,10 @@ def is_numeric(values: Sequence[Any]) -> bool:
     return len(values) > 1 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
 
 
-def thumbnail(grid: Grid, width_in: float = 2.6, height_in: float = 2.0) -> bytes:
+def thumbnail(grid: Grid, width_in: float = 1.8, height_in: float = 1.4) -> bytes:
     """A small picture of a map, zoomed to its known cells, without axes."""
     with matplotlib.style.context(["default", _RC]):
-        fig = _figure(width_in, height_in)
-        fig.set_dpi(80)
+        fig = Figure(figsize=(width_in, height_in), dpi=80)  # no layout engine: the map fills the picture
         ax = fig.add_axes((0, 0, 1, 1))
         ox, oy, _ = grid.origin
         w, h = grid.width * grid.resolution, grid.height * grid.resolution
