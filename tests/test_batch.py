@@ -4,6 +4,7 @@ comparison (aggregated, paired, ablation) checked against numbers computed here 
 from __future__ import annotations
 
 import csv
+import html
 import json
 import re
 import statistics
@@ -274,3 +275,33 @@ def test_design_reads_grid_values_as_settings_hold_them(tmp_path: Path) -> None:
     plan = design(load_sweep(f))
     assert plan.grids[0]["transmission.period_s"] == (1.0, 2.0) and plan.base["transmission.period_s"] == 1.0
     assert plan.baseline == {"transmission.period_s": 2.0}
+
+
+def test_summary_in_a_real_browser(swept: tuple[Path, Path, int, str], tmp_path: Path) -> None:
+    """summary.html in headless chromium (as report.html): no load error, every image decodes, no network."""
+    from test_report_browser import PROBE, run_chromium
+
+    _, out, _, _ = swept
+    probe = out / "probe.html"  # beside summary.html, so that its relative links resolve the same
+    probe.write_text((out / "summary.html").read_text().replace("<head>", "<head>" + PROBE, 1))
+    try:
+        proc = run_chromium(
+            ["--virtual-time-budget=10000", "--dump-dom", probe.as_uri()], tmp_path / "profile"
+        )
+    finally:
+        probe.unlink()
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    m = re.search(r'<pre id="__probe">(.*?)</pre>', proc.stdout, re.S)
+    assert m, proc.stdout[-500:] + proc.stderr[-1500:]
+    data = json.loads(html.unescape(m.group(1)))
+    assert data["errors"] == [], data["errors"]
+    ok = [r for r in results(out) if r["status"] == "ok"]
+    thumbs = [i for i in data["images"] if i["alt"].startswith("map ")]
+    plots = [i for i in data["images"] if not i["alt"].startswith("map ")]
+    assert len(thumbs) == len(ok) and len(plots) == 2
+    for img in data["images"]:
+        assert img["complete"] and img["w"] > 0 and img["h"] > 0, img
+    assert all(i["shown_w"] >= 600 for i in plots), plots  # the plots are shown large enough to read
+    assert all(r.startswith("data:") for r in data["resources"]), data["resources"]
+    assert data["scroll_width"] <= data["inner_width"], "the page scrolls sideways"
+    assert data["title"] == "msotool sweep: 9 runs"
