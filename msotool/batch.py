@@ -1,9 +1,10 @@
-"""Sweeps: the cartesian product of settings over many recordings, as Dask tasks keyed by their inputs.
+"""Sweeps: grids of settings over many recordings, as Dask tasks keyed by their inputs.
 
 Each run is keyed by the hash of (its inputs' file hashes, its settings hash, msotool's version) and written
 under ``OUT/runs/<key>/``; a run whose ``report.json`` exists is complete (outputs are moved into place only
 when whole) and is not redone on resume. A failed run is recorded with its error and does not stop the
-others. ``OUT/results.csv`` has a row per run; ``OUT/summary.md`` and ``OUT/summary.html`` compare them.
+others. ``OUT/results.csv`` (and ``results.jsonl``) has a row per run; ``OUT/summary.{json,md,html}``
+compare them with :mod:`msotool.batchstats` (the numbers) and :mod:`msotool.report.summary` (the text).
 """
 
 from __future__ import annotations
