@@ -299,7 +299,7 @@ def run_sweep(
     return ordered
 
 
-def columns(rows: list[dict[str, Any]], swept: list[str]) -> list[str]:
+def columns(swept: list[str]) -> list[str]:
     """results.csv's columns: the run, every swept key, its status, every metric, every timing, its error."""
     return ["key", "recording", *swept, "status", *stats.METRICS, *(f"{t}_s" for t in TIMINGS), "error"]
 
@@ -342,7 +342,7 @@ def write_results(rows: list[dict[str, Any]], out: Path, plan: stats.Design) -> 
     """results.csv, results.jsonl, summary.json, summary.md, summary.html and figures/ of a sweep."""
     from .report import summary, sweepfigs
 
-    cols = columns(rows, plan.keys)
+    cols = columns(plan.keys)
     atomic.write_text(out / "results.csv", results_csv(rows, cols))
     atomic.write_text(out / "results.jsonl", results_jsonl(rows, cols))
     tables = stats.aggregate(rows, plan)

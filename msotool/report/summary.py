@@ -64,6 +64,45 @@ def _summary_line(rows: Rows) -> str:
     return f"{len(rows)} runs over {recs} recordings: {ok} ok, {len(rows) - ok} failed."
 
 
+def _group_dict(g: stats.Group) -> dict[str, Any]:
+    return {
+        "values": dict(g.point),
+        "runs": g.runs,
+        "failed": g.failed,
+        "metrics": {m: {"mean": s.mean, "std": s.std, "n": s.n} for m, s in g.stats.items() if s.n},
+        "best": sorted(g.best),
+    }
+
+
+def _paired_dict(p: stats.Paired) -> dict[str, Any]:
+    return {
+        "variant": dict(p.variant),
+        "baseline": dict(p.baseline),
+        "metric": p.metric,
+        "n": p.n,
+        "mean": p.mean,
+        "ci": None if p.ci is None else list(p.ci),
+        "wins": p.wins,
+        "ties": p.ties,
+        "losses": p.losses,
+        "p_wilcoxon": p.p_wilcoxon,
+        "diffs": dict(p.diffs),
+    }
+
+
+def _contribution_dict(c: stats.Contribution) -> dict[str, Any]:
+    return {
+        "key": c.key,
+        "metric": c.metric,
+        "on_mean": c.on_mean,
+        "off_mean": c.off_mean,
+        "contribution": c.mean,
+        "ci": None if c.ci is None else list(c.ci),
+        "helps": c.helps,
+        "n": c.n,
+    }
+
+
 def summary_dict(
     rows: Rows,
     plan: stats.Design,
@@ -72,16 +111,6 @@ def summary_dict(
     contributions: Sequence[stats.Contribution],
 ) -> dict[str, Any]:
     """Every aggregated, paired and ablation number as JSON data (summary.json)."""
-
-    def group(g: stats.Group) -> dict[str, Any]:
-        return {
-            "values": dict(g.point),
-            "runs": g.runs,
-            "failed": g.failed,
-            "metrics": {m: {"mean": s.mean, "std": s.std, "n": s.n} for m, s in g.stats.items() if s.n},
-            "best": sorted(g.best),
-        }
-
     return {
         "runs": len(rows),
         "ok": sum(r.get("status") == "ok" for r in rows),
@@ -91,37 +120,11 @@ def summary_dict(
         "baseline": plan.baseline,
         "confidence": stats.CONFIDENCE,
         "aggregated": [
-            {"grid": t.grid, "keys": list(t.keys), "groups": [group(g) for g in t.groups]} for t in tables
+            {"grid": t.grid, "keys": list(t.keys), "groups": [_group_dict(g) for g in t.groups]}
+            for t in tables
         ],
-        "paired": [
-            {
-                "variant": dict(p.variant),
-                "baseline": dict(p.baseline),
-                "metric": p.metric,
-                "n": p.n,
-                "mean": p.mean,
-                "ci": None if p.ci is None else list(p.ci),
-                "wins": p.wins,
-                "ties": p.ties,
-                "losses": p.losses,
-                "p_wilcoxon": p.p_wilcoxon,
-                "diffs": dict(p.diffs),
-            }
-            for p in pairs
-        ],
-        "ablation": [
-            {
-                "key": c.key,
-                "metric": c.metric,
-                "on_mean": c.on_mean,
-                "off_mean": c.off_mean,
-                "contribution": c.mean,
-                "ci": None if c.ci is None else list(c.ci),
-                "helps": c.helps,
-                "n": c.n,
-            }
-            for c in contributions
-        ],
+        "paired": [_paired_dict(p) for p in pairs],
+        "ablation": [_contribution_dict(c) for c in contributions],
     }
 
 
@@ -161,6 +164,28 @@ def paired_cells(pairs: Sequence[stats.Paired]) -> Cells:
     return head, body, set()
 
 
+def paired_wide_cells(pairs: Sequence[stats.Paired]) -> Cells:
+    """A row per (variant, baseline), a column per headline metric: Δ [CI], wins/ties/losses, p."""
+    metrics = [m for m in ABLATION_METRICS if any(p.metric == m for p in pairs)]
+    points = list(dict.fromkeys((p.variant, p.baseline) for p in pairs))
+    by = {(p.variant, p.baseline, p.metric): p for p in pairs}
+    head = ["variant", "baseline", "recordings", *(f"Δ {LABELS.get(m, m)}" for m in metrics)]
+    body = []
+    for v, b in points:
+        cells = []
+        for m in metrics:
+            p = by.get((v, b, m))
+            pv = "" if p is None or p.p_wilcoxon is None else f" · p {p.p_wilcoxon:.2g}"
+            cells.append(
+                "–"
+                if p is None
+                else f"{fmt(p.mean, True)} {ci_text(p.ci)} · {p.wins}/{p.ties}/{p.losses}{pv}"
+            )
+        n = max((p.n for p in pairs if p.variant == v and p.baseline == b), default=0)
+        body.append([point_text(v), point_text(b), str(n), *cells])
+    return head, body, set()
+
+
 def ablation_cells(contributions: Sequence[stats.Contribution]) -> Cells:
     metrics = [m for m in ABLATION_METRICS if any(c.metric == m for c in contributions)]
     keys = list(dict.fromkeys(c.key for c in contributions))
@@ -168,7 +193,7 @@ def ablation_cells(contributions: Sequence[stats.Contribution]) -> Cells:
     head = ["switch", "recordings"]
     for m in metrics:
         label = LABELS.get(m, m)
-        head += [f"{label} on", f"{label} off", f"{label} on − off (95% CI)", "helps on"]
+        head += [f"{label} on / off", f"{label} on − off [95% CI] · helps on"]
     body = []
     for k in keys:
         n = max(c.n for c in contributions if c.key == k)
@@ -176,13 +201,11 @@ def ablation_cells(contributions: Sequence[stats.Contribution]) -> Cells:
         for m in metrics:
             c = by.get((k, m))
             if c is None:
-                line += ["–"] * 4
+                line += ["–", "–"]
                 continue
             line += [
-                fmt(c.on_mean),
-                fmt(c.off_mean),
-                f"{fmt(c.mean, True)} {ci_text(c.ci)}",
-                f"{c.helps}/{c.n}",
+                f"{fmt(c.on_mean)} / {fmt(c.off_mean)}",
+                f"{fmt(c.mean, True)} {ci_text(c.ci)} · {c.helps}/{c.n}",
             ]
         body.append(line)
     return head, body, set()
@@ -226,9 +249,10 @@ ABLATION_NOTE = (
     "'helps on' counts the recordings on which switching it on made the metric better."
 )
 PAIRED_NOTE = (
-    "Δ = variant − baseline per recording that both completed; mean, 95% percentile bootstrap interval of "
-    "the mean (10 000 resamples, fixed seed), wins / ties / losses by the metric's direction, and the "
-    "two-sided Wilcoxon signed-rank p (exact; with 3 recordings it cannot go below 0.25)."
+    "Δ = variant − baseline per recording that both completed: its mean, [95% percentile bootstrap "
+    "interval of the mean] (10 000 resamples, fixed seed), wins/ties/losses by the metric's direction, and "
+    "the two-sided Wilcoxon signed-rank p (exact; with 3 recordings it cannot go below 0.25). Every metric, "
+    "and each recording's Δ, is in summary.json."
 )
 AGG_NOTE = (
     "Mean ± standard deviation over runs (n − 1); the best value of each metric in bold (↑ higher, ↓ lower)."
@@ -249,7 +273,7 @@ def render_md(
         md += ["## Ablation", "", ABLATION_NOTE, "", *md_table(ablation_cells(contributions)), ""]
     if pairs:
         md += ["## Paired against the baseline", "", f"Baseline: {point_text(tuple(plan.baseline.items()))}."]
-        md += ["", PAIRED_NOTE, "", *md_table(paired_cells(pairs)), ""]
+        md += ["", PAIRED_NOTE, "", *md_table(paired_wide_cells(pairs)), ""]
     md += ["## Aggregated", "", AGG_NOTE, ""]
     for t in tables:
         md += [f"### {_grid_title(plan, t)}", "", *md_table(aggregated_cells(t, metrics)), ""]
@@ -341,7 +365,10 @@ def render_html(
     if pairs:
         base = esc(point_text(tuple(plan.baseline.items())))
         note = f"<p>Baseline: <b>{base}</b>.</p><p class='muted'>{esc(PAIRED_NOTE)}</p>"
-        parts.append(_section("Paired against the baseline", note + html_table(paired_cells(pairs))))
+        every = f"<details><summary>every metric</summary>{html_table(paired_cells(pairs))}</details>"
+        parts.append(
+            _section("Paired against the baseline", note + html_table(paired_wide_cells(pairs)) + every)
+        )
     for t in tables:
         name = figure_name(plan, t.grid, t.keys[0]) if len(t.keys) == 1 else ""
         fig = _img(figures[name], f"{t.keys[0]} against every metric") if name in figures else ""
