@@ -10,7 +10,7 @@ grid:
   - merging.layers.path_clearing: [true, false]
   - merging.layers.voting: [true, false]
   - merging.layers.smoothing: [true, false]
-  - transmission.period_s: [0.5, 1.0, 2.0, 4.0]  # how often explorers send their window
+  - transmission.period_s: [0.5, 1.0, 2.0]      # how often explorers send their window (< the 3 s heartbeat)
   - transmission.topology: [dsct, static, ideal]  # DSCT against a fixed master and a perfect network
 baseline:                                       # every point is paired, per session, against these
   method: kipm
