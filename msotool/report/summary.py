@@ -51,10 +51,15 @@ def shown_metrics(rows: Rows) -> list[str]:
     return [m for m in stats.METRICS if any(stats.number(r.get(m)) is not None for r in ok)]
 
 
+def _spread(std: float) -> str:
+    """Two significant digits, without an exponent for a spread of 10 or more (± 320, not ± 3.2e+02)."""
+    return f"{std:.0f}" if std >= 10 else f"{std:.2g}"
+
+
 def stat_text(s: stats.Stat, ok: int) -> str:
     if s.mean is None:
         return "–"
-    text = fmt(s.mean) + ("" if s.std is None else f" ± {s.std:.2g}")
+    text = fmt(s.mean) + ("" if s.std is None else f" ± {_spread(s.std)}")
     return text if s.n == ok else f"{text} (n={s.n})"
 
 
