@@ -221,22 +221,23 @@ def frames_yaml(frames: Mapping[str, Frame]) -> str:
     return "\n".join(notes) + "\n" + body
 
 
-def write_run(result: RunResult, out: Path, force: bool = False) -> None:
+def write_run(result: RunResult, out: Path, force: bool = False, figures: bool = True) -> None:
     """Write every output of a run into ``out``: built in ``.<out>.partial``, then swapped into place.
 
     ``out`` is checked first (``outdir.check_out``): an existing one is replaced only with ``force`` and
     only if msotool wrote it. Robot folders get safe, unique names (``outdir.robot_dirs``).
+    ``figures=False`` leaves out report.html and figures/ (a sweep that only needs the numbers).
     """
     from .io import outdir
 
     out = outdir.check_out(out, [r["path"] for r in result.inputs], force=force)
     try:
-        outdir.replace_dir(out, lambda tmp: _write_outputs(result, tmp))
+        outdir.replace_dir(out, lambda tmp: _write_outputs(result, tmp, figures))
     except OSError as exc:
         raise OutputError(f"cannot write the outputs: {exc.strerror or exc}", str(out)) from None
 
 
-def _write_outputs(result: RunResult, tmp: Path) -> None:
+def _write_outputs(result: RunResult, tmp: Path, figures: bool = True) -> None:
     from .io import atomic, outdir
     from .io.mapfile import save_map
     from .io.tum import save_tum
@@ -255,4 +256,4 @@ def _write_outputs(result: RunResult, tmp: Path) -> None:
         for label, traj in (("odom", r.odom), ("laser", r.laser), ("ekf", r.ekf)):
             if traj is not None and len(traj):
                 save_tum(d / f"{label}.tum", traj)
-    write_outputs(result, tmp)
+    write_outputs(result, tmp, figures=figures)
