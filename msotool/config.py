@@ -40,10 +40,9 @@ class ScanMatchSettings:
     std_yaw_rad: float = 0.001
     covariance_scale: float = 10.0  # the ICP covariance sigma^2 H^-1 is this much too confident
     match_range_max_m: float = 50.0  # returns farther than this are not used for matching
-    degenerate_std_m: float = (
-        0.2  # a match direction predicted less precise than this keeps the seed's motion
-    )
-    degenerate_ratio: float = 0.02  # ... and so does one measured by less than this share of the inliers
+    degenerate_std_m: float = 0.1  # a match direction predicted less precise than this keeps the seed's
+    # motion
+    degenerate_ratio: float = 0.05  # ... and so does one measured by less than this share of the inliers
     seed_std_m: float = 0.03  # the wheels' motion as a prior of the match: std per scan interval ...
     seed_std_rad: float = 0.03
     seed_std_fraction: float = 0.2  # ... plus this fraction of the motion
