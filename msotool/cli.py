@@ -158,7 +158,7 @@ def simulate(
     duration_s: float | None,
     force: bool,
 ) -> None:
-    """Simulate a multi-robot session (office3, office5, building7, office, building) into a folder."""
+    """Simulate a multi-robot session (office3, office5, building7, office, building, rooms) into a folder."""
     import time
 
     from .sim.recorder import write_session

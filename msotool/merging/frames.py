@@ -104,6 +104,8 @@ def resolve_frames(
             anchor = max(names, key=lambda r: (grids[r].known_cells, -names.index(r)))
             frames[anchor] = Frame((0.0, 0.0, 0.0), "estimated", 1.0)
     todo = [r for r in names if r not in frames]
+    if settings.placement == "joint" and todo:
+        return _joint_frames(grids, frames, todo, settings)
     last: dict[str, Placement | None] = dict.fromkeys(todo)
     while todo:
         target = max_merge([(grids[r], f.pose) for r, f in frames.items() if f.placed])
@@ -119,6 +121,25 @@ def resolve_frames(
         p = last[r]
         frames[r] = Frame.unplaced(0.0 if p is None else round(p.acceptance, 4), _why_not(p, settings))
     return {r: frames[r] for r in names}
+
+
+def _joint_frames(
+    grids: Mapping[str, Grid], frames: dict[str, Frame], todo: list[str], settings: MergingSettings
+) -> dict[str, Frame]:
+    """Place ``todo`` jointly with the robots of ``frames`` (one of them fixes the world)."""
+    from .joint import place_jointly  # noqa: PLC0415 (joint builds on this module's matching)
+
+    # the world is fixed by one settled robot; the others settled (known) stay as they are
+    anchor = next(r for r in sorted(frames) if frames[r].placed)
+    sub = {r: grids[r] for r in [anchor, *todo]}
+    res = place_jointly(sub, anchor, frames[anchor].pose, settings)
+    out = dict(frames)
+    for r in todo:
+        if r in res.placed:
+            out[r] = Frame(res.placed[r].pose, "estimated", round(res.placed[r].acceptance, 4))
+        else:
+            out[r] = Frame.unplaced(round(res.acceptance.get(r, 0.0), 4), res.reasons.get(r, ""))
+    return {r: out[r] for r in sorted(grids)}
 
 
 def _why_not(p: Placement | None, settings: MergingSettings) -> str:

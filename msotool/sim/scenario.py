@@ -45,6 +45,7 @@ PRESETS: dict[str, Preset] = {
     "building7": Preset("building", 7, 300.0, 7),
     "office": Preset("office", 3, 180.0, 0),
     "building": Preset("building", 7, 300.0, 0),
+    "rooms": Preset("rooms", 3, 180.0, 0),
 }
 
 

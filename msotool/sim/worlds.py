@@ -189,4 +189,29 @@ def building() -> World:
     return World("building", w, h, np.array(boxes, dtype=np.float64), starts, routes)
 
 
-WORLDS = {"office": office, "building": building}
+def rooms() -> World:
+    """About 12 x 8 m: three identical rooms on each side of an east-west corridor, repeating every 4 m.
+
+    Only the outer walls tell one room from the next: the hard case for placing robots without start poses.
+    """
+    w, h = 12.0, 8.0
+    boxes = _outer(w, h)
+    # corridor 3.4..4.6 m; every room has its door 1.5..2.4 m from its west wall
+    boxes += _wall_h(3.3, 0.1, 11.9, [(x + 1.5, x + 2.4) for x in (0.0, 4.0, 8.0)])
+    boxes += _wall_h(4.6, 0.1, 11.9, [(x + 1.5, x + 2.4) for x in (0.0, 4.0, 8.0)])
+    for x in (3.95, 7.95):
+        boxes += _wall_v(x, 0.1, 3.3)
+        boxes += _wall_v(x, 4.7, 7.9)
+    for x0 in (0.0, 4.0, 8.0):
+        boxes += [
+            (x0 + 0.1, 0.1, x0 + 1.3, 0.7),  # desk against the south wall
+            (x0 + 2.4, 1.4, x0 + 3.2, 2.0),  # table
+            (x0 + 0.1, 7.3, x0 + 1.3, 7.9),  # desk against the north wall
+            (x0 + 2.4, 5.9, x0 + 3.2, 6.5),  # table
+        ]
+    starts: tuple[Pose2D, ...] = ((2.0, 4.0, 0.0), (6.0, 4.0, 0.0), (10.0, 4.0, 0.0))
+    routes = (np.array([[0.6, 4.0], [11.4, 4.0]]),)
+    return World("rooms", w, h, np.array(boxes, dtype=np.float64), starts, routes)
+
+
+WORLDS = {"office": office, "building": building, "rooms": rooms}
