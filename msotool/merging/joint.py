@@ -21,8 +21,9 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -30,6 +31,7 @@ from ..config import MergingSettings
 from ..model import Grid, Pose2D
 from ..se2 import between, compose, wrap1
 from .baselines import max_merge
+from .evidence import FREE_MAX, OCCUPIED_MIN
 from .frames import (
     Placement,
     TargetSpectra,
@@ -42,11 +44,15 @@ from .frames import (
     translation_candidates,
     verify,
 )
+from .geometry import WorldBox, box_of, grid_box, warp_cells
 
 _DISTINCT_M = 1.0  # hypotheses (and rival placements) this far apart, or _DISTINCT_DEG, are different
 _DISTINCT_DEG = 10.0
 _SAME_M = 0.3  # candidate poses this close (and _SAME_DEG) are the same one
 _SAME_DEG = 3.0
+_NEAR_M = 0.5  # an implied relative pose this close (and _NEAR_DEG) to a hypothesis is supported by it
+_NEAR_DEG = 5.0
+_CONFLICT_MARGIN_M = 0.25  # free cells this far from any wall or unknown cell make a wall on them a conflict
 
 
 def _distinct(a: Pose2D, b: Pose2D, m: float = _DISTINCT_M, deg: float = _DISTINCT_DEG) -> bool:
@@ -76,7 +82,8 @@ def pair_hypotheses(source: Grid, target: Grid, settings: MergingSettings, k: in
         if v.score <= 0 or not all(_distinct(v.pose, o.pose) for o in out):
             continue
         v = polish(source, target, local_search(source, target, v), src_pts, tree, tgt_pts)
-        if all(_distinct(v.pose, o.pose) for o in out):
+        # a sliver of overlap at the maps' edges fits anything: only placements that would pass count
+        if _passes_joint(v, settings) and all(_distinct(v.pose, o.pose) for o in out):
             out.append(v)
         if len(out) >= k:
             break
@@ -85,13 +92,23 @@ def pair_hypotheses(source: Grid, target: Grid, settings: MergingSettings, k: in
 
 @dataclass
 class PairScores:
-    """Pair scores under relative poses, cached (the search asks for the same ones many times)."""
+    """Pair scores under the relative poses an assignment implies (cached: asked for many times).
+
+    A max-mixture over the pair's hypotheses: the implied relative pose is supported by the best
+    hypothesis within ``_NEAR_M`` / ``_NEAR_DEG`` of it (its score), else by none (0), and it is charged
+    its *conflicts*: walls of one map on cells the other saw free well away from its walls (and unknown),
+    both ways. The raw verification score at a composed pose is useless for this: two hypotheses each
+    0.1 m off compose to a pose whose walls miss by two cells, and walls-on-walls drops below zero
+    where the maps truly match; conflicts with a margin do not (a wall through a room is a conflict at
+    any offset, a wall one cell beside the other is none).
+    """
 
     grids: Mapping[str, Grid]
-    cache: dict[tuple[str, str, int, int, int], Placement]
+    edges: Edges
+    cache: dict[tuple[str, str, int, int, int], float]
 
-    def placement(self, a: str, b: str, pa: Pose2D, pb: Pose2D) -> Placement:
-        """``b``'s map over ``a``'s, at the relative pose that world poses ``pa``, ``pb`` imply."""
+    def score(self, a: str, b: str, pa: Pose2D, pb: Pose2D) -> float:
+        """Support minus conflicts of ``b``'s map over ``a``'s at the relative pose ``pa``, ``pb`` imply."""
         if b < a:
             a, b, pa, pb = b, a, pb, pa
         rel = between(pa, pb)
@@ -99,12 +116,12 @@ class PairScores:
         key = (a, b, round(rel[0] / res), round(rel[1] / res), round(math.degrees(rel[2]) * 4))
         v = self.cache.get(key)
         if v is None:
-            v = self.cache[key] = verify(self.grids[b], self.grids[a], rel)
+            near = [
+                h.score for h in self.edges.get((a, b), []) if not _distinct(h.pose, rel, _NEAR_M, _NEAR_DEG)
+            ]
+            v = max(near, default=0.0) - conflicts(self.grids[b], self.grids[a], rel)
+            self.cache[key] = v
         return v
-
-    def score(self, a: str, b: str, pa: Pose2D, pb: Pose2D) -> float:
-        """Walls on walls minus free-on-wall and wall-on-free disagreements (0 without overlap)."""
-        return self.placement(a, b, pa, pb).score
 
     def robot(self, r: str, poses: Mapping[str, Pose2D]) -> float:
         """What robot ``r`` contributes: its pair scores with every other posed robot."""
@@ -112,12 +129,32 @@ class PairScores:
 
     def total(self, poses: Mapping[str, Pose2D]) -> float:
         names = sorted(poses)
-        return sum(
-            self.score(a, b, poses[a], poses[b]) for i, a in enumerate(names) for b in names[i + 1 :]
-        )
+        return sum(self.score(a, b, poses[a], poses[b]) for i, a in enumerate(names) for b in names[i + 1 :])
 
 
-Edges = dict[tuple[str, str], list[Pose2D]]  # (a, b): poses of b's frame in a's (both directions stored)
+def conflicts(source: Grid, target: Grid, pose: Pose2D, margin_m: float = _CONFLICT_MARGIN_M) -> int:
+    """Cells where one map has a wall and the other saw free at least ``margin_m`` from anything else."""
+    tb = grid_box(target)
+    sb = box_of(source, pose, target.resolution)
+    i0, j0 = max(sb.i0, tb.i0), max(sb.j0, tb.j0)
+    i1, j1 = min(sb.i0 + sb.height, tb.i0 + tb.height), min(sb.j0 + sb.width, tb.j0 + tb.width)
+    if i1 <= i0 or j1 <= j0:
+        return 0
+    box = WorldBox(i0, j0, i1 - i0, j1 - j0, target.resolution)
+    rs, cs = box.slices_in(tb)
+    s_cells, t_cells = warp_cells(source, pose, box), target.cells[rs, cs]
+    k = 2 * max(1, round(margin_m / target.resolution)) + 1
+    kernel = np.ones((k, k), np.uint8)
+
+    def deep_free(cells: np.ndarray) -> np.ndarray:
+        free = ((cells >= 0) & (cells <= FREE_MAX)).astype(np.uint8)
+        return cv2.erode(free, kernel, borderValue=0).astype(bool)
+
+    s_occ, t_occ = s_cells >= OCCUPIED_MIN, t_cells >= OCCUPIED_MIN
+    return int(np.count_nonzero(s_occ & deep_free(t_cells)) + np.count_nonzero(t_occ & deep_free(s_cells)))
+
+
+Edges = dict[tuple[str, str], list[Placement]]  # (a, b): b's frame in a's (both directions stored)
 
 
 def candidates(r: str, poses: Mapping[str, Pose2D], edges: Edges) -> list[Pose2D]:
@@ -127,7 +164,7 @@ def candidates(r: str, poses: Mapping[str, Pose2D], edges: Edges) -> list[Pose2D
         if o == r:
             continue
         for h in edges.get((o, r), []):
-            p = compose(po, h)
+            p = compose(po, h.pose)
             if all(_distinct(p, q, _SAME_M, _SAME_DEG) for q in out):
                 out.append(p)
     return out
@@ -174,7 +211,7 @@ def search(
     seeds = [(r, p) for r in names if r != anchor_name for p in candidates(r, start, edges)]
     for r, p in seeds:
         cand = grow({**start, r: p}, names, edges, scores, {anchor_name})
-        if (len(cand), scores.total(cand)) > (len(best), scores.total(best)) + (0, 1e-9):
+        if (len(cand), scores.total(cand)) > (len(best), scores.total(best) + 1e-9):
             best = cand
     return best
 
@@ -208,8 +245,8 @@ def pair_edges(grids: Mapping[str, Grid], settings: MergingSettings, k: int = 4)
     for i, a in enumerate(names):
         for b in names[i + 1 :]:
             hyps = pair_hypotheses(grids[b], grids[a], settings, k)
-            edges[(a, b)] = [h.pose for h in hyps]
-            edges[(b, a)] = [_inverse(h.pose) for h in hyps]
+            edges[(a, b)] = hyps
+            edges[(b, a)] = [replace(h, pose=_inverse(h.pose)) for h in hyps]
     return edges
 
 
@@ -239,17 +276,28 @@ def place_jointly(
     """Pose every robot of ``grids`` in the world that ``anchor_name`` at ``anchor`` fixes, jointly."""
     names = sorted(grids)
     edges = pair_edges(grids, settings)
-    scores = PairScores(grids, {})
-    poses = search(names, anchor, anchor_name, edges, scores)
-    reasons: dict[str, str] = {r: "its map matches no other robot's" for r in names if r not in poses}
-    total = scores.total(poses)
-    for r in sorted(poses):
-        if r == anchor_name:
-            continue
-        rival_total, _ = rival(r, poses, names, anchor_name, edges, scores)
-        amb = ambiguity_margin(total, rival_total, scores.robot(r, poses))
-        if amb > settings.max_ambiguity:
-            reasons[r] = f"ambiguous: a placement > 1 m away keeps {amb:.2f} of its joint score"
+    scores = PairScores(grids, edges, {})
+    reasons: dict[str, str] = {}
+    while True:
+        # robots found ambiguous leave the graph, and the rest are solved again without them: a robot
+        # tied to the world only through an ambiguous one must not keep the place that one gave it
+        live = [r for r in names if r not in reasons]
+        poses = search(live, anchor, anchor_name, edges, scores)
+        for r in live:
+            if r not in poses:
+                reasons[r] = "its map matches no placed robot's well enough"
+        total = scores.total(poses)
+        found = False
+        for r in sorted(poses):
+            if r == anchor_name:
+                continue
+            rival_total, _ = rival(r, poses, live, anchor_name, edges, scores)
+            amb = ambiguity_margin(total, rival_total, scores.robot(r, poses))
+            if amb > settings.max_ambiguity:
+                reasons[r] = f"ambiguous: a placement > 1 m away keeps {amb:.2f} of its joint score"
+                found = True
+        if not found:
+            break
     kept = {r: p for r, p in poses.items() if r not in reasons}
     placed, acc = verify_each(grids, kept, anchor_name, settings, reasons)
     return JointResult(placed, reasons, acc)
