@@ -33,6 +33,7 @@ from ..se2 import between, compose, wrap1
 from .baselines import max_merge
 from .evidence import FREE_MAX, OCCUPIED_MIN
 from .frames import (
+    _RIVAL_ACCEPTANCE_GAP,
     Placement,
     TargetSpectra,
     feature_candidates,
@@ -87,7 +88,9 @@ def pair_hypotheses(source: Grid, target: Grid, settings: MergingSettings, k: in
             out.append(v)
         if len(out) >= k:
             break
-    return out
+    # as in the sequential search, a rival must be about as consistent as the best: a shift along a
+    # corridor keeps its walls on walls but puts others on free cells
+    return [v for v in out if v.acceptance >= out[0].acceptance - _RIVAL_ACCEPTANCE_GAP] if out else out
 
 
 @dataclass
