@@ -127,7 +127,7 @@ def _joint_frames(
     grids: Mapping[str, Grid], frames: dict[str, Frame], todo: list[str], settings: MergingSettings
 ) -> dict[str, Frame]:
     """Place ``todo`` jointly with the robots of ``frames`` (one of them fixes the world)."""
-    from .joint import place_jointly  # noqa: PLC0415 (joint builds on this module's matching)
+    from .joint import place_jointly  # here, not at the top: joint builds on this module
 
     # the world is fixed by one settled robot; the others settled (known) stay as they are
     anchor = next(r for r in sorted(frames) if frames[r].placed)
