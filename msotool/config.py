@@ -146,7 +146,7 @@ class MergingSettings:
     hypotheses_per_rotation: int = 3  # translations tried per candidate heading
     refine_hypotheses: int = 8  # best raw hypotheses refined by ICP and verified
     max_ambiguity: float = 0.45  # MSO frame estimation: share of walls a placement > 1 m away may match
-    placement: Literal["joint", "sequential"] = "joint"  # all pairs matched, chosen together; or one by one
+    placement: Literal["joint", "sequential"] = "sequential"  # one by one; joint: experimental (issue 20)
     refine_known: bool = False  # nudge known frames to fit the maps (within refine_max_m / refine_max_deg)
     refine_max_m: float = 0.5
     refine_max_deg: float = 5.0
