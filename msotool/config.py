@@ -27,9 +27,8 @@ SESSION_FILE = "msotool.yaml"  # a session folder's own settings, under every ot
 
 @dataclass(frozen=True)
 class ScanMatchSettings:
-    """Point-to-line ICP between consecutive scans (laser odometry)."""
+    """Laser odometry: each scan against a local map of the last scans (correlative search, then ICP)."""
 
-    max_iterations: int = 30
     max_correspondence_m: float = 0.3
     min_inliers: int = 25
     min_inlier_ratio: float = 0.2
@@ -40,22 +39,9 @@ class ScanMatchSettings:
     std_yaw_rad: float = 0.001
     covariance_scale: float = 10.0  # the ICP covariance sigma^2 H^-1 is this much too confident
     match_range_max_m: float = 50.0  # returns farther than this are not used for matching
-    degenerate_std_m: float = 0.1  # a match direction predicted less precise than this keeps the seed's
-    # motion
+    degenerate_std_m: float = 0.1  # a direction predicted less precise than this keeps the prediction's
     degenerate_ratio: float = 0.05  # ... and so does one measured by less than this share of the inliers
-    seed_std_m: float = 0.03  # the wheels' motion as a prior of the match: std per scan interval ...
-    seed_std_rad: float = 0.03
-    seed_std_fraction: float = 0.2  # ... plus this fraction of the motion
-    match_noise_m: float = 0.02  # the residual std that weighs the scan against that prior
-    moving_margin_m: float | None = 0.15  # a return this far inside the other scan's free space moved
-    seed_gate_sigma: float | None = None  # drop matches this many seed stds off the wheels (None: keep)
-    scan_to_map: bool = False  # refine each keyframe match against the robot's own map built so far
-    map_rebuild_scans: int = 5  # the map view scans are matched against is rebuilt this often
-    map_prior_std_m: float = 0.05  # the keyframe chain's motion as a prior of the map match
-    map_prior_std_rad: float = 0.05
-    map_degenerate_std_m: float = 0.005  # degenerate_std_m of the map match
-    map_max_correction_m: float = 0.1  # a map match moving the seed's pose farther than this is dropped
-    map_max_correction_rad: float = 0.05
+    match_noise_m: float = 0.02  # floor of the residual std in a match's covariance
     # scan-to-submap laser odometry
     local_map_scans: int = 30  # the local map holds the points of this many scans ...
     voxel_m: float = 0.1  # ... one per voxel of this side
@@ -69,12 +55,10 @@ class ScanMatchSettings:
 
 @dataclass(frozen=True)
 class EkfSettings:
-    """EKF over (x, y, yaw, v, w): predict from wheel odometry, correct with laser odometry."""
+    """EKF over the pose and its clone at the last scan: predict from the wheels, correct with the laser."""
 
     process_std_xy_m: float = 0.02
     process_std_yaw_rad: float = 0.02
-    process_std_v: float = 0.1
-    process_std_w: float = 0.2
     odom_std_v: float = 0.5  # m/s: the least noise assumed of the wheels (more where the message says so)
     odom_std_w: float = 1.0  # rad/s
     gate_chi2: float = 100.0  # Mahalanobis gate on one laser match (10 sigma: a wrong match, not noise)
@@ -82,9 +66,7 @@ class EkfSettings:
     consistency_chi2: float = 1000.0  # ... to within this sum of squared Mahalanobis distances
     calibrate_odometry: bool = False  # fit wheel scale and yaw model online against laser odometry
     calibration_memory_s: float = 30.0  # forgetting time constant of that fit
-    adaptive_noise: bool = False  # wheel noise measured against the keyframe matches, not odom_std_*
-    map_drift_std_m: float = 0.003  # per √s: random walk of the robot's own map against the truth
-    map_drift_std_rad: float = 0.001  # per √s: of its yaw (which moves its x, y as the robot drives)
+    adaptive_noise: bool = False  # wheel noise measured against laser odometry, not odom_std_*
 
 
 @dataclass(frozen=True)
