@@ -153,7 +153,9 @@ def _covariance(
         dlt[2] = float(se2.wrap(x[2] - init[2])) / scale[2]
         good = vec[:, keep]
         x = init + scale * (good @ (good.T @ dlt))
-    var = np.where(keep, var, settings.failure_std_m**2)
+    # the unconstrained directions keep the correlative search's answer (remapped to the ICP start), which
+    # the search resolves to about its window: not the failure variance, which would hand them to the wheels
+    var = np.where(keep, var, np.maximum(var, settings.degenerate_std_m**2))
     cov = (vec * var) @ vec.T * np.outer(scale, scale)
     cov += np.diag([settings.std_xy_m**2, settings.std_xy_m**2, settings.std_yaw_rad**2])
     x[2] = float(se2.wrap(x[2]))
