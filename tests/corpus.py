@@ -15,6 +15,7 @@ import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import yaml
 from io_helpers import HUMBLE, T0_NS, Rec, robot_recs, scan_msg, write
@@ -177,6 +178,50 @@ def snapshot(root: Path) -> dict[Path, float]:
     return {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file()}
 
 
+def bag_bomb(path: Path, kind: str, declare: int | None = None) -> Path:
+    """A ROS 1 bag of ``kind`` (bz2 or lz4) chunks whose third chunk is a bomb.
+
+    The bomb's chunk holds its real records followed by GBs of zeros in a few kB of compressed data (bz2:
+    4 GiB in concatenated streams; lz4: 256 MiB in one frame). With ``declare`` its header declares that
+    uncompressed size instead of the true one.
+    """
+    import bz2
+
+    import lz4.frame
+    from io_helpers import NOETIC
+    from rosbags.rosbag1 import Writer as Writer1
+
+    w = Writer1(path)
+    w.set_compression(Writer1.CompressionFormat[kind.upper()])
+    w.chunk_threshold = 4096
+    plain, done = w.compressor, []
+
+    def compressor(data: bytes) -> bytes:
+        done.append(1)
+        if len(done) != 3:
+            return plain(data)
+        if kind == "bz2":
+            return plain(data) + bz2.compress(bytes(16 << 20), 9) * 256
+        return bytes(lz4.frame.compress(data + bytes(256 << 20)))
+
+    w.compressor = compressor
+    with w:
+        conns: dict[str, Any] = {}
+        for r in sorted(robot_recs("", ros1=True, scans=60, odoms=150), key=lambda r: r.log_ns):
+            if r.topic not in conns:
+                conns[r.topic] = w.add_connection(r.topic, r.msgtype, typestore=NOETIC)
+            w.write(conns[r.topic], r.log_ns, NOETIC.serialize_ros1(r.msg, r.msgtype))
+    if declare is not None:  # the size field of the third chunk's header, rewritten in place
+        from msotool.io.rosbag1_recover import _records
+
+        data = bytearray(path.read_bytes())
+        chunks = [pos for pos, f, _b, _e in _records(bytes(data), 13) if f.get("op") == b"\x05"]
+        size_at = data.index(b"size=", chunks[2]) + 5
+        data[size_at : size_at + 4] = declare.to_bytes(4, "little")
+        path.write_bytes(bytes(data))
+    return path
+
+
 LAUGHS = "a: &a [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
     f"{c}: &{c} [{', '.join([f'*{p}'] * 10)}]\n" for p, c in zip("abcdefgh", "bcdefghi", strict=True)
 )  # "billion laughs": 10**9 leaves from under 400 bytes
@@ -189,7 +234,7 @@ class Case:
     name: str
     build: Callable[[Path], list[str]]
     code: int  # the exit code msotool must give
-    words: str  # what its one line must say (exit != 0) or "" (processed)
+    words: str  # what its one line must say (exit != 0), or a warning its output must hold (exit 0)
 
 
 def _sess_with(tmp: Path, sidecar: str, text: str | bytes) -> Path:
@@ -216,7 +261,14 @@ def _settings(key: str, value: str) -> Callable[[Path], list[str]]:
     return build
 
 
+def _bag(kind: str, declare: int | None = None) -> Callable[[Path], list[str]]:
+    return lambda t: ["inspect", "--json", str(bag_bomb(t / "rec.bag", kind, declare))]
+
+
 CASES: tuple[Case, ...] = (
+    Case("bz2 chunk bomb in a ROS 1 bag", _bag("bz2"), 0, "1 damaged chunks skipped"),
+    Case("lz4 chunk bomb in a ROS 1 bag", _bag("lz4"), 0, "1 damaged chunks skipped"),
+    Case("ROS 1 chunk declaring 4 GiB", _bag("bz2", 0xFFFFFFFF), 0, "chunk declares 4294967295 bytes"),
     *(
         Case(
             f"alias bomb in {f}",

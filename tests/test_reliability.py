@@ -425,6 +425,8 @@ def test_corpus_case(case: Case, tmp_path: Path) -> None:
     assert done.code == case.code, done.stderr
     if case.code:
         assert case.words in one_line_error(done.stderr)
+    else:
+        assert case.words in done.stdout + done.stderr
     assert done.peak_rss_bytes is not None and done.peak_rss_bytes < PEAK_RSS_BYTES
     changed = [p for p, m in snapshot(tmp_path).items() if before.get(p) != m]
     assert all((tmp_path / "out") in p.parents for p in changed), changed
@@ -471,3 +473,21 @@ def test_absurd_poses_and_times_are_dropped_and_counted(tmp_path: Path) -> None:
     assert session_.duration_s < 10  # the year-2500 message does not stretch the session
     done = run_bounded("run", str(path), "-o", str(tmp_path / "out"))
     assert done.code == 0, done.stderr
+
+
+@pytest.mark.parametrize("kind", ["bz2", "lz4"])
+def test_an_intact_compressed_bag_is_read_by_the_bounded_indexed_reader(tmp_path: Path, kind: str) -> None:
+    from io_helpers import robot_recs
+
+    from msotool.io import rosbag1_recover
+
+    path = write(tmp_path / "rec.bag", "rosbag1", robot_recs("", ros1=True), compression=kind)
+    session_ = open_session([str(path)])
+    assert _rows(session_) == 20 + 50 and session_.recordings[0].warnings == ()
+    import bz2
+
+    import lz4.frame
+
+    packed = bz2.compress(bytes(11)) if kind == "bz2" else lz4.frame.compress(bytes(11))
+    with pytest.raises(ValueError, match="beyond its declared 10 bytes"):
+        rosbag1_recover.decompress(kind, packed, 10)

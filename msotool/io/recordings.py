@@ -32,7 +32,7 @@ from ..model import (
 from . import convert
 from . import topics as tp
 from .mcap_recover import StreamState, is_mcap, stream_messages
-from .rosbag1_recover import BagFormatError, ScanState, scan_bag
+from .rosbag1_recover import BagFormatError, ScanState, bound_chunks, scan_bag
 
 RECORDING_SUFFIXES = (".mcap", ".bag", ".db3")
 SQLITE_MAGIC = b"SQLite format 3\x00"
@@ -213,6 +213,9 @@ def _read_anyreader(target: Target, out: Collected) -> None:
 
     default = _typestore("ros1" if target.format == "rosbag1" else "ros2")
     with AnyReader([target.path], default_typestore=default) as reader:
+        if target.format == "rosbag1":
+            for sub in reader.readers:  # rosbags decompresses chunks unbounded: a bz2 bomb's GBs
+                bound_chunks(sub)
         for conn in reader.connections:
             out.types.setdefault(conn.topic, conn.msgtype)
         wanted = set(tp.wanted_topics(out.types))
@@ -409,7 +412,7 @@ def read_recording(target: Target) -> Collected:
         state = _read_bag_scan(path, out)
     except BagFormatError as exc:
         raise InputError(str(exc), str(path)) from None
-    msg = f"index unreadable ({_reason(first_error)}): recovered {state.messages} messages"
+    msg = f"indexed read failed ({_reason(first_error)}): recovered {state.messages} messages"
     msg += " by scanning chunks"
     if state.truncated_at is not None:
         msg += f", file truncated at byte {state.size} (incomplete from byte {state.truncated_at})"

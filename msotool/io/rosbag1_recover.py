@@ -2,23 +2,30 @@
 
 Used where rosbags' indexed reader refuses a bag: a bag cut by a power loss (no index at all), or one whose
 index is malformed (the 2010 demo bag declares 20-byte index entries that are 12 bytes long).
+
+A chunk never decompresses beyond the uncompressed size its header declares, itself capped at
+``MAX_CHUNK_BYTES`` (a bz2 bomb of a few kB would otherwise expand to GBs): :func:`bound_chunks` puts the same
+bound on rosbags' indexed reader.
 """
 
 from __future__ import annotations
 
 import bz2
+import functools
 import mmap
 import os
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, BinaryIO
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG_DATA = 0x02
 OP_INDEX_DATA = b"\x04"
 OP_CHUNK = 0x05
 OP_CONNECTION = 0x07
+MAX_CHUNK_BYTES = 512 << 20  # a chunk declaring more than this uncompressed is taken as damaged
 
 
 class BagFormatError(ValueError):
@@ -92,16 +99,62 @@ def _records(
         pos = dstart + dlen
 
 
-def _decompress(kind: str, data: memoryview, size: int) -> bytes:
+def decompress(kind: str, data: bytes | memoryview, size: int) -> bytes:
+    """A chunk's records, never more than the ``size`` its header declares; ValueError where it would be."""
+    if size > MAX_CHUNK_BYTES:
+        raise ValueError(f"chunk declares {size} bytes")
     if kind == "none":
         return bytes(data)
     if kind == "bz2":
-        return bz2.decompress(data)
-    if kind == "lz4":
+        out = _bz2(data, size + 1)
+    elif kind == "lz4":
         import lz4.frame  # optional dependency: only lz4-compressed bags need it
 
-        return bytes(lz4.frame.decompress(bytes(data)))
-    raise ValueError(f"unknown chunk compression {kind!r}")
+        out = bytes(lz4.frame.LZ4FrameDecompressor().decompress(bytes(data), max_length=size + 1))
+    else:
+        raise ValueError(f"unknown chunk compression {kind!r}")
+    if len(out) > size:
+        raise ValueError(f"chunk decompresses beyond its declared {size} bytes")
+    return out
+
+
+def _bz2(data: bytes | memoryview, limit: int) -> bytes:
+    """bz2 data (possibly several concatenated streams, as bz2.decompress accepts) up to ``limit`` bytes."""
+    out = bytearray()
+    rest = bytes(data)
+    while rest and len(out) < limit:
+        dec = bz2.BZ2Decompressor()
+        out += dec.decompress(rest, max_length=limit - len(out))
+        if not dec.eof:
+            if dec.needs_input:
+                raise ValueError("bz2 chunk cut short")
+            break  # the limit is reached
+        rest = dec.unused_data
+    return bytes(out)
+
+
+def _declared(fh: BinaryIO, pos: int) -> tuple[str, int]:
+    """(compression, uncompressed size) from the header of the chunk record at ``pos``."""
+    fh.seek(pos)
+    (hlen,) = struct.unpack("<I", fh.read(4))
+    fields = _fields(fh.read(min(hlen, 4096)))
+    (size,) = struct.unpack("<I", fields["size"])
+    return fields.get("compression", b"none").decode(errors="replace"), size
+
+
+def bound_chunks(reader: Any) -> None:
+    """Make rosbags' ROS 1 reader decompress each chunk through :func:`decompress` (bounded by its header).
+
+    rosbags decompresses a chunk whole, whatever its header declares. Raises AttributeError where rosbags'
+    reader does not look as expected (the caller then reads by scanning, which is bounded too).
+    """
+    chunks = reader.chunks
+    if not isinstance(chunks, dict):
+        raise AttributeError("rosbags' reader has no chunk table")
+    with open(reader.path, "rb") as fh:
+        for pos, chunk in list(chunks.items()):
+            kind, size = _declared(fh, pos)
+            chunks[pos] = chunk._replace(decompressor=functools.partial(decompress, kind, size=size))
 
 
 def _connection(fields: dict[str, bytes], data: memoryview) -> BagConnection:
@@ -148,7 +201,7 @@ def scan_bag(path: str | Path, state: ScanState) -> Iterator[tuple[BagConnection
             try:
                 kind = fields.get("compression", b"none").decode()
                 (size,) = struct.unpack("<I", fields["size"])
-                chunk = _decompress(kind, body, size)
+                chunk = decompress(kind, body, size)
             except Exception:
                 state.skipped_chunks += 1
                 continue
