@@ -226,7 +226,7 @@ def run(
         if dropouts:
             session = replace(session, network=load_dropouts(dropouts))
         if reference:
-            session = replace(session, reference=load_map(reference))
+            session = replace(session, reference=load_map(reference, settings.limits.max_cells))
         poses = load_initial_poses(initial_poses) if initial_poses else None
         result = pipeline.run(session, settings, poses, progress=status, read_s=read_s)
         status("writing outputs")

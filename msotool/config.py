@@ -160,6 +160,13 @@ class MetricsSettings:
 
 
 @dataclass(frozen=True)
+class LimitsSettings:
+    """Bounds on what one input may make msotool allocate (docs/reliability.md, Bounds)."""
+
+    max_cells: int = 25_000_000  # cells of one map image or OccupancyGrid message (5000 x 5000)
+
+
+@dataclass(frozen=True)
 class RobotSettings:
     number: int | None = None  # DSCT number; default: order of sorted names
     topics: TopicOverrides = field(default_factory=TopicOverrides)  # overrides any guess of the reader
@@ -174,6 +181,7 @@ class Settings:
     transmission: TransmissionSettings = field(default_factory=TransmissionSettings)
     merging: MergingSettings = field(default_factory=MergingSettings)
     metrics: MetricsSettings = field(default_factory=MetricsSettings)
+    limits: LimitsSettings = field(default_factory=LimitsSettings)
     robots: dict[str, RobotSettings] = field(default_factory=dict)
 
 
@@ -289,6 +297,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "metrics.tegm_fraction": (0.0, 1.0, False, True),
     "metrics.rpe_delta_m": (0.0, 1e6, False, True),
     "metrics.precision_tolerance_cells": (0, 100, True, True),
+    "limits.max_cells": (1, 10**10, True, True),
 }
 
 

@@ -68,11 +68,14 @@ def _one_line(exc: yaml.YAMLError) -> str:
     return f"not valid YAML{where}: {' '.join(str(problem).split())}"
 
 
-def load_text(text: str) -> Any:
+def load_text(text: str, max_bytes: int = MAX_BYTES) -> Any:
     """A YAML document from text (``None`` for an empty one)."""
-    if len(text) > MAX_BYTES:
-        raise YamlError(f"larger than {MAX_BYTES} bytes")
-    loader = _Loader(text)
+    if len(text) > max_bytes:
+        raise YamlError(f"larger than {max_bytes} bytes")
+    try:
+        loader = _Loader(text)  # it checks the characters already (a NUL is a ReaderError)
+    except yaml.YAMLError as exc:
+        raise YamlError(_one_line(exc)) from None
     try:
         node = loader.get_single_node()
         if node is None:
@@ -107,4 +110,4 @@ def read_text(path: str | Path, max_bytes: int = MAX_BYTES) -> str:
 
 def load_file(path: str | Path, max_bytes: int = MAX_BYTES) -> Any:
     """A YAML file, bounded (see the module's docstring)."""
-    return load_text(read_text(path, max_bytes))
+    return load_text(read_text(path, max_bytes), max_bytes)

@@ -222,6 +222,37 @@ def bag_bomb(path: Path, kind: str, declare: int | None = None) -> Path:
     return path
 
 
+def big_png(path: Path, side: int = 20000) -> Path:
+    """A valid grey PNG of ``side`` x ``side`` free pixels in a few hundred kB (zlib of zero rows)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    z = zlib.compressobj(9)
+    row = b"\x00" + b"\xfe" * side  # filter byte 0, then free (254) pixels
+    idat = b"".join(z.compress(row) for _ in range(side)) + z.flush()
+    ihdr = struct.pack(">IIBBBBB", side, side, 8, 0, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b""))
+    return path
+
+
+def _reference(image: str, make: Callable[[Path], object] | None = None) -> Callable[[Path], list[str]]:
+    """A session whose folder holds reference.yaml pointing at ``image`` (built by ``make`` if given)."""
+
+    def build(tmp: Path) -> list[str]:
+        sess = session(tmp / "sess", robots=("r0",))
+        if make is not None:
+            make(sess / image)
+        doc = {"image": image, "resolution": 0.05, "origin": [0.0, 0.0, 0.0], "negate": 0}
+        doc |= {"occupied_thresh": 0.65, "free_thresh": 0.196}
+        (sess / "reference.yaml").write_text(yaml.safe_dump(doc))
+        return _run(sess, tmp)
+
+    return build
+
+
 LAUGHS = "a: &a [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
     f"{c}: &{c} [{', '.join([f'*{p}'] * 10)}]\n" for p, c in zip("abcdefgh", "bcdefghi", strict=True)
 )  # "billion laughs": 10**9 leaves from under 400 bytes
@@ -266,6 +297,14 @@ def _bag(kind: str, declare: int | None = None) -> Callable[[Path], list[str]]:
 
 
 CASES: tuple[Case, ...] = (
+    Case("reference map of 20000 x 20000 pixels", _reference("big.png", big_png), 3, "limits.max_cells"),
+    Case("reference map image /dev/zero", _reference("/dev/zero"), 3, "not a regular file"),
+    Case(
+        "PGM header of 10^6 x 10^6 pixels",
+        _reference("huge.pgm", lambda p: p.write_bytes(b"P5\n1000000 1000000\n255\n" + bytes(100))),
+        3,
+        "limits.max_cells",
+    ),
     Case("bz2 chunk bomb in a ROS 1 bag", _bag("bz2"), 0, "1 damaged chunks skipped"),
     Case("lz4 chunk bomb in a ROS 1 bag", _bag("lz4"), 0, "1 damaged chunks skipped"),
     Case("ROS 1 chunk declaring 4 GiB", _bag("bz2", 0xFFFFFFFF), 0, "chunk declares 4294967295 bytes"),

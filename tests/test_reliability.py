@@ -21,12 +21,12 @@ from corpus import (
     snapshot,
     tiny_robot,
 )
-from io_helpers import Rec, write
+from io_helpers import T0_NS, Rec, write
 
-from msotool import pipeline
+from msotool import config, pipeline
 from msotool.config import Settings
 from msotool.errors import InputError, UsageError
-from msotool.io import outdir
+from msotool.io import convert, outdir
 from msotool.io.recordings import open_session
 from msotool.io.sidecars import load_initial_poses
 
@@ -491,3 +491,46 @@ def test_an_intact_compressed_bag_is_read_by_the_bounded_indexed_reader(tmp_path
     packed = bz2.compress(bytes(11)) if kind == "bz2" else lz4.frame.compress(bytes(11))
     with pytest.raises(ValueError, match="beyond its declared 10 bytes"):
         rosbag1_recover.decompress(kind, packed, 10)
+
+
+def _grid_recording(path: Path, maps: int, side: int) -> Path:
+    import numpy as np
+    from io_helpers import GRID_T, grid_msg
+
+    recs = tiny_robot("")
+    for i in range(maps):  # each map differs from the one before (a growing SLAM map)
+        cells = np.zeros((side, side), dtype=np.int8)
+        cells.flat[i] = 100
+        t = T0_NS + 10_000_000 + i * 100_000_000
+        recs.append(Rec("/map", GRID_T, t, grid_msg(t, cells, 0.05, (0.0, 0.0))))
+    return write(path, "mcap", recs)
+
+
+def test_an_occupancy_grid_over_the_cell_budget_is_dropped_and_counted(tmp_path: Path) -> None:
+    path = _grid_recording(tmp_path / "rec.mcap", maps=3, side=100)
+    log = open_session([str(path)], config.load(overrides=["limits.max_cells=5000"])).robots["rec"]
+    assert log.warnings["map_too_many_cells_dropped"] == 3 and not log.maps
+    log = open_session([str(path)]).robots["rec"]  # the default budget keeps them
+    assert len(log.maps or ()) == 3 and "map_too_many_cells_dropped" not in log.warnings
+
+
+def test_recorded_maps_are_thinned_to_a_bounded_number_of_cells(tmp_path: Path) -> None:
+    path = _grid_recording(tmp_path / "rec.mcap", maps=20, side=10)
+    log = open_session([str(path)], config.load(overrides=["limits.max_cells=100"])).robots["rec"]
+    maps = log.maps or ()
+    assert 4 <= len(maps) <= convert.MAPS_KEPT_CELLS  # never more than 8 budgets' worth of cells
+    assert maps[-1].grid.cells.flat[19] == 100  # the newest map is kept
+    assert log.warnings["map_thinned_dropped"] == 20 - len(maps)
+
+
+def test_a_reference_map_is_checked_against_limits_max_cells(tmp_path: Path) -> None:
+    from corpus import big_png
+
+    from msotool.io import mapfile
+
+    assert mapfile.MAX_CELLS == convert.MAX_CELLS == Settings().limits.max_cells
+    big_png(tmp_path / "m.png", side=200)
+    (tmp_path / "m.yaml").write_text("image: m.png\nresolution: 0.05\norigin: [0, 0, 0]\n")
+    assert mapfile.load_map(tmp_path / "m.yaml").cells.shape == (200, 200)
+    with pytest.raises(InputError, match=r"200 x 200 pixels is over limits.max_cells \(39999\)"):
+        mapfile.load_map(tmp_path / "m.yaml", max_cells=39_999)

@@ -21,6 +21,8 @@ MIN_TIME_S, MAX_TIME_S = 0.0, 4_102_444_800.0  # 1970 .. 2100
 MAX_BEAMS = 100_000  # real 2-D lidars give up to a few thousand beams
 MAX_POSE_M = 1e6  # an odometry pose 1000 km from its origin is a bad message
 MAX_SPEED = 1e3  # m/s and rad/s
+MAX_CELLS = 25_000_000  # limits.max_cells' default: the cells of one OccupancyGrid message
+MAPS_KEPT_CELLS = 8  # a recorded map topic keeps at most this many max_cells' worth of distinct maps
 
 
 def yaw_of(q: Any) -> float:
@@ -262,9 +264,11 @@ class OdomAcc(Accumulator):
 class MapAcc(Accumulator):
     """nav_msgs/OccupancyGrid → RecordedMap per message."""
 
-    def __init__(self, topic: str) -> None:
+    def __init__(self, topic: str, max_cells: int = MAX_CELLS) -> None:
         super().__init__(topic)
         self.maps: list[RecordedMap] = []
+        self.max_cells = max_cells
+        self.kept_cells = 0  # cells held by distinct arrays of self.maps
 
     def add(self, log_ns: int, msg: Any) -> None:
         self._seen(log_ns)
@@ -274,16 +278,30 @@ class MapAcc(Accumulator):
         if w * h != data.size or w * h == 0 or not (math.isfinite(res) and res > 0):
             self.warnings["invalid_dropped"] += 1
             return
+        if w * h > self.max_cells:  # limits.max_cells: one message this large would cost its size again
+            self.warnings["too_many_cells_dropped"] += 1
+            return
         origin = info.origin
         cells = data.astype(np.int8, copy=True).reshape(h, w)
         if self.maps:
             prev = self.maps[-1].grid.cells
             if prev.shape == cells.shape and np.array_equal(prev, cells):
                 cells = prev  # SLAM nodes republish unchanged maps: share one array, not one per message
+        if not self.maps or cells is not self.maps[-1].grid.cells:
+            self.kept_cells += cells.size
         grid = Grid(
             cells, res, (float(origin.position.x), float(origin.position.y), yaw_of(origin.orientation))
         )
         self.maps.append(RecordedMap(self._stamp(msg, log_ns), int(log_ns), grid))
+        self._thin()
+
+    def _thin(self) -> None:
+        """Over MAPS_KEPT_CELLS maps' worth of ``max_cells`` kept: drop every second map but the newest."""
+        while self.kept_cells > MAPS_KEPT_CELLS * self.max_cells and len(self.maps) > 1:
+            keep = self.maps[-1::-2][::-1]
+            self.warnings["thinned_dropped"] += len(self.maps) - len(keep)
+            self.maps = keep
+            self.kept_cells = sum(a.size for a in {id(m.grid.cells): m.grid.cells for m in keep}.values())
 
     def result(self) -> tuple[RecordedMap, ...]:
         stamps = np.array([m.stamp for m in self.maps], dtype=np.float64)
@@ -315,13 +333,13 @@ class TfStaticAcc(Accumulator):
             self.transforms[(parent, child)] = Transform2D(parent, child, *vals)
 
 
-def make_accumulator(topic: str, kind: str) -> Accumulator:
+def make_accumulator(topic: str, kind: str, max_cells: int = MAX_CELLS) -> Accumulator:
     if kind == SCAN:
         return ScanAcc(topic)
     if kind == ODOM:
         return OdomAcc(topic)
     if kind == GRID:
-        return MapAcc(topic)
+        return MapAcc(topic, max_cells)
     return TfStaticAcc(topic)
 
 

@@ -9,6 +9,8 @@ Image row 0 is the top of the map, i.e. the grid's last row.
 from __future__ import annotations
 
 import math
+import os
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +26,7 @@ SAVE_FREE_MAX = FREE_MAX_PCT  # occupancy ≤ this is saved as free (254)
 SAVE_OCCUPIED_MIN = OCCUPIED_MIN_PCT  # occupancy ≥ this is saved as occupied (0)
 YAML_FREE_THRESH = 0.196
 YAML_OCCUPIED_THRESH = 0.65
+MAX_CELLS = 25_000_000  # limits.max_cells' default: the cells of one map image
 
 
 def grid_to_pgm_pixels(cells: np.ndarray) -> np.ndarray:
@@ -54,7 +57,26 @@ def _num(v: float) -> str:
     return repr(round(float(v), 9) + 0.0)
 
 
-def _read_pnm(data: bytes, path: Path) -> np.ndarray:
+def _check_cells(w: int, h: int, max_cells: int, path: Path) -> None:
+    if w * h > max_cells:
+        raise InputError(f"map image of {w} x {h} pixels is over limits.max_cells ({max_cells})", str(path))
+
+
+def _header_size(data: bytes, path: Path) -> tuple[int, int] | None:
+    """(width, height) from an image's header, without decoding it; None where Pillow cannot tell."""
+    from io import BytesIO
+
+    from PIL import Image
+
+    Image.MAX_IMAGE_PIXELS = None  # the cell budget is ours (limits.max_cells), not Pillow's warning
+    try:
+        with Image.open(BytesIO(data)) as img:
+            return int(img.size[0]), int(img.size[1])
+    except Exception:
+        return None
+
+
+def _read_pnm(data: bytes, path: Path, max_cells: int = MAX_CELLS) -> np.ndarray:
     """Grey levels in [0, 1] of a P5/P2 PGM, image orientation."""
     tokens: list[bytes] = []
     pos = 0
@@ -79,6 +101,7 @@ def _read_pnm(data: bytes, path: Path) -> np.ndarray:
         raise InputError("bad PGM header", str(path)) from None
     if w <= 0 or h <= 0 or not 0 < maxval < 65536:
         raise InputError(f"bad PGM size {w}x{h} maxval {maxval}", str(path))
+    _check_cells(w, h, max_cells, path)
     if magic == b"P5":
         pos += 1
         dtype = np.dtype(">u2") if maxval > 255 else np.dtype(np.uint8)
@@ -96,17 +119,34 @@ def _read_pnm(data: bytes, path: Path) -> np.ndarray:
     return px.astype(np.float64) / maxval
 
 
-def _read_image(path: Path, mode: str) -> tuple[np.ndarray, np.ndarray | None]:
-    """(shade in [0, 1], alpha in [0, 1] or None) of an image, as map_io computes the shade."""
+def _image_bytes(path: Path, max_cells: int) -> bytes:
+    """An image file's bytes: a regular file (not /dev/zero) of at most 8 bytes per allowed cell."""
+    limit = 8 * max_cells + (1 << 20)  # a P2 PGM spends up to 6 characters on a pixel
     try:
-        data = path.read_bytes()
+        if not stat.S_ISREG(os.stat(path).st_mode):
+            raise InputError("map image is not a regular file (a device, FIFO or socket)", str(path))
+        with open(path, "rb") as fh:
+            data = fh.read(limit + 1)
     except OSError as exc:
         raise InputError(f"cannot read map image: {exc.strerror}", str(path)) from None
+    if len(data) > limit:
+        raise InputError(f"map image larger than {limit} bytes (limits.max_cells {max_cells})", str(path))
+    return data
+
+
+def _read_image(path: Path, mode: str, max_cells: int = MAX_CELLS) -> tuple[np.ndarray, np.ndarray | None]:
+    """(shade in [0, 1], alpha in [0, 1] or None) of an image, as map_io computes the shade."""
+    data = _image_bytes(path, max_cells)
     if data[:2] in (b"P5", b"P2"):
-        return _read_pnm(data, path), None
+        return _read_pnm(data, path, max_cells), None
+    size = _header_size(data, path)
+    if size is None:
+        raise InputError("cannot decode map image", str(path))
+    _check_cells(*size, max_cells, path)
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         raise InputError("cannot decode map image", str(path))
+    _check_cells(img.shape[1], img.shape[0], max_cells, path)  # the decoder's size, if the header lied
     scale = 65535.0 if img.dtype == np.uint16 else 255.0
     img = img.astype(np.float64) / scale
     if img.ndim == 2:
@@ -125,8 +165,11 @@ def _field(doc: dict[str, Any], key: str, path: Path) -> Any:
     return doc[key]
 
 
-def load_map(yaml_path: str | Path) -> Grid:
-    """Load a nav2 map (YAML + image) into a :class:`Grid`, following map_io's rules for every mode."""
+def load_map(yaml_path: str | Path, max_cells: int = MAX_CELLS) -> Grid:
+    """Load a nav2 map (YAML + image) into a :class:`Grid`, following map_io's rules for every mode.
+
+    An image of more than ``max_cells`` pixels (``limits.max_cells``) is refused before it is decoded.
+    """
     yaml_path = Path(yaml_path)
     try:
         doc = yamlsafe.load_file(yaml_path)
@@ -150,7 +193,7 @@ def load_map(yaml_path: str | Path) -> Grid:
     image = Path(str(_field(doc, "image", yaml_path)))
     if not image.is_absolute():
         image = yaml_path.parent / image
-    shade, alpha = _read_image(image, mode)
+    shade, alpha = _read_image(image, mode, max_cells)
     occ = shade if negate else 1.0 - shade
     cells = np.full(shade.shape, -1, dtype=np.int8)
     if mode == "trinary":

@@ -66,6 +66,7 @@ class Collected:
     warnings: list[str] = field(default_factory=list)
     undecodable: Counter[str] = field(default_factory=Counter)
     bad_time: Counter[str] = field(default_factory=Counter)  # topic -> messages logged before 1970/after 2100
+    max_cells: int = convert.MAX_CELLS  # limits.max_cells: the largest OccupancyGrid message kept
 
     def add(self, topic: str, log_ns: int, msg: Any) -> None:
         if not _sane_log_ns(log_ns):
@@ -73,7 +74,7 @@ class Collected:
             return
         acc = self.accs.get(topic)
         if acc is None:
-            acc = convert.make_accumulator(topic, tp.normalize_type(self.types[topic]))
+            acc = convert.make_accumulator(topic, tp.normalize_type(self.types[topic]), self.max_cells)
             self.accs[topic] = acc
         try:
             acc.add(log_ns, msg)
@@ -387,17 +388,20 @@ class NothingReadable(InputError):
     """A recording that holds no readable message at all (left out of a session with other recordings)."""
 
 
-def read_recording(target: Target) -> Collected:
-    """Read one recording into per-topic arrays, recovering what a damaged file still holds."""
+def read_recording(target: Target, max_cells: int = convert.MAX_CELLS) -> Collected:
+    """Read one recording into per-topic arrays, recovering what a damaged file still holds.
+
+    ``max_cells`` (``limits.max_cells``) bounds each OccupancyGrid message kept.
+    """
     _check_file(target)
     path = target.path
     if target.bare:
-        return _read_bare(path, list(target.bare))
+        return _read_bare(path, list(target.bare), max_cells)
     if target.format == "mcap":
-        return _read_mcaps(path, [path])
+        return _read_mcaps(path, [path], max_cells)
     if target.format == "rosbag2" and (mcaps := _rosbag2_mcap_files(path)):
-        return _read_mcaps(path, mcaps)
-    out = Collected()
+        return _read_mcaps(path, mcaps, max_cells)
+    out = Collected(max_cells=max_cells)
     try:
         _read_anyreader(target, out)
         return out
@@ -407,7 +411,7 @@ def read_recording(target: Target) -> Collected:
         first_error = exc
     if target.format != "rosbag1":
         raise InputError(f"cannot read recording ({_reason(first_error)})", str(path))
-    out = Collected()
+    out = Collected(max_cells=max_cells)
     try:
         state = _read_bag_scan(path, out)
     except BagFormatError as exc:
@@ -424,12 +428,12 @@ def read_recording(target: Target) -> Collected:
     return out
 
 
-def _read_bare(path: Path, files: list[Path]) -> Collected:
+def _read_bare(path: Path, files: list[Path], max_cells: int) -> Collected:
     """A rosbag2 recording without metadata.yaml, read from its storage files (as ``ros2 bag reindex``)."""
     if files[0].suffix.lower() == ".mcap":
-        out = _read_mcaps(path, files)
+        out = _read_mcaps(path, files, max_cells)
     else:
-        out = Collected()
+        out = Collected(max_cells=max_cells)
         for f in files:
             _read_sqlite(f, out)
     what = "file" if len(files) == 1 else f"{len(files)} files"
@@ -479,9 +483,9 @@ def _read_sqlite_tables(con: Any, out: Collected) -> None:
         out.add(name, int(log_ns), msg)
 
 
-def _read_mcaps(path: Path, files: list[Path]) -> Collected:
+def _read_mcaps(path: Path, files: list[Path], max_cells: int) -> Collected:
     """Every MCAP file of a recording, CRC-checked chunk by chunk; damage is skipped and counted."""
-    out = Collected()
+    out = Collected(max_cells=max_cells)
     damage = []
     for file in files:
         if not file.is_file():
@@ -729,8 +733,12 @@ def _read_all(paths: list[str], settings: Settings | None) -> tuple[list[Target]
     return targets, reads
 
 
+def _max_cells(settings: Settings | None) -> int:
+    return settings.limits.max_cells if settings is not None else convert.MAX_CELLS
+
+
 def _read_one(target: Target, settings: Settings | None) -> _Read:
-    got = read_recording(target)
+    got = read_recording(target, _max_cells(settings))
     parts = _parts(target, got, settings)
     if not any(p.scans is not None or p.odom is not None or p.laser_odom is not None for p in parts):
         lines = "; ".join(_recording_warnings(got, parts))
@@ -765,7 +773,7 @@ def _check_same_robot(reads: list[_Read]) -> None:
                 raise InputError(f"robot {name!r} is in two recordings at the same time: {f0} and {f1}", f1)
 
 
-def _sidecars(folders: list[Path]) -> dict[str, Any]:
+def _sidecars(folders: list[Path], max_cells: int) -> dict[str, Any]:
     from . import sidecars
 
     found: dict[str, Any] = {}
@@ -777,7 +785,7 @@ def _sidecars(folders: list[Path]) -> dict[str, Any]:
         if (p := folder / "reference.yaml").is_file():
             from .mapfile import load_map
 
-            found["reference"] = load_map(p)
+            found["reference"] = load_map(p, max_cells)
         if (p := folder / "msotool.yaml").is_file():
             found["settings_file"] = str(p)
     return found
@@ -795,7 +803,7 @@ def open_session(paths: list[str], settings: Settings | None = None) -> Session:
         robots=robots,
         start_ns=min(starts) if starts else 0,
         end_ns=max(ends) if ends else 0,
-        **_sidecars(folders),
+        **_sidecars(folders, _max_cells(settings)),
     )
 
 
