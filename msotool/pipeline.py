@@ -66,10 +66,11 @@ def _inputs_hashes(session: Session) -> tuple[dict[str, str], ...]:
 
 
 def file_sha256(path: Path) -> str:
-    """sha256 of a file, or of a directory's files (sorted by name)."""
+    """sha256 of a recording: a file, or a rosbag2 directory's own files (sorted by name), not the rest."""
+    from .io.recordings import recording_files
+
     h = hashlib.sha256()
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
-    for f in files:
+    for f in recording_files(path):
         if path.is_dir():
             h.update(f.relative_to(path).as_posix().encode() + b"\0")
         with f.open("rb") as fh:

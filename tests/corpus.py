@@ -296,7 +296,15 @@ def _bag(kind: str, declare: int | None = None) -> Callable[[Path], list[str]]:
     return lambda t: ["inspect", "--json", str(bag_bomb(t / "rec.bag", kind, declare))]
 
 
+def _sparse_extra(tmp: Path) -> list[str]:
+    bag = write(tmp / "sess" / "r0", "rosbag2", tiny_robot("r0"))
+    with open(bag / "disk.img", "wb") as fh:  # 100 GiB that take no disk: a sparse file
+        fh.truncate(100 << 30)
+    return _run(tmp / "sess", tmp)
+
+
 CASES: tuple[Case, ...] = (
+    Case("rosbag2 folder with a sparse 100 GiB extra file", _sparse_extra, 0, ""),
     Case("reference map of 20000 x 20000 pixels", _reference("big.png", big_png), 3, "limits.max_cells"),
     Case("reference map image /dev/zero", _reference("/dev/zero"), 3, "not a regular file"),
     Case(

@@ -534,3 +534,16 @@ def test_a_reference_map_is_checked_against_limits_max_cells(tmp_path: Path) -> 
     assert mapfile.load_map(tmp_path / "m.yaml").cells.shape == (200, 200)
     with pytest.raises(InputError, match=r"200 x 200 pixels is over limits.max_cells \(39999\)"):
         mapfile.load_map(tmp_path / "m.yaml", max_cells=39_999)
+
+
+def test_a_recordings_hash_covers_its_own_files_only(tmp_path: Path) -> None:
+    bag = write(tmp_path / "sess" / "r0", "rosbag2", tiny_robot("r0"))
+    (tmp_path / "sess" / "msotool.yaml").write_text("seed: 1\n")
+    before = {p: pipeline.file_sha256(p) for p in (bag, tmp_path / "sess")}
+    (bag / "core.dump").write_bytes(b"stray")  # not part of the recording
+    assert {p: pipeline.file_sha256(p) for p in before} == before
+    (db3,) = bag.glob("*.db3")
+    db3.write_bytes(db3.read_bytes() + b"\0")
+    (tmp_path / "sess" / "msotool.yaml").write_text("seed: 2\n")
+    after = {p: pipeline.file_sha256(p) for p in before}
+    assert after[bag] != before[bag] and after[tmp_path / "sess"] != before[tmp_path / "sess"]

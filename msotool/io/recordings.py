@@ -126,6 +126,36 @@ def _bare_storage(path: Path, strict: bool) -> tuple[Path, ...]:
     return tuple(files)
 
 
+SIDECAR_SUFFIXES = (".yaml", ".yml", ".pgm", ".png")  # a session folder's settings, sidecars, reference map
+
+
+def recording_files(path: Path) -> list[Path]:
+    """The files a recording or session folder is made of (its hash covers these, sorted).
+
+    A file itself; a rosbag2 directory's metadata.yaml and the storage files it names, or its bare storage
+    files; a session folder's recordings' files and its sidecars. Never the rest of a folder: a stray file
+    there (a core dump, a sparse disk image) is not part of the recording.
+    """
+    if not path.is_dir():
+        return [path]
+    if bare := _bare_storage(path, strict=False):
+        return list(bare)
+    if (path / "metadata.yaml").is_file():
+        try:
+            named = _rosbag2_metadata(path).get("relative_file_paths") or []
+            files = {path / Path(str(p)).name for p in named}
+        except (InputError, TypeError, AttributeError):
+            files = set()
+        return [path / "metadata.yaml", *sorted(f for f in files if f.is_file())]
+    found = [p for p in path.iterdir() if p.is_file() and p.suffix.lower() in SIDECAR_SUFFIXES]
+    try:
+        for target in _folder_targets(path, str(path)):
+            found += recording_files(target.path)
+    except InputError:
+        pass
+    return sorted(set(found))
+
+
 def _regular(path: Path, raw: str) -> None:
     """Refuse devices, FIFOs and sockets: reading one would block or never end."""
     if not (path.is_file() or path.is_dir()):
