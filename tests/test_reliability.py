@@ -7,6 +7,7 @@ import math
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from corpus import (
@@ -547,3 +548,34 @@ def test_a_recordings_hash_covers_its_own_files_only(tmp_path: Path) -> None:
     (tmp_path / "sess" / "msotool.yaml").write_text("seed: 2\n")
     after = {p: pipeline.file_sha256(p) for p in before}
     assert after[bag] != before[bag] and after[tmp_path / "sess"] != before[tmp_path / "sess"]
+
+
+def test_stamps_far_from_the_recordings_others_are_dropped_and_counted(tmp_path: Path) -> None:
+    from io_helpers import ODOM_T, odom_msg
+
+    month = 30 * 86400 * 10**9
+    recs = tiny_robot("")
+    odoms = [r for r in recs if r.topic == "/odom"]
+    bad = odoms[5]  # a header stamp a month late (a clock jump), its log time fine
+    recs[recs.index(bad)] = Rec(bad.topic, ODOM_T, bad.log_ns, odom_msg(bad.log_ns + month, 0, 0, 0, 0, 0))
+    scans = [r for r in recs if r.topic == "/scan"]
+    late = scans[3]  # a log time a month late (inside 1970-2100)
+    recs[recs.index(late)] = Rec(late.topic, late.msgtype, late.log_ns + month, late.msg)
+    session_ = open_session([str(write(tmp_path / "rec.mcap", "mcap", recs))])
+    log = session_.robots["rec"]
+    assert len(log.odom or ()) == 49 and log.warnings["odom_stamp_far_dropped"] == 1
+    assert len(log.scans or ()) == 19 and log.warnings["scan_log_time_far_dropped"] == 1
+    assert session_.duration_s < 10  # the late message does not stretch the session to a month
+
+
+def test_the_beam_count_is_the_majoritys_not_the_first_scans(tmp_path: Path) -> None:
+    from io_helpers import scan_msg
+
+    recs = tiny_robot("")
+    first = next(r for r in recs if r.topic == "/scan")
+    bogus = scan_msg(first.log_ns, np.ones(2000, dtype=np.float32))  # 2000 beams, under MAX_BEAMS
+    bogus.angle_increment = (bogus.angle_max - bogus.angle_min) / 1999
+    recs[recs.index(first)] = Rec(first.topic, first.msgtype, first.log_ns, bogus)
+    log = open_session([str(write(tmp_path / "rec.mcap", "mcap", recs))]).robots["rec"]
+    assert log.scans is not None and log.scans.ranges.shape == (19, 90)
+    assert log.warnings["scan_beams_changed_dropped"] == 1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,7 @@ MAX_BEAMS = 100_000  # real 2-D lidars give up to a few thousand beams
 MAX_POSE_M = 1e6  # an odometry pose 1000 km from its origin is a bad message
 MAX_SPEED = 1e3  # m/s and rad/s
 MAX_CELLS = 25_000_000  # limits.max_cells' default: the cells of one OccupancyGrid message
+FAR_STAMP_S = 3600.0  # see far_from_others
 MAPS_KEPT_CELLS = 8  # a recorded map topic keeps at most this many max_cells' worth of distinct maps
 
 
@@ -68,6 +70,15 @@ def _take(a: np.ndarray, keep: np.ndarray | None) -> np.ndarray:
     return a[keep]
 
 
+def far_from_others(t: np.ndarray) -> np.ndarray:
+    """Mask of times (s) far from the others: farther from their median than ``FAR_STAMP_S`` and than four
+    times the 10-90 % spread (a clock jump, a corrupt stamp of 2090 in a bag of 2023)."""
+    if t.size < 5:
+        return np.zeros(t.size, dtype=bool)
+    lo, med, hi = np.percentile(t, [10.0, 50.0, 90.0])
+    return np.asarray(np.abs(t - med) > max(FAR_STAMP_S, 4.0 * (hi - lo)))
+
+
 def order_stamps(stamps: np.ndarray) -> tuple[np.ndarray, int, int]:
     """Indices that put rows in stamp order without repeated stamps; (index, n backwards, n repeated)."""
     backwards = int(np.count_nonzero(np.diff(stamps) < 0)) if stamps.size > 1 else 0
@@ -109,6 +120,16 @@ class Accumulator:
     def add(self, log_ns: int, msg: Any) -> None:
         raise NotImplementedError
 
+    def _near_the_others(self, stamps: np.ndarray, log_ns: np.ndarray) -> np.ndarray:
+        """Mask of messages whose stamp and log time are near the topic's others; the rest counted."""
+        far_stamp = far_from_others(stamps)
+        far_log = far_from_others(log_ns * 1e-9)
+        if far_stamp.any():
+            self.warnings["stamp_far_dropped"] += int(np.count_nonzero(far_stamp))
+        if (far_log & ~far_stamp).any():
+            self.warnings["log_time_far_dropped"] += int(np.count_nonzero(far_log & ~far_stamp))
+        return ~(far_stamp | far_log)
+
 
 def _sane_geometry(msg: Any, beams: int) -> bool:
     """A scan whose angles and range limits can be used: finite, a non-zero step, a positive range_max."""
@@ -119,17 +140,28 @@ def _sane_geometry(msg: Any, beams: int) -> bool:
     return beams <= MAX_BEAMS and 0.0 < abs(inc) <= 2 * math.pi and 0.0 <= rmin < rmax and abs(amin) < 100.0
 
 
+@dataclass
+class _Width:
+    """The scans of one beam count."""
+
+    stamps: list[float] = field(default_factory=list)
+    log_ns: list[int] = field(default_factory=list)
+    geom: list[tuple[float, float, float, float]] = field(default_factory=list)
+    consistent: list[bool] = field(default_factory=list)
+    ranges: Rows | None = None
+    frame_id: str = ""
+
+
 class ScanAcc(Accumulator):
-    """sensor_msgs/LaserScan → stamps, log_ns, float32 ranges [N, beams] and the scan geometry."""
+    """sensor_msgs/LaserScan → stamps, log_ns, float32 ranges [N, beams] and the scan geometry.
+
+    Scans are kept per beam count; the recording's majority count wins (one bogus first scan of another
+    width must not drop the real ones), the others are dropped and counted.
+    """
 
     def __init__(self, topic: str) -> None:
         super().__init__(topic)
-        self.stamps: list[float] = []
-        self.log_ns: list[int] = []
-        self.geom: list[tuple[float, float, float, float]] = []
-        self.consistent: list[bool] = []
-        self.ranges: Rows | None = None
-        self.frame_id = ""
+        self.widths: dict[int, _Width] = {}
 
     def add(self, log_ns: int, msg: Any) -> None:
         self._seen(log_ns)
@@ -141,28 +173,39 @@ class ScanAcc(Accumulator):
         if not _sane_geometry(msg, n):
             self.warnings["bad_geometry_dropped"] += 1
             return
-        if self.ranges is None:
-            self.ranges = Rows(n, np.float32)
-            self.frame_id = str(msg.header.frame_id).lstrip("/")
-        elif n != self.ranges.data.shape[1]:
-            self.warnings["beams_changed_dropped"] += 1
-            return
+        group = self.widths.get(n)
+        if group is None:
+            group = self.widths[n] = _Width(ranges=Rows(n, np.float32))
+            group.frame_id = str(msg.header.frame_id).lstrip("/")
         amin, amax, inc = float(msg.angle_min), float(msg.angle_max), float(msg.angle_increment)
         span = (amax - amin) / inc if inc != 0.0 and math.isfinite(inc) else math.nan
         expected = round(span) + 1 if math.isfinite(span) else -1
-        self.consistent.append(abs(n - expected) <= 1)
-        self.stamps.append(self._stamp(msg, log_ns))
-        self.log_ns.append(int(log_ns))
-        self.geom.append((amin, inc, float(msg.range_min), float(msg.range_max)))
-        self.ranges.append(ranges)
+        group.consistent.append(abs(n - expected) <= 1)
+        group.stamps.append(self._stamp(msg, log_ns))
+        group.log_ns.append(int(log_ns))
+        group.geom.append((amin, inc, float(msg.range_min), float(msg.range_max)))
+        assert group.ranges is not None
+        group.ranges.append(ranges)
+
+    def _majority(self) -> _Width | None:
+        """The beam count most scans have (the first seen on a tie); the others counted as dropped."""
+        if not self.widths:
+            return None
+        best = max(self.widths.values(), key=lambda g: len(g.stamps))  # max keeps the first of equals
+        dropped = sum(len(g.stamps) for g in self.widths.values() if g is not best)
+        if dropped:
+            self.warnings["beams_changed_dropped"] += dropped
+        self.widths = {}
+        return best
 
     def result(self) -> Scans | None:
-        if self.ranges is None or not self.stamps:
+        group = self._majority()
+        if group is None or group.ranges is None or not group.stamps:
             return None
-        ok = np.asarray(self.consistent, dtype=bool)
-        ranges = self.ranges.trimmed()
-        self.ranges = None  # the arrays below are the only copy from here on
-        geom = np.asarray(self.geom, dtype=np.float64)
+        ok = np.asarray(group.consistent, dtype=bool)
+        ranges = group.ranges.trimmed()
+        group.ranges = None  # the arrays below are the only copy from here on
+        geom = np.asarray(group.geom, dtype=np.float64)
         if ok.any():
             if not ok.all():
                 self.warnings["beams_mismatch_dropped"] += int(np.count_nonzero(~ok))
@@ -173,10 +216,11 @@ class ScanAcc(Accumulator):
             self.warnings["angles_inconsistent"] += int(ok.size)
             ok[:] = True
             angle_min, inc, rmin, rmax = geom[0]
+        stamps = np.asarray(group.stamps, dtype=np.float64)
+        log_ns = np.asarray(group.log_ns, dtype=np.int64)
+        ok &= self._near_the_others(stamps, log_ns)
         keep = None if ok.all() else ok
-        stamps = _take(np.asarray(self.stamps, dtype=np.float64), keep)
-        log_ns = _take(np.asarray(self.log_ns, dtype=np.int64), keep)
-        ranges = _take(ranges, keep)
+        stamps, log_ns, ranges = _take(stamps, keep), _take(log_ns, keep), _take(ranges, keep)
         idx, back, rep = order_stamps(stamps)
         if back:
             self.warnings["stamps_reordered"] += back
@@ -191,7 +235,7 @@ class ScanAcc(Accumulator):
             angle_increment=float(inc),
             range_min=float(rmin),
             range_max=float(rmax),
-            frame_id=self.frame_id,
+            frame_id=group.frame_id,
         )
 
 
@@ -238,6 +282,9 @@ class OdomAcc(Accumulator):
         if not sane.all():
             self.warnings["absurd_pose_dropped"] += int(np.count_nonzero(~sane))
             rows, log_ns = rows[sane], log_ns[sane]
+        near = self._near_the_others(rows[:, 0], log_ns)
+        if not near.all():
+            rows, log_ns = rows[near], log_ns[near]
         if rows.shape[0] == 0:
             return None
         idx, back, rep = order_stamps(rows[:, 0])
@@ -305,6 +352,9 @@ class MapAcc(Accumulator):
 
     def result(self) -> tuple[RecordedMap, ...]:
         stamps = np.array([m.stamp for m in self.maps], dtype=np.float64)
+        near = self._near_the_others(stamps, np.array([m.log_ns for m in self.maps], dtype=np.int64))
+        self.maps = [m for m, ok in zip(self.maps, near, strict=True) if ok]
+        stamps = stamps[near]
         idx, back, rep = order_stamps(stamps)
         if back:
             self.warnings["stamps_reordered"] += back

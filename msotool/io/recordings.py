@@ -763,6 +763,23 @@ def _read_all(paths: list[str], settings: Settings | None) -> tuple[list[Target]
     return targets, reads
 
 
+def _span(got: Collected, parts: list[_Part]) -> tuple[int, int]:
+    """The recording's span: of every message, narrowed to the messages kept where some far ones (a log
+    time in 2090 of a bag of 2023, dropped by the accumulators) would stretch it by more than an hour."""
+    start, end = int(got.start_ns or 0), int(got.end_ns or 0)
+    kept = [
+        a.log_ns
+        for p in parts
+        for a in (p.scans, p.odom, p.ground_truth, p.laser_odom)
+        if a is not None and len(a.log_ns)
+    ]
+    if not kept:
+        return start, end
+    lo, hi = min(int(k.min()) for k in kept), max(int(k.max()) for k in kept)
+    far = int(convert.FAR_STAMP_S * 1e9)
+    return (lo if lo - start > far else start), (hi if end - hi > far else end)
+
+
 def _max_cells(settings: Settings | None) -> int:
     return settings.limits.max_cells if settings is not None else convert.MAX_CELLS
 
@@ -774,11 +791,12 @@ def _read_one(target: Target, settings: Settings | None) -> _Read:
         lines = "; ".join(_recording_warnings(got, parts))
         detail = f" ({lines})" if lines else ""
         raise NothingReadable(f"no LaserScan or Odometry message could be read{detail}", str(target.path))
+    start_ns, end_ns = _span(got, parts)
     info = RecordingInfo(
         path=str(target.path),
         format=target.format,
-        start_ns=int(got.start_ns or 0),
-        end_ns=int(got.end_ns or 0),
+        start_ns=start_ns,
+        end_ns=end_ns,
         messages=int(got.messages),
         robots=tuple(p.name for p in parts),
         warnings=_recording_warnings(got, parts),
