@@ -329,7 +329,21 @@ def from_dict(data: dict[str, Any] | None) -> Settings:
     """Settings from a (partial) mapping; missing keys take their defaults; ranges checked."""
     settings: Settings = _build(Settings, data or {})
     check_ranges(settings)
+    check_numbers(settings)
     return settings
+
+
+def check_numbers(settings: Settings) -> None:
+    """Two robots given one DSCT number would be in line to be master at once: a SettingsError."""
+    owner: dict[int, str] = {}
+    for name, robot in sorted(settings.robots.items()):
+        if robot.number is None:
+            continue
+        if robot.number in owner:
+            raise SettingsError(
+                f"robots.{owner[robot.number]}.number and robots.{name}.number are both {robot.number}"
+            )
+        owner[robot.number] = name
 
 
 def parse_override(text: str) -> dict[str, Any]:

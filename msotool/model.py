@@ -206,6 +206,7 @@ class RecordingInfo:
     messages: int
     robots: tuple[str, ...]
     warnings: tuple[str, ...] = ()
+    topics: tuple[str, ...] = ()  # every topic it holds (a settings override naming none is a typo)
 
 
 @dataclass(frozen=True)

@@ -6,11 +6,12 @@ writes it into an output folder atomically (a killed run leaves no half-written 
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import time
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import replace
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from .config import Settings
 from .errors import InputError, OutputError, UsageError
 from .merging import EvidenceMap, apply_mlif, kipm, resolve_frames, uipm
 from .metrics import compute_run_metrics
-from .model import Frame, LayerChange, Pose2D, RobotLog, RobotResult, RunResult, Session
+from .model import Frame, Grid, LayerChange, Pose2D, RobotLog, RobotResult, RunResult, Session
 from .transmission import replay
 
 Progress = Callable[[str], None]
@@ -48,6 +49,52 @@ def known_poses(
     poses.update(session.initial_poses or {})
     poses.update(override or {})
     return {n: p for n, p in poses.items() if n in session.robots}
+
+
+def typo_warnings(
+    session: Session, settings: Settings, initial_poses: Mapping[str, Pose2D] | None
+) -> list[str]:
+    """Names and topics the settings and sidecars give that no recording has: typos, never ignored."""
+    robots = set(session.robots)
+    out: list[str] = []
+
+    def unknown(where: str, names: Iterable[object]) -> None:
+        for n in sorted({str(n) for n in names} - robots):
+            out.append(
+                f"{where} names robot {n!r}, which no recording has (robots: {', '.join(sorted(robots))})"[
+                    :500
+                ]
+            )
+
+    unknown("settings robots.<name>", settings.robots)
+    unknown("initial_poses.yaml", session.initial_poses or {})
+    unknown("--initial-poses", initial_poses or {})
+    net = session.network
+    if net is not None:
+        unknown("dropouts.yaml", {o.robot for o in net.outages} | set(net.failures) | set(net.joins))
+    topics = {t for r in session.recordings for t in r.topics}
+    for name, rs in sorted(settings.robots.items()):
+        for role, topic in sorted(dataclasses.asdict(rs.topics).items()):
+            if topic and topic not in topics:
+                out.append(f"robots.{name}.topics.{role}: topic {topic} is in no recording")
+    return out
+
+
+def _reference_overlap(reference: Grid | None, grid: Grid) -> list[str]:
+    """A reference map whose extent misses the built map's (a wrong origin, another building's map)."""
+    if reference is None or not grid.known_cells:
+        return []
+
+    def box(g: Grid) -> tuple[float, float, float, float]:
+        x, y = g.origin[0], g.origin[1]
+        return x, y, x + g.width * g.resolution, y + g.height * g.resolution
+
+    a, b = box(reference), box(grid)
+    if a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]:
+        return []
+    ref = f"[{a[0]:.1f}, {a[2]:.1f}] x [{a[1]:.1f}, {a[3]:.1f}] m"
+    built = f"[{b[0]:.1f}, {b[2]:.1f}] x [{b[1]:.1f}, {b[3]:.1f}] m"
+    return [f"reference map ({ref}) does not overlap the built map ({built}): its scores mean nothing"]
 
 
 def _message_times_s(log: RobotLog, start_ns: int) -> np.ndarray:
@@ -96,6 +143,7 @@ def run(
 
     for rec in session.recordings:  # what the reader recovered, dropped or reordered
         warnings.update(f"reader: {Path(rec.path).name}: {w}" for w in rec.warnings)
+    warnings.update(typo_warnings(session, settings, initial_poses))
     t0_s = session.start_ns * 1e-9
     duration_s = session.duration_s
     period = settings.transmission.period_s
@@ -163,6 +211,7 @@ def run(
     else:
         global_grid = baseline_grid
     timings["merging"] = time.perf_counter() - t
+    warnings.update(_reference_overlap(session.reference, global_grid))
 
     robots: dict[str, RobotResult] = {}
     for n, a in acquired.items():

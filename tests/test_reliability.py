@@ -579,3 +579,66 @@ def test_the_beam_count_is_the_majoritys_not_the_first_scans(tmp_path: Path) -> 
     log = open_session([str(write(tmp_path / "rec.mcap", "mcap", recs))]).robots["rec"]
     assert log.scans is not None and log.scans.ranges.shape == (19, 90)
     assert log.warnings["scan_beams_changed_dropped"] == 1
+
+
+# --- typos
+
+
+def test_names_and_topics_no_recording_has_are_warnings(tmp_path: Path) -> None:
+    sess = session(tmp_path / "sess")
+    (sess / "dropouts.yaml").write_text("failures:\n  - {robot: r9, at: 1.0}\n")
+    (sess / "initial_poses.yaml").write_text("robots:\n  r0: {initial_pose: [0, 0, 0]}\n  R1: {initial_pose: [1, 0, 0]}\n")
+    settings = {"robots": {"rO": {"number": 1}, "r1": {"topics": {"odom": "/r1/odometry"}}}}
+    (sess / "msotool.yaml").write_text(yaml.safe_dump(settings))
+    out = tmp_path / "out"
+    done = run_bounded("run", str(sess), "-o", str(out))
+    assert done.code == 0, done.stderr
+    warnings = json.loads((out / "report.json").read_text())["warnings"]
+    for typo in (
+        "dropouts.yaml names robot 'r9', which no recording has (robots: r0, r1)",
+        "initial_poses.yaml names robot 'R1'",
+        "settings robots.<name> names robot 'rO'",
+        "robots.r1.topics.odom: topic /r1/odometry is in no recording",
+    ):
+        assert any(w.startswith(typo) for w in warnings), (typo, warnings)
+
+
+def test_two_robots_with_one_dsct_number_are_a_settings_error(tmp_path: Path) -> None:
+    done = run_bounded(
+        "run", str(session(tmp_path / "sess")), "-o", str(tmp_path / "out"),
+        "--set", "robots.r0.number=2", "--set", "robots.r1.number=2",
+    )  # fmt: skip
+    assert done.code == 2
+    assert "robots.r0.number and robots.r1.number are both 2" in one_line_error(done.stderr)
+
+
+def test_a_reference_map_that_misses_the_built_map_is_a_warning(tmp_path: Path) -> None:
+    from corpus import big_png
+
+    sess = session(tmp_path / "sess")
+    big_png(sess / "far.png", side=100)
+    (sess / "reference.yaml").write_text("image: far.png\nresolution: 0.05\norigin: [500.0, 500.0, 0.0]\n")
+    out = tmp_path / "out"
+    done = run_bounded("run", str(sess), "-o", str(out))
+    assert done.code == 0, done.stderr
+    warnings = json.loads((out / "report.json").read_text())["warnings"]
+    assert any(
+        w.startswith("reference map ([500.0, 505.0] x [500.0, 505.0] m) does not overlap") for w in warnings
+    )
+
+
+def test_a_bag_record_header_without_its_time_field_is_skipped(tmp_path: Path) -> None:
+    """Found by fuzzing: a message record whose header lost its ``time`` field raised KeyError."""
+    from io_helpers import robot_recs
+
+    path = write(tmp_path / "rec.bag", "rosbag1", robot_recs("", ros1=True))
+    data = bytearray(path.read_bytes())
+    at = 0
+    for _ in range(10):  # the tenth message record (a scan or an odometry message)
+        at = data.index(b"op=\x02", at + 1)
+    at = data.index(b"time=", at)
+    data[at : at + 5] = b"tima="
+    path.write_bytes(bytes(data))
+    session_ = open_session([str(path)])
+    assert _rows(session_) == 20 + 50 - 1
+    assert "1 records with a damaged header skipped" in session_.recordings[0].warnings[0]

@@ -452,6 +452,8 @@ def read_recording(target: Target, max_cells: int = convert.MAX_CELLS) -> Collec
         msg += f", file truncated at byte {state.size} (incomplete from byte {state.truncated_at})"
     if state.skipped_chunks:
         msg += f", {state.skipped_chunks} damaged chunks skipped"
+    if state.bad_records:
+        msg += f", {state.bad_records} records with a damaged header skipped"
     out.warnings.append(msg)
     if state.messages == 0:
         raise NothingReadable(f"no readable message ({_reason(first_error)})", str(path))
@@ -800,6 +802,7 @@ def _read_one(target: Target, settings: Settings | None) -> _Read:
         messages=int(got.messages),
         robots=tuple(p.name for p in parts),
         warnings=_recording_warnings(got, parts),
+        topics=tuple(sorted(got.types)),
     )
     return _Read(target, info, parts)
 

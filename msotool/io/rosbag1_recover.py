@@ -49,6 +49,7 @@ class ScanState:
     messages: int = 0
     truncated_at: int | None = None  # byte offset of the first incomplete record
     skipped_chunks: int = 0
+    bad_records: int = 0  # records whose header lacks a field or holds a malformed one
     size: int = 0
 
 
@@ -157,6 +158,15 @@ def bound_chunks(reader: Any) -> None:
             chunks[pos] = chunk._replace(decompressor=functools.partial(decompress, kind, size=size))
 
 
+def _add_connection(fields: dict[str, bytes], data: memoryview, state: ScanState) -> None:
+    try:
+        conn = _connection(fields, data)
+    except (KeyError, struct.error, UnicodeDecodeError):  # a damaged connection record: its messages go
+        state.bad_records += 1
+        return
+    state.connections[conn.conn_id] = conn
+
+
 def _connection(fields: dict[str, bytes], data: memoryview) -> BagConnection:
     conn_fields = _fields(bytes(data))
     topic = (conn_fields.get("topic") or fields.get("topic") or b"").decode()
@@ -193,8 +203,7 @@ def scan_bag(path: str | Path, state: ScanState) -> Iterator[tuple[BagConnection
         else:
             end = rec_end
         if op == OP_CONNECTION:
-            conn = _connection(fields, body)
-            state.connections[conn.conn_id] = conn
+            _add_connection(fields, body, state)
         elif op == OP_MSG_DATA:
             yield from _message(fields, body, state)
         elif op == OP_CHUNK:
@@ -210,8 +219,7 @@ def scan_bag(path: str | Path, state: ScanState) -> Iterator[tuple[BagConnection
                 chunk_end = cend
                 cop = cfields.get("op", b"\x00")[0]
                 if cop == OP_CONNECTION:
-                    conn = _connection(cfields, cbody)
-                    state.connections[conn.conn_id] = conn
+                    _add_connection(cfields, cbody, state)
                 elif cop == OP_MSG_DATA:
                     yield from _message(cfields, cbody, state)
             if chunk_end < len(chunk) and rec_end >= 0:
@@ -223,9 +231,13 @@ def scan_bag(path: str | Path, state: ScanState) -> Iterator[tuple[BagConnection
 def _message(
     fields: dict[str, bytes], body: memoryview, state: ScanState
 ) -> Iterator[tuple[BagConnection, int, memoryview]]:
-    conn = state.connections.get(struct.unpack("<I", fields["conn"])[0])
+    try:
+        conn = state.connections.get(struct.unpack("<I", fields["conn"])[0])
+        sec, nsec = struct.unpack("<II", fields["time"])
+    except (KeyError, struct.error):  # a damaged record header (found by fuzzing): skip the record
+        state.bad_records += 1
+        return
     if conn is None:
         return
-    sec, nsec = struct.unpack("<II", fields["time"])
     state.messages += 1
     yield conn, sec * 1_000_000_000 + nsec, body
