@@ -587,7 +587,8 @@ def test_the_beam_count_is_the_majoritys_not_the_first_scans(tmp_path: Path) -> 
 def test_names_and_topics_no_recording_has_are_warnings(tmp_path: Path) -> None:
     sess = session(tmp_path / "sess")
     (sess / "dropouts.yaml").write_text("failures:\n  - {robot: r9, at: 1.0}\n")
-    (sess / "initial_poses.yaml").write_text("robots:\n  r0: {initial_pose: [0, 0, 0]}\n  R1: {initial_pose: [1, 0, 0]}\n")
+    poses = {"robots": {"r0": {"initial_pose": [0, 0, 0]}, "R1": {"initial_pose": [1, 0, 0]}}}
+    (sess / "initial_poses.yaml").write_text(yaml.safe_dump(poses))
     settings = {"robots": {"rO": {"number": 1}, "r1": {"topics": {"odom": "/r1/odometry"}}}}
     (sess / "msotool.yaml").write_text(yaml.safe_dump(settings))
     out = tmp_path / "out"
