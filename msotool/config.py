@@ -142,6 +142,13 @@ class MetricsSettings:
 
 
 @dataclass(frozen=True)
+class LimitsSettings:
+    """Bounds on what one input may make msotool allocate (docs/reliability.md, Bounds)."""
+
+    max_cells: int = 25_000_000  # cells of one map image or OccupancyGrid message (5000 x 5000)
+
+
+@dataclass(frozen=True)
 class RobotSettings:
     number: int | None = None  # DSCT number; default: order of sorted names
     topics: TopicOverrides = field(default_factory=TopicOverrides)  # overrides any guess of the reader
@@ -156,6 +163,7 @@ class Settings:
     transmission: TransmissionSettings = field(default_factory=TransmissionSettings)
     merging: MergingSettings = field(default_factory=MergingSettings)
     metrics: MetricsSettings = field(default_factory=MetricsSettings)
+    limits: LimitsSettings = field(default_factory=LimitsSettings)
     robots: dict[str, RobotSettings] = field(default_factory=dict)
 
 
@@ -271,6 +279,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "metrics.tegm_fraction": (0.0, 1.0, False, True),
     "metrics.rpe_delta_m": (0.0, 1e6, False, True),
     "metrics.precision_tolerance_cells": (0, 100, True, True),
+    "limits.max_cells": (1, 10**10, True, True),
 }
 
 
@@ -302,7 +311,21 @@ def from_dict(data: dict[str, Any] | None) -> Settings:
     """Settings from a (partial) mapping; missing keys take their defaults; ranges checked."""
     settings: Settings = _build(Settings, data or {})
     check_ranges(settings)
+    check_numbers(settings)
     return settings
+
+
+def check_numbers(settings: Settings) -> None:
+    """Two robots given one DSCT number would be in line to be master at once: a SettingsError."""
+    owner: dict[int, str] = {}
+    for name, robot in sorted(settings.robots.items()):
+        if robot.number is None:
+            continue
+        if robot.number in owner:
+            raise SettingsError(
+                f"robots.{owner[robot.number]}.number and robots.{name}.number are both {robot.number}"
+            )
+        owner[robot.number] = name
 
 
 def parse_override(text: str) -> dict[str, Any]:

@@ -15,6 +15,7 @@ import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import yaml
 from io_helpers import HUMBLE, T0_NS, Rec, robot_recs, scan_msg, write
@@ -177,6 +178,81 @@ def snapshot(root: Path) -> dict[Path, float]:
     return {p: p.stat().st_mtime_ns for p in root.rglob("*") if p.is_file()}
 
 
+def bag_bomb(path: Path, kind: str, declare: int | None = None) -> Path:
+    """A ROS 1 bag of ``kind`` (bz2 or lz4) chunks whose third chunk is a bomb.
+
+    The bomb's chunk holds its real records followed by GBs of zeros in a few kB of compressed data (bz2:
+    4 GiB in concatenated streams; lz4: 256 MiB in one frame). With ``declare`` its header declares that
+    uncompressed size instead of the true one.
+    """
+    import bz2
+
+    import lz4.frame
+    from io_helpers import NOETIC
+    from rosbags.rosbag1 import Writer as Writer1
+
+    w = Writer1(path)
+    w.set_compression(Writer1.CompressionFormat[kind.upper()])
+    w.chunk_threshold = 4096
+    plain, done = w.compressor, []
+
+    def compressor(data: bytes) -> bytes:
+        done.append(1)
+        if len(done) != 3:
+            return plain(data)
+        if kind == "bz2":
+            return plain(data) + bz2.compress(bytes(16 << 20), 9) * 256
+        return bytes(lz4.frame.compress(data + bytes(256 << 20)))
+
+    w.compressor = compressor
+    with w:
+        conns: dict[str, Any] = {}
+        for r in sorted(robot_recs("", ros1=True, scans=60, odoms=150), key=lambda r: r.log_ns):
+            if r.topic not in conns:
+                conns[r.topic] = w.add_connection(r.topic, r.msgtype, typestore=NOETIC)
+            w.write(conns[r.topic], r.log_ns, NOETIC.serialize_ros1(r.msg, r.msgtype))
+    if declare is not None:  # the size field of the third chunk's header, rewritten in place
+        from msotool.io.rosbag1_recover import _records
+
+        data = bytearray(path.read_bytes())
+        chunks = [pos for pos, f, _b, _e in _records(bytes(data), 13) if f.get("op") == b"\x05"]
+        size_at = data.index(b"size=", chunks[2]) + 5
+        data[size_at : size_at + 4] = declare.to_bytes(4, "little")
+        path.write_bytes(bytes(data))
+    return path
+
+
+def big_png(path: Path, side: int = 20000) -> Path:
+    """A valid grey PNG of ``side`` x ``side`` free pixels in a few hundred kB (zlib of zero rows)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body))
+
+    z = zlib.compressobj(9)
+    row = b"\x00" + b"\xfe" * side  # filter byte 0, then free (254) pixels
+    idat = b"".join(z.compress(row) for _ in range(side)) + z.flush()
+    ihdr = struct.pack(">IIBBBBB", side, side, 8, 0, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", idat) + chunk(b"IEND", b""))
+    return path
+
+
+def _reference(image: str, make: Callable[[Path], object] | None = None) -> Callable[[Path], list[str]]:
+    """A session whose folder holds reference.yaml pointing at ``image`` (built by ``make`` if given)."""
+
+    def build(tmp: Path) -> list[str]:
+        sess = session(tmp / "sess", robots=("r0",))
+        if make is not None:
+            make(sess / image)
+        doc = {"image": image, "resolution": 0.05, "origin": [0.0, 0.0, 0.0], "negate": 0}
+        doc |= {"occupied_thresh": 0.65, "free_thresh": 0.196}
+        (sess / "reference.yaml").write_text(yaml.safe_dump(doc))
+        return _run(sess, tmp)
+
+    return build
+
+
 LAUGHS = "a: &a [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
     f"{c}: &{c} [{', '.join([f'*{p}'] * 10)}]\n" for p, c in zip("abcdefgh", "bcdefghi", strict=True)
 )  # "billion laughs": 10**9 leaves from under 400 bytes
@@ -189,7 +265,7 @@ class Case:
     name: str
     build: Callable[[Path], list[str]]
     code: int  # the exit code msotool must give
-    words: str  # what its one line must say (exit != 0) or "" (processed)
+    words: str  # what its one line must say (exit != 0), or a warning its output must hold (exit 0)
 
 
 def _sess_with(tmp: Path, sidecar: str, text: str | bytes) -> Path:
@@ -216,7 +292,30 @@ def _settings(key: str, value: str) -> Callable[[Path], list[str]]:
     return build
 
 
+def _bag(kind: str, declare: int | None = None) -> Callable[[Path], list[str]]:
+    return lambda t: ["inspect", "--json", str(bag_bomb(t / "rec.bag", kind, declare))]
+
+
+def _sparse_extra(tmp: Path) -> list[str]:
+    bag = write(tmp / "sess" / "r0", "rosbag2", tiny_robot("r0"))
+    with open(bag / "disk.img", "wb") as fh:  # 100 GiB that take no disk: a sparse file
+        fh.truncate(100 << 30)
+    return _run(tmp / "sess", tmp)
+
+
 CASES: tuple[Case, ...] = (
+    Case("rosbag2 folder with a sparse 100 GiB extra file", _sparse_extra, 0, ""),
+    Case("reference map of 20000 x 20000 pixels", _reference("big.png", big_png), 3, "limits.max_cells"),
+    Case("reference map image /dev/zero", _reference("/dev/zero"), 3, "not a regular file"),
+    Case(
+        "PGM header of 10^6 x 10^6 pixels",
+        _reference("huge.pgm", lambda p: p.write_bytes(b"P5\n1000000 1000000\n255\n" + bytes(100))),
+        3,
+        "limits.max_cells",
+    ),
+    Case("bz2 chunk bomb in a ROS 1 bag", _bag("bz2"), 0, "1 damaged chunks skipped"),
+    Case("lz4 chunk bomb in a ROS 1 bag", _bag("lz4"), 0, "1 damaged chunks skipped"),
+    Case("ROS 1 chunk declaring 4 GiB", _bag("bz2", 0xFFFFFFFF), 0, "chunk declares 4294967295 bytes"),
     *(
         Case(
             f"alias bomb in {f}",

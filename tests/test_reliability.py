@@ -7,6 +7,7 @@ import math
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 from corpus import (
@@ -21,12 +22,12 @@ from corpus import (
     snapshot,
     tiny_robot,
 )
-from io_helpers import Rec, write
+from io_helpers import T0_NS, Rec, write
 
-from msotool import pipeline
+from msotool import config, pipeline
 from msotool.config import Settings
 from msotool.errors import InputError, UsageError
-from msotool.io import outdir
+from msotool.io import convert, outdir
 from msotool.io.recordings import open_session
 from msotool.io.sidecars import load_initial_poses
 
@@ -425,6 +426,8 @@ def test_corpus_case(case: Case, tmp_path: Path) -> None:
     assert done.code == case.code, done.stderr
     if case.code:
         assert case.words in one_line_error(done.stderr)
+    else:
+        assert case.words in done.stdout + done.stderr
     assert done.peak_rss_bytes is not None and done.peak_rss_bytes < PEAK_RSS_BYTES
     changed = [p for p, m in snapshot(tmp_path).items() if before.get(p) != m]
     assert all((tmp_path / "out") in p.parents for p in changed), changed
@@ -471,3 +474,172 @@ def test_absurd_poses_and_times_are_dropped_and_counted(tmp_path: Path) -> None:
     assert session_.duration_s < 10  # the year-2500 message does not stretch the session
     done = run_bounded("run", str(path), "-o", str(tmp_path / "out"))
     assert done.code == 0, done.stderr
+
+
+@pytest.mark.parametrize("kind", ["bz2", "lz4"])
+def test_an_intact_compressed_bag_is_read_by_the_bounded_indexed_reader(tmp_path: Path, kind: str) -> None:
+    from io_helpers import robot_recs
+
+    from msotool.io import rosbag1_recover
+
+    path = write(tmp_path / "rec.bag", "rosbag1", robot_recs("", ros1=True), compression=kind)
+    session_ = open_session([str(path)])
+    assert _rows(session_) == 20 + 50 and session_.recordings[0].warnings == ()
+    import bz2
+
+    import lz4.frame
+
+    packed = bz2.compress(bytes(11)) if kind == "bz2" else lz4.frame.compress(bytes(11))
+    with pytest.raises(ValueError, match="beyond its declared 10 bytes"):
+        rosbag1_recover.decompress(kind, packed, 10)
+
+
+def _grid_recording(path: Path, maps: int, side: int) -> Path:
+    import numpy as np
+    from io_helpers import GRID_T, grid_msg
+
+    recs = tiny_robot("")
+    for i in range(maps):  # each map differs from the one before (a growing SLAM map)
+        cells = np.zeros((side, side), dtype=np.int8)
+        cells.flat[i] = 100
+        t = T0_NS + 10_000_000 + i * 100_000_000
+        recs.append(Rec("/map", GRID_T, t, grid_msg(t, cells, 0.05, (0.0, 0.0))))
+    return write(path, "mcap", recs)
+
+
+def test_an_occupancy_grid_over_the_cell_budget_is_dropped_and_counted(tmp_path: Path) -> None:
+    path = _grid_recording(tmp_path / "rec.mcap", maps=3, side=100)
+    log = open_session([str(path)], config.load(overrides=["limits.max_cells=5000"])).robots["rec"]
+    assert log.warnings["map_too_many_cells_dropped"] == 3 and not log.maps
+    log = open_session([str(path)]).robots["rec"]  # the default budget keeps them
+    assert len(log.maps or ()) == 3 and "map_too_many_cells_dropped" not in log.warnings
+
+
+def test_recorded_maps_are_thinned_to_a_bounded_number_of_cells(tmp_path: Path) -> None:
+    path = _grid_recording(tmp_path / "rec.mcap", maps=20, side=10)
+    log = open_session([str(path)], config.load(overrides=["limits.max_cells=100"])).robots["rec"]
+    maps = log.maps or ()
+    assert 4 <= len(maps) <= convert.MAPS_KEPT_CELLS  # never more than 8 budgets' worth of cells
+    assert maps[-1].grid.cells.flat[19] == 100  # the newest map is kept
+    assert log.warnings["map_thinned_dropped"] == 20 - len(maps)
+
+
+def test_a_reference_map_is_checked_against_limits_max_cells(tmp_path: Path) -> None:
+    from corpus import big_png
+
+    from msotool.io import mapfile
+
+    assert mapfile.MAX_CELLS == convert.MAX_CELLS == Settings().limits.max_cells
+    big_png(tmp_path / "m.png", side=200)
+    (tmp_path / "m.yaml").write_text("image: m.png\nresolution: 0.05\norigin: [0, 0, 0]\n")
+    assert mapfile.load_map(tmp_path / "m.yaml").cells.shape == (200, 200)
+    with pytest.raises(InputError, match=r"200 x 200 pixels is over limits.max_cells \(39999\)"):
+        mapfile.load_map(tmp_path / "m.yaml", max_cells=39_999)
+
+
+def test_a_recordings_hash_covers_its_own_files_only(tmp_path: Path) -> None:
+    bag = write(tmp_path / "sess" / "r0", "rosbag2", tiny_robot("r0"))
+    (tmp_path / "sess" / "msotool.yaml").write_text("seed: 1\n")
+    before = {p: pipeline.file_sha256(p) for p in (bag, tmp_path / "sess")}
+    (bag / "core.dump").write_bytes(b"stray")  # not part of the recording
+    assert {p: pipeline.file_sha256(p) for p in before} == before
+    (db3,) = bag.glob("*.db3")
+    db3.write_bytes(db3.read_bytes() + b"\0")
+    (tmp_path / "sess" / "msotool.yaml").write_text("seed: 2\n")
+    after = {p: pipeline.file_sha256(p) for p in before}
+    assert after[bag] != before[bag] and after[tmp_path / "sess"] != before[tmp_path / "sess"]
+
+
+def test_stamps_far_from_the_recordings_others_are_dropped_and_counted(tmp_path: Path) -> None:
+    from io_helpers import ODOM_T, odom_msg
+
+    month = 30 * 86400 * 10**9
+    recs = tiny_robot("")
+    odoms = [r for r in recs if r.topic == "/odom"]
+    bad = odoms[5]  # a header stamp a month late (a clock jump), its log time fine
+    recs[recs.index(bad)] = Rec(bad.topic, ODOM_T, bad.log_ns, odom_msg(bad.log_ns + month, 0, 0, 0, 0, 0))
+    scans = [r for r in recs if r.topic == "/scan"]
+    late = scans[3]  # a log time a month late (inside 1970-2100)
+    recs[recs.index(late)] = Rec(late.topic, late.msgtype, late.log_ns + month, late.msg)
+    session_ = open_session([str(write(tmp_path / "rec.mcap", "mcap", recs))])
+    log = session_.robots["rec"]
+    assert len(log.odom or ()) == 49 and log.warnings["odom_stamp_far_dropped"] == 1
+    assert len(log.scans or ()) == 19 and log.warnings["scan_log_time_far_dropped"] == 1
+    assert session_.duration_s < 10  # the late message does not stretch the session to a month
+
+
+def test_the_beam_count_is_the_majoritys_not_the_first_scans(tmp_path: Path) -> None:
+    from io_helpers import scan_msg
+
+    recs = tiny_robot("")
+    first = next(r for r in recs if r.topic == "/scan")
+    bogus = scan_msg(first.log_ns, np.ones(2000, dtype=np.float32))  # 2000 beams, under MAX_BEAMS
+    bogus.angle_increment = (bogus.angle_max - bogus.angle_min) / 1999
+    recs[recs.index(first)] = Rec(first.topic, first.msgtype, first.log_ns, bogus)
+    log = open_session([str(write(tmp_path / "rec.mcap", "mcap", recs))]).robots["rec"]
+    assert log.scans is not None and log.scans.ranges.shape == (19, 90)
+    assert log.warnings["scan_beams_changed_dropped"] == 1
+
+
+# --- typos
+
+
+def test_names_and_topics_no_recording_has_are_warnings(tmp_path: Path) -> None:
+    sess = session(tmp_path / "sess")
+    (sess / "dropouts.yaml").write_text("failures:\n  - {robot: r9, at: 1.0}\n")
+    poses = {"robots": {"r0": {"initial_pose": [0, 0, 0]}, "R1": {"initial_pose": [1, 0, 0]}}}
+    (sess / "initial_poses.yaml").write_text(yaml.safe_dump(poses))
+    settings = {"robots": {"rO": {"number": 1}, "r1": {"topics": {"odom": "/r1/odometry"}}}}
+    (sess / "msotool.yaml").write_text(yaml.safe_dump(settings))
+    out = tmp_path / "out"
+    done = run_bounded("run", str(sess), "-o", str(out))
+    assert done.code == 0, done.stderr
+    warnings = json.loads((out / "report.json").read_text())["warnings"]
+    for typo in (
+        "dropouts.yaml names robot 'r9', which no recording has (robots: r0, r1)",
+        "initial_poses.yaml names robot 'R1'",
+        "settings robots.<name> names robot 'rO'",
+        "robots.r1.topics.odom: topic /r1/odometry is in no recording",
+    ):
+        assert any(w.startswith(typo) for w in warnings), (typo, warnings)
+
+
+def test_two_robots_with_one_dsct_number_are_a_settings_error(tmp_path: Path) -> None:
+    done = run_bounded(
+        "run", str(session(tmp_path / "sess")), "-o", str(tmp_path / "out"),
+        "--set", "robots.r0.number=2", "--set", "robots.r1.number=2",
+    )  # fmt: skip
+    assert done.code == 2
+    assert "robots.r0.number and robots.r1.number are both 2" in one_line_error(done.stderr)
+
+
+def test_a_reference_map_that_misses_the_built_map_is_a_warning(tmp_path: Path) -> None:
+    from corpus import big_png
+
+    sess = session(tmp_path / "sess")
+    big_png(sess / "far.png", side=100)
+    (sess / "reference.yaml").write_text("image: far.png\nresolution: 0.05\norigin: [500.0, 500.0, 0.0]\n")
+    out = tmp_path / "out"
+    done = run_bounded("run", str(sess), "-o", str(out))
+    assert done.code == 0, done.stderr
+    warnings = json.loads((out / "report.json").read_text())["warnings"]
+    assert any(
+        w.startswith("reference map ([500.0, 505.0] x [500.0, 505.0] m) does not overlap") for w in warnings
+    )
+
+
+def test_a_bag_record_header_without_its_time_field_is_skipped(tmp_path: Path) -> None:
+    """Found by fuzzing: a message record whose header lost its ``time`` field raised KeyError."""
+    from io_helpers import robot_recs
+
+    path = write(tmp_path / "rec.bag", "rosbag1", robot_recs("", ros1=True))
+    data = bytearray(path.read_bytes())
+    at = 0
+    for _ in range(10):  # the tenth message record (a scan or an odometry message)
+        at = data.index(b"op=\x02", at + 1)
+    at = data.index(b"time=", at)
+    data[at : at + 5] = b"tima="
+    path.write_bytes(bytes(data))
+    session_ = open_session([str(path)])
+    assert _rows(session_) == 20 + 50 - 1
+    assert "1 records with a damaged header skipped" in session_.recordings[0].warnings[0]

@@ -32,7 +32,7 @@ from ..model import (
 from . import convert
 from . import topics as tp
 from .mcap_recover import StreamState, is_mcap, stream_messages
-from .rosbag1_recover import BagFormatError, ScanState, scan_bag
+from .rosbag1_recover import BagFormatError, ScanState, bound_chunks, scan_bag
 
 RECORDING_SUFFIXES = (".mcap", ".bag", ".db3")
 SQLITE_MAGIC = b"SQLite format 3\x00"
@@ -66,6 +66,7 @@ class Collected:
     warnings: list[str] = field(default_factory=list)
     undecodable: Counter[str] = field(default_factory=Counter)
     bad_time: Counter[str] = field(default_factory=Counter)  # topic -> messages logged before 1970/after 2100
+    max_cells: int = convert.MAX_CELLS  # limits.max_cells: the largest OccupancyGrid message kept
 
     def add(self, topic: str, log_ns: int, msg: Any) -> None:
         if not _sane_log_ns(log_ns):
@@ -73,7 +74,7 @@ class Collected:
             return
         acc = self.accs.get(topic)
         if acc is None:
-            acc = convert.make_accumulator(topic, tp.normalize_type(self.types[topic]))
+            acc = convert.make_accumulator(topic, tp.normalize_type(self.types[topic]), self.max_cells)
             self.accs[topic] = acc
         try:
             acc.add(log_ns, msg)
@@ -123,6 +124,36 @@ def _bare_storage(path: Path, strict: bool) -> tuple[Path, ...]:
         if not all(pattern.fullmatch(p.name) for p in files):
             return ()
     return tuple(files)
+
+
+SIDECAR_SUFFIXES = (".yaml", ".yml", ".pgm", ".png")  # a session folder's settings, sidecars, reference map
+
+
+def recording_files(path: Path) -> list[Path]:
+    """The files a recording or session folder is made of (its hash covers these, sorted).
+
+    A file itself; a rosbag2 directory's metadata.yaml and the storage files it names, or its bare storage
+    files; a session folder's recordings' files and its sidecars. Never the rest of a folder: a stray file
+    there (a core dump, a sparse disk image) is not part of the recording.
+    """
+    if not path.is_dir():
+        return [path]
+    if bare := _bare_storage(path, strict=False):
+        return list(bare)
+    if (path / "metadata.yaml").is_file():
+        try:
+            named = _rosbag2_metadata(path).get("relative_file_paths") or []
+            files = {path / Path(str(p)).name for p in named}
+        except (InputError, TypeError, AttributeError):
+            files = set()
+        return [path / "metadata.yaml", *sorted(f for f in files if f.is_file())]
+    found = [p for p in path.iterdir() if p.is_file() and p.suffix.lower() in SIDECAR_SUFFIXES]
+    try:
+        for target in _folder_targets(path, str(path)):
+            found += recording_files(target.path)
+    except InputError:
+        pass
+    return sorted(set(found))
 
 
 def _regular(path: Path, raw: str) -> None:
@@ -213,6 +244,9 @@ def _read_anyreader(target: Target, out: Collected) -> None:
 
     default = _typestore("ros1" if target.format == "rosbag1" else "ros2")
     with AnyReader([target.path], default_typestore=default) as reader:
+        if target.format == "rosbag1":
+            for sub in reader.readers:  # rosbags decompresses chunks unbounded: a bz2 bomb's GBs
+                bound_chunks(sub)
         for conn in reader.connections:
             out.types.setdefault(conn.topic, conn.msgtype)
         wanted = set(tp.wanted_topics(out.types))
@@ -384,17 +418,20 @@ class NothingReadable(InputError):
     """A recording that holds no readable message at all (left out of a session with other recordings)."""
 
 
-def read_recording(target: Target) -> Collected:
-    """Read one recording into per-topic arrays, recovering what a damaged file still holds."""
+def read_recording(target: Target, max_cells: int = convert.MAX_CELLS) -> Collected:
+    """Read one recording into per-topic arrays, recovering what a damaged file still holds.
+
+    ``max_cells`` (``limits.max_cells``) bounds each OccupancyGrid message kept.
+    """
     _check_file(target)
     path = target.path
     if target.bare:
-        return _read_bare(path, list(target.bare))
+        return _read_bare(path, list(target.bare), max_cells)
     if target.format == "mcap":
-        return _read_mcaps(path, [path])
+        return _read_mcaps(path, [path], max_cells)
     if target.format == "rosbag2" and (mcaps := _rosbag2_mcap_files(path)):
-        return _read_mcaps(path, mcaps)
-    out = Collected()
+        return _read_mcaps(path, mcaps, max_cells)
+    out = Collected(max_cells=max_cells)
     try:
         _read_anyreader(target, out)
         return out
@@ -404,29 +441,31 @@ def read_recording(target: Target) -> Collected:
         first_error = exc
     if target.format != "rosbag1":
         raise InputError(f"cannot read recording ({_reason(first_error)})", str(path))
-    out = Collected()
+    out = Collected(max_cells=max_cells)
     try:
         state = _read_bag_scan(path, out)
     except BagFormatError as exc:
         raise InputError(str(exc), str(path)) from None
-    msg = f"index unreadable ({_reason(first_error)}): recovered {state.messages} messages"
+    msg = f"indexed read failed ({_reason(first_error)}): recovered {state.messages} messages"
     msg += " by scanning chunks"
     if state.truncated_at is not None:
         msg += f", file truncated at byte {state.size} (incomplete from byte {state.truncated_at})"
     if state.skipped_chunks:
         msg += f", {state.skipped_chunks} damaged chunks skipped"
+    if state.bad_records:
+        msg += f", {state.bad_records} records with a damaged header skipped"
     out.warnings.append(msg)
     if state.messages == 0:
         raise NothingReadable(f"no readable message ({_reason(first_error)})", str(path))
     return out
 
 
-def _read_bare(path: Path, files: list[Path]) -> Collected:
+def _read_bare(path: Path, files: list[Path], max_cells: int) -> Collected:
     """A rosbag2 recording without metadata.yaml, read from its storage files (as ``ros2 bag reindex``)."""
     if files[0].suffix.lower() == ".mcap":
-        out = _read_mcaps(path, files)
+        out = _read_mcaps(path, files, max_cells)
     else:
-        out = Collected()
+        out = Collected(max_cells=max_cells)
         for f in files:
             _read_sqlite(f, out)
     what = "file" if len(files) == 1 else f"{len(files)} files"
@@ -476,9 +515,9 @@ def _read_sqlite_tables(con: Any, out: Collected) -> None:
         out.add(name, int(log_ns), msg)
 
 
-def _read_mcaps(path: Path, files: list[Path]) -> Collected:
+def _read_mcaps(path: Path, files: list[Path], max_cells: int) -> Collected:
     """Every MCAP file of a recording, CRC-checked chunk by chunk; damage is skipped and counted."""
-    out = Collected()
+    out = Collected(max_cells=max_cells)
     damage = []
     for file in files:
         if not file.is_file():
@@ -726,21 +765,44 @@ def _read_all(paths: list[str], settings: Settings | None) -> tuple[list[Target]
     return targets, reads
 
 
+def _span(got: Collected, parts: list[_Part]) -> tuple[int, int]:
+    """The recording's span: of every message, narrowed to the messages kept where some far ones (a log
+    time in 2090 of a bag of 2023, dropped by the accumulators) would stretch it by more than an hour."""
+    start, end = int(got.start_ns or 0), int(got.end_ns or 0)
+    kept = [
+        a.log_ns
+        for p in parts
+        for a in (p.scans, p.odom, p.ground_truth, p.laser_odom)
+        if a is not None and len(a.log_ns)
+    ]
+    if not kept:
+        return start, end
+    lo, hi = min(int(k.min()) for k in kept), max(int(k.max()) for k in kept)
+    far = int(convert.FAR_STAMP_S * 1e9)
+    return (lo if lo - start > far else start), (hi if end - hi > far else end)
+
+
+def _max_cells(settings: Settings | None) -> int:
+    return settings.limits.max_cells if settings is not None else convert.MAX_CELLS
+
+
 def _read_one(target: Target, settings: Settings | None) -> _Read:
-    got = read_recording(target)
+    got = read_recording(target, _max_cells(settings))
     parts = _parts(target, got, settings)
     if not any(p.scans is not None or p.odom is not None or p.laser_odom is not None for p in parts):
         lines = "; ".join(_recording_warnings(got, parts))
         detail = f" ({lines})" if lines else ""
         raise NothingReadable(f"no LaserScan or Odometry message could be read{detail}", str(target.path))
+    start_ns, end_ns = _span(got, parts)
     info = RecordingInfo(
         path=str(target.path),
         format=target.format,
-        start_ns=int(got.start_ns or 0),
-        end_ns=int(got.end_ns or 0),
+        start_ns=start_ns,
+        end_ns=end_ns,
         messages=int(got.messages),
         robots=tuple(p.name for p in parts),
         warnings=_recording_warnings(got, parts),
+        topics=tuple(sorted(got.types)),
     )
     return _Read(target, info, parts)
 
@@ -762,7 +824,7 @@ def _check_same_robot(reads: list[_Read]) -> None:
                 raise InputError(f"robot {name!r} is in two recordings at the same time: {f0} and {f1}", f1)
 
 
-def _sidecars(folders: list[Path]) -> dict[str, Any]:
+def _sidecars(folders: list[Path], max_cells: int) -> dict[str, Any]:
     from . import sidecars
 
     found: dict[str, Any] = {}
@@ -774,7 +836,7 @@ def _sidecars(folders: list[Path]) -> dict[str, Any]:
         if (p := folder / "reference.yaml").is_file():
             from .mapfile import load_map
 
-            found["reference"] = load_map(p)
+            found["reference"] = load_map(p, max_cells)
         if (p := folder / "msotool.yaml").is_file():
             found["settings_file"] = str(p)
     return found
@@ -792,7 +854,7 @@ def open_session(paths: list[str], settings: Settings | None = None) -> Session:
         robots=robots,
         start_ns=min(starts) if starts else 0,
         end_ns=max(ends) if ends else 0,
-        **_sidecars(folders),
+        **_sidecars(folders, _max_cells(settings)),
     )
 
 
