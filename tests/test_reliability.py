@@ -113,7 +113,7 @@ def test_a_failure_inside_a_run_keeps_the_old_output_and_leaves_no_partial(
     pipeline.write_run(tiny_result, out)
     before = snapshot(out)
 
-    def broken(*_a: object, **_k: object) -> None:  # a failure in the figures, after maps and trajectories were written
+    def broken(*_a: object, **_k: object) -> None:  # a failure in the figures, after the maps were written
         raise ValueError("figure failed")
 
     monkeypatch.setattr("msotool.report.write_outputs", broken)
