@@ -15,13 +15,14 @@ from ..config import EkfSettings
 from ..model import wrap_angle
 from ..se2 import between
 
-MAX_SCAN_OFFSET_S = 0.25
-BIAS_HORIZON_S = 10.0
-LONG_LAG_S = 10.0
-SLOPE_BOUND_SE = 0.5  # standard errors added to the measured wheel rate
+MAX_SCAN_OFFSET_S = 0.25  # the scan stamps' offset is searched within ±this
 SCALE_TOLERANCE = 5e-3  # distance scale errors below this are not corrected
 YAW_TOLERANCE = np.array([5e-3, 5e-4])  # nor yaw gain errors, nor yaw biases (rad/s) below these
 NOISE_FLOOR = np.array([3e-3, 3e-3, 1e-4])  # std per √s (m, m, rad): no wheel noise estimate goes below
+MIN_NOISE_INTERVALS = 20  # scan spans the noise is measured over, at least
+NOISE_SPAN = 10  # scans per span
+TRIM_SHARE = 0.05  # the worst share of spans left out of the noise
+SLIP_LEVER_M = 0.2  # a turn counts as this much travel
 
 
 def twist_noise(stamps: np.ndarray, twist_var: np.ndarray, settings: EkfSettings) -> np.ndarray:
@@ -256,9 +257,3 @@ def measured_noise(
     keep = e2 <= np.quantile(e2, 1.0 - TRIM_SHARE, axis=0)
     var = np.maximum((e2 * keep).sum(axis=0) / np.maximum(keep.sum(axis=0), 1), NOISE_FLOOR**2)
     return np.vstack([var, var])
-
-
-MIN_NOISE_INTERVALS = 20
-NOISE_SPAN = 10  # scans
-TRIM_SHARE = 0.05
-SLIP_LEVER_M = 0.2  # a turn counts as this much travel
