@@ -380,6 +380,8 @@ class RunResult:
     layers: tuple[LayerChange, ...] = ()
     reference: Grid | None = None
     metrics: dict[str, float | None] = field(default_factory=dict)
+    # per robot: ATE and RPE of each trajectory against ground truth ({"ate_m": {source: m}, "rpe_m": ...})
+    robot_metrics: dict[str, dict[str, dict[str, float | None]]] = field(default_factory=dict)
     timings_s: dict[str, float] = field(default_factory=dict)
     warnings: Counter[str] = field(default_factory=Counter)
     session_duration_s: float = 0.0

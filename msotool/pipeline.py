@@ -22,7 +22,7 @@ from .acquisition import Acquired, acquire
 from .config import Settings
 from .errors import InputError, OutputError, UsageError
 from .merging import EvidenceMap, apply_mlif, kipm, resolve_frames, uipm
-from .metrics import compute_run_metrics
+from .metrics import compute_run_metrics, robot_metrics
 from .model import Frame, LayerChange, Pose2D, RobotLog, RobotResult, RunResult, Session
 from .transmission import replay
 
@@ -196,10 +196,11 @@ def run(
         session_duration_s=duration_s,
     )
     metrics = compute_run_metrics(result, paths_world, settings.metrics)
+    per_robot = {n: robot_metrics(r, settings.metrics) for n, r in sorted(robots.items())}
     timings["metrics"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_start + read_s
     timings = {"read": read_s, **timings}
-    return replace(result, metrics=metrics, timings_s=timings)
+    return replace(result, metrics=metrics, robot_metrics=per_robot, timings_s=timings)
 
 
 def frames_yaml(frames: Mapping[str, Frame]) -> str:

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
 from .. import se2
 from ..config import MetricsSettings
-from ..model import Grid, RunResult
+from ..errors import MsoError
+from ..model import Grid, RobotResult, RunResult, Trajectory
 from . import exploration, maps
+from .trajectory import ate_m, rpe_m
+
+TRAJECTORY_SOURCES = ("odom", "laser", "ekf")
+TrajectoryErrors = dict[str, dict[str, float | None]]  # {"ate_m": {source: m}, "rpe_m": {source: m}}
 
 
 def compute_map_metrics(
@@ -108,4 +113,42 @@ def compute_run_metrics(
     )
 
 
-__all__ = ["compute_map_metrics", "compute_run_metrics", "evaluate_maps", "exploration", "maps"]
+def robot_metrics(robot: RobotResult, settings: MetricsSettings | None = None) -> TrajectoryErrors:
+    """ATE and RPE (m) of each of a robot's trajectories (odom, laser, ekf) against its ground truth.
+
+    ``{}`` without ground truth; a source is left out where the robot has no such trajectory (or a single
+    pose), and is None where too few stamps are in common with the ground truth to compute it.
+    """
+    gt = robot.ground_truth
+    if gt is None:
+        return {}
+    ate: dict[str, float | None] = {}
+    rpe: dict[str, float | None] = {}
+    if len(gt) >= 2:
+        delta_m = (settings or MetricsSettings()).rpe_delta_m
+        for src in TRAJECTORY_SOURCES:
+            traj: Trajectory | None = getattr(robot, src)
+            if traj is None or len(traj) < 2:
+                continue
+            ate[src] = _or_none(ate_m, traj, gt)
+            rpe[src] = _or_none(rpe_m, traj, gt, delta_m)
+    return {"ate_m": ate, "rpe_m": rpe}
+
+
+def _or_none(metric: Callable[..., float], *args: object) -> float | None:
+    try:
+        return metric(*args)
+    except (ValueError, MsoError):  # too few stamps in common: not computable
+        return None
+
+
+__all__ = [
+    "TRAJECTORY_SOURCES",
+    "TrajectoryErrors",
+    "compute_map_metrics",
+    "compute_run_metrics",
+    "evaluate_maps",
+    "exploration",
+    "maps",
+    "robot_metrics",
+]

@@ -11,12 +11,9 @@ import numpy as np
 
 from .. import __version__
 from ..config import to_dict
-from ..errors import MsoError
-from ..metrics import compute_run_metrics
+from ..metrics import compute_run_metrics, robot_metrics
 from ..metrics.maps import cell_counts
-from ..model import RobotResult, RunResult, Trajectory
-
-TRAJECTORY_SOURCES = ("odom", "laser", "ekf")
+from ..model import RunResult
 
 
 def jsonable(value: Any) -> Any:
@@ -42,43 +39,21 @@ def warning_lines(counts: Mapping[str, int]) -> list[str]:
     return [f"{k} (×{n})" if n > 1 else k for k, n in sorted(counts.items())]
 
 
-def _trajectory_errors(robot: RobotResult, rpe_delta_m: float) -> tuple[dict[str, Any], dict[str, Any]]:
-    """ATE and RPE (m) of each trajectory source against ground truth; {} without ground truth."""
-    gt = robot.ground_truth
-    if gt is None or len(gt) < 2:
-        return {}, {}
-    from ..metrics.trajectory import ate_m, rpe_m
-
-    ate: dict[str, Any] = {}
-    rpe: dict[str, Any] = {}
-    for src in TRAJECTORY_SOURCES:
-        traj: Trajectory | None = getattr(robot, src)
-        if traj is None or len(traj) < 2:
-            continue
-        try:
-            ate[src] = ate_m(traj, gt)
-        except (ValueError, MsoError):  # too few stamps in common: not computable
-            ate[src] = None
-        try:
-            rpe[src] = rpe_m(traj, gt, rpe_delta_m)
-        except (ValueError, MsoError):
-            rpe[src] = None
-    return ate, rpe
-
-
-def robots_block(result: RunResult, rpe_delta_m: float) -> dict[str, Any]:
+def robots_block(result: RunResult) -> dict[str, Any]:
+    """report.json's ``robots``: each robot's folder, map, warnings and (with ground truth) its
+    trajectories' ATE and RPE, as the metrics stage computed them."""
     from ..io.outdir import robot_dirs
 
     dirs = robot_dirs(result.robots)
+    errors = result.robot_metrics or {
+        n: robot_metrics(r, result.settings.metrics) for n, r in result.robots.items()
+    }
     out: dict[str, Any] = {}
     for name in sorted(result.robots):
         r = result.robots[name]
-        ate, rpe = _trajectory_errors(r, rpe_delta_m)
         entry: dict[str, Any] = {"scans": r.scans, "path_length_m": r.ekf.path_length_m()}
         entry["dir"] = f"robots/{dirs[name]}"  # the robot's folder in OUT (the name made safe)
-        if r.ground_truth is not None:
-            entry["ate_m"] = ate
-            entry["rpe_m"] = rpe
+        entry.update(errors.get(name, {}))  # ate_m and rpe_m, with ground truth only
         entry["ground_truth"] = r.ground_truth is not None
         entry["map"] = {"width": r.grid.width, "height": r.grid.height, **cell_counts(r.grid)}
         entry["warnings"] = dict(sorted(r.warnings.items()))
@@ -100,7 +75,7 @@ def report_dict(result: RunResult) -> dict[str, Any]:
         "settings": to_dict(result.settings),
         "settings_hash": result.settings_hash,
         "inputs": list(result.inputs),
-        "robots": robots_block(result, ms.rpe_delta_m),
+        "robots": robots_block(result),
         "transmission": {
             "sent": tx.sent,
             "delivered": tx.delivered,
