@@ -10,10 +10,12 @@ import pytest
 from evo.core import metrics, sync
 from evo.tools import file_interface
 
+from msotool.config import MetricsSettings
 from msotool.errors import InputError
 from msotool.io.tum import load_tum, save_tum
+from msotool.metrics import robot_metrics
 from msotool.metrics.trajectory import ate_m, rpe_m
-from msotool.model import Trajectory
+from msotool.model import Frame, Grid, RobotResult, Trajectory
 
 
 def _pair(seed: int) -> tuple[Trajectory, Trajectory]:
@@ -79,6 +81,22 @@ def test_ate_needs_matching_stamps() -> None:
     far = Trajectory(est.stamps + 1000.0, est.x, est.y, est.yaw)
     with pytest.raises(ValueError):
         ate_m(far, ref)
+
+
+def test_robot_metrics_scores_each_trajectory_against_ground_truth() -> None:
+    ref, est = _pair(6)
+    far = Trajectory(est.stamps + 1000.0, est.x, est.y, est.yaw)
+    grid = Grid(np.zeros((2, 2), np.int8), 0.05, (0.0, 0.0, 0.0))
+    robot = RobotResult("r", ekf=est, grid=grid, frame=Frame.unplaced(), odom=far, ground_truth=ref)
+    errors = robot_metrics(robot, MetricsSettings(rpe_delta_m=2.0))
+    # the laser trajectory is absent: left out; the odometry shares no stamp with ground truth: None
+    assert errors == {
+        "ate_m": {"odom": None, "ekf": ate_m(est, ref)},
+        "rpe_m": {"odom": None, "ekf": rpe_m(est, ref, 2.0)},
+    }
+    assert errors["rpe_m"]["ekf"] != rpe_m(est, ref, 1.0)  # the settings' RPE distance is the one used
+    no_gt = RobotResult("r", ekf=est, grid=grid, frame=Frame.unplaced())
+    assert robot_metrics(no_gt) == {}
 
 
 def test_tum_round_trip_and_errors(tmp_path: Path) -> None:
