@@ -1,4 +1,4 @@
-"""The one place that wires the stages: read → acquisition → transmission → merging → metrics.
+"""The one place that wires the stages: read → acquisition → frames → transmission → merging → metrics.
 
 ``run`` is pure computation over a :class:`Session` and returns a :class:`RunResult`; ``write_run``
 writes it into an output folder atomically (a killed run leaves no half-written folder).
@@ -10,8 +10,9 @@ import hashlib
 import json
 import time
 from collections import Counter
-from collections.abc import Callable, Mapping
-from dataclasses import replace
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,8 +24,8 @@ from .config import Settings
 from .errors import InputError, OutputError, UsageError
 from .merging import EvidenceMap, apply_mlif, kipm, resolve_frames, uipm
 from .metrics import compute_run_metrics, robot_metrics
-from .model import Frame, LayerChange, Pose2D, RobotLog, RobotResult, RunResult, Session
-from .transmission import replay
+from .model import Frame, Grid, LayerChange, Pose2D, RobotLog, RobotResult, RunResult, Session
+from .transmission import Replay, replay
 
 Progress = Callable[[str], None]
 
@@ -78,6 +79,15 @@ def file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+@dataclass(frozen=True)
+class FrameEstimate:
+    """Where each robot's map frame sits in the world, from the acquired maps and the known poses."""
+
+    frames: dict[str, Frame]
+    placed: dict[str, Pose2D]  # the placed robots' frames
+    baseline: Grid | None = None  # uipm's merged map: it estimates frames and merges in one step
+
+
 def run(
     session: Session,
     settings: Settings,
@@ -92,94 +102,22 @@ def run(
     t_start = time.perf_counter()
     if not session.robots:
         raise InputError("no robot found in the recordings", ",".join(r.path for r in session.recordings))
-
     for rec in session.recordings:  # what the reader recovered, dropped or reordered
         warnings.update(f"reader: {Path(rec.path).name}: {w}" for w in rec.warnings)
-    t0_s = session.start_ns * 1e-9
-    duration_s = session.duration_s
-    period = settings.transmission.period_s
-    ticks = np.arange(0.0, duration_s + 1e-9, period) if period > 0 else np.array([duration_s])
-
     say("acquisition")
-    t = time.perf_counter()
-    acquired: dict[str, Acquired] = {}
-    for name in sorted(session.robots):
-        acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, t0_s)
-        warnings.update({f"{name}: {k}": v for k, v in acquired[name].warnings.items()})
-    timings["acquisition"] = time.perf_counter() - t
-
+    with _timed(timings, "acquisition"):
+        acquired = acquire_all(session, settings, warnings)
     say("merging: frames")
-    t = time.perf_counter()
-    grids = {n: a.grid for n, a in acquired.items()}
-    known = known_poses(session, settings, initial_poses)
-    if settings.merging.frames == "known":
-        missing = sorted(set(grids) - set(known))
-        if missing:
-            raise UsageError(f"merging.frames is 'known' but no initial pose for {', '.join(missing)}")
-    if settings.method == "uipm":
-        # known poses only move the finished estimate onto the world (for scoring), never guide it
-        baseline_grid, frames = uipm(grids, settings.merging, known=known, seed=settings.seed)
-    else:
-        frames = resolve_frames(grids, known, settings.merging)
-    placed = {n: f.pose for n, f in frames.items() if f.placed}
-    for n, f in frames.items():
-        if not f.placed:
-            reason = f" ({f.reason})" if f.reason else ""
-            warnings[f"{n}: could not be placed in the world{reason}; left out of the global map"] += 1
-    timings["frames"] = time.perf_counter() - t
-
+    with _timed(timings, "frames"):
+        estimate = estimate_frames(session, settings, acquired, initial_poses, warnings)
     say("transmission")
-    t = time.perf_counter()
-    order = robot_order(sorted(session.robots), settings)
-    spans = {
-        n: ((log.start_ns - session.start_ns) * 1e-9, (log.end_ns - session.start_ns) * 1e-9)
-        for n, log in session.robots.items()
-    }
-    resolution = settings.acquisition.resolution_m
-    windows = {n: a.windows for n, a in acquired.items() if n in placed}
-    rep = replay(
-        windows,
-        session.network,
-        {n: s for n, s in spans.items() if n in placed},
-        [n for n in order if n in placed],
-        settings.transmission,
-        lambda: EvidenceMap(resolution, placed),
-        end_s=duration_s,
-        message_times_s={n: _message_times_s(session.robots[n], session.start_ns) for n in placed},
-    )
-    timings["transmission"] = time.perf_counter() - t
-
+    with _timed(timings, "transmission"):
+        rep = transmit(session, settings, acquired, estimate.placed)
     say("merging")
-    t = time.perf_counter()
-    paths_world = {n: acquired[n].ekf.in_frame(placed[n]).xy for n in placed}
-    layers: tuple[LayerChange, ...] = ()
-    if settings.method == "mso":
-        evidence = rep.global_map
-        assert isinstance(evidence, EvidenceMap)  # replay hands back the map new_map made
-        global_grid, layers = apply_mlif(evidence, paths_world, settings.merging.layers)
-    elif settings.method == "kipm":
-        global_grid = kipm(grids, frames)
-    else:
-        global_grid = baseline_grid
-    timings["merging"] = time.perf_counter() - t
-
-    robots: dict[str, RobotResult] = {}
-    for n, a in acquired.items():
-        log = session.robots[n]
-        frame = frames.get(n, Frame.unplaced())
-        gt = log.ground_truth.trajectory() if log.ground_truth is not None and len(log.ground_truth) else None
-        robots[n] = RobotResult(
-            name=n,
-            ekf=a.ekf,
-            grid=a.grid,
-            frame=frame,
-            odom=a.odom,
-            laser=a.laser,
-            ground_truth=gt,
-            scans=a.scans,
-            warnings=a.warnings,
-        )
-
+    with _timed(timings, "merging"):
+        paths_world = {n: acquired[n].ekf.in_frame(p).xy for n, p in estimate.placed.items()}
+        global_grid, layers = merge(settings, acquired, estimate, rep, paths_world)
+    robots = robot_results(session, acquired, estimate.frames)
     say("metrics")
     t = time.perf_counter()
     result = RunResult(
@@ -190,10 +128,10 @@ def run(
         robots=robots,
         global_grid=global_grid,
         transmission=rep.summary,
-        layers=tuple(layers),
+        layers=layers,
         reference=session.reference,
         warnings=warnings,
-        session_duration_s=duration_s,
+        session_duration_s=session.duration_s,
     )
     metrics = compute_run_metrics(result, paths_world, settings.metrics)
     per_robot = {n: robot_metrics(r, settings.metrics) for n, r in sorted(robots.items())}
@@ -201,6 +139,120 @@ def run(
     timings["total"] = time.perf_counter() - t_start + read_s
     timings = {"read": read_s, **timings}
     return replace(result, metrics=metrics, robot_metrics=per_robot, timings_s=timings)
+
+
+@contextmanager
+def _timed(timings: dict[str, float], stage: str) -> Iterator[None]:
+    t = time.perf_counter()
+    yield
+    timings[stage] = time.perf_counter() - t
+
+
+def tick_times_s(session: Session, settings: Settings) -> np.ndarray:
+    """The transmission ticks, s from the session start (one at its end without a period)."""
+    period = settings.transmission.period_s
+    duration_s = session.duration_s
+    return np.arange(0.0, duration_s + 1e-9, period) if period > 0 else np.array([duration_s])
+
+
+def acquire_all(session: Session, settings: Settings, warnings: Counter[str]) -> dict[str, Acquired]:
+    """The acquisition stage for every robot (by name); their warnings prefixed with the robot's."""
+    ticks = tick_times_s(session, settings)
+    acquired: dict[str, Acquired] = {}
+    for name in sorted(session.robots):
+        acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, session.start_ns * 1e-9)
+        warnings.update({f"{name}: {k}": v for k, v in acquired[name].warnings.items()})
+    return acquired
+
+
+def estimate_frames(
+    session: Session,
+    settings: Settings,
+    acquired: Mapping[str, Acquired],
+    initial_poses: Mapping[str, Pose2D] | None,
+    warnings: Counter[str],
+) -> FrameEstimate:
+    """Each robot's frame in the world: known poses, estimated from the maps, or unplaced (warned)."""
+    grids = {n: a.grid for n, a in acquired.items()}
+    known = known_poses(session, settings, initial_poses)
+    if settings.merging.frames == "known":
+        missing = sorted(set(grids) - set(known))
+        if missing:
+            raise UsageError(f"merging.frames is 'known' but no initial pose for {', '.join(missing)}")
+    baseline = None
+    if settings.method == "uipm":
+        # known poses only move the finished estimate onto the world (for scoring), never guide it
+        baseline, frames = uipm(grids, settings.merging, known=known, seed=settings.seed)
+    else:
+        frames = resolve_frames(grids, known, settings.merging)
+    for n, f in frames.items():
+        if not f.placed:
+            reason = f" ({f.reason})" if f.reason else ""
+            warnings[f"{n}: could not be placed in the world{reason}; left out of the global map"] += 1
+    return FrameEstimate(frames, {n: f.pose for n, f in frames.items() if f.placed}, baseline)
+
+
+def transmit(
+    session: Session, settings: Settings, acquired: Mapping[str, Acquired], placed: Mapping[str, Pose2D]
+) -> Replay:
+    """The transmission stage over the placed robots' windows, into an evidence map in the world frame."""
+    order = robot_order(sorted(session.robots), settings)
+    spans = {
+        n: ((log.start_ns - session.start_ns) * 1e-9, (log.end_ns - session.start_ns) * 1e-9)
+        for n, log in session.robots.items()
+    }
+    resolution = settings.acquisition.resolution_m
+    return replay(
+        {n: a.windows for n, a in acquired.items() if n in placed},
+        session.network,
+        {n: s for n, s in spans.items() if n in placed},
+        [n for n in order if n in placed],
+        settings.transmission,
+        lambda: EvidenceMap(resolution, dict(placed)),
+        end_s=session.duration_s,
+        message_times_s={n: _message_times_s(session.robots[n], session.start_ns) for n in placed},
+    )
+
+
+def merge(
+    settings: Settings,
+    acquired: Mapping[str, Acquired],
+    estimate: FrameEstimate,
+    rep: Replay,
+    paths_world: Mapping[str, np.ndarray],
+) -> tuple[Grid, tuple[LayerChange, ...]]:
+    """The global map by the settings' method, and (mso) what each MLIF layer changed."""
+    if settings.method == "mso":
+        evidence = rep.global_map
+        assert isinstance(evidence, EvidenceMap)  # replay hands back the map new_map made
+        grid, layers = apply_mlif(evidence, paths_world, settings.merging.layers)
+        return grid, tuple(layers)
+    if settings.method == "kipm":
+        return kipm({n: a.grid for n, a in acquired.items()}, estimate.frames), ()
+    assert estimate.baseline is not None  # uipm merged while it estimated the frames
+    return estimate.baseline, ()
+
+
+def robot_results(
+    session: Session, acquired: Mapping[str, Acquired], frames: Mapping[str, Frame]
+) -> dict[str, RobotResult]:
+    """What the run made of each robot, with its ground truth (world frame) where it has one."""
+    robots: dict[str, RobotResult] = {}
+    for n, a in acquired.items():
+        log = session.robots[n]
+        gt = log.ground_truth.trajectory() if log.ground_truth is not None and len(log.ground_truth) else None
+        robots[n] = RobotResult(
+            name=n,
+            ekf=a.ekf,
+            grid=a.grid,
+            frame=frames.get(n, Frame.unplaced()),
+            odom=a.odom,
+            laser=a.laser,
+            ground_truth=gt,
+            scans=a.scans,
+            warnings=a.warnings,
+        )
+    return robots
 
 
 def frames_yaml(frames: Mapping[str, Frame]) -> str:
