@@ -161,6 +161,30 @@ def calibrate_odometry(
     )
     if not fit_scale and not fit_yaw.any():
         return odom_poses
+    scale, gain, bias = _local_fit(dw, dl, mdt, use, scan_stamps[1:], memory_s, fit_scale, fit_yaw)
+    # each odometry increment takes the parameters of the scan interval it ends in
+    inc = between(odom_poses[:-1], odom_poses[1:])
+    k_of = np.clip(np.searchsorted(scan_stamps, odom_stamps[1:], side="left") - 1, 0, len(dw) - 1)
+    k_of[odom_stamps[1:] <= scan_stamps[0]] = 0
+    moving = np.hypot(inc[:, 0], inc[:, 1]) + np.abs(inc[:, 2]) > 1e-9
+    inc[:, :2] *= scale[k_of, None]
+    inc[:, 2] = gain[k_of] * inc[:, 2] + bias[k_of] * np.diff(odom_stamps) * moving
+    warnings["odometry recalibrated against laser odometry"] += 1
+    return _integrate(odom_poses[0], inc)
+
+
+def _local_fit(
+    dw: np.ndarray,
+    dl: np.ndarray,
+    mdt: np.ndarray,
+    use: np.ndarray,
+    t_end: np.ndarray,
+    memory_s: float,
+    fit_scale: bool,
+    fit_yaw: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per scan interval (ending at ``t_end``): the distance scale, yaw gain and yaw bias (rad/s) fitted
+    over the other usable intervals, weighted by their closeness in time (identity where not fitted)."""
     u = use.astype(np.float64)
     # per-interval terms of the normal equations: scale (xx, xy); yaw (aa, ab, bb, ay, by)
     terms = np.column_stack(
@@ -174,7 +198,7 @@ def calibrate_odometry(
             mdt * dl[:, 2],
         ]
     )
-    s = _two_sided_sums(terms * u[:, None], scan_stamps[1:], memory_s)
+    s = _two_sided_sums(terms * u[:, None], t_end, memory_s)
     n = len(dw)
     scale = np.ones(n)
     if fit_scale:
@@ -190,15 +214,7 @@ def calibrate_odometry(
     else:
         bias = (yb - ab) / np.maximum(bb, 1e-12)  # dyaw_laser - dyaw_wheel = b dt
     gain, bias = np.clip(gain, 0.7, 1.3), np.clip(bias, -0.2, 0.2)
-    # each odometry increment takes the parameters of the scan interval it ends in
-    inc = between(odom_poses[:-1], odom_poses[1:])
-    k_of = np.clip(np.searchsorted(scan_stamps, odom_stamps[1:], side="left") - 1, 0, n - 1)
-    k_of[odom_stamps[1:] <= scan_stamps[0]] = 0
-    moving = np.hypot(inc[:, 0], inc[:, 1]) + np.abs(inc[:, 2]) > 1e-9
-    inc[:, :2] *= scale[k_of, None]
-    inc[:, 2] = gain[k_of] * inc[:, 2] + bias[k_of] * np.diff(odom_stamps) * moving
-    warnings["odometry recalibrated against laser odometry"] += 1
-    return _integrate(odom_poses[0], inc)
+    return scale, gain, bias
 
 
 def _two_sided_sums(rows: np.ndarray, t: np.ndarray, memory_s: float) -> np.ndarray:
