@@ -15,13 +15,14 @@ from ..config import EkfSettings
 from ..model import wrap_angle
 from ..se2 import between
 
-MAX_SCAN_OFFSET_S = 0.25
-BIAS_HORIZON_S = 10.0
-LONG_LAG_S = 10.0
-SLOPE_BOUND_SE = 0.5  # standard errors added to the measured wheel rate
+MAX_SCAN_OFFSET_S = 0.25  # the scan stamps' offset is searched within ±this
 SCALE_TOLERANCE = 5e-3  # distance scale errors below this are not corrected
 YAW_TOLERANCE = np.array([5e-3, 5e-4])  # nor yaw gain errors, nor yaw biases (rad/s) below these
 NOISE_FLOOR = np.array([3e-3, 3e-3, 1e-4])  # std per √s (m, m, rad): no wheel noise estimate goes below
+MIN_NOISE_INTERVALS = 20  # scan spans the noise is measured over, at least
+NOISE_SPAN = 10  # scans per span
+TRIM_SHARE = 0.05  # the worst share of spans left out of the noise
+SLIP_LEVER_M = 0.2  # a turn counts as this much travel
 
 
 def twist_noise(stamps: np.ndarray, twist_var: np.ndarray, settings: EkfSettings) -> np.ndarray:
@@ -160,6 +161,30 @@ def calibrate_odometry(
     )
     if not fit_scale and not fit_yaw.any():
         return odom_poses
+    scale, gain, bias = _local_fit(dw, dl, mdt, use, scan_stamps[1:], memory_s, fit_scale, fit_yaw)
+    # each odometry increment takes the parameters of the scan interval it ends in
+    inc = between(odom_poses[:-1], odom_poses[1:])
+    k_of = np.clip(np.searchsorted(scan_stamps, odom_stamps[1:], side="left") - 1, 0, len(dw) - 1)
+    k_of[odom_stamps[1:] <= scan_stamps[0]] = 0
+    moving = np.hypot(inc[:, 0], inc[:, 1]) + np.abs(inc[:, 2]) > 1e-9
+    inc[:, :2] *= scale[k_of, None]
+    inc[:, 2] = gain[k_of] * inc[:, 2] + bias[k_of] * np.diff(odom_stamps) * moving
+    warnings["odometry recalibrated against laser odometry"] += 1
+    return _integrate(odom_poses[0], inc)
+
+
+def _local_fit(
+    dw: np.ndarray,
+    dl: np.ndarray,
+    mdt: np.ndarray,
+    use: np.ndarray,
+    t_end: np.ndarray,
+    memory_s: float,
+    fit_scale: bool,
+    fit_yaw: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per scan interval (ending at ``t_end``): the distance scale, yaw gain and yaw bias (rad/s) fitted
+    over the other usable intervals, weighted by their closeness in time (identity where not fitted)."""
     u = use.astype(np.float64)
     # per-interval terms of the normal equations: scale (xx, xy); yaw (aa, ab, bb, ay, by)
     terms = np.column_stack(
@@ -173,7 +198,7 @@ def calibrate_odometry(
             mdt * dl[:, 2],
         ]
     )
-    s = _two_sided_sums(terms * u[:, None], scan_stamps[1:], memory_s)
+    s = _two_sided_sums(terms * u[:, None], t_end, memory_s)
     n = len(dw)
     scale = np.ones(n)
     if fit_scale:
@@ -189,15 +214,7 @@ def calibrate_odometry(
     else:
         bias = (yb - ab) / np.maximum(bb, 1e-12)  # dyaw_laser - dyaw_wheel = b dt
     gain, bias = np.clip(gain, 0.7, 1.3), np.clip(bias, -0.2, 0.2)
-    # each odometry increment takes the parameters of the scan interval it ends in
-    inc = between(odom_poses[:-1], odom_poses[1:])
-    k_of = np.clip(np.searchsorted(scan_stamps, odom_stamps[1:], side="left") - 1, 0, n - 1)
-    k_of[odom_stamps[1:] <= scan_stamps[0]] = 0
-    moving = np.hypot(inc[:, 0], inc[:, 1]) + np.abs(inc[:, 2]) > 1e-9
-    inc[:, :2] *= scale[k_of, None]
-    inc[:, 2] = gain[k_of] * inc[:, 2] + bias[k_of] * np.diff(odom_stamps) * moving
-    warnings["odometry recalibrated against laser odometry"] += 1
-    return _integrate(odom_poses[0], inc)
+    return scale, gain, bias
 
 
 def _two_sided_sums(rows: np.ndarray, t: np.ndarray, memory_s: float) -> np.ndarray:
@@ -256,9 +273,3 @@ def measured_noise(
     keep = e2 <= np.quantile(e2, 1.0 - TRIM_SHARE, axis=0)
     var = np.maximum((e2 * keep).sum(axis=0) / np.maximum(keep.sum(axis=0), 1), NOISE_FLOOR**2)
     return np.vstack([var, var])
-
-
-MIN_NOISE_INTERVALS = 20
-NOISE_SPAN = 10  # scans
-TRIM_SHARE = 0.05
-SLIP_LEVER_M = 0.2  # a turn counts as this much travel
