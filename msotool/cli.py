@@ -260,6 +260,27 @@ def batch(
         click.echo(f"{len(rows)} runs, {failed} failed: {out}/results.csv, {out}/summary.md")
 
 
+@main.command("settings")
+@click.argument("paths", nargs=-1)
+@click.option("-c", "--config", "config_file", type=click.Path(), help="Settings YAML.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override one setting.")
+@click.option("--schema", is_flag=True, help="Print the JSON Schema of a settings file instead.")
+@click.pass_context
+@handle_errors
+def settings_cmd(
+    ctx: click.Context, paths: tuple[str, ...], config_file: str | None, overrides: tuple[str, ...], schema: bool
+) -> None:
+    """Print the settings `msotool run PATH... -c F --set ...` would use (YAML), checked; or --schema."""
+    from . import config
+
+    if schema:
+        _print_json(config.json_schema())
+        return
+    resolved = config.for_run(paths, files=[config_file] if config_file else [], overrides=overrides)
+    click.echo(f"# settings_hash: {config.settings_hash(resolved)}")
+    click.echo(config.to_yaml(resolved), nl=False)
+
+
 @main.group()
 def convert() -> None:
     """Convert other log formats into ROS 2 MCAP recordings."""

@@ -407,3 +407,64 @@ def settings_hash(settings: Settings) -> str:
     """A stable sha256 (hex) of the whole settings tree."""
     blob = json.dumps(to_dict(settings), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _type_schema(tp: Any, key: str) -> dict[str, Any]:
+    """The JSON Schema of one annotated settings type (``key`` picks its range from RANGES)."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        return _class_schema(tp, key + ".")  # type: ignore[arg-type]
+    if origin in (typing.Union, types.UnionType):
+        return {"anyOf": [_type_schema(a, key) for a in typing.get_args(tp)]}
+    if origin is Literal:
+        return {"enum": list(typing.get_args(tp))}
+    if origin is dict:
+        return {"type": "object", "additionalProperties": _type_schema(typing.get_args(tp)[1], key + ".*")}
+    if origin is tuple:
+        items = [_type_schema(a, key) for a in typing.get_args(tp)]
+        return {"type": "array", "prefixItems": items, "minItems": len(items), "maxItems": len(items)}
+    if tp is type(None):
+        return {"type": "null"}
+    out: dict[str, Any] = {
+        bool: {"type": "boolean"},
+        int: {"type": "integer"},
+        float: {"type": "number"},
+        str: {"type": "string"},
+    }[tp]
+    if key in RANGES:
+        lo, hi, lo_in, hi_in = RANGES[key]
+        out = {**out, ("minimum" if lo_in else "exclusiveMinimum"): lo}
+        if math.isfinite(hi):
+            out[("maximum" if hi_in else "exclusiveMaximum")] = hi
+    return out
+
+
+def _class_schema(cls: type, prefix: str = "") -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    props: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        sub = _type_schema(hints[f.name], prefix + f.name)
+        if not dataclasses.is_dataclass(hints[f.name]):
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+            sub = {**sub, "default": to_dict(default)}
+        props[f.name] = sub
+    schema: dict[str, Any] = {"type": "object", "properties": props, "additionalProperties": False}
+    if cls.__doc__ and not cls.__doc__.startswith(cls.__name__ + "("):  # dataclass' generated doc: none
+        schema["description"] = cls.__doc__.strip()
+    return schema
+
+
+def json_schema() -> dict[str, Any]:
+    """The JSON Schema (draft 2020-12) of a settings file, for editors: types, choices, ranges, defaults."""
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": "msotool settings",
+        **_class_schema(Settings),
+    }
+
+
+def to_yaml(settings: Settings) -> str:
+    """The whole settings tree as YAML, in declaration order (a file msotool reads back as the same)."""
+    import yaml
+
+    return yaml.safe_dump(to_dict(settings), sort_keys=False, default_flow_style=False, allow_unicode=True)

@@ -88,3 +88,61 @@ def test_round_trip_through_dict() -> None:
     s = config.load(overrides=["robots.tb3_0.initial_pose=[1, 2, 0.5]"])
     assert s.robots["tb3_0"].initial_pose == (1.0, 2.0, 0.5)
     assert config.from_dict(config.to_dict(s)) == s
+
+
+def test_settings_command_prints_the_resolved_tree_that_run_would_use(tmp_path: Path) -> None:
+    import yaml
+    from click.testing import CliRunner
+
+    from msotool.cli import main
+
+    (tmp_path / "msotool.yaml").write_text("seed: 3\n")
+    c = tmp_path / "c.yaml"
+    c.write_text("transmission: {latency_s: 0.3}\n")
+    res = CliRunner().invoke(main, ["settings", str(tmp_path), "-c", str(c), "--set", "method=kipm"])
+    assert res.exit_code == 0, res.output
+    printed = config.from_dict(yaml.safe_load(res.output))
+    assert printed == config.for_run([str(tmp_path)], files=[str(c)], overrides=["method=kipm"])
+    assert (printed.seed, printed.transmission.latency_s, printed.method) == (3, 0.3, "kipm")
+    assert f"settings_hash: {config.settings_hash(printed)}" in res.output
+
+
+def test_settings_command_refuses_bad_values_with_one_line_and_exit_2() -> None:
+    from click.testing import CliRunner
+
+    from msotool.cli import main
+
+    bad = CliRunner().invoke(main, ["settings", "--set", "acquisition.window_m=-3"])
+    assert bad.exit_code == 2 and bad.output.count("\n") == 1
+    assert "acquisition.window_m: -3.0 is out of range (must be > 0" in bad.output
+    typo = CliRunner().invoke(main, ["settings", "--set", "merging.layers.smothing=false"])
+    assert typo.exit_code == 2 and "did you mean merging.layers.smoothing?" in typo.output
+
+
+def test_settings_schema_accepts_the_defaults_and_rejects_what_msotool_rejects() -> None:
+    import json
+
+    import jsonschema
+    from click.testing import CliRunner
+
+    from msotool.cli import main
+
+    res = CliRunner().invoke(main, ["settings", "--schema"])
+    assert res.exit_code == 0
+    schema = json.loads(res.output)
+    jsonschema.Draft202012Validator.check_schema(schema)
+    validator = jsonschema.Draft202012Validator(schema)
+    validator.validate(config.to_dict(config.Settings()))
+    validator.validate({"robots": {"tb3_0": {"initial_pose": [1.0, 2.0, 0.5], "number": 2}}})
+    for bad in (
+        {"acquisition": {"window_m": -3}},
+        {"metrics": {"tegm_fraction": 2}},
+        {"merging": {"layers": {"smothing": False}}},
+        {"method": "slam"},
+        {"transmission": {"bandwidth_bps": 0}},
+    ):
+        assert not validator.is_valid(bad), bad
+        with pytest.raises(SettingsError):
+            config.from_dict(bad)
+    window = schema["properties"]["acquisition"]["properties"]["window_m"]
+    assert window["exclusiveMinimum"] == 0.0 and window["default"] == 6.0
