@@ -140,7 +140,9 @@ def evaluate(ctx: click.Context, map_yaml: str, reference: str, align: bool, as_
 
 @main.command()
 @click.argument("scenario")
-@click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False), help="Folder.")
+@click.option(
+    "-o", "--out", "--output", "out_dir", required=True, type=click.Path(file_okay=False), help="Folder."
+)
 @click.option("--robots", type=int, default=None, help="Number of robots (default: the scenario's).")
 @click.option("--seed", type=int, default=None, help="Random seed (default: the scenario's).")
 @click.option("--format", "fmt", type=click.Choice(["mcap", "rosbag2", "rosbag1"]), default="mcap")
@@ -268,7 +270,11 @@ def batch(
 @click.pass_context
 @handle_errors
 def settings_cmd(
-    ctx: click.Context, paths: tuple[str, ...], config_file: str | None, overrides: tuple[str, ...], schema: bool
+    ctx: click.Context,
+    paths: tuple[str, ...],
+    config_file: str | None,
+    overrides: tuple[str, ...],
+    schema: bool,
 ) -> None:
     """Print the settings `msotool run PATH... -c F --set ...` would use (YAML), checked; or --schema."""
     from . import config
@@ -407,15 +413,67 @@ def _stage_status(ctx: click.Context, first: str) -> Iterator[Callable[[str], No
 
 def _print_run_summary(report: dict[str, Any], out: Path, verbose: int) -> None:
     m = report.get("metrics", {})
-    shown = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in m.items())
-    click.echo(f"wrote {out}/ ({report.get('method')}): {shown}")
+    # a metric without a value (no reference, no truth) is left out, not printed as "None"
+    shown = ", ".join(
+        f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in m.items() if v is not None
+    )
+    click.echo(f"wrote {out}/ ({report.get('method')}): {shown or 'no metrics'}")
     warnings = report.get("warnings", [])
     if verbose:
         for w in warnings:
             click.echo(f"warning: {w}", err=True)
     elif warnings:
-        click.echo(f"{len(warnings)} kinds of warnings, in {out}/report.json (-v lists them)", err=True)
+        kinds = f"{plural(len(warnings), 'kind')} of {'warning' if len(warnings) == 1 else 'warnings'}"
+        click.echo(f"{kinds}, in {out}/report.json (-v lists them)", err=True)
 
+
+def plural(n: int, noun: str) -> str:
+    """``1 kind``, ``2 kinds``: counts in plain English."""
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
+def _global_option(name: str) -> Callable[[click.Context, click.Parameter, Any], None]:
+    """A callback laying a subcommand's -v/-q/--debug onto the root's, so they work after it too."""
+
+    def callback(ctx: click.Context, _param: click.Parameter, value: Any) -> None:
+        obj = ctx.find_root().obj
+        if obj is not None and value:
+            obj[name] = obj.get(name, 0) + value if name == "verbose" else True
+
+    return callback
+
+
+def _add_global_options(group: click.Group) -> None:
+    """Give every subcommand (and nested group) -v/--verbose, -q/--quiet and --debug."""
+    for cmd in group.commands.values():
+        cmd.params += [
+            click.Option(
+                ["-v", "--verbose"],
+                count=True,
+                expose_value=False,
+                help="More output.",
+                callback=_global_option("verbose"),
+            ),
+            click.Option(
+                ["-q", "--quiet"],
+                is_flag=True,
+                expose_value=False,
+                help="Only errors.",
+                callback=_global_option("quiet"),
+            ),
+            click.Option(
+                ["--debug"],
+                is_flag=True,
+                expose_value=False,
+                help="Show tracebacks.",
+                callback=_global_option("debug"),
+            ),
+        ]
+        if isinstance(cmd, click.Group):
+            _add_global_options(cmd)
+
+
+_add_global_options(main)
 
 if __name__ == "__main__":  # pragma: no cover
     main()
