@@ -8,7 +8,7 @@ import json
 import sys
 import time
 import traceback
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -81,7 +81,7 @@ def main(ctx: click.Context, verbose: int, quiet: bool, debug: bool) -> None:
 
 
 def _progress_enabled(ctx: click.Context) -> bool:
-    return not ctx.find_root().obj.get("quiet") and sys.stderr.isatty()
+    return not ctx.find_root().obj.get("quiet")
 
 
 def _print_json(data: Any) -> None:
@@ -119,7 +119,10 @@ def evaluate(ctx: click.Context, map_yaml: str, reference: str, align: bool, as_
     from .io.mapfile import load_map
     from .metrics import evaluate_maps
 
-    result = evaluate_maps(load_map(map_yaml), load_map(reference), align=align)
+    with _stage_status(ctx, "reading maps") as status:
+        built, ref = load_map(map_yaml), load_map(reference)
+        status("aligning and scoring" if align else "scoring")
+        result = evaluate_maps(built, ref, align=align)
     result = {"map": map_yaml, "reference_map": reference, **result}
     if as_json:
         _print_json(result)
@@ -168,8 +171,10 @@ def simulate(
 
     quiet = bool(ctx.find_root().obj.get("quiet"))
     t = time.monotonic()
-    sess = run_simulation(scenario, robots=robots, seed=seed, duration_s=duration_s)
-    paths = write_session(sess, out_dir, fmt=fmt, force=force)
+    with _stage_status(ctx, f"simulating {scenario}") as status:
+        sess = run_simulation(scenario, robots=robots, seed=seed, duration_s=duration_s)
+        status(f"writing {fmt}")
+        paths = write_session(sess, out_dir, fmt=fmt, force=force)
     if not quiet:
         click.echo(
             f"{scenario}: {len(paths)} robots, {sess.duration_s:g} s, seed {sess.seed}, {fmt} -> {out_dir} "
@@ -398,17 +403,11 @@ def split(
             )
 
 
-@contextlib.contextmanager
-def _stage_status(ctx: click.Context, first: str) -> Iterator[Callable[[str], None]]:
-    """A spinner on stderr naming the current stage (only when stderr is a terminal)."""
-    if not _progress_enabled(ctx):
-        yield lambda _stage: None
-        return
-    from rich.console import Console
+def _stage_status(ctx: click.Context, first: str) -> contextlib.AbstractContextManager[Callable[[str], None]]:
+    """Progress of the command's stages on stderr (rich on a terminal, timestamped lines in a log)."""
+    from .progress import stages
 
-    console = Console(stderr=True)
-    with console.status(first) as status:
-        yield lambda stage: status.update(stage)
+    return stages(ctx.info_name or "msotool", first, enabled=_progress_enabled(ctx))
 
 
 def _print_run_summary(report: dict[str, Any], out: Path, verbose: int) -> None:

@@ -100,10 +100,10 @@ def run(
     period = settings.transmission.period_s
     ticks = np.arange(0.0, duration_s + 1e-9, period) if period > 0 else np.array([duration_s])
 
-    say("acquisition")
     t = time.perf_counter()
     acquired: dict[str, Acquired] = {}
     for name in sorted(session.robots):
+        say(f"acquisition: {name}")
         acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, t0_s)
         warnings.update({f"{name}: {k}": v for k, v in acquired[name].warnings.items()})
     timings["acquisition"] = time.perf_counter() - t

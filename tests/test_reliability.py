@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -29,10 +30,15 @@ from msotool.errors import InputError, UsageError
 from msotool.io import outdir
 from msotool.io.recordings import open_session
 from msotool.io.sidecars import load_initial_poses
+from msotool.progress import LINE_PREFIX
 
 
 def one_line_error(stderr: str) -> str:
-    lines = [ln for ln in stderr.splitlines() if ln.strip() and "Warning" not in ln and "savefig" not in ln]
+    lines = [
+        ln
+        for ln in stderr.splitlines()
+        if ln.strip() and "Warning" not in ln and "savefig" not in ln and not re.match(LINE_PREFIX, ln)
+    ]  # finished stages' progress lines may precede the one error line
     assert len(lines) == 1, stderr
     assert lines[0].startswith("error: ")
     return lines[0]
