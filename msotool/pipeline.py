@@ -239,7 +239,7 @@ def write_run(result: RunResult, out: Path, force: bool = False) -> None:
 def _write_outputs(result: RunResult, tmp: Path) -> None:
     from .io import atomic, outdir
     from .io.mapfile import save_map
-    from .io.tum import save_tum
+    from .io.tum import robot_trajectories, save_tum
     from .report import write_outputs
 
     save_map(result.global_grid, tmp / "map.yaml")
@@ -252,7 +252,6 @@ def _write_outputs(result: RunResult, tmp: Path) -> None:
         d = tmp / "robots" / dirs[n]
         d.mkdir(parents=True, exist_ok=True)
         save_map(r.grid, d / "map.yaml")
-        for label, traj in (("odom", r.odom), ("laser", r.laser), ("ekf", r.ekf)):
-            if traj is not None and len(traj):
-                save_tum(d / f"{label}.tum", traj)
+        for label, traj in robot_trajectories(r).items():
+            save_tum(d / f"{label}.tum", traj)
     write_outputs(result, tmp)

@@ -129,3 +129,67 @@ def test_missing_recording_exits_3(tmp_path: Path) -> None:
     proc = msotool("run", str(empty), "-o", str(tmp_path / "x"))
     assert proc.returncode == 3
     assert proc.stderr.startswith(f"error: {empty}") and len(proc.stderr.strip().splitlines()) == 1
+
+
+def _evo_commands() -> list[str]:
+    """The evo commands README.md and docs/ show, as written."""
+    import re
+
+    docs = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    text = "\n".join(p.read_text(encoding="utf-8") for p in docs)
+    return sorted(set(re.findall(r"`(evo_[a-z]+ [^`]+)`", text)))
+
+
+def _rmse(stdout: str) -> float:
+    import re
+
+    m = re.search(r"rmse\s+([0-9.]+)", stdout)
+    assert m, stdout
+    return float(m.group(1))
+
+
+def test_the_docs_evo_commands_run_as_written_on_office3(office3_run: Path) -> None:
+    import shutil
+
+    if shutil.which("evo_ape") is None:
+        pytest.skip("evo's command-line tools are not on PATH (pip install evo)")
+    commands = _evo_commands()
+    assert any("world_gt.tum world_ekf.tum" in c for c in commands) and any("-a" in c for c in commands)
+    report = json.loads((office3_run / "report.json").read_text())
+    folder = office3_run / "robots" / "tb3_0"
+    for cmd in commands:
+        proc = subprocess.run(["bash", "-c", cmd], cwd=folder, capture_output=True, text=True)
+        assert proc.returncode == 0, (cmd, proc.stderr[-2000:])
+        if cmd == "evo_ape tum gt.tum ekf.tum -a":  # what report.json calls ATE, to evo's printed digits
+            assert _rmse(proc.stdout) == pytest.approx(report["robots"]["tb3_0"]["ate_m"]["ekf"], abs=2e-6)
+        if cmd == "evo_ape tum world_gt.tum world_ekf.tum":  # no alignment needed: a few cm, not metres
+            assert _rmse(proc.stdout) < 0.1
+
+
+def _evo_ape_rmse(ref: Path, est: Path) -> float:
+    """evo's APE (translation, no alignment) of two TUM files, through its Python API."""
+    from evo.core import metrics, sync
+    from evo.tools import file_interface
+
+    a = file_interface.read_tum_trajectory_file(str(ref))
+    b = file_interface.read_tum_trajectory_file(str(est))
+    a, b = sync.associate_trajectories(a, b, max_diff=0.01)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((a, b))
+    return float(ape.get_statistic(metrics.StatisticsType.rmse))
+
+
+def test_world_trajectories_need_no_alignment_in_evo(office3_run: Path) -> None:
+    report = json.loads((office3_run / "report.json").read_text())
+    for name in ("tb3_0", "tb3_1", "tb3_2"):
+        d = office3_run / "robots" / name
+        for own in ("gt", "ekf", "odom", "laser"):
+            assert (d / f"{own}.tum").is_file() and (d / f"world_{own}.tum").is_file()
+        world = _evo_ape_rmse(d / "world_gt.tum", d / "world_ekf.tum")
+        local = _evo_ape_rmse(d / "gt.tum", d / "ekf.tum")
+        mixed = _evo_ape_rmse(d / "world_gt.tum", d / "ekf.tum")  # what evo said before: metres off
+        aligned = report["robots"][name]["ate_m"]["ekf"]
+        # the known frame is the truth's start: both pairs are one rigid motion apart, the same error
+        assert world == pytest.approx(local, abs=1e-3), name
+        assert aligned - 1e-6 <= world < mixed and mixed > 3.0, (name, world, aligned, mixed)
+        assert np.allclose(load_tum(d / "gt.tum").poses[0], 0.0, atol=0.05)  # it starts at the map's origin

@@ -6,8 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import se2
 from ..errors import InputError
-from ..model import Trajectory
+from ..model import RobotResult, Trajectory
 from ..se2 import wrap
 from .atomic import write_text
 
@@ -61,3 +62,28 @@ def load_tum(path: str | Path) -> Trajectory:
     qx, qy, qz, qw = a[:, 4], a[:, 5], a[:, 6], a[:, 7]
     yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
     return Trajectory(a[:, 0].copy(), a[:, 1].copy(), a[:, 2].copy(), wrap(yaw))
+
+
+def start_frame(truth: Trajectory, at_s: float) -> Trajectory:
+    """The ground truth relative to its pose at ``at_s`` (interpolated): in the frame of a robot's map,
+    whose origin is where the robot was when its fused trajectory starts."""
+    start = se2.interpolate(np.array([at_s]), truth.stamps, truth.poses)[0]
+    p = se2.compose(se2.invert(start), truth.poses)
+    return Trajectory(truth.stamps, p[:, 0], p[:, 1], p[:, 2])
+
+
+def robot_trajectories(robot: RobotResult) -> dict[str, Trajectory]:
+    """A robot's TUM files by name: ``odom``, ``laser``, ``ekf`` and ``gt`` in the robot's map frame, and,
+    when it was placed, ``world_<each>`` in the world frame (``world_gt``: the ground truth as recorded)."""
+    own = {"odom": robot.odom, "laser": robot.laser, "ekf": robot.ekf}
+    trajs = {k: t for k, t in own.items() if t is not None and len(t)}
+    gt = robot.ground_truth
+    if gt is not None and len(gt) >= 2 and len(robot.ekf):
+        trajs["gt"] = start_frame(gt, float(robot.ekf.stamps[0]))
+    if robot.frame.placed:
+        trajs.update(
+            {f"world_{k}": t.in_frame(robot.frame.pose) for k, t in list(trajs.items()) if k != "gt"}
+        )
+        if "gt" in trajs and gt is not None:
+            trajs["world_gt"] = gt
+    return trajs
