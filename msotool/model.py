@@ -299,6 +299,8 @@ class RobotResult:
     ground_truth: Trajectory | None = None  # in the world frame
     scans: int = 0
     warnings: Counter[str] = field(default_factory=Counter)
+    scan_log: Scans | None = None  # the recording's scans, for session.mcap's playback
+    static_tf: tuple[Transform2D, ...] = ()  # the recording's static transforms (its base → laser)
 
 
 @dataclass(frozen=True)
@@ -383,3 +385,5 @@ class RunResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     warnings: Counter[str] = field(default_factory=Counter)
     session_duration_s: float = 0.0
+    start_s: float = 0.0  # the session's first log time (s since the epoch): events' t_s count from it
+    growth: tuple[tuple[float, Grid], ...] = ()  # (t_s, the merged windows' map then), as the map grew

@@ -21,7 +21,7 @@ from . import config
 from .acquisition import Acquired, acquire
 from .config import Settings
 from .errors import InputError, OutputError, UsageError
-from .merging import EvidenceMap, apply_mlif, kipm, resolve_frames, uipm
+from .merging import EvidenceMap, apply_mlif, kipm, map_growth, resolve_frames, uipm
 from .metrics import compute_run_metrics
 from .model import Frame, LayerChange, Pose2D, RobotLog, RobotResult, RunResult, Session
 from .transmission import replay
@@ -178,6 +178,8 @@ def run(
             ground_truth=gt,
             scans=a.scans,
             warnings=a.warnings,
+            scan_log=log.scans,
+            static_tf=log.static_tf,
         )
 
     say("metrics")
@@ -194,6 +196,8 @@ def run(
         reference=session.reference,
         warnings=warnings,
         session_duration_s=duration_s,
+        start_s=t0_s,
+        growth=map_growth(rep.delivered, resolution, placed, settings.transmission.broadcast_period_s),
     )
     metrics = compute_run_metrics(result, paths_world, settings.metrics)
     timings["metrics"] = time.perf_counter() - t

@@ -37,13 +37,15 @@ def test_topics_and_types_with_mcap(mcap_path: Path, result) -> None:  # type: i
         header = reader.get_header()
         assert header.profile == "ros2"
         msgs = {ch.topic: (schema, msg) for schema, ch, _m, msg in reader.iter_decoded_messages()}
-    expected = {"/map"} | {f"/{n}/map" for n in result.robots} | {f"/{n}/path" for n in result.robots}
-    assert set(msgs) == expected
+    expected = {"/map", "/tf", "/tf_static", "/rosout"}
+    expected |= {f"/{n}/map" for n in result.robots} | {f"/{n}/path" for n in result.robots}
+    assert set(msgs) == expected  # the helper's result holds no scans: no /<name>/scan
+    types = {"/tf": "tf2_msgs/msg/TFMessage", "/tf_static": "tf2_msgs/msg/TFMessage"}
+    types["/rosout"] = "rcl_interfaces/msg/Log"
     for topic, (schema, _msg) in msgs.items():
         assert schema.encoding == "ros2msg"
-        assert schema.name == (
-            "nav_msgs/msg/Path" if topic.endswith("/path") else "nav_msgs/msg/OccupancyGrid"
-        )
+        default = "nav_msgs/msg/Path" if topic.endswith("/path") else "nav_msgs/msg/OccupancyGrid"
+        assert schema.name == types.get(topic, default)
     _, gmsg = msgs["/map"]
     g = result.global_grid
     assert (gmsg.info.width, gmsg.info.height) == (g.width, g.height)

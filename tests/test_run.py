@@ -193,3 +193,55 @@ def test_world_trajectories_need_no_alignment_in_evo(office3_run: Path) -> None:
         assert world == pytest.approx(local, abs=1e-3), name
         assert aligned - 1e-6 <= world < mixed and mixed > 3.0, (name, world, aligned, mixed)
         assert np.allclose(load_tum(d / "gt.tum").poses[0], 0.0, atol=0.05)  # it starts at the map's origin
+
+
+def test_session_mcap_plays_back_the_session_with_a_tf_tree(office3_run: Path) -> None:
+    from collections import Counter
+
+    from mcap.reader import make_reader
+    from rosbags.highlevel import AnyReader
+
+    out = office3_run
+    report = json.loads((out / "report.json").read_text())
+    robots = sorted(report["robots"])
+    counts: Counter[str] = Counter()
+    static: list[tuple[str, str]] = []
+    moving: set[tuple[str, str]] = set()
+    maps: list[object] = []
+    with AnyReader([out / "session.mcap"]) as reader:
+        span_s = (reader.end_time - reader.start_time) * 1e-9
+        for conn, _t, raw in reader.messages():
+            counts[conn.topic] += 1
+            if conn.topic in ("/tf_static", "/tf", "/map"):
+                msg = reader.deserialize(raw, conn.msgtype)
+                if conn.topic == "/map":
+                    maps.append(msg)
+                    continue
+                pairs = {(t.header.frame_id, t.child_frame_id) for t in msg.transforms}
+                static.extend(pairs) if conn.topic == "/tf_static" else moving.update(pairs)
+    assert span_s == pytest.approx(report["session_duration_s"], abs=1.0)  # playback runs the session
+    # the tf tree: map → <name>/map (its frame) → <name>/base_footprint (fused poses) → <name>/base_scan
+    assert {("map", f"{n}/map") for n in robots} <= set(static)
+    assert moving == {(f"{n}/map", f"{n}/base_footprint") for n in robots}
+    assert {(f"{n}/base_footprint", f"{n}/base_scan") for n in robots} <= set(static)
+    ekf_poses = sum(len(load_tum(out / "robots" / n / "ekf.tum")) for n in robots)
+    assert counts["/tf"] == ekf_poses and counts["/tf_static"] == 1
+    events = (out / "events.jsonl").read_text().splitlines()
+    assert counts["/rosout"] == len(events)
+    for n in robots:
+        assert counts[f"/{n}/scan"] == report["robots"][n]["scans"]  # 5 Hz scans: all of them
+        assert counts[f"/{n}/map"] == 1 and counts[f"/{n}/path"] > 5
+    # the map grew: more and more known cells, and the last /map is map.yaml
+    known = [int(np.count_nonzero(np.asarray(m.data) >= 0)) for m in maps]  # type: ignore[attr-defined]
+    assert len(maps) > 10 and known[0] < known[len(known) // 2] < known[-1]
+    final = load_map(out / "map.yaml")
+    last = np.asarray(maps[-1].data, dtype=np.int8).reshape(final.height, final.width)  # type: ignore[attr-defined]
+    assert np.array_equal(last, final.cells)
+    with (out / "session.mcap").open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    qos = {ch.topic: ch.metadata["offered_qos_profiles"] for ch in summary.channels.values()}
+    assert set(qos) == set(counts)
+    for topic, text in qos.items():  # maps and static transforms latched, like map_server's
+        latched = topic in ("/map", "/tf_static") or topic.endswith("/map")
+        assert yaml.safe_load(text)[0]["durability"] == (1 if latched else 2), topic

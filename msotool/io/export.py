@@ -1,24 +1,55 @@
-"""session.mcap: the run's maps and fused paths as ROS 2 messages, for Foxglove or RViz.
+"""session.mcap: the run as a ROS 2 recording to play back in Foxglove or RViz (``ros2 bag play``).
 
-Topics: ``/map`` (nav_msgs/msg/OccupancyGrid, the global map), ``/<name>/map`` (each robot's own map placed
-in the world by its frame) and ``/<name>/path`` (nav_msgs/msg/Path, its fused trajectory in the world).
-Everything is in the world frame ``map``; a robot that could not be placed keeps its own frame
-``<name>/map``. Deterministic: same result → same bytes.
+Topics (all stamped with the recording's own times, so playback runs over the session):
+
+- ``/tf_static``: ``map`` (the world) → ``<name>/map`` for each placed robot, from its frame, and each
+  recording's own static transforms (base → laser) under its robot's namespace;
+- ``/tf``: ``<name>/map`` → ``<name>/<base>`` at every fused (EKF) pose;
+- ``/map``: the merged windows' map each time it grew, then the final global map (nav_msgs/msg/OccupancyGrid);
+- ``/<name>/map``: the robot's own map, placed in the world; ``/<name>/path``: its fused path so far, every
+  ``PATH_EVERY_S`` (nav_msgs/msg/Path, world frame); ``/<name>/scan``: its scans (sensor_msgs/msg/LaserScan,
+  at most ``SCAN_MAX_HZ``);
+- ``/rosout``: each DSCT event as an rcl_interfaces/msg/Log line.
+
+Maps and static transforms are offered transient-local (latched), as map_server and
+static_transform_publisher do, so a late subscriber still gets them. A robot that could not be placed
+keeps its own frame ``<name>/map``, unconnected to ``map``. Deterministic: same result → same bytes.
 """
 
 from __future__ import annotations
 
 import io
+import json
 import math
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from ..model import Grid, Pose2D, RunResult, Trajectory
+import numpy as np
+
+from ..model import EventKind, Grid, Pose2D, RobotResult, RunResult, Trajectory
 from ..se2 import compose
 from .atomic import write_bytes
-from .rosmsg import GRID, PATH, Messages, ns_of_s
+from .rosmsg import GRID, PATH, SCAN, TF, Messages, ns_of_s
 
 WORLD_FRAME = "map"
+LOG = "rcl_interfaces/msg/Log"
+PATH_EVERY_S = 10.0  # a path message holds every pose so far: sent this often, not at every pose
+SCAN_MAX_HZ = 10.0
+BASE_FRAMES = ("base_footprint", "base_link")  # the frame the fused poses are of, as the robot names it
+_INFINITE = "{sec: 2147483647, nsec: 4294967295}"  # rclcpp's "infinite" duration as ros2 bag writes it
+LEVELS = {EventKind.DROP: 30, EventKind.LINK_DOWN: 30, EventKind.EXIT: 30, EventKind.SEND: 10}
+LEVELS |= {EventKind.DELIVER: 10, EventKind.BROADCAST: 10}  # the rest: INFO (20)
+
+
+def qos_profiles(latched: bool) -> str:
+    """``offered_qos_profiles`` channel metadata as ``ros2 bag record`` writes it (Humble): reliable,
+    transient-local (1) for maps and static transforms, volatile (2) for the rest."""
+    return (
+        f"- history: 3\n  depth: 0\n  reliability: 1\n  durability: {1 if latched else 2}\n"
+        f"  deadline: {_INFINITE}\n  lifespan: {_INFINITE}\n  liveliness: 1\n"
+        f"  liveliness_lease_duration: {_INFINITE}\n  avoid_ros_namespace_conventions: false\n"
+    )
 
 
 def grid_message(m: Messages, grid: Grid, stamp_s: float, frame_id: str, origin: Pose2D | None = None) -> Any:
@@ -40,39 +71,143 @@ def path_message(m: Messages, traj: Trajectory, frame_pose: Pose2D, stamp_s: flo
     return m.types[PATH](header=m.header(ns_of_s(stamp_s), frame_id), poses=poses)
 
 
+def _ns(name: str, frame: str) -> str:
+    """A recording's frame id under its robot's namespace (``base_link`` → ``tb3_0/base_link``)."""
+    f = frame.strip().lstrip("/")
+    return f if f.startswith(f"{name}/") else f"{name}/{f}"
+
+
+def base_frame(r: RobotResult) -> str:
+    """The robot's base frame as its static transforms name it (``<name>/base_footprint`` if none do)."""
+    frames = {_ns(r.name, f) for t in r.static_tf for f in (t.parent, t.child)}
+    for base in BASE_FRAMES:
+        if f"{r.name}/{base}" in frames:
+            return f"{r.name}/{base}"
+    return f"{r.name}/{BASE_FRAMES[0]}"
+
+
+# (log time ns, topic, type, message, latched): what session.mcap holds, before it is sorted by time
+Item = tuple[int, str, str, Any, bool]
+
+
+def _robot_items(m: Messages, r: RobotResult, end_s: float) -> Iterator[Item]:
+    placed = r.frame.placed
+    frame_id = WORLD_FRAME if placed else f"{r.name}/map"
+    pose: Pose2D = r.frame.pose if placed else (0.0, 0.0, 0.0)
+    yield (
+        ns_of_s(end_s),
+        f"/{r.name}/map",
+        GRID,
+        m.grid(r.grid, ns_of_s(end_s), frame_id, compose(pose, r.grid.origin)),
+        True,
+    )
+    base = base_frame(r)
+    for t, x, y, yaw in zip(r.ekf.stamps, r.ekf.x, r.ekf.y, r.ekf.yaw, strict=True):
+        k = ns_of_s(float(t))
+        yield k, "/tf", TF, m.tf(k, f"{r.name}/map", base, x, y, yaw), False
+    if len(r.ekf):
+        cuts = [*np.arange(float(r.ekf.stamps[0]) + PATH_EVERY_S, float(r.ekf.stamps[-1]), PATH_EVERY_S)]
+        for t_s in [*cuts, float(r.ekf.stamps[-1])]:
+            upto = r.ekf.stamps <= t_s + 1e-9
+            part = Trajectory(r.ekf.stamps[upto], r.ekf.x[upto], r.ekf.y[upto], r.ekf.yaw[upto])
+            yield ns_of_s(t_s), f"/{r.name}/path", PATH, path_message(m, part, pose, t_s, frame_id), False
+    yield from _scan_items(m, r)
+
+
+def _scan_items(m: Messages, r: RobotResult) -> Iterator[Item]:
+    scans = r.scan_log
+    if scans is None or not len(scans):
+        return
+    frames = {_ns(r.name, f) for t in r.static_tf for f in (t.parent, t.child)}
+    frame = _ns(r.name, scans.frame_id or "laser")
+    frame = frame if frame in frames else base_frame(r)  # no mount transform: the laser is at the base
+    scan_time = float(np.median(np.diff(scans.stamps))) if len(scans) > 1 else 0.0
+    geometry = (scans.angle_min, scans.angle_increment, scans.range_min, scans.range_max, scan_time)
+    last = -math.inf
+    for t, ranges in zip(scans.stamps, scans.ranges, strict=True):
+        if t - last < 1.0 / SCAN_MAX_HZ - 1e-6:
+            continue
+        last = float(t)
+        k = ns_of_s(float(t))
+        yield k, f"/{r.name}/scan", SCAN, m.scan(k, frame, ranges, geometry), False
+
+
+def _static_tf(m: Messages, result: RunResult, stamp_s: float) -> Item:
+    k = ns_of_s(stamp_s)
+    transforms = []
+    for name in sorted(result.robots):
+        r = result.robots[name]
+        if r.frame.placed:
+            transforms.append(m.transform(k, WORLD_FRAME, f"{name}/map", *r.frame.pose))
+        for t in r.static_tf:
+            transforms.append(m.transform(k, _ns(name, t.parent), _ns(name, t.child), t.x, t.y, t.yaw))
+    return k, "/tf_static", TF, m.types[TF](transforms=transforms), True
+
+
+def _event_items(m: Messages, result: RunResult) -> Iterator[Item]:
+    for e in result.transmission.events:
+        k = ns_of_s(result.start_s + e.t_s)
+        text = f"{e.kind.value} {e.robot or '-'} " + json.dumps(dict(e.details), sort_keys=True, default=str)
+        msg = m.types[LOG](
+            stamp=m.stamp(k),
+            level=LEVELS.get(e.kind, 20),
+            name="msotool.dsct",
+            msg=text,
+            file="",
+            function="",
+            line=0,
+        )
+        yield k, "/rosout", LOG, msg, False
+
+
+def session_items(result: RunResult) -> list[Item]:
+    """Every message of session.mcap, in time order (ties kept in the order they were made)."""
+    m = Messages()
+    ends = [float(r.ekf.stamps[-1]) for r in result.robots.values() if len(r.ekf)]
+    end_s = max([result.start_s + result.session_duration_s, *ends])
+    starts = [float(r.ekf.stamps[0]) for r in result.robots.values() if len(r.ekf)]
+    start_s = result.start_s if result.start_s > 0 else min(starts, default=0.0)
+    items: list[Item] = [_static_tf(m, result, start_s)]
+    for t_s, grid in result.growth:
+        items.append(
+            (
+                ns_of_s(result.start_s + t_s),
+                "/map",
+                GRID,
+                m.grid(grid, ns_of_s(result.start_s + t_s), WORLD_FRAME),
+                True,
+            )
+        )
+    items.append(
+        (ns_of_s(end_s), "/map", GRID, m.grid(result.global_grid, ns_of_s(end_s), WORLD_FRAME), True)
+    )
+    for name in sorted(result.robots):
+        items.extend(_robot_items(m, result.robots[name], end_s))
+    items.extend(_event_items(m, result))
+    order = sorted(range(len(items)), key=lambda i: (items[i][0], i))
+    return [items[i] for i in order]
+
+
 def session_mcap_bytes(result: RunResult) -> bytes:
     """The bytes of session.mcap for a run."""
     from mcap.writer import Writer
 
     from .. import __version__
 
-    ends = [float(r.ekf.stamps[-1]) for r in result.robots.values() if len(r.ekf)]
-    stamp_s = max(ends) if ends else 0.0
-    log_ns = max(0, round(stamp_s * 1e9))
     buf = io.BytesIO()
     writer = Writer(buf)
     writer.start(profile="ros2", library=f"msotool {__version__}")
     m = Messages()
-    schemas = {typ: writer.register_schema(typ, "ros2msg", m.msgdef(typ)) for typ in (GRID, PATH)}
-    seq = 0
-
-    def put(topic: str, msgtype: str, msg: Any) -> None:
-        nonlocal seq
-        channel = writer.register_channel(topic, "cdr", schemas[msgtype])
+    schemas: dict[str, int] = {}
+    channels: dict[str, int] = {}
+    for seq, (log_ns, topic, msgtype, msg, latched) in enumerate(session_items(result)):
+        if msgtype not in schemas:
+            schemas[msgtype] = writer.register_schema(msgtype, "ros2msg", m.msgdef(msgtype))
+        if topic not in channels:
+            meta = {"offered_qos_profiles": qos_profiles(latched)}
+            channels[topic] = writer.register_channel(topic, "cdr", schemas[msgtype], metadata=meta)
         data = m.serialize(msg, msgtype)
-        writer.add_message(channel, log_time=log_ns, data=data, publish_time=log_ns, sequence=seq)
-        seq += 1
-
-    put("/map", GRID, grid_message(m, result.global_grid, stamp_s, WORLD_FRAME))
-    for name in sorted(result.robots):
-        r = result.robots[name]
-        placed = r.frame.placed
-        frame_id = WORLD_FRAME if placed else f"{name}/map"
-        pose: Pose2D = r.frame.pose if placed else (0.0, 0.0, 0.0)
-        grid_msg = grid_message(m, r.grid, stamp_s, frame_id, compose(pose, r.grid.origin))
-        put(f"/{name}/map", GRID, grid_msg)
-        if len(r.ekf):
-            put(f"/{name}/path", PATH, path_message(m, r.ekf, pose, stamp_s, frame_id))
+        writer.add_message(channels[topic], log_time=log_ns, data=data, publish_time=log_ns, sequence=seq)
     writer.finish()
     return buf.getvalue()
 

@@ -12,7 +12,7 @@ so growing the map only pads the arrays; no cell is ever resampled twice.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
@@ -177,3 +177,18 @@ def robot_judgments(counts: np.ndarray) -> np.ndarray:
     out[free > occ] = 0
     out[occ > free] = 1
     return out
+
+
+def map_growth(
+    delivered: Sequence[Window], resolution_m: float, frames: Mapping[str, Pose2D], every_s: float
+) -> tuple[tuple[float, Grid], ...]:
+    """The map the delivered windows made as they arrived: (t_s, plain merged grid), at most one snapshot
+    per ``every_s`` of session time and one after the last window (for playback, not for scoring)."""
+    acc = EvidenceMap(resolution_m, frames)
+    out: list[tuple[float, Grid]] = []
+    for k, w in enumerate(delivered):
+        acc.merge(w)
+        last = k == len(delivered) - 1
+        if (last or not out or w.t_s - out[-1][0] >= every_s) and acc.known_cells():
+            out.append((float(w.t_s), acc.to_grid()))
+    return tuple(out)
