@@ -292,6 +292,50 @@ def settings_cmd(
     click.echo(config.to_yaml(resolved), nl=False)
 
 
+@main.command()
+@click.argument("maps", nargs=-1, required=True, metavar="[NAME=]MAP.yaml...")
+@click.option("-o", "--out", "out", required=True, type=click.Path(path_type=Path), help="Output folder.")
+@click.option(
+    "--initial-poses", type=click.Path(), help="initial_poses.yaml, or m-explore's init_pose_* parameters."
+)
+@click.option("--estimate", is_flag=True, help="Estimate the maps' frames (the default without poses).")
+@click.option("--method", type=click.Choice(["mso", "kipm", "uipm"]), help="Merge method (default: mso).")
+@click.option("-c", "--config", "config_file", type=click.Path(), help="Settings YAML.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override one setting.")
+@click.option("--force", is_flag=True, help="Replace an existing output folder.")
+@click.pass_context
+@handle_errors
+def merge(
+    ctx: click.Context,
+    maps: tuple[str, ...],
+    out: Path,
+    initial_poses: str | None,
+    estimate: bool,
+    method: str | None,
+    config_file: str | None,
+    overrides: tuple[str, ...],
+    force: bool,
+) -> None:
+    """Merge saved nav2 maps (as m-explore's from_map_server): known frames or estimated ones."""
+    from . import config
+    from .tools.merge import merge_files
+
+    if initial_poses and estimate:
+        raise UsageError("--initial-poses and --estimate exclude each other")
+    if method == "kipm" and not initial_poses:
+        raise UsageError("--method kipm needs --initial-poses")
+    flags = [f"method={method}"] * bool(method)
+    settings = config.for_run([], files=[config_file] if config_file else [], overrides=[*overrides, *flags])
+    with _stage_status(ctx, "merging maps"):
+        merged = merge_files(list(maps), out, settings, initial_poses, force)
+    if not ctx.find_root().obj.get("quiet"):
+        placed = sum(f.placed for f in merged.frames.values())
+        click.echo(
+            f"wrote {out}/ ({settings.method}): {placed} of {plural(len(merged.frames), 'map')} placed, "
+            f"{merged.grid.known_cells} known cells"
+        )
+
+
 @main.group()
 def convert() -> None:
     """Convert other log formats into ROS 2 MCAP recordings."""

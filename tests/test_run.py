@@ -245,3 +245,38 @@ def test_session_mcap_plays_back_the_session_with_a_tf_tree(office3_run: Path) -
     for topic, text in qos.items():  # maps and static transforms latched, like map_server's
         latched = topic in ("/map", "/tf_static") or topic.endswith("/map")
         assert yaml.safe_load(text)[0]["durability"] == (1 if latched else 2), topic
+
+
+def test_merge_saved_nav2_maps_with_known_or_mexplore_or_estimated_poses(
+    office3_run: Path, tmp_path: Path
+) -> None:
+    maps = [str(office3_run / "robots" / n / "map.yaml") for n in ("tb3_0", "tb3_1", "tb3_2")]
+    poses = OFFICE3 / "initial_poses.yaml"
+    known = msotool("-q", "merge", *maps, "-o", str(tmp_path / "known"), "--initial-poses", str(poses))
+    assert known.returncode == 0, known.stderr
+    # m-explore's own parameters (a ROS 2 params file of from_map_server) give the very same map
+    truth = yaml.safe_load(poses.read_text())["robots"]
+    params = {"known_init_poses": True, "world_frame": "world"}
+    for n, entry in truth.items():
+        for axis, v in zip(("x", "y", "yaw"), entry["initial_pose"], strict=True):
+            params[f"/{n}/map_merge/init_pose_{axis}"] = v
+    mx = tmp_path / "params.yaml"
+    mx.write_text(yaml.safe_dump({"map_merge": {"ros__parameters": params}}))
+    mexplore = msotool("-q", "merge", *maps, "-o", str(tmp_path / "mx"), "--initial-poses", str(mx))
+    assert mexplore.returncode == 0, mexplore.stderr
+    assert (tmp_path / "mx" / "map.pgm").read_bytes() == (tmp_path / "known" / "map.pgm").read_bytes()
+    summary = json.loads((tmp_path / "mx" / "merge.json").read_text())
+    assert summary["world_frame"] == "world" and set(summary["layers"]) == {"voting", "smoothing"}
+    merged = load_map(tmp_path / "known" / "map.yaml")
+    assert merged.known_cells > max(load_map(m).known_cells for m in maps)
+    ref = load_map(OFFICE3 / "reference.yaml")
+    from msotool.metrics import evaluate_maps
+
+    assert evaluate_maps(merged, ref)["metrics"]["sts"] > 0.55  # type: ignore[index]
+    est = msotool("-q", "merge", *maps, "-o", str(tmp_path / "est"), "--estimate")
+    assert est.returncode == 0, est.stderr
+    frames = json.loads((tmp_path / "est" / "merge.json").read_text())["frames"]
+    assert {f["source"] for f in frames.values()} == {"estimated"}
+    assert [0.0, 0.0, 0.0] in [f["pose"] for f in frames.values()]  # the anchor map defines the world
+    both = msotool("merge", *maps, "-o", str(tmp_path / "x"), "--estimate", "--initial-poses", str(poses))
+    assert both.returncode == 2 and both.stderr.startswith("error: ") and len(both.stderr.splitlines()) == 1

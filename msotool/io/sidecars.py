@@ -136,3 +136,50 @@ def save_dropouts(path: str | Path, events: NetworkEvents) -> None:
         for robot in sorted(table):
             lines.append(f"  - {{robot: {robot}, at: {float(table[robot])!r}}}")
     write_text(Path(path), "\n".join(lines) + "\n")
+
+
+def _flatten(doc: Any, prefix: str = "") -> dict[str, Any]:
+    """A nested parameter mapping as ``a/b/c`` keys (ROS 2's ``ros__parameters`` levels dropped)."""
+    if not isinstance(doc, dict):
+        return {prefix: doc}
+    out: dict[str, Any] = {}
+    for k, v in doc.items():
+        key = prefix if str(k) == "ros__parameters" else f"{prefix}/{str(k).strip('/')}".strip("/")
+        out.update(_flatten(v, key))
+    return out
+
+
+def is_mexplore_params(path: str | Path) -> bool:
+    """Whether a YAML file holds m-explore map_merge parameters (``.../map_merge/init_pose_x``)."""
+    doc = _load_yaml(path)
+    return isinstance(doc, dict) and any(k.endswith("/init_pose_x") for k in _flatten(doc))
+
+
+def load_mexplore_params(path: str | Path) -> tuple[dict[str, Pose2D], bool, str | None]:
+    """m-explore's map_merge parameters, as ``rosparam dump`` (ROS 1) or a ROS 2 params file has them:
+    ``/<robot>/map_merge/init_pose_{x,y,yaw}`` per robot, ``known_init_poses`` and ``world_frame``.
+
+    Returns (poses by robot namespace, known_init_poses (default true), world_frame or None).
+    """
+    p = str(path)
+    flat = _flatten(_load_yaml(path))
+    poses: dict[str, Pose2D] = {}
+    for key in sorted(flat):
+        if not key.endswith("/map_merge/init_pose_x"):
+            continue
+        stem = key.removesuffix("init_pose_x")
+        robot = stem.removesuffix("/map_merge/").split("/")[-1]
+        values = []
+        for axis in ("x", "y", "yaw"):
+            value = flat.get(stem + f"init_pose_{axis}", 0.0 if axis == "yaw" else None)
+            if value is None:
+                raise InputError(f"{stem}init_pose_{axis}: missing", p)
+            values.append(_number(value, f"{stem}init_pose_{axis}", p))
+        poses[robot] = (values[0], values[1], values[2])
+    if not poses:
+        raise InputError("no <robot>/map_merge/init_pose_x parameter", p)
+    known = next((v for k, v in flat.items() if k.split("/")[-1] == "known_init_poses"), True)
+    world = next((v for k, v in flat.items() if k.split("/")[-1] == "world_frame"), None)
+    if not isinstance(known, bool):
+        raise InputError(f"known_init_poses: expected true or false, got {known!r}", p)
+    return poses, known, None if world is None else str(world).lstrip("/")
