@@ -3,12 +3,14 @@
 A copy of the page with a probe script (the report itself has no script) records load errors, console
 errors, each image's decode status and the page width into the DOM, which ``--dump-dom`` prints. The
 screenshot is kept in ``out/browser/report.png`` (and the test's tmp dir) for a person to look at.
-No skip: ``scripts/test`` installs chromium; without it this test fails.
+``scripts/test`` installs chromium as root or in CI, where a missing chromium fails this test; elsewhere
+(a laptop) it only prints the install command, and this test skips saying so.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -62,8 +64,18 @@ window.addEventListener("load", function () {
 def chromium() -> str:
     exe = shutil.which("chromium") or shutil.which("chromium-browser")
     if exe is None:
-        pytest.fail("chromium is not installed (scripts/test installs Debian's chromium)")
+        if must_have_chromium():
+            pytest.fail("chromium is not installed (scripts/test installs Debian's chromium)")
+        pytest.skip(f"chromium is not installed: {INSTALL} (scripts/test does it only as root or in CI)")
     return exe
+
+
+INSTALL = "sudo apt-get install chromium"
+
+
+def must_have_chromium() -> bool:
+    """In CI or as root scripts/test installs chromium, so there a missing one is a failure."""
+    return os.environ.get("CI", "").lower() in ("1", "true", "yes") or os.geteuid() == 0
 
 
 def run_chromium(args: list[str], profile: Path, timeout_s: float = 90.0) -> subprocess.CompletedProcess[str]:
