@@ -206,6 +206,7 @@ class RecordingInfo:
     messages: int
     robots: tuple[str, ...]
     warnings: tuple[str, ...] = ()
+    topics: tuple[tuple[str, str, int, int, int], ...] = ()  # (topic, type, messages, first ns, last ns)
 
 
 @dataclass(frozen=True)

@@ -483,3 +483,51 @@ def test_inspect_reports_gaps_and_rates(tmp_path: Path) -> None:
     assert robot["duration_s"] == pytest.approx(8.9)
     assert robot["rate_hz"]["scan"] == pytest.approx(59 / 8.9, rel=1e-3)
     assert robot["counts"] == {"scan": 60}
+
+
+def _topics(report: dict, name: str) -> dict[str, dict]:  # type: ignore[type-arg]
+    (rec,) = [r for r in report["recordings"] if Path(r["path"]).name == name]
+    return {t["topic"]: t for t in rec["topics"]}
+
+
+def test_inspect_lists_every_topic_with_type_count_and_rate(turtlebot4: Path, demo_bag: Path) -> None:
+    # as `ros2 bag info` does: not only the scan and odometry topics msotool uses
+    topics = _topics(inspect_paths([str(turtlebot4)]), turtlebot4.name)
+    counts = {t: v["messages"] for t, v in topics.items()}
+    assert counts == {
+        "/cmd_vel": 192,
+        "/odom": 920,
+        "/robot_description": 1,
+        "/scan": 357,
+        "/tf": 953,
+        "/tf_static": 2,
+    }
+    assert topics["/tf"]["type"] == "tf2_msgs/msg/TFMessage"
+    assert topics["/scan"]["rate_hz"] == pytest.approx(7.7, abs=0.1)
+    assert topics["/odom"]["rate_hz"] == pytest.approx(20.0, abs=0.5)
+    assert topics["/robot_description"]["rate_hz"] is None  # one message has no rate
+    # a ROS 1 bag read by scanning its chunks counts its topics too
+    demo = _topics(inspect_paths([str(demo_bag)]), demo_bag.name)
+    assert demo["/scan"]["messages"] == 360 and demo["/scan"]["rate_hz"] == pytest.approx(10.0, abs=0.1)
+    printed = _cli("-q", "inspect", str(turtlebot4))
+    assert (
+        printed.returncode == 0
+        and "/cmd_vel" in printed.stdout
+        and "geometry_msgs/msg/Twist" in printed.stdout
+    )
+
+
+def test_inspect_searches_folders_recursively(tmp_path: Path) -> None:
+    deep = tmp_path / "field" / "day1" / "robot_a"
+    deep.mkdir(parents=True)
+    write(deep / "r0.mcap", "mcap", robot_recs("", scans=4, odoms=6, beams=12))
+    write(tmp_path / "field" / "day1" / "r1_bag", "rosbag2", robot_recs("", scans=3, odoms=5, beams=12))
+    (tmp_path / "field" / ".git").mkdir()  # hidden folders are not searched
+    write(tmp_path / "field" / ".git" / "r9.mcap", "mcap", robot_recs("", scans=3, odoms=3, beams=12))
+    report = inspect_paths([str(tmp_path / "field")])
+    # robot_a/ holds only a storage file: it reads as a rosbag2 folder without metadata, as at the top
+    assert sorted(Path(r["path"]).name for r in report["recordings"]) == ["r1_bag", "robot_a"]
+    assert sorted(report["robots"]) == ["r1_bag", "robot_a"]
+    r0 = _topics(report, "robot_a")
+    (rec,) = [r for r in report["recordings"] if Path(r["path"]).name == "robot_a"]
+    assert sum(t["messages"] for t in r0.values()) == rec["messages"] == 4 + 6 + 1  # scans, odom, tf_static

@@ -66,6 +66,7 @@ class Collected:
     warnings: list[str] = field(default_factory=list)
     undecodable: Counter[str] = field(default_factory=Counter)
     bad_time: Counter[str] = field(default_factory=Counter)  # topic -> messages logged before 1970/after 2100
+    topic_stats: dict[str, list[int]] = field(default_factory=dict)  # topic -> [count, first ns, last ns]
 
     def add(self, topic: str, log_ns: int, msg: Any) -> None:
         if not _sane_log_ns(log_ns):
@@ -80,9 +81,11 @@ class Collected:
         except (AttributeError, TypeError, ValueError):  # a message that does not fit its declared type
             self.undecodable[topic] += 1
 
-    def span(self, log_ns: int) -> None:
+    def span(self, log_ns: int, topic: str | None = None) -> None:
         if not _sane_log_ns(log_ns):  # one absurd log time must not stretch the session to centuries
             return
+        if topic is not None:  # every topic's count and first/last log time, for inspect
+            _count(self, topic, log_ns)
         if self.start_ns is None or log_ns < self.start_ns:
             self.start_ns = log_ns
         if self.end_ns is None or log_ns > self.end_ns:
@@ -131,20 +134,34 @@ def _regular(path: Path, raw: str) -> None:
         raise InputError("not a regular file or folder (a device, FIFO or socket)", raw)
 
 
+MAX_DEPTH = 8  # subfolders searched this deep for recordings (a symlink loop ends here too)
+
+
 def _folder_targets(path: Path, raw: str) -> list[Target]:
-    """The recordings a session folder holds (its files, rosbag2 directories with or without metadata)."""
-    found = []
-    for child in sorted(path.iterdir()):
-        if _is_rosbag2_dir(child):
-            found.append(Target(child, "rosbag2", path))
-        elif bare := _bare_storage(child, strict=False):
-            found.append(Target(child, "rosbag2", path, bare))
-        elif child.is_file() and child.suffix.lower() == ".db3":
-            found.append(Target(child, "rosbag2", path, (child,)))
-        elif child.is_file() and child.suffix.lower() in RECORDING_SUFFIXES:
-            found.append(_target_of_file(child, path))
+    """The recordings a session folder holds, searched recursively (files, rosbag2 directories with or
+    without metadata); hidden folders (``.git``, msotool's ``.partial``) are skipped."""
+    found = _search(path, path, MAX_DEPTH)
     if not found:
         raise InputError("no recording found (expected .mcap, .bag, .db3 files or rosbag2 directories)", raw)
+    return found
+
+
+def _search(path: Path, folder: Path, depth: int) -> list[Target]:
+    """The recordings under ``path``, each of the session folder ``folder`` (the PATH given)."""
+    found = []
+    for child in sorted(path.iterdir()):
+        if child.is_dir() and child.name.startswith("."):
+            continue
+        if _is_rosbag2_dir(child):
+            found.append(Target(child, "rosbag2", folder))
+        elif bare := _bare_storage(child, strict=False):
+            found.append(Target(child, "rosbag2", folder, bare))
+        elif child.is_file() and child.suffix.lower() == ".db3":
+            found.append(Target(child, "rosbag2", folder, (child,)))
+        elif child.is_file() and child.suffix.lower() in RECORDING_SUFFIXES:
+            found.append(_target_of_file(child, folder))
+        elif child.is_dir() and depth > 0:
+            found += _search(child, folder, depth - 1)
     return found
 
 
@@ -228,15 +245,26 @@ def _read_anyreader(target: Target, out: Collected) -> None:
             out.start_ns = out.end_ns = None
         if not conns:
             return
-        for conn, log_ns, raw in reader.messages(connections=conns):
+        for conn, log_ns, raw in reader.messages():  # every topic, for inspect's counts and rates
             if not sane:
                 out.span(log_ns)
+            _count(out, conn.topic, log_ns)
+            if conn.topic not in wanted:
+                continue
             try:
                 msg = reader.deserialize(raw, conn.msgtype)
             except Exception:
                 out.undecodable[conn.topic] += 1
                 continue
             out.add(conn.topic, log_ns, msg)
+
+
+def _count(out: Collected, topic: str, log_ns: int) -> None:
+    """Count one message of ``topic`` (its log time sane), without touching the recording's span."""
+    if _sane_log_ns(log_ns):
+        st = out.topic_stats.setdefault(topic, [0, log_ns, log_ns])
+        st[0] += 1
+        st[1], st[2] = min(st[1], log_ns), max(st[2], log_ns)
 
 
 class _Decoder:
@@ -293,7 +321,7 @@ def _read_mcap_stream(path: Path, out: Collected) -> StreamState:
     wanted_cache: dict[int, bool] = {}
     for channel, schema, message in stream_messages(path, state):
         out.messages += 1
-        out.span(int(message.log_time))
+        out.span(int(message.log_time), channel.topic)
         cid = channel.id
         if cid not in wanted_cache:
             msgtype = _ros2_type(schema.name) if schema is not None else ""
@@ -328,7 +356,7 @@ def _read_bag_scan(path: Path, out: Collected) -> ScanState:
     known: dict[int, str | None] = {}
     for conn, log_ns, raw in scan_bag(path, state):
         out.messages += 1
-        out.span(log_ns)
+        out.span(log_ns, conn.topic)
         if conn.conn_id not in known:
             msgtype = _ros2_type(conn.msgtype)
             out.types.setdefault(conn.topic, msgtype)
@@ -464,8 +492,8 @@ def _read_sqlite_tables(con: Any, out: Collected) -> None:
     wanted = set(tp.wanted_topics(dict(topics.values())))
     for tid, log_ns, raw in con.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp"):
         out.messages += 1
-        out.span(int(log_ns))
         name, mtype = topics.get(tid, ("", ""))
+        out.span(int(log_ns), name)
         if name not in wanted:
             continue
         try:
@@ -741,8 +769,18 @@ def _read_one(target: Target, settings: Settings | None) -> _Read:
         messages=int(got.messages),
         robots=tuple(p.name for p in parts),
         warnings=_recording_warnings(got, parts),
+        topics=_topic_rows(got),
     )
     return _Read(target, info, parts)
+
+
+def _topic_rows(got: Collected) -> tuple[tuple[str, str, int, int, int], ...]:
+    """Every topic of a recording (those without a message too), as RecordingInfo.topics rows."""
+    rows = []
+    for topic in sorted(set(got.types) | set(got.topic_stats)):
+        n, first, last = got.topic_stats.get(topic, [0, 0, 0])
+        rows.append((topic, got.types.get(topic, ""), n, first, last))
+    return tuple(rows)
 
 
 def _check_same_robot(reads: list[_Read]) -> None:
@@ -823,6 +861,13 @@ def _gaps(log_ns: np.ndarray, t0_ns: int, role: str) -> list[dict[str, Any]]:
     return out
 
 
+def _topic_rate(n: int, first_ns: int, last_ns: int) -> float | None:
+    """Mean message rate (Hz) between a topic's first and last message; None for fewer than two."""
+    if n < 2 or last_ns <= first_ns:
+        return None
+    return round((n - 1) / ((last_ns - first_ns) * 1e-9), 3)
+
+
 def inspect_session(session: Session) -> dict[str, Any]:
     """``inspect --json`` for an opened session (plus per-robot ``gaps`` and ``warnings``)."""
     recordings = [
@@ -834,6 +879,10 @@ def inspect_session(session: Session) -> dict[str, Any]:
             "messages": r.messages,
             "robots": list(r.robots),
             "warnings": list(r.warnings),
+            "topics": [
+                {"topic": t, "type": typ, "messages": n, "rate_hz": _topic_rate(n, first, last)}
+                for t, typ, n, first, last in r.topics
+            ],
         }
         for r in session.recordings
     ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 from rich.console import Console
@@ -30,6 +31,22 @@ def recordings_table(report: dict[str, Any]) -> Table:
             _duration(int(rec["start_ns"]), int(rec["end_ns"])),
             ", ".join(rec["robots"]),
         )
+    return table
+
+
+def topics_table(report: dict[str, Any]) -> Table:
+    """Every topic of every recording, as ``ros2 bag info`` lists them: type, messages, rate."""
+    table = Table(title="Topics", title_justify="left")
+    several = len(report.get("recordings", [])) > 1
+    if several:
+        table.add_column("recording", overflow="fold")
+    for name, justify in (("topic", "left"), ("type", "left"), ("messages", "right"), ("rate Hz", "right")):
+        table.add_column(name, justify=justify, overflow="fold")  # type: ignore[arg-type]
+    for rec in report.get("recordings", []):
+        for t in rec.get("topics", []):
+            rate = "-" if t["rate_hz"] is None else f"{t['rate_hz']:.2f}"
+            row = [t["topic"], t["type"], str(t["messages"]), rate]
+            table.add_row(*([Path(rec["path"]).name] if several else []), *row)
     return table
 
 
@@ -88,6 +105,7 @@ def print_inspect(report: dict[str, Any], console: Console | None = None) -> Non
     """Print the ``inspect`` report (``inspect --json``'s dict) as rich tables and notes on stdout."""
     console = console or Console(soft_wrap=False)
     console.print(recordings_table(report))
+    console.print(topics_table(report))
     console.print(robots_table(report))
     for line in notes(report):
         console.print(line, highlight=False)
