@@ -445,7 +445,7 @@ def _class_schema(cls: type, prefix: str = "") -> dict[str, Any]:
     for f in dataclasses.fields(cls):
         sub = _type_schema(hints[f.name], prefix + f.name)
         if not dataclasses.is_dataclass(hints[f.name]):
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc,operator]
             sub = {**sub, "default": to_dict(default)}
         props[f.name] = sub
     schema: dict[str, Any] = {"type": "object", "properties": props, "additionalProperties": False}

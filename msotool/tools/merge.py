@@ -15,6 +15,7 @@ import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Literal
 
 from ..config import Settings
 from ..errors import UsageError
@@ -46,8 +47,8 @@ def named_maps(args: Sequence[str]) -> dict[str, str]:
     stems = [Path(p).stem for n, p in pairs if n is None]
     by_folder = len(set(stems)) < len(stems)
     out: dict[str, str] = {}
-    for name, path in pairs:
-        name = name or (Path(path).resolve().parent.name if by_folder else Path(path).stem)
+    for given, path in pairs:
+        name = given or (Path(path).resolve().parent.name if by_folder else Path(path).stem)
         if name in out:
             raise UsageError(f"two maps named {name!r}: name them as NAME=MAP.yaml", path)
         out[name] = path
@@ -97,7 +98,7 @@ def merge_files(
             given = ", ".join(sorted(poses))
             raise UsageError(f"no initial pose for {', '.join(missing)} (poses for {given})", poses_file)
         known = {n: poses[n] for n in grids if use}
-    frames_mode = "known" if known else "estimated"
+    frames_mode: Literal["known", "estimated"] = "known" if known else "estimated"
     settings = replace(settings, merging=replace(settings.merging, frames=frames_mode))
     merged = replace(merge_grids(grids, known, settings), world_frame=world)
 
