@@ -16,7 +16,8 @@ from msotool.model import Grid
 
 def _run(*args: str) -> tuple[int, str]:
     res = CliRunner().invoke(main, list(args))
-    return res.exit_code, res.output
+    # stdout alone on success: stderr carries the progress lines; on failure both, for the message
+    return res.exit_code, res.stdout if res.exit_code == 0 else res.output
 
 
 @pytest.fixture(scope="module")
