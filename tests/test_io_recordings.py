@@ -509,6 +509,8 @@ def test_inspect_lists_every_topic_with_type_count_and_rate(turtlebot4: Path, de
     # a ROS 1 bag read by scanning its chunks counts its topics too
     demo = _topics(inspect_paths([str(demo_bag)]), demo_bag.name)
     assert demo["/scan"]["messages"] == 360 and demo["/scan"]["rate_hz"] == pytest.approx(10.0, abs=0.1)
+    (robot,) = inspect_paths([str(turtlebot4)])["robots"].values()
+    assert any(t.endswith("-> rplidar_link") for t in robot["tf_static"])  # the tf tree's lidar mount
     printed = _cli("-q", "inspect", str(turtlebot4))
     assert (
         printed.returncode == 0

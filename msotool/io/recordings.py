@@ -918,6 +918,9 @@ def inspect_session(session: Session) -> dict[str, Any]:
             "rate_hz": rates,
             "gaps": gaps,
             "warnings": dict(sorted(log.warnings.items())),
+            "tf_static": sorted(
+                f"{t.parent} -> {t.child}" for t in log.static_tf
+            ),  # the tf tree's fixed part
         }
     return {"recordings": recordings, "robots": robots}
 

@@ -92,6 +92,8 @@ def notes(report: dict[str, Any]) -> list[str]:
             lines.append(f"[bold]{name}[/bold] gaps: {shown}{more}")
         else:
             lines.append(f"[bold]{name}[/bold] gaps: none")
+        tree = robot.get("tf_static", [])
+        lines.append(f"[bold]{name}[/bold] tf_static: {', '.join(tree) if tree else 'none'}")
         warn = robot.get("warnings", {})
         if warn:
             lines.append(
