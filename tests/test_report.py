@@ -146,3 +146,27 @@ def test_outputs_are_deterministic(result, out_dir: Path, tmp_path: Path) -> Non
     for p in sorted(out_dir.rglob("*")):
         if p.is_file():
             assert (tmp_path / p.relative_to(out_dir)).read_bytes() == p.read_bytes(), p.name
+
+
+def test_html_shows_rpe_warnings_first_and_marks_changed_settings() -> None:
+    from msotool.config import Settings, to_dict
+    from msotool.report.html import render
+
+    settings = to_dict(Settings())
+    settings["transmission"]["period_s"] = 2.5
+    robot = {"scans": 10, "path_length_m": 3.0, "ate_m": {"ekf": 0.04}, "rpe_m": {"ekf": 0.0123}}
+    report = {
+        "method": "mso",
+        "settings": settings,
+        "robots": {"r0": robot},
+        "warnings": ["r0: something odd"],
+        "metrics": {"sts": 0.5},
+    }
+    page = render(report, {})
+    assert "RPE EKF (m)" in page and "0.012" in page
+    assert page.index("1 warning<") < page.index('class="cards"')  # warnings before the numbers
+    assert "1 of " in page and "settings differ from the defaults" in page
+    changed = page[page.index('<div class="changed">') :]
+    assert changed.startswith('<div class="changed"><code>transmission.period_s</code> = <b>2.5</b>')
+    assert "(default 1.0)" in changed
+    assert "1 robot," in page and "1 robots" not in page  # the title of a single robot

@@ -58,6 +58,7 @@ h2{margin:0 0 10px;font-size:18px;color:#111827}
 .half{flex:1 1 560px;min-width:0}
 .settings{column-width:300px;column-gap:24px;font-size:12px;line-height:1.6}
 .settings div{break-inside:avoid;border-bottom:1px solid #f3f4f6}
+.settings div.changed{background:#fef3c7}
 td:first-child{white-space:nowrap}
 img{width:100%;max-width:100%;height:auto;display:block;border:1px solid #e5e7eb;border-radius:4px}
 table{border-collapse:collapse;width:100%;font-size:13px}
@@ -197,6 +198,24 @@ def _glance(report: Mapping[str, Any]) -> str:
     return " · ".join(bits)
 
 
+def _settings_html(settings: Mapping[str, Any]) -> str:
+    """Every setting, those that differ from the defaults first and marked (the defaults noted beside)."""
+    from ..config import Settings, to_dict
+
+    defaults = dict(flatten(to_dict(Settings())))
+    rows = flatten(settings)
+    changed = [(k, v) for k, v in rows if k not in defaults or defaults[k] != v]
+    same = [(k, v) for k, v in rows if (k, v) not in changed]
+    head = f'<p class="muted">{len(changed)} of {len(rows)} settings differ from the defaults (marked).</p>'
+    marked = "".join(
+        f'<div class="changed"><code>{esc(k)}</code> = <b>{esc(json.dumps(v))}</b> '
+        f'<span class="muted">(default {esc(json.dumps(defaults.get(k)))})</span></div>'
+        for k, v in changed
+    )
+    plain = "".join(f"<div><code>{esc(k)}</code> = <b>{esc(json.dumps(v))}</b></div>" for k, v in same)
+    return f'{head}<div class="settings">{marked}{plain}</div>'
+
+
 def render(report: Mapping[str, Any], figures: Mapping[str, bytes]) -> str:
     """The page's HTML text for a report dict and its figures (PNG bytes by name)."""
     m = report.get("metrics", {})
@@ -205,7 +224,8 @@ def render(report: Mapping[str, Any], figures: Mapping[str, bytes]) -> str:
     mp: Mapping[str, Any] = report.get("map", {})
     merging: Mapping[str, Any] = report.get("merging", {})
     duration = report.get("session_duration_s") or 0.0
-    title = f"msotool report: {str(report.get('method', '')).upper()}, {len(robots)} robots, {duration:.0f} s"
+    n_robots = f"{len(robots)} robot{'' if len(robots) == 1 else 's'}"
+    title = f"msotool report: {str(report.get('method', '')).upper()}, {n_robots}, {duration:.0f} s"
 
     map_rows = [
         ["size", esc(f"{mp.get('width')} × {mp.get('height')} cells")],
@@ -232,6 +252,10 @@ def render(report: Mapping[str, Any], figures: Mapping[str, bytes]) -> str:
         per_robot("path (m)", lambda n, r, f: fmt_num(r.get("path_length_m"), 1)),
         *[
             per_robot(f"ATE {lab} (m)", lambda n, r, f, s=s: fmt_num((r.get("ate_m") or {}).get(s)))
+            for s, lab in (("odom", "wheel"), ("laser", "laser"), ("ekf", "EKF"))
+        ],
+        *[
+            per_robot(f"RPE {lab} (m)", lambda n, r, f, s=s: fmt_num((r.get("rpe_m") or {}).get(s)))
             for s, lab in (("odom", "wheel"), ("laser", "laser"), ("ekf", "EKF"))
         ],
         per_robot("frame", lambda n, r, f: esc(f.get("source", "?"))),
@@ -265,17 +289,20 @@ def render(report: Mapping[str, Any], figures: Mapping[str, bytes]) -> str:
         tx_rows.append([f"exit at {float(x.get('t_s', 0)):.1f} s", esc(x.get("robot"))])
 
     layer_rows = [[esc(n), fmt_num(v.get("cells_changed"))] for n, v in merging.get("layers", {}).items()]
-    settings_html = "".join(
-        f"<div><code>{esc(k)}</code> = <b>{esc(json.dumps(v))}</b></div>"
-        for k, v in flatten(report.get("settings", {}))
-    )
+    settings_html = _settings_html(report.get("settings", {}))
     timing_rows = [[esc(k), fmt_num(float(v), 2)] for k, v in report.get("timings_s", {}).items()]
     input_rows = [
         [esc(i.get("path")), f"<code>{esc(str(i.get('sha256', ''))[:16])}…</code>"]
         for i in report.get("inputs", [])
     ]
     warnings = report.get("warnings", {})
-    warn_html = '<p class="warn">' + "<br>".join(esc(w) for w in warnings) + "</p>" if warnings else ""
+    warn_html = (
+        f'<section><h2>{len(warnings)} warning{"" if len(warnings) == 1 else "s"}</h2><p class="warn">'
+        + "<br>".join(esc(w) for w in warnings)
+        + "</p></section>"
+        if warnings
+        else ""
+    )
 
     parts = [
         "<!DOCTYPE html>",
@@ -285,13 +312,15 @@ def render(report: Mapping[str, Any], figures: Mapping[str, bytes]) -> str:
         f"<header><h1>{esc(title)}</h1><p>msotool {esc(report.get('msotool_version', ''))} · settings "
         f"<code>{esc(str(report.get('settings_hash', ''))[:12])}</code> · "
         f"{len(report.get('inputs', []))} input(s) · {esc(_glance(report))}</p></header><main>",
+        warn_html,  # first: what went wrong is what a reader must see
         _cards(m),
         *_map_sections(figures, m, map_rows),
         '<section><h2>Trajectories</h2><div class="row">',
         f'<div class="fig">{img_tag(figures.get("trajectories"), "trajectories over the global map")}</div>',
         f'<div class="side"><h2>Robots</h2>{robots_table}'
         '<p class="muted">ATE: position RMSE after SE(2) alignment (Umeyama, no scale) against the recorded '
-        "ground truth; — where a robot has none.</p></div></div></section>",
+        "ground truth; RPE: translation RMSE of relative motions <code>metrics.rpe_delta_m</code> of path "
+        "apart; — where a robot has none.</p></div></div></section>",
         '<section><h2>Coverage and DSCT timeline</h2><div class="row"><div class="fig">',
         img_tag(figures.get("coverage"), "coverage over time"),
         img_tag(figures.get("timeline"), "DSCT timeline"),
@@ -306,9 +335,9 @@ def render(report: Mapping[str, Any], figures: Mapping[str, bytes]) -> str:
         )
     parts += [
         '<section><h2>Settings, inputs, timings</h2><div class="row">',
-        f'<div class="fig"><h2>Settings used</h2><div class="settings">{settings_html}</div></div>',
+        f'<div class="fig"><h2>Settings used</h2>{settings_html}</div>',
         f'<div class="side"><h2>Inputs</h2>{_table(["path", "sha256"], input_rows)}'
-        f'<h2 style="margin-top:14px">Timings (s)</h2>{_table(["stage", "s"], timing_rows)}{warn_html}</div>',
+        f'<h2 style="margin-top:14px">Timings (s)</h2>{_table(["stage", "s"], timing_rows)}</div>',
         "</div></section></main></body></html>",
     ]
     return "\n".join(parts) + "\n"
