@@ -81,7 +81,7 @@ def main(ctx: click.Context, verbose: int, quiet: bool, debug: bool) -> None:
 
 
 def _progress_enabled(ctx: click.Context) -> bool:
-    return not ctx.find_root().obj.get("quiet") and sys.stderr.isatty()
+    return not ctx.find_root().obj.get("quiet")
 
 
 def _print_json(data: Any) -> None:
@@ -119,7 +119,10 @@ def evaluate(ctx: click.Context, map_yaml: str, reference: str, align: bool, as_
     from .io.mapfile import load_map
     from .metrics import evaluate_maps
 
-    result = evaluate_maps(load_map(map_yaml), load_map(reference), align=align)
+    with _stage_status(ctx, "reading maps") as status:
+        built, ref = load_map(map_yaml), load_map(reference)
+        status("aligning and scoring" if align else "scoring")
+        result = evaluate_maps(built, ref, align=align)
     result = {"map": map_yaml, "reference_map": reference, **result}
     if as_json:
         _print_json(result)
@@ -140,7 +143,9 @@ def evaluate(ctx: click.Context, map_yaml: str, reference: str, align: bool, as_
 
 @main.command()
 @click.argument("scenario")
-@click.option("-o", "--output", "out_dir", required=True, type=click.Path(file_okay=False), help="Folder.")
+@click.option(
+    "-o", "--out", "--output", "out_dir", required=True, type=click.Path(file_okay=False), help="Folder."
+)
 @click.option("--robots", type=int, default=None, help="Number of robots (default: the scenario's).")
 @click.option("--seed", type=int, default=None, help="Random seed (default: the scenario's).")
 @click.option("--format", "fmt", type=click.Choice(["mcap", "rosbag2", "rosbag1"]), default="mcap")
@@ -166,8 +171,10 @@ def simulate(
 
     quiet = bool(ctx.find_root().obj.get("quiet"))
     t = time.monotonic()
-    sess = run_simulation(scenario, robots=robots, seed=seed, duration_s=duration_s)
-    paths = write_session(sess, out_dir, fmt=fmt, force=force)
+    with _stage_status(ctx, f"simulating {scenario}") as status:
+        sess = run_simulation(scenario, robots=robots, seed=seed, duration_s=duration_s)
+        status(f"writing {fmt}")
+        paths = write_session(sess, out_dir, fmt=fmt, force=force)
     if not quiet:
         click.echo(
             f"{scenario}: {len(paths)} robots, {sess.duration_s:g} s, seed {sess.seed}, {fmt} -> {out_dir} "
@@ -324,6 +331,75 @@ def _batch_progress(ctx: click.Context) -> Iterator[Callable[[dict[str, int], di
         yield update
 
 
+@main.command("settings")
+@click.argument("paths", nargs=-1)
+@click.option("-c", "--config", "config_file", type=click.Path(), help="Settings YAML.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override one setting.")
+@click.option("--schema", is_flag=True, help="Print the JSON Schema of a settings file instead.")
+@click.pass_context
+@handle_errors
+def settings_cmd(
+    ctx: click.Context,
+    paths: tuple[str, ...],
+    config_file: str | None,
+    overrides: tuple[str, ...],
+    schema: bool,
+) -> None:
+    """Print the settings `msotool run PATH... -c F --set ...` would use (YAML), checked; or --schema."""
+    from . import config
+
+    if schema:
+        _print_json(config.json_schema())
+        return
+    resolved = config.for_run(paths, files=[config_file] if config_file else [], overrides=overrides)
+    click.echo(f"# settings_hash: {config.settings_hash(resolved)}")
+    click.echo(config.to_yaml(resolved), nl=False)
+
+
+@main.command()
+@click.argument("maps", nargs=-1, required=True, metavar="[NAME=]MAP.yaml...")
+@click.option("-o", "--out", "out", required=True, type=click.Path(path_type=Path), help="Output folder.")
+@click.option(
+    "--initial-poses", type=click.Path(), help="initial_poses.yaml, or m-explore's init_pose_* parameters."
+)
+@click.option("--estimate", is_flag=True, help="Estimate the maps' frames (the default without poses).")
+@click.option("--method", type=click.Choice(["mso", "kipm", "uipm"]), help="Merge method (default: mso).")
+@click.option("-c", "--config", "config_file", type=click.Path(), help="Settings YAML.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override one setting.")
+@click.option("--force", is_flag=True, help="Replace an existing output folder.")
+@click.pass_context
+@handle_errors
+def merge(
+    ctx: click.Context,
+    maps: tuple[str, ...],
+    out: Path,
+    initial_poses: str | None,
+    estimate: bool,
+    method: str | None,
+    config_file: str | None,
+    overrides: tuple[str, ...],
+    force: bool,
+) -> None:
+    """Merge saved nav2 maps (as m-explore's from_map_server): known frames or estimated ones."""
+    from . import config
+    from .tools.merge import merge_files
+
+    if initial_poses and estimate:
+        raise UsageError("--initial-poses and --estimate exclude each other")
+    if method == "kipm" and not initial_poses:
+        raise UsageError("--method kipm needs --initial-poses")
+    flags = [f"method={method}"] * bool(method)
+    settings = config.for_run([], files=[config_file] if config_file else [], overrides=[*overrides, *flags])
+    with _stage_status(ctx, "merging maps"):
+        merged = merge_files(list(maps), out, settings, initial_poses, force)
+    if not ctx.find_root().obj.get("quiet"):
+        placed = sum(f.placed for f in merged.frames.values())
+        click.echo(
+            f"wrote {out}/ ({settings.method}): {placed} of {plural(len(merged.frames), 'map')} placed, "
+            f"{merged.grid.known_cells} known cells"
+        )
+
+
 @main.group()
 def convert() -> None:
     """Convert other log formats into ROS 2 MCAP recordings."""
@@ -435,30 +511,76 @@ def split(
             )
 
 
-@contextlib.contextmanager
-def _stage_status(ctx: click.Context, first: str) -> Iterator[Callable[[str], None]]:
-    """A spinner on stderr naming the current stage (only when stderr is a terminal)."""
-    if not _progress_enabled(ctx):
-        yield lambda _stage: None
-        return
-    from rich.console import Console
+def _stage_status(ctx: click.Context, first: str) -> contextlib.AbstractContextManager[Callable[[str], None]]:
+    """Progress of the command's stages on stderr (rich on a terminal, timestamped lines in a log)."""
+    from .progress import stages
 
-    console = Console(stderr=True)
-    with console.status(first) as status:
-        yield lambda stage: status.update(stage)
+    return stages(ctx.info_name or "msotool", first, enabled=_progress_enabled(ctx))
 
 
 def _print_run_summary(report: dict[str, Any], out: Path, verbose: int) -> None:
     m = report.get("metrics", {})
-    shown = ", ".join(f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in m.items())
-    click.echo(f"wrote {out}/ ({report.get('method')}): {shown}")
+    # a metric without a value (no reference, no truth) is left out, not printed as "None"
+    shown = ", ".join(
+        f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in m.items() if v is not None
+    )
+    click.echo(f"wrote {out}/ ({report.get('method')}): {shown or 'no metrics'}")
     warnings = report.get("warnings", [])
     if verbose:
         for w in warnings:
             click.echo(f"warning: {w}", err=True)
     elif warnings:
-        click.echo(f"{len(warnings)} kinds of warnings, in {out}/report.json (-v lists them)", err=True)
+        kinds = f"{plural(len(warnings), 'kind')} of {'warning' if len(warnings) == 1 else 'warnings'}"
+        click.echo(f"{kinds}, in {out}/report.json (-v lists them)", err=True)
 
+
+def plural(n: int, noun: str) -> str:
+    """``1 kind``, ``2 kinds``: counts in plain English."""
+    return f"{n} {noun}" if n == 1 else f"{n} {noun}s"
+
+
+def _global_option(name: str) -> Callable[[click.Context, click.Parameter, Any], None]:
+    """A callback laying a subcommand's -v/-q/--debug onto the root's, so they work after it too."""
+
+    def callback(ctx: click.Context, _param: click.Parameter, value: Any) -> None:
+        obj = ctx.find_root().obj
+        if obj is not None and value:
+            obj[name] = obj.get(name, 0) + value if name == "verbose" else True
+
+    return callback
+
+
+def _add_global_options(group: click.Group) -> None:
+    """Give every subcommand (and nested group) -v/--verbose, -q/--quiet and --debug."""
+    for cmd in group.commands.values():
+        cmd.params += [
+            click.Option(
+                ["-v", "--verbose"],
+                count=True,
+                expose_value=False,
+                help="More output.",
+                callback=_global_option("verbose"),
+            ),
+            click.Option(
+                ["-q", "--quiet"],
+                is_flag=True,
+                expose_value=False,
+                help="Only errors.",
+                callback=_global_option("quiet"),
+            ),
+            click.Option(
+                ["--debug"],
+                is_flag=True,
+                expose_value=False,
+                help="Show tracebacks.",
+                callback=_global_option("debug"),
+            ),
+        ]
+        if isinstance(cmd, click.Group):
+            _add_global_options(cmd)
+
+
+_add_global_options(main)
 
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -206,7 +206,7 @@ class RecordingInfo:
     messages: int
     robots: tuple[str, ...]
     warnings: tuple[str, ...] = ()
-    topics: tuple[str, ...] = ()  # every topic it holds (a settings override naming none is a typo)
+    topics: tuple[tuple[str, str, int, int, int], ...] = ()  # (topic, type, messages, first ns, last ns)
 
 
 @dataclass(frozen=True)
@@ -300,6 +300,8 @@ class RobotResult:
     ground_truth: Trajectory | None = None  # in the world frame
     scans: int = 0
     warnings: Counter[str] = field(default_factory=Counter)
+    scan_log: Scans | None = None  # the recording's scans, for session.mcap's playback
+    static_tf: tuple[Transform2D, ...] = ()  # the recording's static transforms (its base → laser)
 
 
 @dataclass(frozen=True)
@@ -386,3 +388,5 @@ class RunResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     warnings: Counter[str] = field(default_factory=Counter)
     session_duration_s: float = 0.0
+    start_s: float = 0.0  # the session's first log time (s since the epoch): events' t_s count from it
+    growth: tuple[tuple[float, Grid], ...] = ()  # (t_s, the merged windows' map then), as the map grew

@@ -23,7 +23,7 @@ from . import config
 from .acquisition import Acquired, acquire
 from .config import Settings
 from .errors import InputError, OutputError, UsageError
-from .merging import EvidenceMap, apply_mlif, kipm, resolve_frames, uipm
+from .merging import EvidenceMap, apply_mlif, kipm, map_growth, resolve_frames, uipm
 from .metrics import compute_run_metrics, robot_metrics
 from .model import Frame, Grid, LayerChange, Pose2D, RobotLog, RobotResult, RunResult, Session
 from .transmission import Replay, replay
@@ -73,7 +73,7 @@ def typo_warnings(
     net = session.network
     if net is not None:
         unknown("dropouts.yaml", {o.robot for o in net.outages} | set(net.failures) | set(net.joins))
-    topics = {t for r in session.recordings for t in r.topics}
+    topics = {row[0] for r in session.recordings for row in r.topics}
     for name, rs in sorted(settings.robots.items()):
         for role, topic in sorted(dataclasses.asdict(rs.topics).items()):
             if topic and topic not in topics:
@@ -153,9 +153,8 @@ def run(
     for rec in session.recordings:  # what the reader recovered, dropped or reordered
         warnings.update(f"reader: {Path(rec.path).name}: {w}" for w in rec.warnings)
     warnings.update(typo_warnings(session, settings, initial_poses))
-    say("acquisition")
     with _timed(timings, "acquisition"):
-        acquired = acquire_all(session, settings, warnings)
+        acquired = acquire_all(session, settings, warnings, say)
     say("merging: frames")
     with _timed(timings, "frames"):
         estimate = estimate_frames(session, settings, acquired, initial_poses, warnings)
@@ -182,6 +181,13 @@ def run(
         reference=session.reference,
         warnings=warnings,
         session_duration_s=session.duration_s,
+        start_s=session.start_ns * 1e-9,
+        growth=map_growth(
+            rep.delivered,
+            settings.acquisition.resolution_m,
+            estimate.placed,
+            settings.transmission.broadcast_period_s,
+        ),
     )
     metrics = compute_run_metrics(result, paths_world, settings.metrics)
     per_robot = {n: robot_metrics(r, settings.metrics) for n, r in sorted(robots.items())}
@@ -205,11 +211,15 @@ def tick_times_s(session: Session, settings: Settings) -> np.ndarray:
     return np.arange(0.0, duration_s + 1e-9, period) if period > 0 else np.array([duration_s])
 
 
-def acquire_all(session: Session, settings: Settings, warnings: Counter[str]) -> dict[str, Acquired]:
+def acquire_all(
+    session: Session, settings: Settings, warnings: Counter[str], say: Progress | None = None
+) -> dict[str, Acquired]:
     """The acquisition stage for every robot (by name); their warnings prefixed with the robot's."""
     ticks = tick_times_s(session, settings)
     acquired: dict[str, Acquired] = {}
     for name in sorted(session.robots):
+        if say is not None:
+            say(f"acquisition: {name}")
         acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, session.start_ns * 1e-9)
         warnings.update({f"{name}: {k}": v for k, v in acquired[name].warnings.items()})
     return acquired
@@ -301,6 +311,8 @@ def robot_results(
             ground_truth=gt,
             scans=a.scans,
             warnings=a.warnings,
+            scan_log=session.robots[n].scans,
+            static_tf=session.robots[n].static_tf,
         )
     return robots
 
@@ -343,7 +355,7 @@ def write_run(result: RunResult, out: Path, force: bool = False, figures: bool =
 def _write_outputs(result: RunResult, tmp: Path, figures: bool = True) -> None:
     from .io import atomic, outdir
     from .io.mapfile import save_map
-    from .io.tum import save_tum
+    from .io.tum import robot_trajectories, save_tum
     from .report import write_outputs
 
     save_map(result.global_grid, tmp / "map.yaml")
@@ -356,7 +368,6 @@ def _write_outputs(result: RunResult, tmp: Path, figures: bool = True) -> None:
         d = tmp / "robots" / dirs[n]
         d.mkdir(parents=True, exist_ok=True)
         save_map(r.grid, d / "map.yaml")
-        for label, traj in (("odom", r.odom), ("laser", r.laser), ("ekf", r.ekf)):
-            if traj is not None and len(traj):
-                save_tum(d / f"{label}.tum", traj)
+        for label, traj in robot_trajectories(r).items():
+            save_tum(d / f"{label}.tum", traj)
     write_outputs(result, tmp, figures=figures)

@@ -129,3 +129,154 @@ def test_missing_recording_exits_3(tmp_path: Path) -> None:
     proc = msotool("run", str(empty), "-o", str(tmp_path / "x"))
     assert proc.returncode == 3
     assert proc.stderr.startswith(f"error: {empty}") and len(proc.stderr.strip().splitlines()) == 1
+
+
+def _evo_commands() -> list[str]:
+    """The evo commands README.md and docs/ show, as written."""
+    import re
+
+    docs = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+    text = "\n".join(p.read_text(encoding="utf-8") for p in docs)
+    return sorted(set(re.findall(r"`(evo_[a-z]+ [^`]+)`", text)))
+
+
+def _rmse(stdout: str) -> float:
+    import re
+
+    m = re.search(r"rmse\s+([0-9.]+)", stdout)
+    assert m, stdout
+    return float(m.group(1))
+
+
+def test_the_docs_evo_commands_run_as_written_on_office3(office3_run: Path) -> None:
+    import shutil
+
+    if shutil.which("evo_ape") is None:
+        pytest.skip("evo's command-line tools are not on PATH (pip install evo)")
+    commands = _evo_commands()
+    assert any("world_gt.tum world_ekf.tum" in c for c in commands) and any("-a" in c for c in commands)
+    report = json.loads((office3_run / "report.json").read_text())
+    folder = office3_run / "robots" / "tb3_0"
+    for cmd in commands:
+        proc = subprocess.run(["bash", "-c", cmd], cwd=folder, capture_output=True, text=True)
+        assert proc.returncode == 0, (cmd, proc.stderr[-2000:])
+        if cmd == "evo_ape tum gt.tum ekf.tum -a":  # what report.json calls ATE, to evo's printed digits
+            assert _rmse(proc.stdout) == pytest.approx(report["robots"]["tb3_0"]["ate_m"]["ekf"], abs=2e-6)
+        if cmd == "evo_ape tum world_gt.tum world_ekf.tum":  # no alignment needed: a few cm, not metres
+            assert _rmse(proc.stdout) < 0.1
+
+
+def _evo_ape_rmse(ref: Path, est: Path) -> float:
+    """evo's APE (translation, no alignment) of two TUM files, through its Python API."""
+    from evo.core import metrics, sync
+    from evo.tools import file_interface
+
+    a = file_interface.read_tum_trajectory_file(str(ref))
+    b = file_interface.read_tum_trajectory_file(str(est))
+    a, b = sync.associate_trajectories(a, b, max_diff=0.01)
+    ape = metrics.APE(metrics.PoseRelation.translation_part)
+    ape.process_data((a, b))
+    return float(ape.get_statistic(metrics.StatisticsType.rmse))
+
+
+def test_world_trajectories_need_no_alignment_in_evo(office3_run: Path) -> None:
+    report = json.loads((office3_run / "report.json").read_text())
+    for name in ("tb3_0", "tb3_1", "tb3_2"):
+        d = office3_run / "robots" / name
+        for own in ("gt", "ekf", "odom", "laser"):
+            assert (d / f"{own}.tum").is_file() and (d / f"world_{own}.tum").is_file()
+        world = _evo_ape_rmse(d / "world_gt.tum", d / "world_ekf.tum")
+        local = _evo_ape_rmse(d / "gt.tum", d / "ekf.tum")
+        mixed = _evo_ape_rmse(d / "world_gt.tum", d / "ekf.tum")  # what evo said before: metres off
+        aligned = report["robots"][name]["ate_m"]["ekf"]
+        # the known frame is the truth's start: both pairs are one rigid motion apart, the same error
+        assert world == pytest.approx(local, abs=1e-3), name
+        assert aligned - 1e-6 <= world < mixed and mixed > 3.0, (name, world, aligned, mixed)
+        assert np.allclose(load_tum(d / "gt.tum").poses[0], 0.0, atol=0.05)  # it starts at the map's origin
+
+
+def test_session_mcap_plays_back_the_session_with_a_tf_tree(office3_run: Path) -> None:
+    from collections import Counter
+
+    from mcap.reader import make_reader
+    from rosbags.highlevel import AnyReader
+
+    out = office3_run
+    report = json.loads((out / "report.json").read_text())
+    robots = sorted(report["robots"])
+    counts: Counter[str] = Counter()
+    static: list[tuple[str, str]] = []
+    moving: set[tuple[str, str]] = set()
+    maps: list[object] = []
+    with AnyReader([out / "session.mcap"]) as reader:
+        span_s = (reader.end_time - reader.start_time) * 1e-9
+        for conn, _t, raw in reader.messages():
+            counts[conn.topic] += 1
+            if conn.topic in ("/tf_static", "/tf", "/map"):
+                msg = reader.deserialize(raw, conn.msgtype)
+                if conn.topic == "/map":
+                    maps.append(msg)
+                    continue
+                pairs = {(t.header.frame_id, t.child_frame_id) for t in msg.transforms}
+                static.extend(pairs) if conn.topic == "/tf_static" else moving.update(pairs)
+    assert span_s == pytest.approx(report["session_duration_s"], abs=1.0)  # playback runs the session
+    # the tf tree: map → <name>/map (its frame) → <name>/base_footprint (fused poses) → <name>/base_scan
+    assert {("map", f"{n}/map") for n in robots} <= set(static)
+    assert moving == {(f"{n}/map", f"{n}/base_footprint") for n in robots}
+    assert {(f"{n}/base_footprint", f"{n}/base_scan") for n in robots} <= set(static)
+    ekf_poses = sum(len(load_tum(out / "robots" / n / "ekf.tum")) for n in robots)
+    assert counts["/tf"] == ekf_poses and counts["/tf_static"] == 1
+    events = (out / "events.jsonl").read_text().splitlines()
+    assert counts["/rosout"] == len(events)
+    for n in robots:
+        assert counts[f"/{n}/scan"] == report["robots"][n]["scans"]  # 5 Hz scans: all of them
+        assert counts[f"/{n}/map"] == 1 and counts[f"/{n}/path"] > 5
+    # the map grew: more and more known cells, and the last /map is map.yaml
+    known = [int(np.count_nonzero(np.asarray(m.data) >= 0)) for m in maps]  # type: ignore[attr-defined]
+    assert len(maps) > 10 and known[0] < known[len(known) // 2] < known[-1]
+    final = load_map(out / "map.yaml")
+    last = np.asarray(maps[-1].data, dtype=np.int8).reshape(final.height, final.width)  # type: ignore[attr-defined]
+    assert np.array_equal(last, final.cells)
+    with (out / "session.mcap").open("rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    qos = {ch.topic: ch.metadata["offered_qos_profiles"] for ch in summary.channels.values()}
+    assert set(qos) == set(counts)
+    for topic, text in qos.items():  # maps and static transforms latched, like map_server's
+        latched = topic in ("/map", "/tf_static") or topic.endswith("/map")
+        assert yaml.safe_load(text)[0]["durability"] == (1 if latched else 2), topic
+
+
+def test_merge_saved_nav2_maps_with_known_or_mexplore_or_estimated_poses(
+    office3_run: Path, tmp_path: Path
+) -> None:
+    maps = [str(office3_run / "robots" / n / "map.yaml") for n in ("tb3_0", "tb3_1", "tb3_2")]
+    poses = OFFICE3 / "initial_poses.yaml"
+    known = msotool("-q", "merge", *maps, "-o", str(tmp_path / "known"), "--initial-poses", str(poses))
+    assert known.returncode == 0, known.stderr
+    # m-explore's own parameters (a ROS 2 params file of from_map_server) give the very same map
+    truth = yaml.safe_load(poses.read_text())["robots"]
+    params = {"known_init_poses": True, "world_frame": "world"}
+    for n, entry in truth.items():
+        for axis, v in zip(("x", "y", "yaw"), entry["initial_pose"], strict=True):
+            params[f"/{n}/map_merge/init_pose_{axis}"] = v
+    mx = tmp_path / "params.yaml"
+    mx.write_text(yaml.safe_dump({"map_merge": {"ros__parameters": params}}))
+    mexplore = msotool("-q", "merge", *maps, "-o", str(tmp_path / "mx"), "--initial-poses", str(mx))
+    assert mexplore.returncode == 0, mexplore.stderr
+    assert (tmp_path / "mx" / "map.pgm").read_bytes() == (tmp_path / "known" / "map.pgm").read_bytes()
+    summary = json.loads((tmp_path / "mx" / "merge.json").read_text())
+    assert summary["world_frame"] == "world" and set(summary["layers"]) == {"voting", "smoothing"}
+    merged = load_map(tmp_path / "known" / "map.yaml")
+    assert merged.known_cells > max(load_map(m).known_cells for m in maps)
+    ref = load_map(OFFICE3 / "reference.yaml")
+    from msotool.metrics import evaluate_maps
+
+    assert evaluate_maps(merged, ref)["metrics"]["sts"] > 0.55  # type: ignore[index]
+    est = msotool("-q", "merge", *maps, "-o", str(tmp_path / "est"), "--estimate")
+    assert est.returncode == 0, est.stderr
+    frames = json.loads((tmp_path / "est" / "merge.json").read_text())["frames"]
+    assert {f["source"] for f in frames.values()} == {"estimated"}
+    assert [0.0, 0.0, 0.0] in [f["pose"] for f in frames.values()]  # the anchor map defines the world
+    both = msotool("merge", *maps, "-o", str(tmp_path / "x"), "--estimate", "--initial-poses", str(poses))
+    assert both.returncode == 2 and both.stderr.startswith("error: ") and len(both.stderr.splitlines()) == 1
