@@ -16,7 +16,13 @@ class LogOddsGrid:
     """A log-odds occupancy grid over a fixed rectangle (the simulator knows how far a robot can go)."""
 
     def __init__(
-        self, x0_m: float, y0_m: float, width_m: float, height_m: float, resolution_m: float
+        self,
+        x0_m: float,
+        y0_m: float,
+        width_m: float,
+        height_m: float,
+        resolution_m: float,
+        max_range_m: float = 3.5,
     ) -> None:
         self.resolution = resolution_m
         self.x0, self.y0 = x0_m, y0_m
@@ -25,12 +31,13 @@ class LogOddsGrid:
         self.lo = np.zeros((self.h, self.w), dtype=np.float32)
         self.touched = np.zeros((self.h, self.w), dtype=bool)
         step = resolution_m * 0.6
-        self._steps = np.arange(0.0, 3.6, step).astype(np.float32)
+        self._steps = np.arange(0.0, max_range_m + 0.1, step).astype(np.float32)
 
     def integrate(
         self, x_m: float, y_m: float, yaw: float, angles: np.ndarray, ranges_m: np.ndarray, range_max_m: float
     ) -> None:
-        """Mark the cells along each beam free and the end cell occupied (inf: free up to range_max)."""
+        """Mark the cells along each beam free and the end cell occupied (inf: free up to range_max; like
+        gmapping's maxUrange, a return beyond range_max only clears up to it)."""
         r = np.asarray(ranges_m, dtype=np.float64)
         finite = np.isfinite(r)
         use = finite | (r == np.inf)
@@ -47,7 +54,7 @@ class LogOddsGrid:
         gy = ((y_m - self.y0) * inv + (s * inv).astype(np.float32)[:, None] * steps[None, :])[mask]
         fr = np.clip(gy.astype(np.int64), 0, self.h - 1)
         fc = np.clip(gx.astype(np.int64), 0, self.w - 1)
-        hit = finite[use]
+        hit = finite[use] & (r[use] <= range_max_m)
         rh = r[use][hit] + self.resolution * 0.25  # nudge the end point into the obstacle
         hr, hc = self._cells(x_m + c[hit] * rh, y_m + s[hit] * rh)
         # fancy assignment with repeated indices writes the same value: no np.unique needed (it was the cost)

@@ -1,12 +1,14 @@
-"""Simulated worlds as data: axis-aligned boxes (walls 0.1 m thick, furniture) and people's walking routes.
+"""Simulated worlds as data: axis-aligned boxes (walls 0.1 m thick, furniture), glass panes, small discs
+(chair and table legs) and people's walking routes.
 
 Coordinates are in the world frame, metres, with the building inside ``[0, width] x [0, height]``. Every box
-edge lies on a multiple of 0.05 m so that the reference map (0.05 m cells) rasterises the boxes exactly.
+edge lies on a multiple of 0.05 m so that the reference map (0.05 m cells) rasterises the boxes exactly; a
+leg marks the cell that holds its centre.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -26,6 +28,13 @@ class World:
     boxes: np.ndarray  # float64 [K, 4] x0, y0, x1, y1
     starts: tuple[Pose2D, ...]  # candidate start poses, robot i takes starts[i]
     routes: tuple[np.ndarray, ...]  # people: closed polylines [M, 2] (a 2-point route walks back and forth)
+    glass: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))  # panes [G, 4], like boxes
+    legs: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # discs [L, 3] x, y, radius
+
+    @property
+    def solid(self) -> np.ndarray:
+        """Everything a robot bumps into that is a box: walls, furniture and glass."""
+        return np.vstack([self.boxes, self.glass]) if self.glass.shape[0] else self.boxes
 
     def occupied(self, resolution_m: float, margin_m: float = 0.25) -> tuple[np.ndarray, tuple[float, float]]:
         """Boolean obstacle image (row 0 at the bottom) and its origin (x, y); cell centres are tested."""
@@ -35,10 +44,14 @@ class World:
         xs = ox + (np.arange(w) + 0.5) * resolution_m
         ys = oy + (np.arange(h) + 0.5) * resolution_m
         occ = np.zeros((h, w), dtype=bool)
-        for x0, y0, x1, y1 in self.boxes:
+        for x0, y0, x1, y1 in self.solid:
             cols = (xs > x0) & (xs < x1)
             rows = (ys > y0) & (ys < y1)
             occ[np.ix_(rows, cols)] = True
+        if self.legs.shape[0]:
+            c = np.floor((self.legs[:, 0] - ox) / resolution_m).astype(int)
+            r = np.floor((self.legs[:, 1] - oy) / resolution_m).astype(int)
+            occ[r, c] = True
         return occ, (ox, oy)
 
     def reference(self, resolution_m: float = 0.05, margin_m: float = 0.25) -> Grid:
@@ -54,12 +67,17 @@ class World:
         return Grid(cells, resolution_m, (ox, oy, 0.0))
 
     def clearance_m(self, xy: np.ndarray) -> np.ndarray:
-        """Distance (m) from points [N, 2] to the nearest box (0 inside a box)."""
-        b = self.boxes
+        """Distance (m) from points [N, 2] to the nearest box, pane or leg (0 inside one)."""
+        b = self.solid
         px, py = xy[:, 0:1], xy[:, 1:2]
         dx = np.maximum(np.maximum(b[None, :, 0] - px, px - b[None, :, 2]), 0.0)
         dy = np.maximum(np.maximum(b[None, :, 1] - py, py - b[None, :, 3]), 0.0)
-        return np.min(np.hypot(dx, dy), axis=1)
+        d = np.min(np.hypot(dx, dy), axis=1)
+        if self.legs.shape[0]:
+            lg = self.legs
+            dl = np.hypot(lg[None, :, 0] - px, lg[None, :, 1] - py) - lg[None, :, 2]
+            d = np.minimum(d, np.maximum(np.min(dl, axis=1), 0.0))
+        return d
 
 
 def _wall_h(y0: float, x0: float, x1: float, doors: list[tuple[float, float]] = ()) -> list[Box]:  # type: ignore[assignment]
@@ -214,4 +232,85 @@ def rooms() -> World:
     return World("rooms", w, h, np.array(boxes, dtype=np.float64), starts, routes)
 
 
-WORLDS = {"office": office, "building": building, "rooms": rooms}
+CAMPUS_GLASS_ROOMS = {(0, 2), (0, 5), (2, 1), (3, 6)}  # (band, room): rooms with a glass corridor wall
+_CAMPUS_SPANS = ((0.1, 7.3), (7.3, 14.5), (14.5, 21.7), (21.7, 28.9))
+CAMPUS_SPANS = _CAMPUS_SPANS + tuple((x0 + 31.0, x1 + 31.0) for x0, x1 in _CAMPUS_SPANS)
+# bands of rooms: (y0, y1 inside the room, y of the corridor wall's bottom, corridor above the room)
+CAMPUS_BANDS = (
+    (0.1, 8.9, 8.9, True),
+    (11.1, 19.95, 11.0, False),
+    (20.05, 28.9, 28.9, True),
+    (31.1, 39.9, 31.0, False),
+)
+
+
+def _chairs(cx: float, cy: float) -> list[tuple[float, float, float]]:
+    """Four chairs round a table centred at (cx, cy): four legs each, 2.5 cm thick, 0.4 m apart."""
+    legs = []
+    for sx, sy in ((-0.35, -0.85), (0.35, -0.85), (-0.35, 0.85), (0.35, 0.85)):
+        for lx, ly in ((-0.2, -0.2), (0.2, -0.2), (-0.2, 0.2), (0.2, 0.2)):
+            legs.append((cx + sx + lx, cy + sy + ly, 0.025))
+    return legs
+
+
+def _campus_rooms() -> tuple[list[Box], list[Box], list[tuple[float, float, float]]]:
+    """The 32 rooms' corridor walls (some glass), partitions, furniture and chairs."""
+    boxes: list[Box] = []
+    glass: list[Box] = []
+    legs: list[tuple[float, float, float]] = []
+    for band, (ya, yb, wall_y, corridor_above) in enumerate(CAMPUS_BANDS):
+        for room, (xa, xb) in enumerate(CAMPUS_SPANS):
+            door = (xa + 2.0, xa + 3.0)
+            wall = _wall_h(wall_y, xa, xb, [door])
+            (glass if (band, room) in CAMPUS_GLASS_ROOMS else boxes).extend(wall)
+            if room not in (3, 7):  # a partition on the room's east side (the last ones meet corridors)
+                boxes += _wall_v(xb - 0.05, ya, yb)
+            x0 = xa if room in (0, 4) else xa + 0.05  # inside the outer wall or the partitions
+            x1 = xb if room in (3, 7) else xb - 0.05
+            boxes += _furnish(x0, ya, x1, yb, far_top=not corridor_above)
+            cx, cy = round((x0 + x1) / 2 * 20) / 20, round((ya + yb) / 2 * 20) / 20
+            legs += _chairs(cx, cy)
+    return boxes, glass, legs
+
+
+def campus() -> World:
+    """About 60 x 40 m: two 60 m east-west corridors (longer than a SICK's reliable 30 m), a north-south one
+    crossing both, 32 rooms with furniture and chairs, four of them behind glass, benches in the corridors."""
+    w, h = 60.0, 40.0
+    boxes = _outer(w, h)
+    boxes += _wall_v(28.9, 0.1, 8.9) + _wall_v(31.0, 0.1, 8.9)
+    boxes += _wall_v(28.9, 11.1, 28.9) + _wall_v(31.0, 11.1, 28.9)
+    boxes += _wall_v(28.9, 31.1, 39.9) + _wall_v(31.0, 31.1, 39.9)
+    boxes += _wall_h(19.95, 0.1, 28.9) + _wall_h(19.95, 31.1, 59.9)
+    boxes += [(29.0, 30.0 - 9.0, 29.4, 30.0 - 7.8)]  # a bench in the north-south corridor
+    boxes += [(40.0, 9.0, 41.2, 9.35), (12.0, 30.65, 13.2, 31.0)]  # benches in the long corridors
+    rooms, glass, legs = _campus_rooms()
+    boxes += rooms
+    starts: tuple[Pose2D, ...] = (
+        (4.0, 10.0, 0.0),
+        (30.0, 14.0, -1.5708),
+        (56.0, 30.0, 3.0),
+        (30.0, 36.0, -1.5708),
+        (15.0, 30.0, 0.0),
+        (45.0, 10.0, 3.0),
+        (30.0, 25.0, 0.8),
+    )
+    routes = (
+        np.array([[0.6, 9.6], [59.4, 9.6]]),
+        np.array([[0.6, 30.4], [59.4, 30.4]]),
+        np.array([[30.4, 0.6], [30.4, 39.4]]),
+        np.array([[17.0, 10.4], [17.0, 6.0], [19.5, 6.0]]),
+    )
+    return World(
+        "campus",
+        w,
+        h,
+        np.array(boxes, dtype=np.float64),
+        starts,
+        routes,
+        np.array(glass, dtype=np.float64).reshape(-1, 4),
+        np.array(legs, dtype=np.float64).reshape(-1, 3),
+    )
+
+
+WORLDS = {"office": office, "building": building, "rooms": rooms, "campus": campus}
