@@ -145,6 +145,14 @@ def evaluate(ctx: click.Context, map_yaml: str, reference: str, align: bool, as_
 @click.option("--seed", type=int, default=None, help="Random seed (default: the scenario's).")
 @click.option("--format", "fmt", type=click.Choice(["mcap", "rosbag2", "rosbag1"]), default="mcap")
 @click.option("--duration", "duration_s", type=float, default=None, help="Seconds (default: the scenario's).")
+@click.option("--lidar", type=click.Choice(["lds01", "sick", "hokuyo"]), help="Lidar model.")
+@click.option(
+    "--scan-rate", "scan_rate_hz", type=float, help="Scans per second, 1 to 40 (default: the model's)."
+)
+@click.option("--log-every-m", type=float, help="Log a scan and its odometry only after this much travel.")
+@click.option(
+    "--odometry-faults/--no-odometry-faults", "faults", default=None, help="Wheel stalls, yaw glitches."
+)
 @click.option("--force", is_flag=True, help="Write into an existing, non-empty folder.")
 @click.pass_context
 @handle_errors
@@ -156,9 +164,13 @@ def simulate(
     seed: int | None,
     fmt: str,
     duration_s: float | None,
+    lidar: str | None,
+    scan_rate_hz: float | None,
+    log_every_m: float | None,
+    faults: bool | None,
     force: bool,
 ) -> None:
-    """Simulate a multi-robot session (office3, office5, building7, office, building, rooms) into a folder."""
+    """Simulate a multi-robot session (office3, office5, building7, office, building, rooms, campus)."""
     import time
 
     from .sim.recorder import write_session
@@ -166,11 +178,21 @@ def simulate(
 
     quiet = bool(ctx.find_root().obj.get("quiet"))
     t = time.monotonic()
-    sess = run_simulation(scenario, robots=robots, seed=seed, duration_s=duration_s)
+    sess = run_simulation(
+        scenario,
+        robots=robots,
+        seed=seed,
+        duration_s=duration_s,
+        lidar=lidar,
+        scan_rate_hz=scan_rate_hz,
+        log_every_m=log_every_m,
+        faults=faults,
+    )
     paths = write_session(sess, out_dir, fmt=fmt, force=force)
     if not quiet:
         click.echo(
-            f"{scenario}: {len(paths)} robots, {sess.duration_s:g} s, seed {sess.seed}, {fmt} -> {out_dir} "
+            f"{scenario}: {len(paths)} robots, {sess.duration_s:g} s, seed {sess.seed}, {sess.lidar.name} at "
+            f"{sess.lidar.rate_hz:g} Hz, {fmt} -> {out_dir} "
             f"({time.monotonic() - t:.1f} s)",
             err=True,
         )

@@ -8,6 +8,7 @@ them. Message ``header.stamp`` equals the log time. Frames: ``<ns>/odom`` -> ``<
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,7 @@ from ..io.mapfile import save_map
 from ..io.rosmsg import GRID, ODOM, SCAN, TF, Messages
 from ..io.sidecars import save_dropouts, save_initial_poses
 from ..io.writer import ros2_messages, write_mcap
+from .lidar import LDS01
 from .robot import NO_DRIFT
 from .scenario import SimRobot, SimSession
 
@@ -148,8 +150,10 @@ def simulation_yaml(sess: SimSession, fmt: str) -> str:
         "duration_s": sess.duration_s,
         "format": fmt,
         "start_ns": sess.t0_ns,
-        "robots": {},
     }
+    if sess.lidar != LDS01 or sess.log_every_m is not None:  # (older sessions' files stay byte-identical)
+        doc["lidar"] = lidar_doc(sess)
+    doc["robots"] = {}
     for r in sess.robots.values():
         p = r.profile
         doc["robots"][r.name] = {
@@ -162,9 +166,38 @@ def simulation_yaml(sess: SimSession, fmt: str) -> str:
             },
             "slips_s": [[round(float(a), 3), round(float(b), 3)] for a, b in r.slips],
         }
+        if p.stall_rate_per_min or p.glitch_rate_per_min:
+            doc["robots"][r.name].update(faults_doc(r))
     return "# written by msotool simulate: the truth behind the recordings\n" + yaml.safe_dump(
         doc, sort_keys=False
     )
+
+
+def lidar_doc(sess: SimSession) -> dict[str, Any]:
+    """The lidar model and logging of a session, for simulation.yaml."""
+    lid = sess.lidar
+    return {
+        "model": lid.name,
+        "beams": lid.beams,
+        "fov_deg": round(math.degrees(lid.fov_rad), 3),
+        "range_max_m": lid.range_max_m,
+        "reliable_range_m": lid.reliable_m if math.isfinite(lid.reliable_m) else lid.range_max_m,
+        "rate_hz": lid.rate_hz,
+        "log_every_m": sess.log_every_m,
+    }
+
+
+def faults_doc(r: SimRobot) -> dict[str, Any]:
+    """A robot's wheel stalls (start, end s) and yaw glitches (time s, step deg)."""
+    p = r.profile
+    return {
+        "odometry_faults": {
+            "stall_rate_per_min": p.stall_rate_per_min,
+            "glitch_rate_per_min": p.glitch_rate_per_min,
+        },
+        "stalls_s": [[round(float(a), 3), round(float(b), 3)] for a, b in r.stalls],
+        "yaw_glitches": [[round(float(t), 3), round(math.degrees(float(d)), 1)] for t, d in r.glitches],
+    }
 
 
 def _remove(p: Path) -> None:
