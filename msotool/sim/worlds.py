@@ -283,7 +283,7 @@ def campus() -> World:
     boxes += _wall_v(28.9, 31.1, 39.9) + _wall_v(31.0, 31.1, 39.9)
     boxes += _wall_h(19.95, 0.1, 28.9) + _wall_h(19.95, 31.1, 59.9)
     boxes += [(29.0, 30.0 - 9.0, 29.4, 30.0 - 7.8)]  # a bench in the north-south corridor
-    boxes += [(40.0, 9.0, 41.2, 9.35), (12.0, 30.65, 13.2, 31.0)]  # benches in the long corridors
+    boxes += [(43.0, 9.0, 44.2, 9.35), (12.0, 30.65, 13.2, 31.0)]  # benches in the long corridors
     rooms, glass, legs = _campus_rooms()
     boxes += rooms
     starts: tuple[Pose2D, ...] = (
@@ -296,10 +296,10 @@ def campus() -> World:
         (30.0, 25.0, 0.8),
     )
     routes = (
-        np.array([[0.6, 9.6], [59.4, 9.6]]),
-        np.array([[0.6, 30.4], [59.4, 30.4]]),
+        np.array([[0.6, 10.0], [59.4, 10.0]]),
+        np.array([[0.6, 30.0], [59.4, 30.0]]),
         np.array([[30.4, 0.6], [30.4, 39.4]]),
-        np.array([[17.0, 10.4], [17.0, 6.0], [19.5, 6.0]]),
+        np.array([[17.0, 10.0], [17.0, 6.0], [19.5, 6.0], [17.0, 6.0]]),
     )
     return World(
         "campus",
