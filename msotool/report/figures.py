@@ -5,7 +5,6 @@ Maps are drawn as nav2 shows them: free white, occupied black, unknown grey, in 
 
 from __future__ import annotations
 
-import io
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -110,10 +109,20 @@ def _zoom(ax: Axes, grid: Grid, extra: Sequence[np.ndarray] = ()) -> None:
 
 
 def _png(fig: Figure) -> bytes:
-    FigureCanvasAgg(fig)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI, metadata={"Software": None})
-    return buf.getvalue()
+    """The figure drawn once and encoded by OpenCV: the pixels ``savefig`` would give, in half the time.
+
+    ``savefig`` lays a constrained-layout figure out in a draw of its own before the real one; one
+    ``canvas.draw()`` does both. zlib level 3: the size of matplotlib's PNGs at a third of the time.
+    """
+    import cv2
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    bgr = cv2.cvtColor(np.asarray(canvas.buffer_rgba()), cv2.COLOR_RGBA2BGR)
+    ok, png = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:  # pragma: no cover - OpenCV fails only without memory
+        raise RuntimeError("cannot encode a figure as PNG")
+    return png.tobytes()
 
 
 def _figure(width_in: float, height_in: float) -> Figure:
