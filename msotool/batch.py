@@ -110,8 +110,9 @@ def run_one(spec: RunSpec, out_dir: str) -> dict[str, Any]:
         settings = config.from_dict(spec.settings)
         t_read = time.perf_counter()
         session = open_session([spec.recording], settings)
-        result = pipeline.run(session, settings, read_s=time.perf_counter() - t_read)
-        pipeline.write_run(result, run_dir, force=True)
+        # one acquisition process per run: the sweep's workers already use every core
+        result = pipeline.run(session, settings, read_s=time.perf_counter() - t_read, workers=1)
+        result = pipeline.write_run(result, run_dir, force=True)
         row.update(status="ok", error="", **{m: result.metrics.get(m) for m in METRICS})
         row["total_s"] = round(result.timings_s.get("total", 0.0), 3)
     except MsoError as exc:

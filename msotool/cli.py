@@ -159,7 +159,6 @@ def simulate(
     force: bool,
 ) -> None:
     """Simulate a multi-robot session (office3, office5, building7, office, building) into a folder."""
-    import time
 
     from .sim.recorder import write_session
     from .sim.scenario import simulate as run_simulation
@@ -188,6 +187,9 @@ def simulate(
 @click.option("--seed", type=int, help="Random seed.")
 @click.option("--force", is_flag=True, help="Replace an existing output folder.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@click.option(
+    "--workers", type=click.IntRange(min=1), help="Acquisition processes (default: one per robot and core)."
+)
 @click.pass_context
 @handle_errors
 def run(
@@ -203,34 +205,36 @@ def run(
     seed: int | None,
     force: bool,
     as_json: bool,
+    workers: int | None,
 ) -> None:
     """Build the global map of a session's recordings and write maps, trajectories and reports to OUT."""
     from dataclasses import replace
 
-    from . import config, pipeline
+    from . import config, pipeline, timing
     from .io.mapfile import load_map
     from .io.outdir import check_out
     from .io.recordings import open_session
     from .io.sidecars import load_dropouts, load_initial_poses
     from .report import report_dict
 
+    clock = timing.Stopwatch(timing.STARTED)  # laps from msotool's import on: they add up to the wall time
+    clock.lap("import")
     check_out(out, paths, force=force)  # before any work: a refused OUT costs nothing
     flags = [f"method={method}"] * bool(method) + [f"seed={seed}"] * (seed is not None)
     settings = config.for_run(
         paths, files=[config_file] if config_file else [], overrides=[*overrides, *flags]
     )
     with _stage_status(ctx, "reading recordings") as status:
-        t_read = time.perf_counter()
         session = open_session(list(paths), settings)
-        read_s = time.perf_counter() - t_read
         if dropouts:
             session = replace(session, network=load_dropouts(dropouts))
         if reference:
             session = replace(session, reference=load_map(reference))
         poses = load_initial_poses(initial_poses) if initial_poses else None
-        result = pipeline.run(session, settings, poses, progress=status, read_s=read_s)
+        clock.lap("read")
+        result = pipeline.run(session, settings, poses, progress=status, workers=workers, clock=clock)
         status("writing outputs")
-        pipeline.write_run(result, out, force=force)
+        result = pipeline.write_run(result, out, force=force, clock=clock)
     report = report_dict(result)
     if as_json:
         _print_json(report)

@@ -16,6 +16,10 @@ class MsoError(Exception):
     def __str__(self) -> str:
         return f"{self.path}: {self.message}" if self.path else self.message
 
+    def __reduce__(self) -> tuple[type[MsoError], tuple[str, str | None]]:
+        # raised in an acquisition worker process, it comes back through pickle with its path
+        return type(self), (self.message, self.path)
+
 
 class UsageError(MsoError):
     """Bad command line or settings (exit 2)."""

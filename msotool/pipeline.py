@@ -8,9 +8,12 @@ from __future__ import annotations
 
 import hashlib
 import json
+import multiprocessing
+import os
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
@@ -24,6 +27,7 @@ from .errors import InputError, OutputError, UsageError
 from .merging import EvidenceMap, apply_mlif, kipm, resolve_frames, uipm
 from .metrics import compute_run_metrics
 from .model import Frame, LayerChange, Pose2D, RobotLog, RobotResult, RunResult, Session
+from .timing import Stopwatch
 from .transmission import replay
 
 Progress = Callable[[str], None]
@@ -58,6 +62,48 @@ def _message_times_s(log: RobotLog, start_ns: int) -> np.ndarray:
     return (np.sort(np.concatenate(parts)) - start_ns) * 1e-9
 
 
+def default_workers(robots: int) -> int:
+    """Acquisition processes by default: one per robot, at most one per core this process may use."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, min(robots, cores))
+
+
+def _one_thread() -> None:
+    """Worker start: one OpenCV thread each, so that N workers use N cores, not N × cores."""
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def _scan_count(log: RobotLog) -> int:
+    return len(log.scans) if log.scans is not None else 0
+
+
+def acquire_all(
+    session: Session, settings: Settings, ticks: np.ndarray, t0_s: float, workers: int | None = None
+) -> dict[str, Acquired]:
+    """Every robot's acquisition, in ``workers`` processes (None: :func:`default_workers`).
+
+    Robots are independent until transmission and acquisition is deterministic, so any number of
+    workers gives the serial result bit for bit. Workers come from a fork server (no fork of this
+    process's threads, e.g. the progress spinner's) that has imported acquisition once.
+    """
+    names = sorted(session.robots)
+    n = default_workers(len(names)) if workers is None else max(1, min(workers, len(names)))
+    if n == 1:
+        return {name: acquire(session.robots[name], settings.acquisition, ticks, t0_s) for name in names}
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["msotool.acquisition"])
+    # the longest recordings first, so that no worker is left alone with a long one at the end
+    longest_first = sorted(names, key=lambda name: (-_scan_count(session.robots[name]), name))
+    with ProcessPoolExecutor(n, mp_context=ctx, initializer=_one_thread) as pool:
+        futures = {
+            name: pool.submit(acquire, session.robots[name], settings.acquisition, ticks, t0_s)
+            for name in longest_first
+        }
+        return {name: futures[name].result() for name in names}
+
+
 def _inputs_hashes(session: Session) -> tuple[dict[str, str], ...]:
     out = []
     for rec in session.recordings:
@@ -84,12 +130,21 @@ def run(
     initial_poses: Mapping[str, Pose2D] | None = None,
     progress: Progress | None = None,
     read_s: float = 0.0,
+    *,
+    workers: int | None = None,
+    clock: Stopwatch | None = None,
 ) -> RunResult:
-    """Run the method of ``settings.method`` on a session (``read_s``: how long reading it took)."""
+    """Run the method of ``settings.method`` on a session.
+
+    ``clock``: the command's stopwatch, whose laps so far (import, read) the timings carry on from;
+    without one, the timings start with a ``read`` lap of ``read_s``. ``workers``: acquisition
+    processes (:func:`acquire_all`).
+    """
     say = progress or (lambda _stage: None)
-    timings: dict[str, float] = {}
+    if clock is None:
+        clock = Stopwatch(time.perf_counter() - read_s)
+        clock.lap("read")
     warnings: Counter[str] = Counter()
-    t_start = time.perf_counter()
     if not session.robots:
         raise InputError("no robot found in the recordings", ",".join(r.path for r in session.recordings))
 
@@ -101,15 +156,12 @@ def run(
     ticks = np.arange(0.0, duration_s + 1e-9, period) if period > 0 else np.array([duration_s])
 
     say("acquisition")
-    t = time.perf_counter()
-    acquired: dict[str, Acquired] = {}
-    for name in sorted(session.robots):
-        acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, t0_s)
-        warnings.update({f"{name}: {k}": v for k, v in acquired[name].warnings.items()})
-    timings["acquisition"] = time.perf_counter() - t
+    acquired = acquire_all(session, settings, ticks, t0_s, workers)
+    for name, a in acquired.items():
+        warnings.update({f"{name}: {k}": v for k, v in a.warnings.items()})
+    clock.lap("acquisition")
 
     say("merging: frames")
-    t = time.perf_counter()
     grids = {n: a.grid for n, a in acquired.items()}
     known = known_poses(session, settings, initial_poses)
     if settings.merging.frames == "known":
@@ -126,10 +178,9 @@ def run(
         if not f.placed:
             reason = f" ({f.reason})" if f.reason else ""
             warnings[f"{n}: could not be placed in the world{reason}; left out of the global map"] += 1
-    timings["frames"] = time.perf_counter() - t
+    clock.lap("frames")
 
     say("transmission")
-    t = time.perf_counter()
     order = robot_order(sorted(session.robots), settings)
     spans = {
         n: ((log.start_ns - session.start_ns) * 1e-9, (log.end_ns - session.start_ns) * 1e-9)
@@ -147,10 +198,9 @@ def run(
         end_s=duration_s,
         message_times_s={n: _message_times_s(session.robots[n], session.start_ns) for n in placed},
     )
-    timings["transmission"] = time.perf_counter() - t
+    clock.lap("transmission")
 
     say("merging")
-    t = time.perf_counter()
     paths_world = {n: acquired[n].ekf.in_frame(placed[n]).xy for n in placed}
     layers: tuple[LayerChange, ...] = ()
     if settings.method == "mso":
@@ -161,7 +211,7 @@ def run(
         global_grid = kipm(grids, frames)
     else:
         global_grid = baseline_grid
-    timings["merging"] = time.perf_counter() - t
+    clock.lap("merging")
 
     robots: dict[str, RobotResult] = {}
     for n, a in acquired.items():
@@ -181,7 +231,6 @@ def run(
         )
 
     say("metrics")
-    t = time.perf_counter()
     result = RunResult(
         method=settings.method,
         settings=settings,
@@ -196,10 +245,8 @@ def run(
         session_duration_s=duration_s,
     )
     metrics = compute_run_metrics(result, paths_world, settings.metrics)
-    timings["metrics"] = time.perf_counter() - t
-    timings["total"] = time.perf_counter() - t_start + read_s
-    timings = {"read": read_s, **timings}
-    return replace(result, metrics=metrics, timings_s=timings)
+    clock.lap("metrics")
+    return replace(result, metrics=metrics, timings_s=clock.timings())
 
 
 def frames_yaml(frames: Mapping[str, Frame]) -> str:
@@ -221,22 +268,27 @@ def frames_yaml(frames: Mapping[str, Frame]) -> str:
     return "\n".join(notes) + "\n" + body
 
 
-def write_run(result: RunResult, out: Path, force: bool = False) -> None:
+def write_run(result: RunResult, out: Path, force: bool = False, clock: Stopwatch | None = None) -> RunResult:
     """Write every output of a run into ``out``: built in ``.<out>.partial``, then swapped into place.
 
     ``out`` is checked first (``outdir.check_out``): an existing one is replaced only with ``force`` and
-    only if msotool wrote it. Robot folders get safe, unique names (``outdir.robot_dirs``).
+    only if msotool wrote it. Robot folders get safe, unique names (``outdir.robot_dirs``). Returns the
+    result with the ``writing`` and ``figures`` laps of ``clock`` (default: carrying on from the
+    result's timings) in its timings, as report.json has them.
     """
     from .io import outdir
 
+    clock = clock or Stopwatch.carry_on(dict(result.timings_s))
     out = outdir.check_out(out, [r["path"] for r in result.inputs], force=force)
+    written: list[RunResult] = []
     try:
-        outdir.replace_dir(out, lambda tmp: _write_outputs(result, tmp))
+        outdir.replace_dir(out, lambda tmp: written.append(_write_outputs(result, tmp, clock)))
     except OSError as exc:
         raise OutputError(f"cannot write the outputs: {exc.strerror or exc}", str(out)) from None
+    return next((w for w in written if w is not None), result)  # None: a stand-in write_outputs
 
 
-def _write_outputs(result: RunResult, tmp: Path) -> None:
+def _write_outputs(result: RunResult, tmp: Path, clock: Stopwatch) -> RunResult:
     from .io import atomic, outdir
     from .io.mapfile import save_map
     from .io.tum import save_tum
@@ -255,4 +307,5 @@ def _write_outputs(result: RunResult, tmp: Path) -> None:
         for label, traj in (("odom", r.odom), ("laser", r.laser), ("ekf", r.ekf)):
             if traj is not None and len(traj):
                 save_tum(d / f"{label}.tum", traj)
-    write_outputs(result, tmp)
+    clock.lap("writing")
+    return write_outputs(result, tmp, clock)

@@ -91,16 +91,33 @@ def test_report_has_the_contract_keys(office3_run: Path) -> None:
     assert sorted(frames["robots"]) == ["tb3_0", "tb3_1", "tb3_2"]
 
 
-def test_same_inputs_same_bytes(office3_run: Path, tmp_path: Path) -> None:
+def _files(out: Path) -> dict[str, bytes]:
+    return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+
+
+def test_one_acquisition_worker_gives_the_same_bytes(office3_run: Path, tmp_path: Path) -> None:
+    """The default run acquires its robots in parallel processes; serially, every output is the same."""
     again = tmp_path / "again"
-    proc = msotool("run", str(OFFICE3), "-o", str(again))
+    proc = msotool("run", str(OFFICE3), "-o", str(again), "--workers", "1")
     assert proc.returncode == 0, proc.stderr
-    for name in ("map.pgm", "map.yaml", "events.jsonl", "frames.yaml", "robots/tb3_1/ekf.tum"):
-        assert (again / name).read_bytes() == (office3_run / name).read_bytes(), name
-    a = json.loads((office3_run / "report.json").read_text())
-    b = json.loads((again / "report.json").read_text())
-    a.pop("timings_s"), b.pop("timings_s")
-    assert a == b
+    a, b = _files(office3_run), _files(again)
+    assert sorted(a) == sorted(b)
+    for name in ("map.pgm", "robots/tb3_1/ekf.tum", "robots/tb3_2/laser.tum", "session.mcap"):
+        assert name in a, name
+    for name in sorted(set(a) - {"report.json", "report.html"}):  # those two hold the timings
+        assert a[name] == b[name], name
+    ra, rb = json.loads(a["report.json"]), json.loads(b["report.json"])
+    ra.pop("timings_s"), rb.pop("timings_s")
+    assert ra == rb
+
+
+def test_timings_add_up_to_the_whole_command(office3_run: Path) -> None:
+    t = json.loads((office3_run / "report.json").read_text())["timings_s"]
+    stages = ["import", "read", "acquisition", "frames", "transmission", "merging", "metrics"]
+    assert list(t) == [*stages, "writing", "figures", "total"]
+    assert all(v >= 0 for v in t.values())
+    assert sum(v for k, v in t.items() if k != "total") == pytest.approx(t["total"], abs=1e-6)
+    assert t["figures"] > 0 and t["import"] > 0
 
 
 def test_existing_out_is_refused(office3_run: Path) -> None:
@@ -129,3 +146,19 @@ def test_missing_recording_exits_3(tmp_path: Path) -> None:
     proc = msotool("run", str(empty), "-o", str(tmp_path / "x"))
     assert proc.returncode == 3
     assert proc.stderr.startswith(f"error: {empty}") and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_an_error_in_a_worker_process_comes_back_whole() -> None:
+    """Acquisition workers hand errors back through pickle: type, message and file survive."""
+    import pickle
+
+    from msotool.errors import InputError
+
+    err = pickle.loads(pickle.dumps(InputError("no usable scans", "tb3_0.mcap")))
+    assert type(err) is InputError and err.exit_code == 3
+    assert str(err) == "tb3_0.mcap: no usable scans"
+
+
+def test_workers_must_be_positive() -> None:
+    proc = msotool("run", str(OFFICE3), "-o", "/nonexistent/never", "--workers", "0")
+    assert proc.returncode == 2 and proc.stderr.startswith("error: ") and "--workers" in proc.stderr

@@ -2,29 +2,39 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 from ..io.atomic import write_bytes, write_text
 from ..model import RunResult
+from ..timing import Stopwatch
 from .jsonreport import dumps, report_dict
 
 
-def write_outputs(result: RunResult, out_dir: Path) -> None:
-    """Write report.json, report.html, figures/*.png and session.mcap into ``out_dir`` (each atomically)."""
+def write_outputs(result: RunResult, out_dir: Path, clock: Stopwatch | None = None) -> RunResult:
+    """Write figures/*.png, session.mcap, report.json and report.html into ``out_dir`` (each atomically).
+
+    The report comes last so that its ``timings_s`` hold the ``figures`` and ``writing`` laps of
+    ``clock`` (default: one carrying on from ``result.timings_s``); returns the result with them.
+    """
     from ..io.export import write_session_mcap
-    from .figures import all_figures
+    from .figures import all_figures  # matplotlib: imported only when figures are drawn
     from .html import render
 
+    clock = clock or Stopwatch.carry_on(dict(result.timings_s))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    report = report_dict(result)
-    write_text(out_dir / "report.json", dumps(report))
-    fraction = float(report["settings"].get("metrics", {}).get("tegm_fraction", 0.99))
-    figures = all_figures(result, fraction)
+    figures = all_figures(result, float(result.settings.metrics.tegm_fraction))
     for name, png in figures.items():
         write_bytes(out_dir / "figures" / f"{name}.png", png)
-    write_text(out_dir / "report.html", render(report, figures))
+    clock.lap("figures")
     write_session_mcap(result, out_dir / "session.mcap")
+    clock.lap("writing")
+    result = replace(result, timings_s=clock.timings())
+    report = report_dict(result)
+    write_text(out_dir / "report.json", dumps(report))
+    write_text(out_dir / "report.html", render(report, figures))
+    return result
 
 
 __all__ = ["report_dict", "write_outputs"]
