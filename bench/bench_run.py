@@ -1,0 +1,200 @@
+"""`msotool run` against the floor of merely reading the same recordings, on this machine.
+
+    python3 bench/bench_run.py [SESSION] [--repeats N] [--robots 3,5,7] [--durations 900,1800,3600]
+
+SESSION (default ``sample_logs/office3``): prints, from one run of this command,
+
+- the read floor: rosbags ``AnyReader`` deserializing every message of the session's recordings
+  (in this process, best of N, interleaved with the runs);
+- ``msotool run SESSION -o OUT --force`` as a user types it (a new process, best of N by wall time):
+  its wall time, each ``timings_s`` stage's share of it, wall / floor, the pipeline alone
+  (read to metrics) / floor, the real-time factor (robots × session length / wall) and the peak RSS
+  of the run's processes together (the main process and its acquisition workers);
+- the same with ``--workers 1`` (one core) for the parallel speed-up;
+- a scaling table over robot counts (``msotool simulate office5 --robots N``; ``--robots ''`` skips it)
+  and, with ``--durations``, over session lengths (``msotool simulate office3 --duration S``: long).
+
+Wall times on a shared machine measure the neighbours too: the load average is printed with them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
+
+ROOT = Path(__file__).resolve().parents[1]
+PAGE = os.sysconf("SC_PAGE_SIZE")
+
+
+def recordings(session: Path) -> list[Path]:
+    """The recordings of a session folder (MCAP files, rosbag2 folders, ROS 1 bags), or the path itself."""
+    if not session.is_dir() or (session / "metadata.yaml").is_file():
+        return [session]
+    found = [p for p in sorted(session.iterdir()) if p.suffix in (".mcap", ".bag")]
+    return found + [p for p in sorted(session.iterdir()) if (p / "metadata.yaml").is_file()]
+
+
+def read_floor(paths: list[Path]) -> tuple[float, int]:
+    """Wall seconds and messages of AnyReader deserializing every message of ``paths``."""
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    t, n = time.perf_counter(), 0
+    for path in paths:
+        with AnyReader([path], default_typestore=ts) as reader:
+            for conn, _t, raw in reader.messages():
+                reader.deserialize(raw, conn.msgtype)
+                n += 1
+    return time.perf_counter() - t, n
+
+
+def _tree_rss(root: int) -> int:
+    """Resident bytes of ``root`` and all its descendants now (from /proc)."""
+    parent: dict[int, int] = {}
+    for entry in os.scandir("/proc"):
+        if entry.name.isdigit():
+            try:
+                stat = Path(entry.path, "stat").read_text()
+                parent[int(entry.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+    tree, grew = {root}, True
+    while grew:
+        more = {p for p, pp in parent.items() if pp in tree} - tree
+        tree |= more
+        grew = bool(more)
+    rss = 0
+    for pid in tree:
+        try:
+            rss += int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * PAGE
+        except (OSError, ValueError, IndexError):
+            continue
+    return rss
+
+
+def timed_command(args: list[str]) -> tuple[float, int]:
+    """Wall seconds and peak RSS (bytes, the process tree's, polled every 50 ms) of a command."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    t = time.perf_counter()
+    proc = subprocess.Popen(args, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    peak = [0]
+
+    def poll() -> None:
+        while proc.poll() is None:
+            peak[0] = max(peak[0], _tree_rss(proc.pid))
+            time.sleep(0.05)
+
+    poller = threading.Thread(target=poll, daemon=True)
+    poller.start()
+    _, stderr = proc.communicate()
+    wall = time.perf_counter() - t
+    poller.join()
+    if proc.returncode != 0:
+        sys.exit(f"failed ({proc.returncode}): {' '.join(args)}\n{stderr.decode()}")
+    return wall, peak[0]
+
+
+def msotool_run(session: Path, out: Path, extra: tuple[str, ...] = ()) -> dict[str, Any]:
+    """One `msotool run`: wall, peak RSS and the report's timings, robots and session length."""
+    cmd = [sys.executable, "-m", "msotool", "-q", "run", str(session), "-o", str(out), "--force", *extra]
+    wall, rss = timed_command(cmd)
+    report = json.loads((out / "report.json").read_text())
+    return {
+        "wall": wall,
+        "rss": rss,
+        "timings": report["timings_s"],
+        "robots": len(report["robots"]),
+        "duration": float(report["session_duration_s"]),
+    }
+
+
+def best_of(session: Path, out: Path, repeats: int, extra: tuple[str, ...] = ()) -> tuple[dict, float]:
+    """The fastest of ``repeats`` runs, each after a read floor measurement; and the best floor."""
+    runs, floors = [], []
+    for _ in range(repeats):
+        floors.append(read_floor(recordings(session))[0])
+        runs.append(msotool_run(session, out, extra))
+    return min(runs, key=lambda r: r["wall"]), min(floors)
+
+
+def _load() -> str:
+    return " ".join(f"{v:.1f}" for v in os.getloadavg())
+
+
+def print_run(label: str, run: dict[str, Any], floor: float) -> None:
+    """The stage table of one run and its ratios."""
+    wall, t = run["wall"], run["timings"]
+    print(f"\n{label}: wall {wall:.2f} s, peak RSS {run['rss'] / 2**20:.0f} MB, load {_load()}")
+    for stage, s in t.items():
+        if stage != "total":
+            print(f"  {stage:14s} {s:7.3f} s  {100 * s / wall:5.1f} %")
+    print(
+        f"  {'(outside)':14s} {wall - t['total']:7.3f} s  {100 * (wall - t['total']) / wall:5.1f} %"
+        "  interpreter start, folder swap"
+    )
+    pipe = sum(t.get(k, 0.0) for k in ("read", "acquisition", "frames", "transmission", "merging", "metrics"))
+    rt = run["robots"] * run["duration"] / wall
+    print(
+        f"  wall / floor {wall / floor:.1f} ×; pipeline (read to metrics) {pipe:.2f} s = {pipe / floor:.1f} ×"
+        f" floor; {rt:.0f} × real time ({run['robots']} robots × {run['duration']:.0f} s)"
+    )
+
+
+def scaling(rows: list[tuple[str, list[str]]], repeats: int, tmp: Path) -> None:
+    """Simulate each session, then time its run: one table row each."""
+    print(f"\n{'session':28s} {'floor s':>8s} {'wall s':>8s} {'× floor':>8s} {'× real':>8s} {'RSS MB':>7s}")
+    for i, (label, sim_args) in enumerate(rows):
+        sess = tmp / f"sim{i}"
+        timed_command(
+            [sys.executable, "-m", "msotool", "-q", "simulate", *sim_args, "-o", str(sess), "--force"]
+        )
+        run, floor = best_of(sess, tmp / f"out{i}", repeats)
+        rt = run["robots"] * run["duration"] / run["wall"]
+        print(
+            f"{label:28s} {floor:8.2f} {run['wall']:8.2f} {run['wall'] / floor:8.1f} {rt:8.0f} "
+            f"{run['rss'] / 2**20:7.0f}",
+            flush=True,
+        )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("session", nargs="?", default=str(ROOT / "sample_logs" / "office3"))
+    ap.add_argument("--repeats", type=int, default=2, help="runs per figure (best is kept)")
+    ap.add_argument("--robots", default="3,5,7", help="robot counts of the scaling table ('' skips it)")
+    ap.add_argument("--durations", default="", help="session lengths, s, e.g. 900,1800,3600 (long)")
+    args = ap.parse_args()
+    session = Path(args.session)
+    print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}, load {_load()}")
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        _, n = read_floor(recordings(session))  # warm the page cache and the typestore
+        run, floor = best_of(session, tmp / "out", args.repeats)
+        print(f"read floor: {floor:.3f} s ({n} messages of {len(recordings(session))} recordings)")
+        print_run(f"msotool run {session.name}", run, floor)
+        serial, _ = best_of(session, tmp / "out", args.repeats, ("--workers", "1"))
+        print_run(f"msotool run {session.name} --workers 1", serial, floor)
+        print(
+            f"  parallel speed-up {serial['wall'] / run['wall']:.2f} × "
+            f"(acquisition {serial['timings']['acquisition'] / run['timings']['acquisition']:.2f} ×)"
+        )
+        robots = [int(r) for r in args.robots.split(",") if r.strip()]
+        rows = [(f"office5 --robots {r}", ["office5", "--robots", str(r)]) for r in robots]
+        rows += [
+            (f"office3 --duration {s}", ["office3", "--duration", s]) for s in args.durations.split(",") if s
+        ]
+        if rows:
+            scaling(rows, args.repeats, tmp)
+
+
+if __name__ == "__main__":
+    main()
