@@ -15,7 +15,7 @@ import yaml
 from msotool import config
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
-PAGES = ("README.md", "stages.md", "settings.md", "outputs.md", "datasets.md")
+PAGES = ("README.md", "stages.md", "settings.md", "outputs.md", "datasets.md", "performance.md")
 SETTINGS_HEADER = re.compile(r"^\|\s*key\s*\|\s*default\s*\|\s*unit\s*\|\s*meaning\s*\|\s*$")
 ROBOT_PLACEHOLDER = "<name>"
 

@@ -14,23 +14,25 @@ from .jsonreport import dumps, report_dict
 def write_outputs(result: RunResult, out_dir: Path, clock: Stopwatch | None = None) -> RunResult:
     """Write figures/*.png, session.mcap, report.json and report.html into ``out_dir`` (each atomically).
 
-    The report comes last so that its ``timings_s`` hold the ``figures`` and ``writing`` laps of
-    ``clock`` (default: one carrying on from ``result.timings_s``); returns the result with them.
+    The report comes last so that, given the command's ``clock``, its ``timings_s`` hold the ``figures``
+    and ``writing`` laps too; returns the result with them. Without a clock the timings are the result's
+    (same result, same bytes).
     """
     from ..io.export import write_session_mcap
     from .figures import all_figures  # matplotlib: imported only when figures are drawn
     from .html import render
 
-    clock = clock or Stopwatch.carry_on(dict(result.timings_s))
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     figures = all_figures(result, float(result.settings.metrics.tegm_fraction))
     for name, png in figures.items():
         write_bytes(out_dir / "figures" / f"{name}.png", png)
-    clock.lap("figures")
+    if clock is not None:
+        clock.lap("figures")
     write_session_mcap(result, out_dir / "session.mcap")
-    clock.lap("writing")
-    result = replace(result, timings_s=clock.timings())
+    if clock is not None:
+        clock.lap("writing")
+        result = replace(result, timings_s=clock.timings())
     report = report_dict(result)
     write_text(out_dir / "report.json", dumps(report))
     write_text(out_dir / "report.html", render(report, figures))

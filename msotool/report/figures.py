@@ -16,6 +16,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.image import AxesImage
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 from matplotlib.transforms import Affine2D
@@ -62,7 +63,7 @@ def map_rgb(cells: np.ndarray) -> np.ndarray:
     return img
 
 
-def draw_grid(ax: Axes, grid: Grid, rgb: np.ndarray | None = None, alpha: float = 1.0) -> None:
+def draw_grid(ax: Axes, grid: Grid, rgb: np.ndarray | None = None, alpha: float = 1.0) -> AxesImage:
     """Draw a grid (or an RGB image of its cells) at its origin, in world metres."""
     img = map_rgb(grid.cells) if rgb is None else rgb
     ox, oy, oyaw = grid.origin
@@ -78,6 +79,7 @@ def draw_grid(ax: Axes, grid: Grid, rgb: np.ndarray | None = None, alpha: float 
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
+    return im
 
 
 def known_bounds(grid: Grid, margin_m: float = 0.5) -> tuple[float, float, float, float] | None:
@@ -147,16 +149,6 @@ def _legend_below(ax: Axes, handles: Sequence[Any]) -> None:
     )
 
 
-def _legend_map(ax: Axes, extra: Sequence[Any] = ()) -> None:
-    handles = [
-        Patch(facecolor=_rgb01(FREE_RGB), edgecolor="0.5", label="free"),
-        Patch(facecolor=_rgb01(OCCUPIED_RGB), label="occupied"),
-        Patch(facecolor=_rgb01(UNKNOWN_RGB), label="unknown"),
-        *extra,
-    ]
-    _legend_below(ax, handles)
-
-
 def view_bounds(grids: Sequence[Grid | None]) -> tuple[float, float, float, float] | None:
     """The union of the known areas of ``grids`` (world m), so that map pictures share one view."""
     bs = [b for g in grids if g is not None and (b := known_bounds(g)) is not None]
@@ -180,11 +172,28 @@ def _set_view(ax: Axes, bounds: tuple[float, float, float, float] | None) -> Non
         ax.set_ylim(bounds[2], bounds[3])
 
 
-def fig_global(result: RunResult) -> bytes:
+@dataclass
+class MapView:
+    """One picture of the map views: an image of a grid's cells, its title and its legend."""
+
+    grid: Grid
+    rgb: np.ndarray
+    title: str
+    legend: list[Any]
+
+
+def _map_legend(extra: Sequence[Any] = ()) -> list[Any]:
+    return [
+        Patch(facecolor=_rgb01(FREE_RGB), edgecolor="0.5", label="free"),
+        Patch(facecolor=_rgb01(OCCUPIED_RGB), label="occupied"),
+        Patch(facecolor=_rgb01(UNKNOWN_RGB), label="unknown"),
+        *extra,
+    ]
+
+
+def view_global(result: RunResult) -> MapView:
     """The global map; stray free cells (FPR's F_N: free, not reachable from any path) in orange."""
-    g, ref = result.global_grid, result.reference
-    bounds = view_bounds([g, ref])
-    fig, ax = _map_figure(bounds)
+    g = result.global_grid
     rgb = map_rgb(g.cells)
     seeds = [r.ekf.in_frame(r.frame.pose).xy for r in result.robots.values() if r.frame.placed]
     extra: list[Any] = []
@@ -193,25 +202,17 @@ def fig_global(result: RunResult) -> bytes:
         if stray.any():
             rgb[stray] = (255, 140, 0)
             extra.append(Patch(facecolor="#ff8c00", label="free, unreachable (FPR)"))
-    draw_grid(ax, g, rgb)
-    _set_view(ax, bounds)
-    ax.set_title(f"global map ({result.method.upper()}): {g.width}×{g.height} cells @ {g.resolution:g} m")
-    _legend_map(ax, extra)
-    return _png(fig)
+    title = f"global map ({result.method.upper()}): {g.width}×{g.height} cells @ {g.resolution:g} m"
+    return MapView(g, rgb, title, _map_legend(extra))
 
 
-def fig_reference(result: RunResult) -> bytes | None:
-    """The reference map, in the same view as the global map; None without a reference."""
+def view_reference(result: RunResult) -> MapView | None:
+    """The reference map (the same legend as the global map's keeps the two pictures the same size)."""
     ref = result.reference
     if ref is None:
         return None
-    bounds = view_bounds([result.global_grid, ref])
-    fig, ax = _map_figure(bounds)
-    draw_grid(ax, ref)
-    _set_view(ax, bounds)
-    ax.set_title(f"reference: {ref.width}×{ref.height} cells @ {ref.resolution:g} m")
-    _legend_map(ax)  # the same legend as the global map's keeps the two pictures the same size
-    return _png(fig)
+    title = f"reference: {ref.width}×{ref.height} cells @ {ref.resolution:g} m"
+    return MapView(ref, map_rgb(ref.cells), title, _map_legend())
 
 
 COMPARE_COLOURS = {  # class -> (RGB, legend)
@@ -223,7 +224,7 @@ COMPARE_COLOURS = {  # class -> (RGB, legend)
 }
 
 
-def fig_compare(result: RunResult, tolerance_cells: int = 1) -> bytes | None:
+def view_compare(result: RunResult, tolerance_cells: int = 1) -> MapView | None:
     """Walls of the global map against the reference's, on the reference's grid; None without one."""
     from ..metrics.maps import grow_cells, observable_walls, resample
 
@@ -241,15 +242,52 @@ def fig_compare(result: RunResult, tolerance_cells: int = 1) -> bytes | None:
     rgb[b & ~a_near] = COMPARE_COLOURS["extra"][0]
     rgb[seen & ~b_near] = COMPARE_COLOURS["missed"][0]
     rgb[(seen & b_near) | (b & a_near & ~(a & ~seen))] = COMPARE_COLOURS["match"][0]
-    bounds = view_bounds([result.global_grid, ref])
-    fig, ax = _map_figure(bounds)
-    draw_grid(ax, ref, rgb)
-    _set_view(ax, bounds)
     handles = [Patch(facecolor=_rgb01(c), edgecolor="0.5", label=lab) for c, lab in COMPARE_COLOURS.values()]
     handles.append(Patch(facecolor=_rgb01(UNKNOWN_RGB), label="unknown in the map"))
-    _legend_below(ax, handles)
-    ax.set_title("global map against the reference")
+    return MapView(ref, rgb, "global map against the reference", handles)
+
+
+def draw_views(views: Sequence[MapView], bounds: tuple[float, float, float, float] | None) -> list[bytes]:
+    """The views as PNGs in one shared view: one figure, its axes and ticks reused, only the image,
+    title and legend swapped (a new figure per view would build the same axes again)."""
+    if bounds is None:  # autoscaled to each image: nothing to share
+        return [_one_view(v) for v in views]
+    fig, ax = _map_figure(bounds)
+    start = ax.get_position(original=True).frozen()
+    out = []
+    for v in views:
+        # each view laid out from where a new figure starts (same pixels as a new figure); the public
+        # set_position would take the axes out of the constrained layout
+        ax._set_position(start, which="both")  # type: ignore[attr-defined]
+        im = draw_grid(ax, v.grid, v.rgb)
+        _set_view(ax, bounds)
+        ax.set_title(v.title)
+        _legend_below(ax, v.legend)
+        out.append(_png(fig))
+        im.remove()
+        if (legend := ax.get_legend()) is not None:
+            legend.remove()
+    return out
+
+
+def _one_view(v: MapView) -> bytes:
+    fig, ax = _map_figure(None)
+    draw_grid(ax, v.grid, v.rgb)
+    ax.set_title(v.title)
+    _legend_below(ax, v.legend)
     return _png(fig)
+
+
+def map_figures(result: RunResult, tolerance_cells: int = 1) -> dict[str, bytes]:
+    """global, reference and compare (the last two only with a reference), in the same view."""
+    views = {
+        "global": view_global(result),
+        "reference": view_reference(result),
+        "compare": view_compare(result, tolerance_cells),
+    }
+    shown = {k: v for k, v in views.items() if v is not None}
+    pngs = draw_views(list(shown.values()), view_bounds([result.global_grid, result.reference]))
+    return dict(zip(shown, pngs, strict=True))
 
 
 def fig_robot_maps(result: RunResult) -> bytes:
@@ -546,12 +584,7 @@ def all_figures(result: RunResult, tegm_fraction: float = 0.99, tolerance_cells:
     """name (without .png) → PNG bytes, in the order the page shows them."""
     # the default style plus ours, whatever the user's matplotlibrc says: same inputs, same bytes
     with matplotlib.style.context(["default", _RC]):
-        maps = {
-            "global": fig_global(result),
-            "reference": fig_reference(result),
-            "compare": fig_compare(result, tolerance_cells),
-        }
-        out = {k: v for k, v in maps.items() if v is not None}
+        out = map_figures(result, tolerance_cells)
         out |= {
             "trajectories": fig_trajectories(result),
             "robots": fig_robot_maps(result),
