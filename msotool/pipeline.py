@@ -75,6 +75,22 @@ def _one_thread() -> None:
     cv2.setNumThreads(1)
 
 
+def _workers_context() -> multiprocessing.context.BaseContext:
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["msotool.acquisition"])
+    return ctx
+
+
+def start_workers(workers: int | None = None) -> None:
+    """Start the acquisition workers' fork server now, so that it imports acquisition (~0.5 s) on
+    another core while this process reads the recordings; nothing with one worker or one core."""
+    if (workers is None or workers > 1) and default_workers(2) > 1:
+        from multiprocessing import forkserver
+
+        _workers_context()
+        forkserver.ensure_running()
+
+
 def _scan_count(log: RobotLog) -> int:
     return len(log.scans) if log.scans is not None else 0
 
@@ -92,8 +108,7 @@ def acquire_all(
     n = default_workers(len(names)) if workers is None else max(1, min(workers, len(names)))
     if n == 1:
         return {name: acquire(session.robots[name], settings.acquisition, ticks, t0_s) for name in names}
-    ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["msotool.acquisition"])
+    ctx = _workers_context()
     # the longest recordings first, so that no worker is left alone with a long one at the end
     longest_first = sorted(names, key=lambda name: (-_scan_count(session.robots[name]), name))
     with ProcessPoolExecutor(n, mp_context=ctx, initializer=_one_thread) as pool:
