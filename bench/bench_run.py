@@ -126,6 +126,46 @@ def best_of(session: Path, out: Path, repeats: int, extra: tuple[str, ...] = ())
     return min(runs, key=lambda r: r["wall"]), min(floors)
 
 
+def acquisition_cpu(session: Path) -> dict[str, float]:
+    """CPU seconds of each robot's acquisition, in this process (wall time measures the neighbours too)."""
+    import numpy as np
+
+    from msotool import config
+    from msotool.acquisition import acquire
+    from msotool.io.recordings import open_session
+
+    settings = config.for_run([str(session)], files=[], overrides=[])
+    sess = open_session([str(session)], settings)
+    period = settings.transmission.period_s
+    ticks = np.arange(0.0, sess.duration_s + 1e-9, period) if period > 0 else np.array([sess.duration_s])
+    out = {}
+    for name in sorted(sess.robots):
+        t = time.process_time()
+        acquire(sess.robots[name], settings.acquisition, ticks, sess.start_ns * 1e-9)
+        out[name] = time.process_time() - t
+    return out
+
+
+def makespan(costs: list[float], workers: int) -> float:
+    """Longest worker's load when jobs go, longest first, to the least loaded worker (as the pool does)."""
+    loads = [0.0] * workers
+    for c in sorted(costs, reverse=True):
+        loads[loads.index(min(loads))] += c
+    return max(loads)
+
+
+def print_acquisition_bound(session: Path) -> None:
+    cpu = acquisition_cpu(session)
+    total = sum(cpu.values())
+    cores = len(os.sched_getaffinity(0))
+    bound = makespan(list(cpu.values()), min(cores, len(cpu)))
+    shown = ", ".join(f"{n} {s:.2f}" for n, s in cpu.items())
+    print(
+        f"\nacquisition CPU s per robot: {shown}; serial {total:.2f} s, on {cores} idle cores "
+        f"{bound:.2f} s: at most {total / bound:.2f} × faster in parallel"
+    )
+
+
 def _load() -> str:
     return " ".join(f"{v:.1f}" for v in os.getloadavg())
 
@@ -187,6 +227,7 @@ def main() -> None:
             f"  parallel speed-up {serial['wall'] / run['wall']:.2f} × "
             f"(acquisition {serial['timings']['acquisition'] / run['timings']['acquisition']:.2f} ×)"
         )
+        print_acquisition_bound(session)
         robots = [int(r) for r in args.robots.split(",") if r.strip()]
         rows = [(f"office5 --robots {r}", ["office5", "--robots", str(r)]) for r in robots]
         rows += [
