@@ -11,7 +11,8 @@ SESSION (default ``sample_logs/office3``): prints, from one run of this command,
   (read to metrics) / floor, the real-time factor (robots × session length / wall) and the peak RSS
   of the run's processes together (the main process and its acquisition workers);
 - the same with ``--workers 1`` (one core) for the parallel speed-up;
-- a scaling table over robot counts (``msotool simulate office5 --robots N``; ``--robots ''`` skips it)
+- a scaling table over robot counts (``msotool simulate office5 --robots N``, building7 above 5;
+  ``--robots ''`` skips it)
   and, with ``--durations``, over session lengths (``msotool simulate office3 --duration S``: long).
 
 Wall times on a shared machine measure the neighbours too: the load average is printed with them.
@@ -229,7 +230,9 @@ def main() -> None:
         )
         print_acquisition_bound(session)
         robots = [int(r) for r in args.robots.split(",") if r.strip()]
-        rows = [(f"office5 --robots {r}", ["office5", "--robots", str(r)]) for r in robots]
+        # the office world holds at most 5 robots; building7's world holds 7
+        worlds = {r: "office5" if r <= 5 else "building7" for r in robots}
+        rows = [(f"{worlds[r]} --robots {r}", [worlds[r], "--robots", str(r)]) for r in robots]
         rows += [
             (f"office3 --duration {s}", ["office3", "--duration", s]) for s in args.durations.split(",") if s
         ]
