@@ -219,12 +219,12 @@ def run(
 
     clock = timing.Stopwatch(timing.STARTED)  # laps from msotool's import on: they add up to the wall time
     clock.lap("import")
-    check_out(out, paths, force=force)
-    pipeline.start_workers(workers)  # before any work: a refused OUT costs nothing
+    check_out(out, paths, force=force)  # before any work: a refused OUT costs nothing
     flags = [f"method={method}"] * bool(method) + [f"seed={seed}"] * (seed is not None)
     settings = config.for_run(
         paths, files=[config_file] if config_file else [], overrides=[*overrides, *flags]
     )
+    pipeline.start_workers(workers)  # its imports overlap reading
     with _stage_status(ctx, "reading recordings") as status:
         session = open_session(list(paths), settings)
         if dropouts:
