@@ -6,13 +6,16 @@ writes it into an output folder atomically (a killed run leaves no half-written 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
+import multiprocessing
+import os
 import time
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Callable, Iterable, Mapping
+from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -26,6 +29,7 @@ from .errors import InputError, OutputError, UsageError
 from .merging import EvidenceMap, apply_mlif, kipm, map_growth, resolve_frames, uipm
 from .metrics import compute_run_metrics, robot_metrics
 from .model import Frame, Grid, LayerChange, Pose2D, RobotLog, RobotResult, RunResult, Session
+from .timing import Stopwatch
 from .transmission import Replay, replay
 
 Progress = Callable[[str], None]
@@ -142,33 +146,41 @@ def run(
     initial_poses: Mapping[str, Pose2D] | None = None,
     progress: Progress | None = None,
     read_s: float = 0.0,
+    *,
+    workers: int | None = None,
+    clock: Stopwatch | None = None,
 ) -> RunResult:
-    """Run the method of ``settings.method`` on a session (``read_s``: how long reading it took)."""
+    """Run the method of ``settings.method`` on a session.
+
+    ``clock``: the command's stopwatch, whose laps so far (import, read) the timings carry on from;
+    without one, the timings start with a ``read`` lap of ``read_s``. ``workers``: acquisition
+    processes (:func:`acquire_all`).
+    """
     say = progress or (lambda _stage: None)
-    timings: dict[str, float] = {}
+    if clock is None:
+        clock = Stopwatch(time.perf_counter() - read_s)
+        clock.lap("read")
     warnings: Counter[str] = Counter()
-    t_start = time.perf_counter()
     if not session.robots:
         raise InputError("no robot found in the recordings", ",".join(r.path for r in session.recordings))
     for rec in session.recordings:  # what the reader recovered, dropped or reordered
         warnings.update(f"reader: {Path(rec.path).name}: {w}" for w in rec.warnings)
     warnings.update(typo_warnings(session, settings, initial_poses))
-    with _timed(timings, "acquisition"):
-        acquired = acquire_all(session, settings, warnings, say)
+    acquired = acquire_all(session, settings, warnings, say, workers)
+    clock.lap("acquisition")
     say("merging: frames")
-    with _timed(timings, "frames"):
-        estimate = estimate_frames(session, settings, acquired, initial_poses, warnings)
+    estimate = estimate_frames(session, settings, acquired, initial_poses, warnings)
+    clock.lap("frames")
     say("transmission")
-    with _timed(timings, "transmission"):
-        rep = transmit(session, settings, acquired, estimate.placed)
+    rep = transmit(session, settings, acquired, estimate.placed)
+    clock.lap("transmission")
     say("merging")
-    with _timed(timings, "merging"):
-        paths_world = {n: acquired[n].ekf.in_frame(p).xy for n, p in estimate.placed.items()}
-        global_grid, layers = merge(settings, acquired, estimate, rep, paths_world)
+    paths_world = {n: acquired[n].ekf.in_frame(p).xy for n, p in estimate.placed.items()}
+    global_grid, layers = merge(settings, acquired, estimate, rep, paths_world)
+    clock.lap("merging")
     warnings.update(_reference_overlap(session.reference, global_grid))
     robots = robot_results(session, acquired, estimate.frames)
     say("metrics")
-    t = time.perf_counter()
     result = RunResult(
         method=settings.method,
         settings=settings,
@@ -191,17 +203,8 @@ def run(
     )
     metrics = compute_run_metrics(result, paths_world, settings.metrics)
     per_robot = {n: robot_metrics(r, settings.metrics) for n, r in sorted(robots.items())}
-    timings["metrics"] = time.perf_counter() - t
-    timings["total"] = time.perf_counter() - t_start + read_s
-    timings = {"read": read_s, **timings}
-    return replace(result, metrics=metrics, robot_metrics=per_robot, timings_s=timings)
-
-
-@contextmanager
-def _timed(timings: dict[str, float], stage: str) -> Iterator[None]:
-    t = time.perf_counter()
-    yield
-    timings[stage] = time.perf_counter() - t
+    clock.lap("metrics")
+    return replace(result, metrics=metrics, robot_metrics=per_robot, timings_s=clock.timings())
 
 
 def tick_times_s(session: Session, settings: Settings) -> np.ndarray:
@@ -211,17 +214,76 @@ def tick_times_s(session: Session, settings: Settings) -> np.ndarray:
     return np.arange(0.0, duration_s + 1e-9, period) if period > 0 else np.array([duration_s])
 
 
+def default_workers(robots: int) -> int:
+    """Acquisition processes by default: one per robot, at most one per core this process may use."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, min(robots, cores))
+
+
+def _one_thread() -> None:
+    """Worker start: one OpenCV thread each, so that N workers use N cores, not N × cores."""
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def _workers_context() -> multiprocessing.context.BaseContext:
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["msotool.acquisition"])
+    return ctx
+
+
+def start_workers(workers: int | None = None) -> None:
+    """Start the acquisition workers' fork server now, so that it imports acquisition (~0.5 s) on
+    another core while this process reads the recordings; nothing with one worker or one core."""
+    if (workers is None or workers > 1) and default_workers(2) > 1:
+        from multiprocessing import forkserver
+
+        _workers_context()
+        forkserver.ensure_running()
+
+
+def _scan_count(log: RobotLog) -> int:
+    return len(log.scans) if log.scans is not None else 0
+
+
 def acquire_all(
-    session: Session, settings: Settings, warnings: Counter[str], say: Progress | None = None
+    session: Session,
+    settings: Settings,
+    warnings: Counter[str],
+    say: Progress | None = None,
+    workers: int | None = None,
 ) -> dict[str, Acquired]:
-    """The acquisition stage for every robot (by name); their warnings prefixed with the robot's."""
+    """The acquisition stage for every robot (by name), in ``workers`` processes (None:
+    :func:`default_workers`); their warnings prefixed with the robot's.
+
+    Robots are independent until transmission and acquisition is deterministic, so any number of
+    workers gives the serial result bit for bit (progress and warnings in the same order too).
+    Workers come from a fork server (no fork of this process's threads, e.g. the progress
+    spinner's) that has imported acquisition once.
+    """
     ticks = tick_times_s(session, settings)
+    t0_s = session.start_ns * 1e-9
+    names = sorted(session.robots)
+    n = default_workers(len(names)) if workers is None else max(1, min(workers, len(names)))
     acquired: dict[str, Acquired] = {}
-    for name in sorted(session.robots):
-        if say is not None:
-            say(f"acquisition: {name}")
-        acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, session.start_ns * 1e-9)
-        warnings.update({f"{name}: {k}": v for k, v in acquired[name].warnings.items()})
+    with contextlib.ExitStack() as stack:
+        futures: dict[str, Future[Acquired]] = {}
+        if n > 1:
+            pool = stack.enter_context(
+                ProcessPoolExecutor(n, mp_context=_workers_context(), initializer=_one_thread)
+            )
+            # the longest recordings first, so that no worker is left alone with a long one at the end
+            for name in sorted(names, key=lambda name: (-_scan_count(session.robots[name]), name)):
+                futures[name] = pool.submit(acquire, session.robots[name], settings.acquisition, ticks, t0_s)
+        for name in names:
+            if say is not None:
+                say(f"acquisition: {name}")
+            if name in futures:
+                acquired[name] = futures[name].result()
+            else:
+                acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, t0_s)
+            warnings.update({f"{name}: {k}": v for k, v in acquired[name].warnings.items()})
     return acquired
 
 
@@ -336,23 +398,30 @@ def frames_yaml(frames: Mapping[str, Frame]) -> str:
     return "\n".join(notes) + "\n" + body
 
 
-def write_run(result: RunResult, out: Path, force: bool = False, figures: bool = True) -> None:
+def write_run(
+    result: RunResult, out: Path, force: bool = False, figures: bool = True, clock: Stopwatch | None = None
+) -> RunResult:
     """Write every output of a run into ``out``: built in ``.<out>.partial``, then swapped into place.
 
     ``out`` is checked first (``outdir.check_out``): an existing one is replaced only with ``force`` and
     only if msotool wrote it. Robot folders get safe, unique names (``outdir.robot_dirs``).
     ``figures=False`` leaves out report.html and figures/ (a sweep that only needs the numbers).
+    Returns the result with the ``writing`` (and ``figures``) laps of ``clock`` (default: carrying on
+    from the result's timings) in its timings, as report.json has them.
     """
     from .io import outdir
 
+    clock = clock or Stopwatch.carry_on(dict(result.timings_s))
     out = outdir.check_out(out, [r["path"] for r in result.inputs], force=force)
+    written: list[RunResult] = []
     try:
-        outdir.replace_dir(out, lambda tmp: _write_outputs(result, tmp, figures))
+        outdir.replace_dir(out, lambda tmp: written.append(_write_outputs(result, tmp, figures, clock)))
     except OSError as exc:
         raise OutputError(f"cannot write the outputs: {exc.strerror or exc}", str(out)) from None
+    return next((w for w in written if w is not None), result)  # None: a stand-in write_outputs
 
 
-def _write_outputs(result: RunResult, tmp: Path, figures: bool = True) -> None:
+def _write_outputs(result: RunResult, tmp: Path, figures: bool, clock: Stopwatch) -> RunResult:
     from .io import atomic, outdir
     from .io.mapfile import save_map
     from .io.tum import robot_trajectories, save_tum
@@ -370,4 +439,5 @@ def _write_outputs(result: RunResult, tmp: Path, figures: bool = True) -> None:
         save_map(r.grid, d / "map.yaml")
         for label, traj in robot_trajectories(r).items():
             save_tum(d / f"{label}.tum", traj)
-    write_outputs(result, tmp, figures=figures)
+    clock.lap("writing")
+    return write_outputs(result, tmp, figures=figures, clock=clock)
