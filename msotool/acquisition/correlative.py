@@ -13,12 +13,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
-from .submap import LikelihoodField
+from .submap import BLOCK, LikelihoodField
 
-BLOCK = 4  # fine cells per coarse cell along each axis
 PRIOR_WIDTH = 2.0  # the motion prior's std, in window half-widths
 MAX_YAW_STEP_RAD = math.radians(1.0)
 BATCH = 64  # coarse candidates refined together
@@ -43,13 +41,6 @@ def yaw_step(points_xy: np.ndarray, resolution_m: float) -> float:
     """The yaw step that moves the far points (95th percentile of range) by one cell."""
     far = float(np.percentile(np.hypot(points_xy[:, 0], points_xy[:, 1]), 95)) if len(points_xy) else 1.0
     return min(MAX_YAW_STEP_RAD, resolution_m / max(far, resolution_m))
-
-
-def _coarse_field(field: LikelihoodField) -> np.ndarray:
-    """Each cell: the max of the fine cells in the BLOCK × BLOCK block starting at it (an upper bound)."""
-    kernel = np.ones((BLOCK, BLOCK), np.uint8)
-    # cv2.dilate's anchor puts the block at [i - anchor, i - anchor + BLOCK): anchor 0 gives [i, i + BLOCK)
-    return cv2.dilate(field.values, kernel, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT, borderValue=0)
 
 
 def search(
@@ -78,7 +69,7 @@ def _search(
     yaws = guess[2] + step * np.arange(-n_yaw, n_yaw + 1)
     n_lin = max(1, math.ceil(linear_m / (res * BLOCK)))
     coarse = np.arange(-n_lin, n_lin) * BLOCK  # fine-cell offsets of the coarse blocks' corners
-    coarse_vals = _coarse_field(field)
+    coarse_vals = field.block_max
     h, w = field.values.shape
     # per yaw, the points' cells with the guess's translation
     c, s = np.cos(yaws)[:, None], np.sin(yaws)[:, None]

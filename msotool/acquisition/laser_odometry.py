@@ -60,20 +60,21 @@ class Tracker:
     last_added: np.ndarray | None = None  # pose of the last scan added to the local map
 
 
-def plausible(motion: np.ndarray, dt: float, settings: ScanMatchSettings) -> bool:
-    """Whether a wheel increment is one a robot can make in ``dt`` (a glitch or a slip is not)."""
-    dt = max(dt, 1e-3)
-    return bool(
-        math.hypot(motion[0], motion[1]) <= settings.max_speed_m_s * dt + 0.05
-        and abs(motion[2]) <= settings.max_turn_rate_rad_s * dt + 0.05
-    )
-
-
 def plausible_increments(stamps: np.ndarray, poses: np.ndarray, settings: ScanMatchSettings) -> np.ndarray:
     """bool [N-1]: which odometry increments a robot can make (see :func:`plausible`)."""
-    inc = se2.between(poses[:-1], poses[1:])
-    dt = np.diff(stamps)
-    return np.array([plausible(inc[k], float(dt[k]), settings) for k in range(len(dt))], dtype=bool)
+    return _plausible(se2.between(poses[:-1], poses[1:]), np.diff(stamps), settings)
+
+
+def plausible(motion: np.ndarray, dt: float, settings: ScanMatchSettings) -> bool:
+    """Whether a wheel increment is one a robot can make in ``dt`` (a glitch or a slip is not)."""
+    return bool(_plausible(np.asarray(motion)[None, :], np.array([dt]), settings)[0])
+
+
+def _plausible(motion: np.ndarray, dt: np.ndarray, settings: ScanMatchSettings) -> np.ndarray:
+    dt = np.maximum(dt, 1e-3)
+    return (np.hypot(motion[:, 0], motion[:, 1]) <= settings.max_speed_m_s * dt + 0.05) & (
+        np.abs(motion[:, 2]) <= settings.max_turn_rate_rad_s * dt + 0.05
+    )
 
 
 def predict(

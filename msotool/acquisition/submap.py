@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -19,6 +20,7 @@ from scipy.spatial import cKDTree
 from .. import se2
 
 FIELD_MARGIN_M = 2.0  # the field extends this far beyond the points (a scan seen from a little farther)
+BLOCK = 4  # fine cells per coarse cell of the branch-and-bound search, along each axis
 
 
 @dataclass(frozen=True)
@@ -28,6 +30,14 @@ class LikelihoodField:
     values: np.ndarray
     origin_xy: tuple[float, float]  # world position of the lower-left corner of cell (0, 0)
     resolution_m: float
+
+    @cached_property
+    def block_max(self) -> np.ndarray:
+        """Each cell: the max of the fine cells in the BLOCK × BLOCK block starting at it (an upper bound
+        of every candidate under it); computed once per field, not once per scan searched on it."""
+        kernel = np.ones((BLOCK, BLOCK), np.uint8)
+        # cv2.dilate's anchor puts the block at [i - anchor, i - anchor + BLOCK): anchor 0, [i, i + BLOCK)
+        return cv2.dilate(self.values, kernel, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT, borderValue=0)
 
     def cells(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(row, col) of world points [..., 2], clipped to the border (its cells are zero)."""
