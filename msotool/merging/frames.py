@@ -146,6 +146,12 @@ def _why_not(p: Placement | None, settings: MergingSettings) -> str:
     """Why a robot's best placement was refused, in words."""
     if p is None:
         return "its map has too few walls to match"
+    return "; ".join(shortfalls(p, settings)) or "no placement passed"
+
+
+def shortfalls(p: Placement, settings: MergingSettings, ambiguity: bool = True) -> list[str]:
+    """The placement tests ``p`` fails, in words (none: it passes); ``ambiguity=False`` leaves out the
+    look-alike test (the joint search judges ambiguity over the whole graph)."""
     why = []
     if p.acceptance < settings.min_acceptance:
         why.append(f"acceptance {p.acceptance:.2f} < {settings.min_acceptance}")
@@ -153,9 +159,9 @@ def _why_not(p: Placement | None, settings: MergingSettings) -> str:
         why.append(f"overlap {p.overlap_cells} cells < {settings.min_overlap_cells}")
     if p.wall_fit < settings.min_wall_fit:
         why.append(f"walls fit {p.wall_fit:.2f} < {settings.min_wall_fit}")
-    if p.ambiguity > settings.max_ambiguity:
+    if ambiguity and p.ambiguity > settings.max_ambiguity:
         why.append(f"ambiguous: a placement > 1 m away matches {p.ambiguity:.2f} as many walls")
-    return "; ".join(why) or "no placement passed"
+    return why
 
 
 def refine_known_frames(
@@ -211,12 +217,7 @@ def _refine_in_order(
 
 
 def _passes(p: Placement, settings: MergingSettings) -> bool:
-    return (
-        p.acceptance >= settings.min_acceptance
-        and p.overlap_cells >= settings.min_overlap_cells
-        and p.wall_fit >= settings.min_wall_fit
-        and p.ambiguity <= settings.max_ambiguity
-    )
+    return not shortfalls(p, settings)
 
 
 def frame_errors(

@@ -42,6 +42,7 @@ from .frames import (
     occupied_points,
     polish,
     rotation_candidates,
+    shortfalls,
     translation_candidates,
     verify,
 )
@@ -354,19 +355,8 @@ def _refine(source: Grid, target: Grid, start: Placement) -> Placement:
 
 
 def _passes_joint(p: Placement, settings: MergingSettings) -> bool:
-    return (
-        p.acceptance >= settings.min_acceptance
-        and p.overlap_cells >= settings.min_overlap_cells
-        and p.wall_fit >= settings.min_wall_fit
-    )
+    return not shortfalls(p, settings, ambiguity=False)
 
 
 def _fails(p: Placement, settings: MergingSettings) -> str:
-    why = []
-    if p.acceptance < settings.min_acceptance:
-        why.append(f"acceptance {p.acceptance:.2f} < {settings.min_acceptance}")
-    if p.overlap_cells < settings.min_overlap_cells:
-        why.append(f"overlap {p.overlap_cells} cells < {settings.min_overlap_cells}")
-    if p.wall_fit < settings.min_wall_fit:
-        why.append(f"walls fit {p.wall_fit:.2f} < {settings.min_wall_fit}")
-    return "; ".join(why)
+    return "; ".join(shortfalls(p, settings, ambiguity=False))
