@@ -51,6 +51,9 @@ class ScanMatchSettings:
     search_motion_fraction: float = 0.3  # ... plus this share of the predicted motion
     max_speed_m_s: float = 2.0  # a wheel increment faster than this is a glitch, not a motion
     max_turn_rate_rad_s: float = 2.0
+    max_unmatched_scans: int = 3  # after this many failed matches in a row, the robot is put at the guess
+    refine_tolerance: float = 0.02  # ICP's pose is taken if the likelihood field scores it this close to
+    # the correlative match's (as a share of it); lower, it slid into another minimum
 
 
 @dataclass(frozen=True)
@@ -256,8 +259,9 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "seed": (0, 2**32 - 1, True, True),
     "acquisition.resolution_m": (0.005, 10.0, True, True),  # 5 mm cells: 4e8 cells on a 100 m site
     "acquisition.window_m": (0.0, 1000.0, False, True),
-    "acquisition.scanmatch.max_iterations": (1, 1000, True, True),
-    "acquisition.scanmatch.map_rebuild_scans": (1, 10**6, True, True),
+    "acquisition.scanmatch.local_map_scans": (1, 10**4, True, True),
+    "acquisition.scanmatch.max_unmatched_scans": (0, 10**4, True, True),
+    "acquisition.scanmatch.refine_tolerance": (0.0, 1.0, True, True),
     "acquisition.mapping.occupied_above": (0.0, 1.0, False, False),
     "acquisition.mapping.free_below": (0.0, 1.0, False, False),
     "transmission.period_s": (0.01, 3600.0, True, True),

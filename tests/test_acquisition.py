@@ -25,7 +25,15 @@ from msotool.acquisition.ekf import (
     run_ekf,
     sane_variances,
 )
-from msotool.acquisition.laser_odometry import icp, laser_odometry, plausible, plausible_increments
+from msotool.acquisition.laser_odometry import (
+    Match,
+    _kept_refinement,
+    field_score,
+    icp,
+    laser_odometry,
+    plausible,
+    plausible_increments,
+)
 from msotool.acquisition.mapping import LogOddsMap, crop_grid
 from msotool.acquisition.mount import sensor_offset
 from msotool.acquisition.submap import LocalMap, ScanPoints, scan_points
@@ -310,6 +318,57 @@ def test_laser_odometry_holds_still_while_the_wheels_spin() -> None:
     assert w["laser odometry: implausible wheel motion, searched around the laser's own"] == n - 1
 
 
+def test_laser_odometry_through_wheels_that_stall_in_a_turn_and_catch_up() -> None:
+    """Logged at 1 Hz, the robot turns 25° a scan; its wheels report nothing for two scans, then the
+    whole 75° at once (the MIT CSAIL log's odometry lags like this). The laser's own steady motion is
+    searched beside the stalled wheels', the catch-up is predicted from the last matched scan, and the
+    path stays on the truth."""
+    n = 10
+    yaw = math.radians(25.0) * np.arange(n)
+    truth = np.column_stack([6.0 + 0.3 * np.cos(yaw), 4.5 + 0.3 * np.sin(yaw), yaw + math.pi / 2])
+    scans = _scans(np.array([_room_scan(p) for p in truth]), 1.0 * np.arange(n))
+    seed = truth.copy()
+    seed[5:7] = seed[4]  # stalled for two scans ...
+    w: Counter[str] = Counter()
+    lo = laser_odometry(scans, np.arange(n), tuple(OFF), ST, 0.05, seed, w)
+    assert w["laser odometry: implausible wheel motion, searched around the laser's own"] == 0
+    err = between(between(truth[0], truth), lo.poses)
+    assert np.hypot(err[:, 0], err[:, 1]).max() < 0.02 and np.abs(err[:, 2]).max() < math.radians(0.5)
+
+
+def test_a_failed_match_is_not_the_next_scans_reference() -> None:
+    """A scan without usable returns fails to match: the next scan is measured against the last
+    matched one (its keyframe), not against the failed scan's guessed pose."""
+    n = 8
+    truth = np.column_stack([3.0 + 0.1 * np.arange(n), np.full(n, 4.5), np.zeros(n)])
+    ranges = np.array([_room_scan(p) for p in truth])
+    ranges[4] = np.inf  # nothing returned
+    lo = laser_odometry(
+        _scans(ranges, 0.2 * np.arange(n)), np.arange(n), tuple(OFF), ST, 0.05, None, Counter()
+    )
+    assert not lo.ok[4] and lo.ok[[0, 1, 2, 3, 5, 6, 7]].all()
+    assert lo.keyframe.tolist() == [0, 0, 1, 2, 3, 3, 5, 6]
+    err = between(between(truth[0], truth), lo.poses)[lo.ok]
+    assert np.hypot(err[:, 0], err[:, 1]).max() < 0.01
+
+
+def test_icp_leaving_the_correlative_match_for_a_worse_pose_is_not_taken() -> None:
+    local = LocalMap(0.05, 30, 0.1)
+    pose = np.array([4.0, 4.5, 0.3])
+    local.add(_points(pose).moved(pose))
+    field, scan = local.field(), _points(pose)
+    slid = Match(pose + np.array([0.3, 0.0, 0.0]), np.eye(3) * 1e-4, True, len(scan), False)
+    assert field_score(field, scan.xy, slid.pose) < 0.9 * field_score(field, scan.xy, pose)
+    w: Counter[str] = Counter()
+    kept = _kept_refinement(slid, pose, field, scan, ST, w)
+    assert np.array_equal(kept.pose, pose) and kept.ok and np.array_equal(kept.cov, slid.cov)
+    assert w["laser odometry: ICP left the correlative match for a worse one, not taken"] == 1
+    refined = Match(
+        pose + np.array([0.004, 0.0, 0.0]), slid.cov, True, len(scan), False
+    )  # within the field's cell
+    assert _kept_refinement(refined, pose, field, scan, ST, w) is refined
+
+
 def test_building7_person_walking_beside_a_robot_does_not_drag_its_laser_odometry() -> None:
     """In building7 a person walks beside the drift-free tb3_1 along a corridor (scans 980-983): matched
     with their returns, a keyframe match was once 0.43 m off with a 1 cm standard deviation."""
@@ -466,6 +525,29 @@ def test_ekf_follows_the_wheels_through_failed_and_absent_laser_matches() -> Non
     # the test's premise: taken, the failed matches would have stopped the robot
     wrong = run_ekf(EkfSettings(), Counter(), wheels, laser)
     assert np.abs(between(wrong.poses[0], wrong.poses[-1])[0] - between(truth_t[0], truth_t[-1])[0]) > 0.1
+
+
+def test_ekf_measures_a_scan_against_its_keyframe_past_a_failed_one() -> None:
+    """Scan 10's match failed; scan 11 was matched against scan 9. The clone stays at scan 9 through the
+    failed scan, so the measurement lands with the right reference and the laser still corrects wheels
+    that drift 20 %."""
+    t = np.arange(0.0, 6.0, 0.05)
+    truth_t = _straight(t)
+    ms = t[::4] + 0.01
+    truth = _interp3(ms, t, truth_t)
+    kf = np.maximum(np.arange(len(ms)) - 1, 0)
+    kf[11] = 9
+    ok = np.ones(len(ms), dtype=bool)
+    ok[10] = False
+    cov = np.tile(np.diag([1e-6, 1e-6, 1e-6]), (len(ms), 1, 1))
+    laser = LaserMatches(ms, kf, between(truth[kf], truth), cov, ok)
+    wheels = _wheels(t, truth_t * [1.2, 1.0, 1.0], 0.05)
+    res = run_ekf(EkfSettings(), Counter(), wheels, laser)
+    at = np.isin(res.stamps, ms)
+    assert res.accepted == len(ms) - 2  # all but the first scan's and the failed one
+    fused = res.poses[at]
+    err = np.abs(between(fused[0], fused) - between(truth[0], truth)).max(axis=1)
+    assert err[ok].max() < 0.001 and err[10] < 0.01  # at the failed scan, the wheels' 20 % of one step
 
 
 def test_ekf_leaves_out_an_implausible_wheel_increment() -> None:

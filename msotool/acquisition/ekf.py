@@ -3,8 +3,9 @@
 The state is the pose now and a clone of the pose at the last scan (:class:`Layout`). Predict: the wheels'
 increment between two event times, with its measured variance; an increment no robot makes in that time (a
 glitch: the MIT CSAIL log's raw odometry turns 85° in 0.2 s) predicts nothing and only widens the prior.
-Correct, per scan: the laser's motion since the previous scan, which measures the pose against the clone
-with the right cross-covariances; then the clone moves to the pose.
+Correct, per scan: the laser's motion since the scan it was matched from (the previous one, unless that
+one's match failed), which measures the pose against the clone with the right cross-covariances; then the
+clone moves to the pose.
 
 The EKF never follows a laser that disagrees with everything else (:class:`Consistency`): a match beyond
 the Mahalanobis gate is dropped, and so is every match while the laser has disagreed with the wheels over
@@ -194,9 +195,10 @@ def _increment_var(wheels: Wheels, t: float, dt: float) -> np.ndarray:
     return np.asarray(wheels.inc_var[k] * frac)
 
 
-def _laser_step(laser: LaserMatches, j: int) -> Relative | None:
+def _laser_step(laser: LaserMatches, j: int, clone_of: int) -> Relative | None:
+    """The laser's measurement at scan j, where it is against the scan the clone holds."""
     ref = int(laser.keyframe[j])
-    if not laser.relative_ok[j] or ref != j - 1:
+    if not laser.relative_ok[j] or ref != clone_of or ref == j:
         return None
     return Relative(laser.relative[j], laser.relative_cov[j])
 
@@ -215,8 +217,12 @@ def run_ekf(
     t = np.unique(np.concatenate(times))
     odom_at = se2.interpolate(t, wheels.stamps, wheels.poses) if have_wheels and wheels else None
     slot = np.full(len(t), -1, dtype=np.int64)
+    anchor = np.zeros(0, dtype=bool)
     if laser is not None and len(laser.stamps):
         slot[np.searchsorted(t, laser.stamps)] = np.arange(len(laser.stamps))
+        # the scans later ones are measured against (a scan whose match failed is not one)
+        anchor = np.append(laser.keyframe[1:] == np.arange(len(laser.stamps) - 1), True)
+    clone_of = -1
     f = Filter()
     judge = Consistency(settings.gate_chi2, settings.consistency_scans, settings.consistency_chi2)
     out = np.zeros((len(t), 3))
@@ -225,7 +231,7 @@ def run_ekf(
         if i > 0:
             _predict(f, wheels, odom_at, t, i, settings, warnings)
         j = int(slot[i])
-        m = _laser_step(laser, j) if laser is not None and j > 0 else None
+        m = _laser_step(laser, j, clone_of) if laser is not None and j > 0 else None
         if m is not None:
             y, _, S = f.innovation(m)
             verdict = judge.judge(float(y @ np.linalg.solve(S, y))) if odom_at is not None else "take"
@@ -238,8 +244,9 @@ def run_ekf(
             else:
                 f.update(m)
                 accepted += 1
-        if j >= 0:
+        if j >= 0 and anchor[j]:
             f.clone()
+            clone_of = j
         out[i] = f.x[STATE.pose]
     return EkfResult(t, out, accepted, gated)
 

@@ -20,7 +20,7 @@ from .. import se2
 from ..config import ScanMatchSettings
 from ..model import Pose2D, Scans
 from .correlative import SearchWindow, search
-from .submap import LocalMap, ScanPoints, scan_points
+from .submap import LikelihoodField, LocalMap, ScanPoints, scan_points
 
 HUBER_M = 0.05
 ICP_ITERATIONS = 12
@@ -50,14 +50,25 @@ class LaserOdometry:
     degenerate: np.ndarray  # bool [N]
 
 
+@dataclass(frozen=True)
+class Anchor:
+    """The last scan the laser placed: what the next scan is predicted from and measured against."""
+
+    pose: np.ndarray  # [3] its registered pose
+    wheels: np.ndarray | None  # [3] the wheel odometry's pose at it (any frame), or None
+    stamp: float
+
+
 @dataclass
 class Tracker:
     """What carries from one scan to the next."""
 
     local_map: LocalMap
-    pose: np.ndarray  # last registered pose
+    anchor: Anchor
     velocity: np.ndarray  # per second, base frame: the laser's own steady motion
+    pose: np.ndarray  # the last scan's pose (its guess, where its match failed)
     last_added: np.ndarray | None = None  # pose of the last scan added to the local map
+    unmatched: int = 0  # scans since the anchor whose match failed
 
 
 def plausible_increments(stamps: np.ndarray, poses: np.ndarray, settings: ScanMatchSettings) -> np.ndarray:
@@ -77,21 +88,46 @@ def _plausible(motion: np.ndarray, dt: np.ndarray, settings: ScanMatchSettings) 
     )
 
 
-def predict(
+@dataclass(frozen=True)
+class Hypothesis:
+    """A predicted pose and the window to search around it."""
+
+    guess: np.ndarray  # [3]
+    window: SearchWindow
+
+
+def hypotheses(
     tracker: Tracker, wheel_motion: np.ndarray | None, dt: float, settings: ScanMatchSettings
-) -> tuple[np.ndarray, SearchWindow, bool]:
-    """The pose guess, the window to search around it, and whether the wheels' motion was used."""
+) -> tuple[list[Hypothesis], bool]:
+    """Where to search for the scan (motions since the anchor), and whether the wheels' was usable.
+
+    The wheels predict first. Odometry that lags and then catches up (the MIT CSAIL log reports no turn
+    for a second, then 86° at once) predicts a stop in mid-turn, so where the laser's own steady motion
+    predicts a pose outside the wheels' window, that pose is searched too: the prior is a mixture of the two
+    motion models, and the better match wins. Where the wheels report a motion no robot makes in ``dt``,
+    the window spans every move the robot could have made.
+    """
+    start = tracker.anchor.pose
     steady = tracker.velocity * dt
-    use_wheels = wheel_motion is not None and plausible(wheel_motion, dt, settings)
-    motion = wheel_motion if use_wheels and wheel_motion is not None else steady
+    if wheel_motion is None or not plausible(wheel_motion, dt, settings):
+        lin, ang = _window(steady, settings)
+        lin, ang = (
+            max(lin, settings.max_speed_m_s * dt),
+            min(max(ang, settings.max_turn_rate_rad_s * dt), math.pi),
+        )
+        return [Hypothesis(se2.compose(start, steady), SearchWindow(lin, ang))], False
+    wheels = Hypothesis(se2.compose(start, wheel_motion), SearchWindow(*_window(wheel_motion, settings)))
+    gap = se2.between(wheel_motion, steady)
+    if math.hypot(gap[0], gap[1]) <= wheels.window.linear_m and abs(gap[2]) <= wheels.window.angular_rad:
+        return [wheels], True
+    return [wheels, Hypothesis(se2.compose(start, steady), SearchWindow(*_window(steady, settings)))], True
+
+
+def _window(motion: np.ndarray, settings: ScanMatchSettings) -> tuple[float, float]:
+    """Half-widths of the search around a predicted motion: a floor plus a share of the motion."""
     lin = settings.search_linear_m + settings.search_motion_fraction * math.hypot(motion[0], motion[1])
     ang = settings.search_angular_rad + settings.search_motion_fraction * abs(motion[2])
-    if not use_wheels:
-        # no trusted motion: every turn and move the robot could have made in dt
-        lin = max(lin, settings.max_speed_m_s * dt)
-        ang = max(ang, settings.max_turn_rate_rad_s * dt)
-    guess = se2.compose(tracker.pose, motion)
-    return guess, SearchWindow(lin, min(ang, math.pi)), use_wheels
+    return lin, min(ang, math.pi)
 
 
 def icp(
@@ -166,32 +202,81 @@ def _covariance(
 def register_scan(
     tracker: Tracker,
     scan: ScanPoints,
-    wheel_motion: np.ndarray | None,
-    dt: float,
+    wheels: np.ndarray | None,
+    stamp: float,
     settings: ScanMatchSettings,
     warnings: Counter[str],
 ) -> Match:
-    """Register one scan: predict, correlative search, ICP, update the local map."""
-    guess, window, used_wheels = predict(tracker, wheel_motion, dt, settings)
-    if wheel_motion is not None and not used_wheels:
+    """Register one scan: predict from the anchor, correlative search, ICP, update the local map.
+
+    ``wheels``: the wheel odometry's pose at the scan (any frame), or None.
+    """
+    anchor = tracker.anchor
+    dt = stamp - anchor.stamp
+    motion = se2.between(anchor.wheels, wheels) if wheels is not None and anchor.wheels is not None else None
+    hyps, used_wheels = hypotheses(tracker, motion, dt, settings)
+    if motion is not None and not used_wheels:
         warnings["laser odometry: implausible wheel motion, searched around the laser's own"] += 1
-    if len(tracker.local_map) == 0:
-        m = Match(guess, np.eye(3) * settings.failure_std_m**2, False, 0, False)
-    else:
-        best = search(tracker.local_map.field(), scan.xy, guess, window)
+    guess = hyps[0].guess
+    m = Match(guess, np.eye(3) * settings.failure_std_m**2, False, 0, False)
+    if len(tracker.local_map) and len(scan) >= settings.min_inliers:
+        field = tracker.local_map.field()
+        found = [search(field, scan.xy, h.guess, h.window) for h in hyps]
+        best = max(found, key=lambda c: c.score)  # the wheels' on a tie
         m = icp(tracker.local_map, scan, best.pose, guess, settings)
+        m = _kept_refinement(m, best.pose, field, scan, settings, warnings)
         if not m.ok:
             warnings["laser odometry: match failed"] += 1
         elif m.degenerate:
             warnings["laser odometry: degenerate geometry (the wheels' motion kept along it)"] += 1
-    pose = m.pose if m.ok else guess
-    if dt > 0:
-        tracker.velocity = se2.between(tracker.pose, pose) / dt
-    tracker.pose = pose
-    if _moved(tracker.last_added, pose, settings) and len(scan) >= settings.min_inliers:
-        tracker.local_map.add(scan.moved(pose))
-        tracker.last_added = pose
+    tracker.pose = m.pose if m.ok else guess
+    # a failed match tells nothing: the next scans are predicted from the anchor still, for a few scans,
+    # after which the robot is taken where the prediction puts it (the local map would fall behind)
+    tracker.unmatched = 0 if m.ok else tracker.unmatched + 1
+    if m.ok or not len(tracker.local_map) or tracker.unmatched > settings.max_unmatched_scans:
+        if m.ok and dt > 0:
+            tracker.velocity = se2.between(anchor.pose, tracker.pose) / dt
+        tracker.anchor = Anchor(tracker.pose, wheels, stamp)
+        tracker.unmatched = 0
+        if _moved(tracker.last_added, tracker.pose, settings) and len(scan) >= settings.min_inliers:
+            tracker.local_map.add(scan.moved(tracker.pose))
+            tracker.last_added = tracker.pose
     return m
+
+
+def _kept_refinement(
+    m: Match,
+    searched: np.ndarray,
+    field: LikelihoodField,
+    scan: ScanPoints,
+    settings: ScanMatchSettings,
+    warnings: Counter[str],
+) -> Match:
+    """ICP refines the correlative match; where it leaves it for a pose the likelihood field scores lower
+    (it slid along a corridor after a door frame or a walking person), the correlative pose is kept."""
+    floor = (1 - settings.refine_tolerance) * field_score(field, scan.xy, searched)
+    if not m.ok or field_score(field, scan.xy, m.pose) >= floor:
+        return m
+    warnings["laser odometry: ICP left the correlative match for a worse one, not taken"] += 1
+    return Match(np.array(searched, dtype=np.float64), m.cov, True, m.inliers, m.degenerate)
+
+
+def field_score(field: LikelihoodField, points_xy: np.ndarray, pose: np.ndarray) -> float:
+    """Mean likelihood of the points at ``pose`` on the field, interpolated bilinearly between the cells'
+    centres (the search's cell lookup changes by a tenth where a point crosses a cell border: too coarse
+    to judge a refinement of millimetres)."""
+    if not len(points_xy):
+        return 0.0
+    xy = se2.transform_points(pose, points_xy)
+    u = (xy[:, 0] - field.origin_xy[0]) / field.resolution_m - 0.5
+    v = (xy[:, 1] - field.origin_xy[1]) / field.resolution_m - 0.5
+    h, w = field.values.shape
+    c0, r0 = np.clip(np.floor(u), 0, w - 2).astype(np.int64), np.clip(np.floor(v), 0, h - 2).astype(np.int64)
+    fu, fv = np.clip(u - c0, 0.0, 1.0), np.clip(v - r0, 0.0, 1.0)
+    f = field.values
+    top = f[r0, c0] * (1 - fu) + f[r0, c0 + 1] * fu
+    bottom = f[r0 + 1, c0] * (1 - fu) + f[r0 + 1, c0 + 1] * fu
+    return float(np.mean(top * (1 - fv) + bottom * fv))
 
 
 def _moved(last: np.ndarray | None, pose: np.ndarray, settings: ScanMatchSettings) -> bool:
@@ -216,22 +301,23 @@ def laser_odometry(
     odometry's base pose at each scan (any frame), or None (the laser's own steady motion)."""
     n = len(order)
     stamps = scans.stamps[order].astype(np.float64)
-    angles = scans.angles
     rmax = min(scans.range_max, settings.match_range_max_m)
-    tracker = Tracker(
-        LocalMap(resolution_m, settings.local_map_scans, settings.field_sigma_m), np.zeros(3), np.zeros(3)
+    start = Anchor(
+        np.zeros(3), None if seed_motion is None else seed_motion[0], float(stamps[0]) if n else 0.0
     )
+    local_map = LocalMap(resolution_m, settings.local_map_scans, settings.field_sigma_m)
+    tracker = Tracker(local_map, start, np.zeros(3), np.zeros(3))
     poses, cov = np.zeros((n, 3)), np.zeros((n, 3, 3))
     ok, degenerate = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    keyframe, anchor_index = np.zeros(n, dtype=np.int64), 0
     off = np.asarray(offset, dtype=np.float64)
     for j, si in enumerate(order):
-        pts = scan_points(scans.ranges[si], angles, scans.range_min, rmax, off, settings.voxel_m)
-        dt = float(stamps[j] - stamps[j - 1]) if j else 0.0
-        motion = se2.between(seed_motion[j - 1], seed_motion[j]) if seed_motion is not None and j else None
-        if j == 0:
-            motion = np.zeros(3)
-        m = register_scan(tracker, pts, motion, dt, settings, warnings)
+        pts = scan_points(scans.ranges[si], scans.angles, scans.range_min, rmax, off, settings.voxel_m)
+        wheels = seed_motion[j] if seed_motion is not None else None
+        keyframe[j], anchor = anchor_index, tracker.anchor
+        m = register_scan(tracker, pts, wheels, float(stamps[j]), settings, warnings)
+        if tracker.anchor is not anchor:
+            anchor_index = j
         poses[j], cov[j], ok[j], degenerate[j] = tracker.pose, m.cov, m.ok or j == 0, m.degenerate
-    keyframe = np.maximum(np.arange(n) - 1, 0)
     relative = se2.between(poses[keyframe], poses)
     return LaserOdometry(stamps, keyframe, relative, cov, ok, poses, degenerate)
