@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import cv2
 import numpy as np
 
@@ -76,3 +78,40 @@ def identical_rooms(n: int = 4, room_m: float = 3.0, res: float = RES) -> Grid:
     cells[img == 254] = FREE
     cells[img == 0] = OCCUPIED
     return Grid(cells, res, (0.0, 0.0, 0.0))
+
+
+def twin_rooms(res: float = RES) -> Grid:
+    """A 14 × 8 m floor with two identical rooms (door, table) at its bottom corners and a hall above:
+    an open hall with a pillar over the left twin, a wall 1 m out over the right one. A map of the left
+    twin fits the right one as well; only what lies outside the rooms tells them apart."""
+    c = lambda v: round(v / res)  # noqa: E731 - metres to cells
+    img = np.full((c(8.0), c(14.0)), 205, np.uint8)
+    cv2.rectangle(img, (c(0.5), c(0.5)), (c(13.5), c(7.5)), 254, -1)
+    cv2.rectangle(img, (c(0.5), c(0.5)), (c(13.5), c(7.5)), 0, 2)
+    for x0 in (0.5, 9.5):  # the twins
+        cv2.rectangle(img, (c(x0), c(0.5)), (c(x0 + 3.0), c(3.5)), 0, 2)
+        cv2.line(img, (c(x0 + 1.0), c(3.5)), (c(x0 + 1.8), c(3.5)), 254, 4)
+        cv2.rectangle(img, (c(x0 + 0.5), c(1.0)), (c(x0 + 1.5), c(1.6)), 0, -1)
+    cv2.line(img, (c(6.0), c(0.5)), (c(6.0), c(2.5)), 0, 2)  # the middle, unlike anything else
+    cv2.circle(img, (c(5.0), c(2.0)), c(0.3), 0, -1)
+    cv2.circle(img, (c(2.0), c(5.2)), c(0.25), 0, -1)  # the hall's pillar over the left twin
+    cv2.line(img, (c(9.5), c(4.5)), (c(12.5), c(4.5)), 0, 2)  # the wall over the right twin
+    cv2.line(img, (c(9.5), c(3.5)), (c(9.5), c(4.5)), 0, 2)
+    cv2.rectangle(img, (c(6.5), c(6.3)), (c(8.0), c(6.8)), 0, -1)
+    cv2.rectangle(img, (c(12.9), c(5.5)), (c(13.5), c(6.5)), 0, -1)  # cabinets by the right end
+    cv2.rectangle(img, (c(11.2), c(6.6)), (c(12.2), c(7.5)), 0, -1)
+    cells = np.full(img.shape, UNKNOWN, np.int8)
+    cells[img == 254] = FREE
+    cells[img == 0] = OCCUPIED
+    return Grid(cells, res, (0.0, 0.0, 0.0))
+
+
+def masked(world: Grid, keep: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> Grid:
+    """``world`` (axis-aligned) with the cells whose centres (x, y) fail ``keep`` made unknown."""
+    r = world.resolution
+    ys = world.origin[1] + (np.arange(world.height) + 0.5) * r
+    xs = world.origin[0] + (np.arange(world.width) + 0.5) * r
+    yy, xx = np.meshgrid(ys, xs, indexing="ij")
+    cells = world.cells.copy()
+    cells[~keep(xx, yy)] = UNKNOWN
+    return Grid(cells, r, world.origin)

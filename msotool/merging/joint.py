@@ -55,6 +55,7 @@ _SAME_DEG = 3.0
 _NEAR_M = 0.5  # an implied relative pose this close (and _NEAR_DEG) to a hypothesis is supported by it
 _NEAR_DEG = 5.0
 _CONFLICT_MARGIN_M = 0.25  # free cells this far from any wall or unknown cell make a wall on them a conflict
+CONFLICT_WEIGHT = 2.0
 
 
 def _distinct(a: Pose2D, b: Pose2D, m: float = _DISTINCT_M, deg: float = _DISTINCT_DEG) -> bool:
@@ -123,7 +124,7 @@ class PairScores:
             near = [
                 h.score for h in self.edges.get((a, b), []) if not _distinct(h.pose, rel, _NEAR_M, _NEAR_DEG)
             ]
-            v = max(near, default=0.0) - conflicts(self.grids[b], self.grids[a], rel)
+            v = max(near, default=0.0) - CONFLICT_WEIGHT * conflicts(self.grids[b], self.grids[a], rel)
             self.cache[key] = v
         return v
 

@@ -1,0 +1,146 @@
+"""Placement of robots without start poses (``merging.frames: estimated``) against the true start poses.
+
+Each session is acquired once (the robots' maps as the pipeline builds them, cached as ``.npz`` under
+``--cache``, keyed by the session folder's name), then placed by the sequential search, the joint one
+and UIPM (m-explore's feature matching). Per robot: its placement error relative to the anchor's (the
+world both are in) or "unplaced"; per session and method: placed within 0.1 m / 2°, placed wrongly
+(> 0.2 m or > 2°), and not placed. The anchor (whose frame fixes the world) is not counted.
+
+    python3 bench/placement_accuracy.py                             # the sample sessions
+    python3 bench/placement_accuracy.py --office3 11 12 13 --office5 21 22 23 --rooms 1
+    python3 bench/placement_accuracy.py --methods joint --robots    # per-robot rows too
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from collections import Counter
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from msotool import config, pipeline
+from msotool.io.recordings import open_session
+from msotool.merging import frame_errors, resolve_frames, uipm
+from msotool.model import Frame, Grid, Pose2D
+
+ROOT = Path(__file__).resolve().parents[1]
+GOOD_M, GOOD_DEG = 0.1, 2.0
+WRONG_M, WRONG_DEG = 0.2, 2.0
+
+
+def session_grids(folder: Path, cache: Path) -> tuple[dict[str, Grid], dict[str, Pose2D]]:
+    """The robots' acquired maps (cached) and the true start poses."""
+    settings = config.load()
+    session = open_session([str(folder)], settings)
+    assert session.initial_poses, f"{folder}: no initial_poses.yaml"
+    f = cache / f"{folder.name}.npz"
+    if not f.exists():
+        acquired = pipeline.acquire_all(session, settings, Counter())
+        arrays: dict[str, np.ndarray] = {}
+        for n, a in acquired.items():
+            arrays[f"{n}/cells"] = a.grid.cells
+            arrays[f"{n}/meta"] = np.array([a.grid.resolution, *a.grid.origin])
+        cache.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(f, **arrays)  # type: ignore[arg-type]
+    data = np.load(f)
+    grids = {}
+    for key in data.files:
+        n, kind = key.split("/")
+        if kind == "cells":
+            meta = data[f"{n}/meta"]
+            grids[n] = Grid(data[key], float(meta[0]), (float(meta[1]), float(meta[2]), float(meta[3])))
+    return grids, dict(session.initial_poses)
+
+
+def place(method: str, grids: dict[str, Grid]) -> tuple[dict[str, Frame], float]:
+    """Frames by one method (no pose known), and the seconds it took."""
+    m = config.load().merging
+    t = time.perf_counter()
+    if method == "uipm":
+        _, frames = uipm(grids, m)
+    else:
+        frames = resolve_frames(grids, {}, replace(m, frames="estimated", placement=method))
+    return frames, time.perf_counter() - t
+
+
+def anchor_of(frames: dict[str, Frame]) -> str | None:
+    """The robot whose frame is the world (identity); else the first placed one."""
+    placed = sorted(n for n, f in frames.items() if f.placed)
+    ident = [n for n in placed if np.allclose(frames[n].pose, 0.0)]
+    return (ident or placed or [None])[0]
+
+
+def simulate(world: str, seed: int, tmp: Path) -> Path:
+    d = tmp / f"{world}-seed{seed}"
+    if not d.exists():
+        cmd = [sys.executable, "-m", "msotool", "simulate", world, "--seed", str(seed), "-o", str(d)]
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    return d
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("sessions", nargs="*", type=Path)
+    ap.add_argument("--methods", nargs="+", default=["sequential", "joint", "uipm"])
+    for world in ("office3", "office5", "building7", "rooms"):
+        ap.add_argument(f"--{world}", nargs="*", type=int, default=[], help=f"fresh {world} seeds")
+    ap.add_argument("--cache", type=Path, default=Path("/tmp/msotool-placement"))
+    ap.add_argument("--robots", action="store_true", help="a row per robot, not only per session")
+    args = ap.parse_args()
+    sessions = list(args.sessions)
+    for world in ("office3", "office5", "building7", "rooms"):
+        sessions += [simulate(world, s, args.cache / "sessions") for s in getattr(args, world)]
+    if not sessions:
+        sessions = sorted(p for p in (ROOT / "sample_logs").iterdir() if p.is_dir())
+    totals = {m: Counter[str]() for m in args.methods}
+    print("| session | method | robots | within 0.1 m / 2° | wrong (> 0.2 m / 2°) | unplaced | worst placed | s |")
+    print("|---|---|---|---|---|---|---|---|")
+    rows = []
+    for s in sessions:
+        grids, truth = session_grids(s, args.cache)
+        for method in args.methods:
+            frames, dt = place(method, grids)
+            anchor = anchor_of(frames)
+            errs = frame_errors(frames, truth, anchor) if anchor else {}
+            c: Counter[str] = Counter()
+            worst = (0.0, 0.0)
+            for n in sorted(frames):
+                if n == anchor:
+                    continue
+                c["robots"] += 1
+                f = frames[n]
+                if not f.placed:
+                    c["unplaced"] += 1
+                    rows.append(f"| {s.name} | {method} | {n} | unplaced | {f.reason} |")
+                    continue
+                e_m, e_deg = errs[n]
+                c["good"] += e_m <= GOOD_M and e_deg <= GOOD_DEG
+                c["wrong"] += e_m > WRONG_M or e_deg > WRONG_DEG
+                rows.append(f"| {s.name} | {method} | {n} | {e_m:.3f} m / {e_deg:.2f}° | {f.confidence} |")
+                worst = max(worst, (e_m, e_deg))
+            totals[method].update(c)
+            print(
+                f"| {s.name} | {method} | {c['robots']} | {c['good']} | {c['wrong']} | {c['unplaced']} | "
+                f"{worst[0]:.2f} m / {worst[1]:.1f}° | {dt:.1f} |",
+                flush=True,
+            )
+    print()
+    print("| method | robots | within 0.1 m / 2° | wrong | unplaced |")
+    print("|---|---|---|---|---|")
+    for m, c in totals.items():
+        share = c["good"] / max(c["robots"], 1)
+        print(f"| {m} | {c['robots']} | {c['good']} ({share:.0%}) | {c['wrong']} | {c['unplaced']} |")
+    if args.robots:
+        print()
+        print("| session | method | robot | error | confidence / reason |")
+        print("|---|---|---|---|---|")
+        print("\n".join(rows))
+
+
+if __name__ == "__main__":
+    main()
