@@ -228,9 +228,9 @@ def rival(
     anchor_name: str,
     edges: Edges,
     scores: PairScores,
-) -> tuple[float, Pose2D | None]:
-    """The best joint total with ``r`` forced to a clearly different pose (the rest re-solved)."""
-    best: tuple[float, Pose2D | None] = (-math.inf, None)
+) -> tuple[float, dict[str, Pose2D]]:
+    """The best joint total with ``r`` forced to a clearly different pose (the rest re-solved), and it."""
+    best: tuple[float, dict[str, Pose2D]] = (-math.inf, {})
     others = {o: p for o, p in poses.items() if o != r}
     for p in candidates(r, others, edges):
         if not _distinct(p, poses[r]):
@@ -239,8 +239,25 @@ def rival(
         cand = grow(forced, names, edges, scores, {anchor_name, r})
         t = scores.total(cand)
         if t > best[0]:
-            best = (t, p)
+            best = (t, cand)
     return best
+
+
+def cut(poses: Mapping[str, Pose2D], moved: set[str], scores: PairScores) -> float:
+    """What ties the ``moved`` robots to the others under ``poses``: the pair scores across the cut.
+
+    A rival that moves a whole group (in a grid of identical rooms, all but the anchor one room over)
+    costs only the pairs across; measured against one robot's contribution (its pairs with the group
+    too, which the move keeps) every robot of the group looked ambiguous.
+    """
+    return sum(
+        scores.score(a, b, poses[a], poses[b]) for a in sorted(moved) for b in sorted(poses) if b not in moved
+    )
+
+
+def moved_by(best: Mapping[str, Pose2D], other: Mapping[str, Pose2D]) -> set[str]:
+    """The robots ``other`` puts clearly elsewhere than ``best`` (or leaves out)."""
+    return {r for r in best if r not in other or _distinct(best[r], other[r])}
 
 
 def pair_edges(grids: Mapping[str, Grid], settings: MergingSettings, k: int = 4) -> Edges:
@@ -296,8 +313,10 @@ def place_jointly(
         for r in sorted(poses):
             if r == anchor_name:
                 continue
-            rival_total, _ = rival(r, poses, live, anchor_name, edges, scores)
-            amb = ambiguity_margin(total, rival_total, scores.robot(r, poses))
+            rival_total, alt = rival(r, poses, live, anchor_name, edges, scores)
+            if not alt:  # no clearly different pose to force it to
+                continue
+            amb = ambiguity_margin(total, rival_total, cut(poses, moved_by(poses, alt), scores))
             if amb > settings.max_ambiguity:
                 reasons[r] = f"ambiguous: a placement > 1 m away keeps {amb:.2f} of its joint score"
                 found = True
