@@ -98,7 +98,10 @@ def main() -> None:
     if not sessions:
         sessions = sorted(p for p in (ROOT / "sample_logs").iterdir() if p.is_dir())
     totals = {m: Counter[str]() for m in args.methods}
-    print("| session | method | robots | within 0.1 m / 2° | wrong (> 0.2 m / 2°) | unplaced | worst placed | s |")
+    print(
+        "| session | method | robots | within 0.1 m / 2° | wrong (> 0.2 m / 2°) | unplaced "
+        "| worst placed | s |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     rows = []
     for s in sessions:

@@ -61,7 +61,9 @@ def grid_image(grid: Grid) -> np.ndarray:
 def feature_detector() -> tuple[str, cv2.Feature2D]:
     """m-explore's default AKAZE where this OpenCV has it (4.x: ``cv2``; 5.x: only the contrib build's
     ``cv2.xfeatures2d``); else its ORB option, with m-explore's ``OrbFeaturesFinder`` parameters."""
-    akaze = getattr(cv2, "AKAZE_create", None) or getattr(getattr(cv2, "xfeatures2d", None), "AKAZE_create", None)
+    akaze = getattr(cv2, "AKAZE_create", None) or getattr(
+        getattr(cv2, "xfeatures2d", None), "AKAZE_create", None
+    )
     if akaze is not None:
         return "akaze", akaze()
     return "orb", cv2.ORB.create(nfeatures=1500, scaleFactor=1.3, nlevels=5)
