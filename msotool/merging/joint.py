@@ -55,6 +55,7 @@ _SAME_DEG = 3.0
 _NEAR_M = 0.5  # an implied relative pose this close (and _NEAR_DEG) to a hypothesis is supported by it
 _NEAR_DEG = 5.0
 _CONFLICT_MARGIN_M = 0.25  # free cells this far from any wall or unknown cell make a wall on them a conflict
+CONFLICT_WEIGHT = 2.0
 
 
 def _distinct(a: Pose2D, b: Pose2D, m: float = _DISTINCT_M, deg: float = _DISTINCT_DEG) -> bool:
@@ -123,7 +124,7 @@ class PairScores:
             near = [
                 h.score for h in self.edges.get((a, b), []) if not _distinct(h.pose, rel, _NEAR_M, _NEAR_DEG)
             ]
-            v = max(near, default=0.0) - conflicts(self.grids[b], self.grids[a], rel)
+            v = max(near, default=0.0) - CONFLICT_WEIGHT * conflicts(self.grids[b], self.grids[a], rel)
             self.cache[key] = v
         return v
 
@@ -227,9 +228,9 @@ def rival(
     anchor_name: str,
     edges: Edges,
     scores: PairScores,
-) -> tuple[float, Pose2D | None]:
-    """The best joint total with ``r`` forced to a clearly different pose (the rest re-solved)."""
-    best: tuple[float, Pose2D | None] = (-math.inf, None)
+) -> tuple[float, dict[str, Pose2D]]:
+    """The best joint total with ``r`` forced to a clearly different pose (the rest re-solved), and it."""
+    best: tuple[float, dict[str, Pose2D]] = (-math.inf, {})
     others = {o: p for o, p in poses.items() if o != r}
     for p in candidates(r, others, edges):
         if not _distinct(p, poses[r]):
@@ -238,8 +239,25 @@ def rival(
         cand = grow(forced, names, edges, scores, {anchor_name, r})
         t = scores.total(cand)
         if t > best[0]:
-            best = (t, p)
+            best = (t, cand)
     return best
+
+
+def cut(poses: Mapping[str, Pose2D], moved: set[str], scores: PairScores) -> float:
+    """What ties the ``moved`` robots to the others under ``poses``: the pair scores across the cut.
+
+    A rival that moves a whole group (in a grid of identical rooms, all but the anchor one room over)
+    costs only the pairs across; measured against one robot's contribution (its pairs with the group
+    too, which the move keeps) every robot of the group looked ambiguous.
+    """
+    return sum(
+        scores.score(a, b, poses[a], poses[b]) for a in sorted(moved) for b in sorted(poses) if b not in moved
+    )
+
+
+def moved_by(best: Mapping[str, Pose2D], other: Mapping[str, Pose2D]) -> set[str]:
+    """The robots ``other`` puts clearly elsewhere than ``best`` (or leaves out)."""
+    return {r for r in best if r not in other or _distinct(best[r], other[r])}
 
 
 def pair_edges(grids: Mapping[str, Grid], settings: MergingSettings, k: int = 4) -> Edges:
@@ -295,8 +313,10 @@ def place_jointly(
         for r in sorted(poses):
             if r == anchor_name:
                 continue
-            rival_total, _ = rival(r, poses, live, anchor_name, edges, scores)
-            amb = ambiguity_margin(total, rival_total, scores.robot(r, poses))
+            rival_total, alt = rival(r, poses, live, anchor_name, edges, scores)
+            if not alt:  # no clearly different pose to force it to
+                continue
+            amb = ambiguity_margin(total, rival_total, cut(poses, moved_by(poses, alt), scores))
             if amb > settings.max_ambiguity:
                 reasons[r] = f"ambiguous: a placement > 1 m away keeps {amb:.2f} of its joint score"
                 found = True
