@@ -118,7 +118,8 @@ def hypotheses(
         return [Hypothesis(se2.compose(start, steady), SearchWindow(lin, ang))], False
     wheels = Hypothesis(se2.compose(start, wheel_motion), SearchWindow(*_window(wheel_motion, settings)))
     gap = se2.between(wheel_motion, steady)
-    if math.hypot(gap[0], gap[1]) <= wheels.window.linear_m and abs(gap[2]) <= wheels.window.angular_rad:
+    inside = math.hypot(gap[0], gap[1]) <= wheels.window.linear_m and abs(gap[2]) <= wheels.window.angular_rad
+    if inside or tracker.unmatched:  # steady motion extrapolated past a failed match predicts nothing
         return [wheels], True
     return [wheels, Hypothesis(se2.compose(start, steady), SearchWindow(*_window(steady, settings)))], True
 
