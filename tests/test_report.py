@@ -170,3 +170,23 @@ def test_html_shows_rpe_warnings_first_and_marks_changed_settings() -> None:
     assert changed.startswith('<div class="changed"><code>transmission.period_s</code> = <b>2.5</b>')
     assert "(default 1.0)" in changed
     assert "1 robot," in page and "1 robots" not in page  # the title of a single robot
+
+
+def test_html_escapes_names_and_warnings_from_the_recordings() -> None:
+    """A robot named, or a warning worded, like markup is shown as text: the page has no script."""
+    from msotool.report.html import render
+
+    evil = "<script>alert('x')</script>"
+    report = {
+        "method": "mso",
+        "robots": {evil: {"scans": 1}},
+        "warnings": [f"{evil}: laser odometry: match failed"],
+        "merging": {"frames": {evil: {"source": evil}}, "layers": {evil: {"cells_changed": 3}}},
+        "transmission": {"joins": [{"t_s": 0.0, "robot": evil}]},
+        "inputs": [{"path": f"{evil}.mcap", "sha256": "ab"}],
+        "settings": {"note": evil},
+    }
+    page = render(report, {})
+    assert "<script" not in page.lower()
+    assert "&lt;script&gt;alert(&#39;x&#39;)&lt;/script&gt;: laser odometry: match failed" in page
+    assert page.count("&lt;script&gt;") >= 7  # robot column, frame, warning, layer, join, input, setting
