@@ -64,10 +64,13 @@ class Discovery:
     static_tf: dict[str, list[str]] = field(default_factory=dict)
 
 
+Overrides = Mapping[str, Mapping[str, str | None]]
+
+
 def discover(
     topics: Mapping[str, str],
     stem: str,
-    overrides: Mapping[str, Mapping[str, str | None]] | None = None,
+    overrides: Overrides | None = None,
     path: str | None = None,
 ) -> Discovery:
     """Find robots and their topics.
@@ -76,6 +79,18 @@ def discover(
     of that namespace; un-namespaced ones to a robot named ``stem``. A namespace is a robot only if it has a
     LaserScan or Odometry topic. ``overrides`` (robot → role → topic) win over any guess.
     """
+    by_robot, tf_by_ns = _group(topics, stem)
+    robots = {robot: _choose(roles) for robot, roles in by_robot.items() if _has_motion_data(roles)}
+    _apply_overrides(robots, tf_by_ns, topics, stem, overrides or {}, path)
+    robots = _drop_claimed(robots, overrides or {})
+    static_tf = {robot: tf_by_ns.get(robot, []) + tf_by_ns.get(None, []) for robot in robots}
+    return Discovery(robots=robots, static_tf=static_tf)
+
+
+def _group(
+    topics: Mapping[str, str], stem: str
+) -> tuple[dict[str, dict[str, list[str]]], dict[str | None, list[str]]]:
+    """Every candidate topic by robot and role, and the static-tf topics by namespace."""
     by_robot: dict[str, dict[str, list[str]]] = {}
     tf_by_ns: dict[str | None, list[str]] = {}
     for topic, msgtype in topics.items():
@@ -95,62 +110,68 @@ def discover(
             roles["map"].append(topic)
         else:
             roles[_odom_kind(leaf)].append(topic)
+    return by_robot, tf_by_ns
 
-    robots: dict[str, RobotTopics] = {}
-    for robot, roles in by_robot.items():
-        if not roles["scan"] and not roles["odom"] and not roles["laser_odom"]:
-            continue  # e.g. a namespace holding only a map server or a ground-truth publisher
-        chosen = {
-            "scan": _prefer(roles["scan"], "scan") if roles["scan"] else None,
-            "odom": _prefer(roles["odom"], "odom") if roles["odom"] else None,
-            "map": _prefer(roles["map"], "map") if roles["map"] else None,
-            "ground_truth": _prefer(roles["ground_truth"], "ground_truth") if roles["ground_truth"] else None,
-            "laser_odom": _prefer(roles["laser_odom"], "laser_odom") if roles["laser_odom"] else None,
-        }
-        robots[robot] = RobotTopics(**chosen)
 
-    for robot, roles_override in (overrides or {}).items():
+def _has_motion_data(roles: Mapping[str, list[str] | str | None]) -> bool:
+    """Scans or odometry: a namespace holding only a map server or a ground-truth publisher is no robot."""
+    return bool(roles["scan"] or roles["odom"] or roles["laser_odom"])
+
+
+def _choose(roles: Mapping[str, list[str]]) -> RobotTopics:
+    """One topic per role, the best-named of the candidates."""
+    return RobotTopics(**{role: _prefer(roles[role], role) if roles[role] else None for role in ROLES})
+
+
+def _check_override(robot: str, role: str, topic: str, topics: Mapping[str, str], path: str | None) -> None:
+    """A topic the settings give a role must have that role's message type."""
+    want = {"scan": SCAN, "map": GRID}.get(role, ODOM)
+    if normalize_type(topics[topic]) != want:
+        raise InputError(
+            f"robots.{robot}.topics.{role}: topic {topic} has type {topics[topic]}, expected {want}", path
+        )
+
+
+def _apply_overrides(
+    robots: dict[str, RobotTopics],
+    tf_by_ns: dict[str | None, list[str]],
+    topics: Mapping[str, str],
+    stem: str,
+    overrides: Overrides,
+    path: str | None,
+) -> None:
+    """The settings' topics replace the guessed ones (in place); topics of other recordings are skipped."""
+    for robot, roles_override in overrides.items():
         given = {k: v for k, v in roles_override.items() if v}
-        if not given:
-            continue
         for role, topic in given.items():
-            if topic not in topics:
-                continue  # the override names a topic of another recording of the session
-            want = {"scan": SCAN, "map": GRID}.get(role, ODOM)
-            if normalize_type(topics[topic]) != want:
-                raise InputError(
-                    f"robots.{robot}.topics.{role}: topic {topic} has type {topics[topic]}, expected {want}",
-                    path,
-                )
+            if topic in topics:  # else the override names a topic of another recording of the session
+                _check_override(robot, role, topic, topics, path)
         present = {k: v for k, v in given.items() if v in topics}
         if not present:
             continue
         owners = {(split_namespace(t)[0] or stem) for t in present.values()}
         if robot not in robots and len(owners) == 1:
             (owner,) = owners
-            if owner in robots and owner not in (overrides or {}):
+            if owner in robots and owner not in overrides:
                 # the settings name the robot of these topics differently: take the settings' name
                 robots[robot] = robots.pop(owner)
                 tf_by_ns.setdefault(robot, tf_by_ns.get(owner, []))
         base = robots.get(robot, RobotTopics())
         robots[robot] = RobotTopics(**{r: present.get(r, getattr(base, r)) for r in ROLES})
 
-    # a topic the settings give to one robot belongs to no other; a robot left without data is none
-    claimed = {t: r for r, roles_o in (overrides or {}).items() if r in robots for t in roles_o.values() if t}
-    for robot in list(robots):
+
+def _drop_claimed(robots: dict[str, RobotTopics], overrides: Overrides) -> dict[str, RobotTopics]:
+    """A topic the settings give to one robot belongs to no other; a robot left without data is none."""
+    claimed = {t: r for r, roles_o in overrides.items() if r in robots for t in roles_o.values() if t}
+    kept_robots: dict[str, RobotTopics] = {}
+    for robot, chosen in robots.items():
         kept = {
-            role: (None if (t := getattr(robots[robot], role)) and claimed.get(t, robot) != robot else t)
+            role: (None if (t := getattr(chosen, role)) and claimed.get(t, robot) != robot else t)
             for role in ROLES
         }
-        if not (kept["scan"] or kept["odom"] or kept["laser_odom"]):
-            del robots[robot]
-        else:
-            robots[robot] = RobotTopics(**kept)
-
-    static_tf: dict[str, list[str]] = {}
-    for robot in robots:
-        static_tf[robot] = tf_by_ns.get(robot, []) + tf_by_ns.get(None, [])
-    return Discovery(robots=robots, static_tf=static_tf)
+        if _has_motion_data(kept):
+            kept_robots[robot] = RobotTopics(**kept)
+    return kept_robots
 
 
 def wanted_topics(topics: Mapping[str, str]) -> list[str]:
