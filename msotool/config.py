@@ -13,7 +13,7 @@ import json
 import math
 import types
 import typing
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -167,6 +167,15 @@ class Settings:
     robots: dict[str, RobotSettings] = field(default_factory=dict)
 
 
+# scalar type -> (accepts the YAML value, what was expected); bool is an int in Python but not here
+_SCALARS: dict[type, tuple[Callable[[Any], bool], str]] = {
+    bool: (lambda v: isinstance(v, bool), "true or false"),
+    int: (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
+    float: (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool), "a number"),
+    str: (lambda v: isinstance(v, str), "a string"),
+}
+
+
 def _convert(tp: Any, value: Any, key: str) -> Any:
     """Check and convert one YAML value to the annotated type ``tp``."""
     origin = typing.get_origin(tp)
@@ -175,50 +184,49 @@ def _convert(tp: Any, value: Any, key: str) -> Any:
             raise SettingsError(f"{key}: expected a mapping, got {value!r}")
         return _build(tp, value, key + ".")  # type: ignore[arg-type]
     if origin in (typing.Union, types.UnionType):
-        args = typing.get_args(tp)
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _convert(arg, value, key)
-            except SettingsError as exc:
-                errors.append(str(exc))
-        raise SettingsError(errors[0] if errors else f"{key}: invalid value {value!r}")
+        return _convert_union(typing.get_args(tp), value, key)
     if origin is Literal:
         choices = typing.get_args(tp)
         if value not in choices:
             raise SettingsError(f"{key}: {value!r} is not one of {', '.join(map(str, choices))}")
         return value
     if origin is dict:
-        _, vtp = typing.get_args(tp)
-        if not isinstance(value, dict):
-            raise SettingsError(f"{key}: expected a mapping, got {value!r}")
-        return {str(k): _convert(vtp, v, f"{key}.{k}") for k, v in value.items()}
+        return _convert_dict(typing.get_args(tp)[1], value, key)
     if origin is tuple:
-        args = typing.get_args(tp)
-        if not isinstance(value, (list, tuple)) or len(value) != len(args):
-            raise SettingsError(f"{key}: expected a list of {len(args)} values, got {value!r}")
-        return tuple(_convert(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise SettingsError(f"{key}: expected true or false, got {value!r}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise SettingsError(f"{key}: expected an integer, got {value!r}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise SettingsError(f"{key}: expected a number, got {value!r}")
-        return float(value)
-    if tp is str:
-        if not isinstance(value, str):
-            raise SettingsError(f"{key}: expected a string, got {value!r}")
-        return value
+        return _convert_tuple(typing.get_args(tp), value, key)
+    if tp in _SCALARS:
+        accepts, expected = _SCALARS[tp]
+        if not accepts(value):
+            raise SettingsError(f"{key}: expected {expected}, got {value!r}")
+        return float(value) if tp is float else value
     raise SettingsError(f"{key}: unsupported setting type {tp!r}")  # pragma: no cover
+
+
+def _convert_dict(vtp: Any, value: Any, key: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise SettingsError(f"{key}: expected a mapping, got {value!r}")
+    return {str(k): _convert(vtp, v, f"{key}.{k}") for k, v in value.items()}
+
+
+def _convert_tuple(args: tuple[Any, ...], value: Any, key: str) -> tuple[Any, ...]:
+    if not isinstance(value, (list, tuple)) or len(value) != len(args):
+        raise SettingsError(f"{key}: expected a list of {len(args)} values, got {value!r}")
+    return tuple(_convert(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
+
+
+def _convert_union(args: tuple[Any, ...], value: Any, key: str) -> Any:
+    """The first of a union's types that takes the value (None for an optional's None)."""
+    if value is None and type(None) in args:
+        return None
+    errors = []
+    for arg in args:
+        if arg is type(None):
+            continue
+        try:
+            return _convert(arg, value, key)
+        except SettingsError as exc:
+            errors.append(str(exc))
+    raise SettingsError(errors[0] if errors else f"{key}: invalid value {value!r}")
 
 
 def _build(cls: type, data: dict[str, Any], prefix: str = "") -> Any:
@@ -299,12 +307,16 @@ def check_ranges(data: Any, key: str = "") -> None:
         for i, v in enumerate(data):
             check_ranges(v, f"{key}[{i}]")
     elif isinstance(data, (int, float)) and not isinstance(data, bool):
-        if not math.isfinite(data):
-            raise SettingsError(f"{key}: {data!r} is not a finite number")
-        if key in RANGES:
-            lo, hi, lo_in, hi_in = RANGES[key]
-            if not ((lo <= data if lo_in else lo < data) and (data <= hi if hi_in else data < hi)):
-                raise SettingsError(f"{key}: {data!r} is out of range ({_range_text(lo, hi, lo_in, hi_in)})")
+        _check_number(data, key)
+
+
+def _check_number(value: float, key: str) -> None:
+    if not math.isfinite(value):
+        raise SettingsError(f"{key}: {value!r} is not a finite number")
+    if key in RANGES:
+        lo, hi, lo_in, hi_in = RANGES[key]
+        if not ((lo <= value if lo_in else lo < value) and (value <= hi if hi_in else value < hi)):
+            raise SettingsError(f"{key}: {value!r} is out of range ({_range_text(lo, hi, lo_in, hi_in)})")
 
 
 def from_dict(data: dict[str, Any] | None) -> Settings:

@@ -49,18 +49,23 @@ def check_out(out: str | Path, inputs: Iterable[str | Path] = (), force: bool = 
     if path.is_symlink() or (path.exists() and not path.is_dir()):
         raise UsageError("the output path exists and is not a folder", where)
     if path.exists():
-        if not force:
-            raise UsageError("output folder exists (use --force to replace it)", where)
-        if not is_ours(path) and any(path.iterdir()):
-            raise UsageError(
-                f"--force replaces only a folder msotool wrote (no {MARKER} in it); remove it yourself", where
-            )
+        _check_replaceable(path, force, where)
     parent = real.parent
     while not parent.exists():
         parent = parent.parent
     if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
         raise OutputError("cannot write the output folder here (read-only or not a folder)", str(parent))
     return path
+
+
+def _check_replaceable(path: Path, force: bool, where: str) -> None:
+    """An existing OUT is replaced only with --force, and only if msotool wrote it (or it is empty)."""
+    if not force:
+        raise UsageError("output folder exists (use --force to replace it)", where)
+    if not is_ours(path) and any(path.iterdir()):
+        raise UsageError(
+            f"--force replaces only a folder msotool wrote (no {MARKER} in it); remove it yourself", where
+        )
 
 
 def _remove_partial(tmp: Path) -> None:

@@ -207,25 +207,33 @@ def scan_bag(path: str | Path, state: ScanState) -> Iterator[tuple[BagConnection
         elif op == OP_MSG_DATA:
             yield from _message(fields, body, state)
         elif op == OP_CHUNK:
-            try:
-                kind = fields.get("compression", b"none").decode()
-                (size,) = struct.unpack("<I", fields["size"])
-                chunk = decompress(kind, body, size)
-            except Exception:
-                state.skipped_chunks += 1
-                continue
-            chunk_end = 0
-            for _cpos, cfields, cbody, cend in _records(chunk, 0):
-                chunk_end = cend
-                cop = cfields.get("op", b"\x00")[0]
-                if cop == OP_CONNECTION:
-                    _add_connection(cfields, cbody, state)
-                elif cop == OP_MSG_DATA:
-                    yield from _message(cfields, cbody, state)
-            if chunk_end < len(chunk) and rec_end >= 0:
-                state.skipped_chunks += 1
+            yield from _chunk_messages(fields, body, rec_end >= 0, state)
     if state.truncated_at is None and end < len(data):
         state.truncated_at = end
+
+
+def _chunk_messages(
+    fields: dict[str, bytes], body: memoryview, complete: bool, state: ScanState
+) -> Iterator[tuple[BagConnection, int, memoryview]]:
+    """The messages of one chunk record; a chunk that does not decompress, or (when the record is
+    ``complete``) does not parse to its end, counts as skipped."""
+    try:
+        kind = fields.get("compression", b"none").decode()
+        (size,) = struct.unpack("<I", fields["size"])
+        chunk = decompress(kind, body, size)
+    except Exception:
+        state.skipped_chunks += 1
+        return
+    chunk_end = 0
+    for _cpos, cfields, cbody, cend in _records(chunk, 0):
+        chunk_end = cend
+        cop = cfields.get("op", b"\x00")[0]
+        if cop == OP_CONNECTION:
+            _add_connection(cfields, cbody, state)
+        elif cop == OP_MSG_DATA:
+            yield from _message(cfields, cbody, state)
+    if chunk_end < len(chunk) and complete:
+        state.skipped_chunks += 1
 
 
 def _message(

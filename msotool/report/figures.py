@@ -23,7 +23,7 @@ from matplotlib.transforms import Affine2D
 
 from ..metrics.exploration import tegm_s
 from ..metrics.maps import fpr_regions, free_mask, occupied_mask
-from ..model import EventKind, Grid, RobotAt, RunResult, TransmissionEvent
+from ..model import EventKind, Grid, RobotAt, RunResult, TransmissionEvent, TransmissionSummary
 
 DPI = 120  # crisp when the page shows a 7-inch figure ~850 px wide
 UNKNOWN_RGB = (206, 210, 216)
@@ -424,6 +424,15 @@ def _event_last_heard(events: Sequence[TransmissionEvent], exit_: RobotAt) -> fl
     return None
 
 
+def _row(tl: dict[str, RobotTimeline], name: str | None) -> RobotTimeline | None:
+    """The row of a robot an event names, added if new (every robot named gets a row); None for none."""
+    if name is None:
+        return None
+    if name not in tl:
+        tl[name] = RobotTimeline()
+    return tl[name]
+
+
 def timeline(result: RunResult) -> dict[str, RobotTimeline]:
     """Per robot: alive spans, master spans, link outages, drops, deliveries, joins, exits (s)."""
     tx = result.transmission
@@ -434,24 +443,29 @@ def timeline(result: RunResult) -> dict[str, RobotTimeline]:
     )
     names = sorted(result.robots)
     tl = {n: RobotTimeline() for n in names}
-
-    def row(name: str | None) -> RobotTimeline | None:
-        if name is None:
-            return None
-        if name not in tl:
-            tl[name] = RobotTimeline()
-        return tl[name]
-
     for j in tx.joins:
-        if (r := row(j["robot"])) is not None:
+        if (r := _row(tl, j["robot"])) is not None:
             r.joins.append(float(j["t_s"]))
     for x in tx.exits:
-        if (r := row(x["robot"])) is not None:
+        if (r := _row(tl, x["robot"])) is not None:
             r.exits.append(float(x["t_s"]))
+    open_outage, first_master = _read_events(tl, tx.events)
+    for name, t in open_outage.items():
+        tl[name].outages.append((t, end))
+    _silences(tl, tx)
+    _alive_spans(tl, end)
+    _master_spans(tl, names, tx, first_master, end)
+    return tl
+
+
+def _read_events(
+    tl: dict[str, RobotTimeline], events: Sequence[TransmissionEvent]
+) -> tuple[dict[str, float], str | None]:
+    """Outages, drops and deliveries into the rows; the outages still open at the end and the first master."""
     open_outage: dict[str, float] = {}
     first_master: str | None = None
-    for e in tx.events:
-        t, name, r = e.t_s, e.robot, row(e.robot)  # every robot named gets a row
+    for e in events:
+        t, name, r = e.t_s, e.robot, _row(tl, e.robot)
         if e.kind is EventKind.LINK_DOWN and name is not None:
             open_outage.setdefault(name, t)
         elif e.kind is EventKind.LINK_UP and name is not None and r is not None:
@@ -464,18 +478,24 @@ def timeline(result: RunResult) -> dict[str, RobotTimeline]:
         elif first_master is None and e.kind is EventKind.MASTER_CHANGE and e.details.get("from") is None:
             to = e.details.get("to")
             first_master = to if isinstance(to, str) else name
-    for name, t in open_outage.items():
-        tl[name].outages.append((t, end))
+    return open_outage, first_master
+
+
+def _silences(tl: dict[str, RobotTimeline], tx: TransmissionSummary) -> None:
+    """Without link events, a robot's silence shows from when it was last heard until it is back (or, if it
+    never comes back, until it was declared gone)."""
     explicit = {n for n, r in tl.items() if r.outages}
     for x in tx.exits:
-        # without link events, a robot's silence shows from when it was last heard until it is back (or,
-        # if it never comes back, until it was declared gone)
         name, last = x["robot"], _event_last_heard(tx.events, x)
         if name in explicit or last is None:
             continue
         t_exit = float(x["t_s"])
         back = [j for j in tl[name].joins if j >= t_exit]
         tl[name].outages.append((last, min(back) if back else t_exit))
+
+
+def _alive_spans(tl: dict[str, RobotTimeline], end: float) -> None:
+    """Each robot alive from each join to the exit that follows it (or the next join, or the end)."""
     for r in tl.values():
         r.joins.sort()
         r.exits.sort()
@@ -484,7 +504,17 @@ def timeline(result: RunResult) -> dict[str, RobotTimeline]:
             nxt = starts[i + 1] if i + 1 < len(starts) else math.inf
             stop = min([x for x in r.exits if a <= x <= nxt] or [min(nxt, end)])
             r.alive.append((a, stop))
-    # master spans: the first master, then each change
+
+
+def _master_spans(
+    tl: dict[str, RobotTimeline],
+    names: list[str],
+    tx: TransmissionSummary,
+    first_master: str | None,
+    end: float,
+) -> None:
+    """The master spans: the first master (logged, else the first change's, else the first to join), then
+    each change."""
     changes = sorted(tx.master_changes, key=lambda m: m["t_s"])
     current = first_master
     if current is None and changes:
@@ -494,12 +524,11 @@ def timeline(result: RunResult) -> dict[str, RobotTimeline]:
     t_prev = 0.0
     for m in changes:
         t = float(m["t_s"])
-        if current is not None and (r := row(current)) is not None:
+        if current is not None and (r := _row(tl, current)) is not None:
             r.master.append((t_prev, t))
         current, t_prev = m["to"], t
-    if current is not None and (r := row(current)) is not None:
+    if current is not None and (r := _row(tl, current)) is not None:
         r.master.append((t_prev, end))
-    return tl
 
 
 def fig_timeline(result: RunResult) -> bytes:

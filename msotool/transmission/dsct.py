@@ -441,10 +441,20 @@ class _Sim:
 
     # --- run -------------------------------------------------------------------------------------------
     def run(self) -> None:
-        links, s = self.links, self.s
-        end = links.end_s
+        """Schedule the links, ticks and broadcasts, play them to the session end, then drain the air."""
         if not self.robots:
             return
+        self.schedule()
+        end = self.links.end_s
+        while self.heap and self.heap[0][0] <= end + _EPS:
+            t, _prio, num, _seq, kind, payload = heapq.heappop(self.heap)
+            self.dispatch(kind, self.robots[num] if num >= 0 else None, payload, t)
+        self.drain(end)
+
+    def schedule(self) -> None:
+        """The first master, every link change of the recordings, every tick and broadcast time."""
+        links, s = self.links, self.s
+        end = links.end_s
         m0 = self.st.master = initial_master(self.robots, links, s.startup_s)
         first = min(links.join_s[r] for r in self.robots)
         self.log(max(first, 0.0), EventKind.MASTER_CHANGE, m0, **{"from": None, "to": m0}, reason="initial")
@@ -457,32 +467,37 @@ class _Sim:
             self.push(k * s.period_s, _TICK, None, "tick")
         for k in range(math.floor(end / s.broadcast_period_s + _EPS) + 1):
             self.push(k * s.broadcast_period_s, _BCAST, None, "bcast")
-        while self.heap and self.heap[0][0] <= end + _EPS:
-            t, _prio, _num, _seq, kind, payload = heapq.heappop(self.heap)
-            robot = self.robots[_num] if _num >= 0 else None
-            if kind == "up":
-                assert robot is not None
-                self.on_up(robot, t)
-            elif kind == "down":
-                assert robot is not None
-                self.st.heard_master.pop(robot, None)  # its timers restart when it is back
-                self.check_master(t)
-            elif kind == "arrive":
-                self.on_arrive(payload, t)
-            elif kind == "bcast_arrive":
-                self.on_bcast_arrive(payload, t)
-            elif kind == "explorer_timeout":
-                assert robot is not None
-                self.on_explorer_timeout(robot, payload, t)
-            elif kind == "master_timeout":
-                if self.st.heard_master.get(robot or "") == payload:
-                    self.check_master(t)
-            elif kind == "tick":
-                self.on_tick(t)
-            elif kind == "bcast":
-                self.broadcast(t)
-        # messages already in the air land if they make it within one latency of the end; later ones never
-        horizon = end + links.latency_s
+
+    def dispatch(self, kind: str, robot: str | None, payload: Any, t: float) -> None:
+        """One event off the queue, to its handler."""
+        if kind == "up":
+            assert robot is not None
+            self.on_up(robot, t)
+        elif kind == "down":
+            assert robot is not None
+            self.st.heard_master.pop(robot, None)  # its timers restart when it is back
+            self.check_master(t)
+        elif kind == "arrive":
+            self.on_arrive(payload, t)
+        elif kind == "bcast_arrive":
+            self.on_bcast_arrive(payload, t)
+        elif kind == "explorer_timeout":
+            assert robot is not None
+            self.on_explorer_timeout(robot, payload, t)
+        elif kind == "master_timeout":
+            self.on_master_timeout(robot, payload, t)
+        elif kind == "tick":
+            self.on_tick(t)
+        elif kind == "bcast":
+            self.broadcast(t)
+
+    def on_master_timeout(self, robot: str | None, stamp: float, t_s: float) -> None:
+        if self.st.heard_master.get(robot or "") == stamp:  # else it heard the master since
+            self.check_master(t_s)
+
+    def drain(self, end: float) -> None:
+        """Messages already in the air land if they make it within one latency of the end; later never."""
+        horizon = end + self.links.latency_s
         while self.heap and self.heap[0][0] <= horizon + _EPS:
             t, _prio, _num, _seq, kind, payload = heapq.heappop(self.heap)
             if kind == "arrive":
@@ -576,26 +591,7 @@ def replay(
     win = _Windows(windows)
     outages = _link_events(links, robots)
     if settings.topology == "ideal":
-        gmap, ws, events, cov_t, cov_k = _ideal(robots, win, links, settings, new_map)
-        master = events[0].robot if events else None
-        events = _with_link_events(events, outages)
-        sent = [w for w in ws if w.robot != master]
-        cov_t.append(links.end_s)
-        cov_k.append(int(gmap.known_cells()))
-        summary = TransmissionSummary(
-            events=tuple(events),
-            sent=len(sent),
-            delivered=len(sent),
-            dropped=0,
-            bytes_sent=sum(int(w.nbytes) for w in sent),
-            bytes_full_maps=sum(int(w.full_map_nbytes) for w in sent),
-            master_changes=(),
-            joins=tuple({"t_s": round(max(links.join_s[r], 0.0), 9), "robot": r} for r in robots),
-            exits=(),
-            coverage_t_s=np.asarray(cov_t, dtype=np.float64),
-            coverage_cells=np.asarray(cov_k, dtype=np.int64),
-        )
-        return Replay(summary, gmap, tuple(ws))
+        return _ideal_replay(robots, win, links, settings, new_map, outages)
     sim = _Sim(robots, win, links, settings, new_map)
     sim.run()
     summary = TransmissionSummary(
@@ -612,3 +608,34 @@ def replay(
         coverage_cells=np.asarray(sim.cov_k, dtype=np.int64),
     )
     return Replay(summary, sim.ensure_map(), tuple(sim.delivered))
+
+
+def _ideal_replay(
+    robots: list[str],
+    win: _Windows,
+    links: Links,
+    settings: TransmissionSettings,
+    new_map: Callable[[], MapMerger],
+    outages: list[TransmissionEvent],
+) -> Replay:
+    """The ``ideal`` topology's replay: every window delivered at once (:func:`_ideal`)."""
+    gmap, ws, events, cov_t, cov_k = _ideal(robots, win, links, settings, new_map)
+    master = events[0].robot if events else None
+    events = _with_link_events(events, outages)
+    sent = [w for w in ws if w.robot != master]
+    cov_t.append(links.end_s)
+    cov_k.append(int(gmap.known_cells()))
+    summary = TransmissionSummary(
+        events=tuple(events),
+        sent=len(sent),
+        delivered=len(sent),
+        dropped=0,
+        bytes_sent=sum(int(w.nbytes) for w in sent),
+        bytes_full_maps=sum(int(w.full_map_nbytes) for w in sent),
+        master_changes=(),
+        joins=tuple({"t_s": round(max(links.join_s[r], 0.0), 9), "robot": r} for r in robots),
+        exits=(),
+        coverage_t_s=np.asarray(cov_t, dtype=np.float64),
+        coverage_cells=np.asarray(cov_k, dtype=np.int64),
+    )
+    return Replay(summary, gmap, tuple(ws))
