@@ -15,7 +15,7 @@ from typing import Any, TypeVar
 import click
 
 from . import __version__
-from .errors import MsoError, UsageError
+from .errors import InputError, MsoError, UsageError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -95,8 +95,9 @@ def _print_json(data: Any) -> None:
 @handle_errors
 def inspect(ctx: click.Context, paths: tuple[str, ...], as_json: bool) -> None:
     """Say what is in recordings: robots, topics, counts, rates, gaps, warnings."""
-    from .io.recordings import inspect_paths
+    from .io.recordings import inspect_paths, resolve_paths
 
+    resolve_paths(list(paths))  # a missing PATH is known before any progress
     with _stage_status(ctx, "reading recordings"):
         report = inspect_paths(list(paths))
     if as_json:
@@ -119,11 +120,17 @@ def evaluate(ctx: click.Context, map_yaml: str, reference: str, align: bool, as_
     from .io.mapfile import load_map
     from .metrics import evaluate_maps
 
+    _require_files(map_yaml, reference)
+    built_warnings: list[str] = []
+    ref_warnings: list[str] = []
     with _stage_status(ctx, "reading maps") as status:
-        built, ref = load_map(map_yaml), load_map(reference)
+        built, ref = load_map(map_yaml, warnings=built_warnings), load_map(reference, warnings=ref_warnings)
         status("aligning and scoring" if align else "scoring")
         result = evaluate_maps(built, ref, align=align)
-    result = {"map": map_yaml, "reference_map": reference, **result}
+    warnings = [f"{map_yaml}: {w}" for w in built_warnings] + [f"{reference}: {w}" for w in ref_warnings]
+    result = {"map": map_yaml, "reference_map": reference, **result, "warnings": warnings}
+    for w in warnings:
+        click.echo(f"warning: {w}", err=True)
     if as_json:
         _print_json(result)
         return
@@ -135,7 +142,7 @@ def evaluate(ctx: click.Context, map_yaml: str, reference: str, align: bool, as_
                 f"alignment: moved by x {x:.3f} m, y {y:.3f} m, yaw {th:.4f} rad (StS there {al['sts']:.3f})"
             )
         else:
-            click.echo("alignment: not found; scored as placed by the origins")
+            click.echo(f"alignment: not found ({al.get('reason')}); scored as placed by the origins")
     metrics: dict[str, float | None] = result["metrics"]  # type: ignore[assignment]
     for key, value in metrics.items():
         click.echo(f"{key:20s} {'null' if value is None else f'{value:.4f}'}")
@@ -242,7 +249,7 @@ def run(
     from . import config, pipeline, timing
     from .io.mapfile import load_map
     from .io.outdir import check_out
-    from .io.recordings import open_session
+    from .io.recordings import open_session, resolve_paths
     from .io.sidecars import load_dropouts, load_initial_poses
     from .report import report_dict
 
@@ -253,14 +260,20 @@ def run(
     settings = config.for_run(
         paths, files=[config_file] if config_file else [], overrides=[*overrides, *flags]
     )
+    # the files named by options, and whether every PATH exists, before any progress: their errors are
+    # known up front and must not wait for the recordings to be read
+    resolve_paths(list(paths))
+    given: dict[str, Any] = {}
+    if dropouts:
+        given["network"] = load_dropouts(dropouts)
+    if reference:
+        said: list[str] = []
+        given["reference"] = load_map(reference, settings.limits.max_cells, said)
+        given["reference_warnings"] = tuple(f"reference: {Path(reference).name}: {w}" for w in said)
+    poses = load_initial_poses(initial_poses) if initial_poses else None
     pipeline.start_workers(workers)  # its imports overlap reading
     with _stage_status(ctx, "reading recordings") as status:
-        session = open_session(list(paths), settings)
-        if dropouts:
-            session = replace(session, network=load_dropouts(dropouts))
-        if reference:
-            session = replace(session, reference=load_map(reference, settings.limits.max_cells))
-        poses = load_initial_poses(initial_poses) if initial_poses else None
+        session = replace(open_session(list(paths), settings), **given)
         clock.lap("read")
         result = pipeline.run(session, settings, poses, progress=status, workers=workers, clock=clock)
         status("writing outputs")
@@ -291,10 +304,12 @@ def batch(
     no_report: bool,
 ) -> None:
     """Sweep settings over many recordings (SWEEP.yaml) on a Dask cluster; compare them in summary.*."""
-    from .batch import run_sweep
+    from .batch import expand, load_sweep, run_sweep
 
     if workers < 1:
         raise UsageError("--workers must be at least 1")
+    sw = load_sweep(sweep)  # the sweep's and its runs' settings errors before the progress bar
+    expand(sw.recordings, sw.settings, sw.grids)
     with _batch_progress(ctx) as progress:
         rows = run_sweep(
             sweep,
@@ -409,7 +424,7 @@ def merge(
 ) -> None:
     """Merge saved nav2 maps (as m-explore's from_map_server): known frames or estimated ones."""
     from . import config
-    from .tools.merge import merge_files
+    from .tools.merge import merge_files, named_maps
 
     if initial_poses and estimate:
         raise UsageError("--initial-poses and --estimate exclude each other")
@@ -417,6 +432,7 @@ def merge(
         raise UsageError("--method kipm needs --initial-poses")
     flags = [f"method={method}"] * bool(method)
     settings = config.for_run([], files=[config_file] if config_file else [], overrides=[*overrides, *flags])
+    _require_files(*named_maps(list(maps)).values(), *([initial_poses] if initial_poses else []))
     with _stage_status(ctx, "merging maps"):
         merged = merge_files(list(maps), out, settings, initial_poses, force)
     if not ctx.find_root().obj.get("quiet"):
@@ -536,6 +552,13 @@ def split(
                 f"{s.end_s - s.start_s:.1f} s",
                 err=True,
             )
+
+
+def _require_files(*paths: str) -> None:
+    """A file an argument names must exist: known up front, so said before any progress (exit 3)."""
+    for path in paths:
+        if not Path(path).is_file():
+            raise InputError("no such file", path)
 
 
 def _stage_status(ctx: click.Context, first: str) -> contextlib.AbstractContextManager[Callable[[str], None]]:

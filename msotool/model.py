@@ -237,6 +237,7 @@ class Session:
     network: NetworkEvents | None = None
     reference: Grid | None = None
     settings_file: str | None = None  # a session folder's msotool.yaml
+    reference_warnings: tuple[str, ...] = ()  # what loading the reference map found odd (run's warnings)
 
     @property
     def duration_s(self) -> float:

@@ -140,6 +140,29 @@ class FrameEstimate:
     baseline: Grid | None = None  # uipm's merged map: it estimates frames and merges in one step
 
 
+def _input_warnings(
+    session: Session, settings: Settings, initial_poses: Mapping[str, Pose2D] | None
+) -> Counter[str]:
+    """What the reader recovered, dropped or reordered, the settings' names that match no robot, and what
+    loading the reference map found."""
+    warnings: Counter[str] = Counter()
+    for rec in session.recordings:
+        warnings.update(f"reader: {Path(rec.path).name}: {w}" for w in rec.warnings)
+    warnings.update(typo_warnings(session, settings, initial_poses))
+    warnings.update(session.reference_warnings)
+    return warnings
+
+
+def _growth(settings: Settings, rep: Replay, estimate: FrameEstimate) -> tuple[tuple[float, Grid], ...]:
+    """The global map's known cells over time, from the windows as they were delivered."""
+    return map_growth(
+        rep.delivered,
+        settings.acquisition.resolution_m,
+        estimate.placed,
+        settings.transmission.broadcast_period_s,
+    )
+
+
 def run(
     session: Session,
     settings: Settings,
@@ -160,12 +183,9 @@ def run(
     if clock is None:
         clock = Stopwatch(time.perf_counter() - read_s)
         clock.lap("read")
-    warnings: Counter[str] = Counter()
     if not session.robots:
         raise InputError("no robot found in the recordings", ",".join(r.path for r in session.recordings))
-    for rec in session.recordings:  # what the reader recovered, dropped or reordered
-        warnings.update(f"reader: {Path(rec.path).name}: {w}" for w in rec.warnings)
-    warnings.update(typo_warnings(session, settings, initial_poses))
+    warnings = _input_warnings(session, settings, initial_poses)
     acquired = acquire_all(session, settings, warnings, say, workers)
     clock.lap("acquisition")
     say("merging: frames")
@@ -194,12 +214,7 @@ def run(
         warnings=warnings,
         session_duration_s=session.duration_s,
         start_s=session.start_ns * 1e-9,
-        growth=map_growth(
-            rep.delivered,
-            settings.acquisition.resolution_m,
-            estimate.placed,
-            settings.transmission.broadcast_period_s,
-        ),
+        growth=_growth(settings, rep, estimate),
     )
     metrics = compute_run_metrics(result, paths_world, settings.metrics)
     per_robot = {n: robot_metrics(r, settings.metrics) for n, r in sorted(robots.items())}

@@ -313,3 +313,73 @@ def test_an_error_in_a_worker_process_comes_back_whole() -> None:
 def test_workers_must_be_positive() -> None:
     proc = msotool("run", str(OFFICE3), "-o", "/nonexistent/never", "--workers", "0")
     assert proc.returncode == 2 and proc.stderr.startswith("error: ") and "--workers" in proc.stderr
+
+
+def _on_a_terminal(*args: str) -> tuple[int, str]:
+    """``msotool ARGS`` with stderr on a pseudo-terminal (where progress is rich): exit code and stderr."""
+    import os
+    import pty
+
+    leader, follower = pty.openpty()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "msotool", *args], stderr=follower, stdout=subprocess.DEVNULL
+    )
+    os.close(follower)
+    chunks = []
+    while True:
+        try:
+            data = os.read(leader, 4096)
+        except OSError:  # the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    os.close(leader)
+    return proc.wait(), b"".join(chunks).decode("utf-8", "replace")
+
+
+def test_a_setting_out_of_range_is_the_only_line_printed(tmp_path: Path) -> None:
+    args = ("run", str(OFFICE3), "-o", str(tmp_path / "x"), "--set", "acquisition.resolution_m=0")
+    proc = msotool(*args)
+    assert proc.returncode == 2
+    assert proc.stderr.splitlines() == [
+        "error: acquisition.resolution_m: 0.0 is out of range (must be ≥ 0.005 and ≤ 10)"
+    ]
+    assert proc.stdout == ""
+    code, err = _on_a_terminal(*args)  # no spinner drawn before it either
+    assert code == 2 and err.strip().splitlines() == proc.stderr.splitlines()
+    assert not (tmp_path / "x").exists()
+
+
+def test_missing_option_files_are_reported_before_the_recordings_are_read(tmp_path: Path) -> None:
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(b"not an mcap file")  # reading it would fail too, but only once reading starts
+    for option in ("--reference", "--initial-poses", "--dropouts"):
+        missing = tmp_path / f"missing{option}.yaml"
+        proc = msotool("run", str(broken), "-o", str(tmp_path / "x"), option, str(missing))
+        assert proc.returncode == 3, proc.stderr
+        assert proc.stderr.startswith(f"error: {missing}") and len(proc.stderr.splitlines()) == 1
+    code, err = _on_a_terminal("run", str(tmp_path / "nothing.mcap"), "-o", str(tmp_path / "x"))
+    assert code == 3 and err.strip().splitlines() == [
+        f"error: {tmp_path / 'nothing.mcap'}: no such file or directory"
+    ]
+
+
+@pytest.mark.parametrize(
+    ("command", "code"),
+    [
+        (["inspect", "{missing}"], 3),
+        (["evaluate", "{missing}", "--reference", str(OFFICE3 / "reference.yaml")], 3),
+        (["merge", "{missing}", str(OFFICE3 / "reference.yaml"), "-o", "{tmp}/m"], 3),
+        (["batch", "{missing}", "-o", "{tmp}/b"], 2),
+    ],
+)
+def test_every_command_says_a_missing_input_before_any_progress(
+    tmp_path: Path, command: list[str], code: int
+) -> None:
+    missing = tmp_path / "missing.yaml"
+    args = [a.format(missing=missing, tmp=tmp_path) for a in command]
+    got, err = _on_a_terminal(*args)
+    assert got == code
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"error: {missing}: "), err

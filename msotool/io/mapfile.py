@@ -76,8 +76,8 @@ def _header_size(data: bytes, path: Path) -> tuple[int, int] | None:
         return None
 
 
-def _read_pnm(data: bytes, path: Path, max_cells: int = MAX_CELLS) -> np.ndarray:
-    """Grey levels in [0, 1] of a P5/P2 PGM, image orientation."""
+def _pnm_header(data: bytes, path: Path) -> tuple[list[bytes], int]:
+    """A PGM header's four tokens (magic, width, height, maxval) and the position just after them."""
     tokens: list[bytes] = []
     pos = 0
     # header: magic, width, height, maxval, with '#' comments, then one whitespace byte
@@ -94,6 +94,12 @@ def _read_pnm(data: bytes, path: Path, max_cells: int = MAX_CELLS) -> np.ndarray
         if start == pos:
             raise InputError("truncated PGM header", str(path))
         tokens.append(data[start:pos])
+    return tokens, pos
+
+
+def _read_pnm(data: bytes, path: Path, max_cells: int = MAX_CELLS) -> np.ndarray:
+    """Grey levels in [0, 1] of a P5/P2 PGM, image orientation."""
+    tokens, pos = _pnm_header(data, path)
     magic = tokens[0]
     try:
         w, h, maxval = int(tokens[1]), int(tokens[2]), int(tokens[3])
@@ -165,10 +171,37 @@ def _field(doc: dict[str, Any], key: str, path: Path) -> Any:
     return doc[key]
 
 
-def load_map(yaml_path: str | Path, max_cells: int = MAX_CELLS) -> Grid:
+UNKNOWN_PIXEL = 205  # what map_saver writes for an unknown cell
+
+
+def unknown_pixel_warning(
+    shade: np.ndarray, negate: int, free_thresh: float, occupied_thresh: float
+) -> str | None:
+    """A trinary map whose thresholds load map_saver's unknown pixels (205) as free or occupied: one line
+    saying how many and why, as nav2's map_io reads them (occ = (255 - p) / 255, or p / 255 if negated)."""
+    p = UNKNOWN_PIXEL
+    occ = p / 255.0 if negate else (255.0 - p) / 255.0
+    formula = f"{p}/255" if negate else f"(255 - {p})/255"
+    if occ < free_thresh:
+        reads, why = "free", f"occ = {formula} = {occ:.3f} < free_thresh {free_thresh:g}"
+    elif occupied_thresh < occ:
+        reads, why = "occupied", f"occ = {formula} = {occ:.3f} > occupied_thresh {occupied_thresh:g}"
+    else:
+        return None
+    n = int(np.count_nonzero(np.rint(shade * 255.0) == p))
+    if n == 0:
+        return None
+    return (
+        f"trinary map: its {n:,} unknown pixels ({p}) load as {reads}, as nav2's map_io loads them ({why}); "
+        f"its scores count them as {reads} cells"
+    )
+
+
+def load_map(yaml_path: str | Path, max_cells: int = MAX_CELLS, warnings: list[str] | None = None) -> Grid:
     """Load a nav2 map (YAML + image) into a :class:`Grid`, following map_io's rules for every mode.
 
     An image of more than ``max_cells`` pixels (``limits.max_cells``) is refused before it is decoded.
+    ``warnings``: gets :func:`unknown_pixel_warning`'s line when it has one.
     """
     yaml_path = Path(yaml_path)
     try:
@@ -199,6 +232,8 @@ def load_map(yaml_path: str | Path, max_cells: int = MAX_CELLS) -> Grid:
     if mode == "trinary":
         cells[occ < free_thresh] = 0
         cells[occupied_thresh < occ] = 100
+        if warnings is not None and (w := unknown_pixel_warning(shade, negate, free_thresh, occupied_thresh)):
+            warnings.append(w)
     elif mode == "scale":
         scaled = np.rint((occ - free_thresh) / (occupied_thresh - free_thresh) * 100.0)
         cells = np.clip(scaled, -1, 100).astype(np.int8)

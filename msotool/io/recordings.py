@@ -200,31 +200,32 @@ def resolve_paths(paths: list[str]) -> list[Target]:
     """Expand PATHs into recordings; session folders contribute each recording they hold."""
     if not paths:
         raise InputError("no PATH given")
-    targets: list[Target] = []
-    for raw in paths:
-        path = Path(raw)
-        if not path.exists():
-            raise InputError("no such file or directory", raw)
-        _regular(path, raw)
-        if path.is_file() and path.name == "metadata.yaml":
-            path = path.parent
-        if _is_rosbag2_dir(path):
-            targets.append(Target(path, "rosbag2", None))
-        elif bare := _bare_storage(path, strict=True):
-            targets.append(Target(path, "rosbag2", None, bare))
-        elif path.is_file():
-            if path.suffix.lower() == ".db3" and _is_rosbag2_dir(path.parent):
-                targets.append(Target(path.parent, "rosbag2", None))
-            elif path.suffix.lower() == ".db3":
-                targets.append(Target(path, "rosbag2", None, (path,)))
-            else:
-                targets.append(_target_of_file(path, None))
-        else:
-            targets.extend(_folder_targets(path, raw))
+    targets = [t for raw in paths for t in _targets_of(raw)]
     unique: dict[Path, Target] = {}
     for t in targets:
         unique.setdefault(t.path.resolve(), t)
     return list(unique.values())
+
+
+def _targets_of(raw: str) -> list[Target]:
+    """The recordings one PATH names: a rosbag2 folder (or its metadata.yaml or .db3), a file, a session."""
+    path = Path(raw)
+    if not path.exists():
+        raise InputError("no such file or directory", raw)
+    _regular(path, raw)
+    if path.is_file() and path.name == "metadata.yaml":
+        path = path.parent
+    if _is_rosbag2_dir(path):
+        return [Target(path, "rosbag2", None)]
+    if bare := _bare_storage(path, strict=True):
+        return [Target(path, "rosbag2", None, bare)]
+    if not path.is_file():
+        return _folder_targets(path, raw)
+    if path.suffix.lower() == ".db3" and _is_rosbag2_dir(path.parent):
+        return [Target(path.parent, "rosbag2", None)]
+    if path.suffix.lower() == ".db3":
+        return [Target(path, "rosbag2", None, (path,))]
+    return [_target_of_file(path, None)]
 
 
 # ---------------------------------------------------------------------------------------------- reading
@@ -268,15 +269,7 @@ def _read_anyreader(target: Target, out: Collected) -> None:
             out.types.setdefault(conn.topic, conn.msgtype)
         wanted = set(tp.wanted_topics(out.types))
         conns = [c for c in reader.connections if c.topic in wanted]
-        out.messages = int(reader.message_count)
-        if out.messages:
-            out.start_ns, out.end_ns = int(reader.start_time), int(reader.end_time)
-            # rosbags' end_time is one past the last message; keep the last message's time
-            if out.end_ns > out.start_ns:
-                out.end_ns -= 1
-        sane = out.start_ns is None or (_sane_log_ns(out.start_ns) and _sane_log_ns(out.end_ns or 0))
-        if not sane:  # an absurd log time somewhere: the span of the sane messages read
-            out.start_ns = out.end_ns = None
+        sane = _reader_span(reader, out)
         if not conns:
             return
         for conn, log_ns, raw in reader.messages():  # every topic, for inspect's counts and rates
@@ -291,6 +284,21 @@ def _read_anyreader(target: Target, out: Collected) -> None:
                 out.undecodable[conn.topic] += 1
                 continue
             out.add(conn.topic, log_ns, msg)
+
+
+def _reader_span(reader: Any, out: Collected) -> bool:
+    """The message count and time span a reader's index gives; False (and no span) if that span is absurd:
+    then the span is that of the sane messages read."""
+    out.messages = int(reader.message_count)
+    if out.messages:
+        out.start_ns, out.end_ns = int(reader.start_time), int(reader.end_time)
+        # rosbags' end_time is one past the last message; keep the last message's time
+        if out.end_ns > out.start_ns:
+            out.end_ns -= 1
+    sane = out.start_ns is None or (_sane_log_ns(out.start_ns) and _sane_log_ns(out.end_ns or 0))
+    if not sane:
+        out.start_ns = out.end_ns = None
+    return sane
 
 
 def _count(out: Collected, topic: str, log_ns: int) -> None:
@@ -469,6 +477,11 @@ def read_recording(target: Target, max_cells: int = convert.MAX_CELLS) -> Collec
         first_error = exc
     if target.format != "rosbag1":
         raise InputError(f"cannot read recording ({_reason(first_error)})", str(path))
+    return _recover_rosbag1(path, first_error, max_cells)
+
+
+def _recover_rosbag1(path: Path, first_error: Exception, max_cells: int) -> Collected:
+    """A ROS 1 bag whose indexed read failed, read again by scanning its records and chunks."""
     out = Collected(max_cells=max_cells)
     try:
         state = _read_bag_scan(path, out)
@@ -633,27 +646,7 @@ def _parts(target: Target, got: Collected, settings: Settings | None) -> list[_P
     for name in names:
         topics = found.robots[name]
         warnings: Counter[str] = Counter()
-        results: dict[str, Any] = {}
-        spans: list[int] = []
-        for role, topic in tp.roles_of(topics):
-            if got.undecodable.get(topic):
-                warnings[f"{role}_undecodable_dropped"] += got.undecodable[topic]
-            if got.bad_time.get(topic):
-                warnings[f"{role}_log_time_absurd_dropped"] += got.bad_time[topic]
-            acc = got.accs.get(topic)
-            if acc is None:
-                results[role] = None
-                if got.undecodable.get(topic):  # every message of the topic: say so, not just a count
-                    warnings[f"{role}_topic_{topic}_has_no_decodable_message"] += 1
-                continue
-            first_use = topic not in cache
-            if first_use:
-                cache[topic] = acc.result()  # type: ignore[attr-defined]
-            results[role] = cache[topic]
-            if acc.first_ns is not None and acc.last_ns is not None:
-                spans += [acc.first_ns, acc.last_ns]
-            for kind, n in acc.warnings.items() if first_use else ():
-                warnings[f"{role}_{kind}"] += n
+        results, spans = _role_results(topics, got, cache, warnings)
         tf_accs = [got.accs[t] for t in found.static_tf.get(name, []) if t in got.accs]
         static = _static_tf_for(name, names, tf_accs)
         scans = results.get("scan")
@@ -679,6 +672,35 @@ def _parts(target: Target, got: Collected, settings: Settings | None) -> list[_P
             )
         )
     return parts
+
+
+def _role_results(
+    topics: RobotTopics, got: Collected, cache: dict[str, Any], warnings: Counter[str]
+) -> tuple[dict[str, Any], list[int]]:
+    """Each role's decoded arrays (None for a topic with none), the first and last log times of each, and
+    the reader's counts of dropped messages into ``warnings`` (a topic's own warnings on its first use)."""
+    results: dict[str, Any] = {}
+    spans: list[int] = []
+    for role, topic in tp.roles_of(topics):
+        if got.undecodable.get(topic):
+            warnings[f"{role}_undecodable_dropped"] += got.undecodable[topic]
+        if got.bad_time.get(topic):
+            warnings[f"{role}_log_time_absurd_dropped"] += got.bad_time[topic]
+        acc = got.accs.get(topic)
+        if acc is None:
+            results[role] = None
+            if got.undecodable.get(topic):  # every message of the topic: say so, not just a count
+                warnings[f"{role}_topic_{topic}_has_no_decodable_message"] += 1
+            continue
+        first_use = topic not in cache
+        if first_use:
+            cache[topic] = acc.result()  # type: ignore[attr-defined]
+        results[role] = cache[topic]
+        if acc.first_ns is not None and acc.last_ns is not None:
+            spans += [acc.first_ns, acc.last_ns]
+        for kind, n in acc.warnings.items() if first_use else ():
+            warnings[f"{role}_{kind}"] += n
+    return results, spans
 
 
 def _cat_scans(a: Scans | None, b: Scans | None, warnings: Counter[str]) -> Scans | None:
@@ -873,7 +895,9 @@ def _sidecars(folders: list[Path], max_cells: int) -> dict[str, Any]:
         if (p := folder / "reference.yaml").is_file():
             from .mapfile import load_map
 
-            found["reference"] = load_map(p, max_cells)
+            said: list[str] = []
+            found["reference"] = load_map(p, max_cells, said)
+            found["reference_warnings"] = tuple(f"reference: {p.name}: {w}" for w in said)
         if (p := folder / "msotool.yaml").is_file():
             found["settings_file"] = str(p)
     return found

@@ -61,13 +61,7 @@ def evaluate_maps(
     alignment: dict[str, object] | None = None
     placed = built
     if align:
-        placed, score = maps.align_to_reference(built, reference)
-        if score is None:
-            alignment = {"found": False}
-        else:
-            # the correction moves the built map from where its origin put it to where it fits
-            c = se2.compose(placed.origin, se2.invert(built.origin))
-            alignment = {"found": True, "origin": list(placed.origin), "correction": list(c), "sts": score}
+        placed, alignment = _alignment(built, reference)
     prec, rec = maps.occupied_precision_recall(placed, reference, tolerance_cells)
     return {
         "built": _grid_info(built),
@@ -81,6 +75,33 @@ def evaluate_maps(
             "occupied_recall": rec,
         },
     }
+
+
+def _alignment(built: Grid, reference: Grid) -> tuple[Grid, dict[str, object]]:
+    """The built map where it fits the reference best, if that placement verifies
+    (:func:`maps.placement_fit`); else the map as placed by its origins, with the reason and the rejected
+    placement (``found: false``)."""
+    placed, score = maps.align_to_reference(built, reference)
+    if score is None:
+        return built, {"found": False, "reason": "no placement has a defined StS (a map is all one value)"}
+    # the correction moves the built map from where its origin put it to where it fits
+    c = se2.compose(placed.origin, se2.invert(built.origin))
+    footprint, wall_fit = maps.placement_fit(placed, reference)
+    best: dict[str, object] = {
+        "origin": [float(v) for v in placed.origin],
+        "correction": [float(v) for v in c],
+        "sts": score,
+        "footprint": footprint,
+        "wall_fit": wall_fit,
+    }
+    reason = maps.placement_shortfall(footprint, wall_fit)
+    if reason is not None:
+        return built, {
+            "found": False,
+            "reason": f"the best placement does not verify: {reason}",
+            "best": best,
+        }
+    return placed, {"found": True, **best}
 
 
 def _grid_info(grid: Grid) -> dict[str, object]:

@@ -287,3 +287,46 @@ def align_to_reference(built: Grid, reference: Grid, step_deg: float = 2.0) -> t
         return built, None
     s_best, g_best = max(scored, key=lambda v: v[0])
     return g_best, s_best
+
+
+# a placement verifies when most of the placed map lies on what the reference knows and its walls meet the
+# reference's: StS alone cannot tell, being near 0 for a small map in a large reference however it is placed
+MIN_FOOTPRINT = 0.5
+MIN_WALL_FIT = 0.5
+
+
+def placement_fit(placed: Grid, reference: Grid, tolerance_cells: int = 1) -> tuple[float, float]:
+    """(footprint, wall fit) of a placed map, on its own cells (not the reference's box, unlike StS).
+
+    footprint: the share of its known cells whose centres fall on a known reference cell; wall fit: the share
+    of its occupied cells within ``tolerance_cells`` of a reference wall, those off the reference counting
+    as misses. Both 0 for a map without known (or occupied) cells.
+    """
+    known = known_mask(placed.cells)
+    x, y = cell_centres(placed)
+    r, c = reference.world_to_cell(x[known], y[known])
+    inside = (r >= 0) & (r < reference.height) & (c >= 0) & (c < reference.width)
+    on_known = np.zeros(inside.shape, bool)
+    on_known[inside] = known_mask(reference.cells)[r[inside], c[inside]]
+    on_wall = np.zeros(inside.shape, bool)
+    on_wall[inside] = grow_cells(occupied_mask(reference.cells), tolerance_cells)[r[inside], c[inside]]
+    walls = occupied_mask(placed.cells)[known]
+    footprint = float(on_known.mean()) if on_known.size else 0.0
+    wall_fit = float(np.count_nonzero(on_wall & walls)) / int(walls.sum()) if walls.any() else 0.0
+    return footprint, wall_fit
+
+
+def placement_shortfall(footprint: float, wall_fit: float) -> str | None:
+    """Why a placement does not verify (:data:`MIN_FOOTPRINT`, :data:`MIN_WALL_FIT`), or None if it does."""
+    why = []
+    if footprint < MIN_FOOTPRINT:
+        why.append(
+            f"{footprint:.0%} of the placed map's known cells fall on the reference's known cells "
+            f"(at least {MIN_FOOTPRINT:.0%} needed)"
+        )
+    if wall_fit < MIN_WALL_FIT:
+        why.append(
+            f"{wall_fit:.0%} of its walls lie within a cell of a reference wall "
+            f"(at least {MIN_WALL_FIT:.0%} needed)"
+        )
+    return "; ".join(why) or None
