@@ -159,3 +159,25 @@ def test_align_of_the_turtlebot4_map_onto_the_buildings_slam_map_is_not_found(tm
     al = json.loads(text)["alignment"]
     assert al["found"] is False, al  # was found: true with StS 0.010 and an origin outside the reference
     assert al["best"]["footprint"] < 0.5 and "known cells fall on the reference's known cells" in al["reason"]
+
+
+def test_a_sessions_loose_reference_map_is_in_the_runs_warnings(tmp_path: Path) -> None:
+    """reference.yaml next to the recordings, saved with map_saver's free_thresh 0.25: the run says so."""
+    import shutil
+
+    from msotool.config import Settings
+    from msotool.io.recordings import open_session
+    from msotool.pipeline import _input_warnings
+
+    session_dir = tmp_path / "office3"
+    session_dir.mkdir()
+    shutil.copy(SAMPLES / "office3" / "tb3_0.mcap", session_dir)
+    shutil.copy(SAMPLES / "office3" / "reference.pgm", session_dir)
+    text = (SAMPLES / "office3" / "reference.yaml").read_text()
+    (session_dir / "reference.yaml").write_text(text.replace("free_thresh: 0.196", "free_thresh: 0.25"))
+    session = open_session([str(session_dir)])
+    (line,) = session.reference_warnings
+    assert line.startswith("reference: reference.yaml: trinary map: its ") and "load as free" in line
+    assert _input_warnings(session, Settings(), None)[line] == 1
+    (session_dir / "reference.yaml").write_text(text)
+    assert open_session([str(session_dir)]).reference_warnings == ()
