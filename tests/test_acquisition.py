@@ -220,6 +220,32 @@ def test_icp_in_a_corridor_is_degenerate_along_its_axis() -> None:
     assert m.cov[0, 0] > 1.0 and m.cov[1, 1] < 0.01
 
 
+def test_along_a_corridor_the_prediction_stands_unless_the_field_peaks() -> None:
+    """Where ICP cannot measure the corridor's axis, the likelihood field is asked: flat, the predicted
+    position along the axis is kept with the variance unbounded; where the field peaks, the match
+    stands with the peak's precision (the corridor's end wall here; ICP's share test can miss a few
+    points of a door frame)."""
+    from msotool.acquisition.correlative import SearchWindow
+    from msotool.acquisition.laser_odometry import Hypothesis, _along_the_unmeasured
+
+    pose, guess = np.array([0.3, 0.05, 0.02]), np.array([0.2, 0.0, 0.02])
+    hyp = Hypothesis(guess, SearchWindow(0.4, 0.1))
+    cov = np.diag([ST.degenerate_std_m**2, 1e-4, 1e-5])
+    m = Match(pose, cov, True, 200, True)
+    flat = LocalMap(0.05, 30, 0.1)
+    flat.add(_points(np.zeros(3), CORRIDOR).moved(np.zeros(3)))
+    got = _along_the_unmeasured(m, hyp, flat.field(), _points(pose, CORRIDOR), ST)
+    assert got.pose[0] == pytest.approx(0.2, abs=1e-6) and got.pose[1] == pytest.approx(0.05, abs=1e-6)
+    assert got.cov[0, 0] >= ST.degenerate_std_m**2 and got.cov[1, 1] == pytest.approx(1e-4)
+    door = np.vstack([CORRIDOR, [[3.0, -1.0, 3.0, 1.0]]])  # the corridor ends 3 m ahead
+    framed = LocalMap(0.05, 30, 0.1)
+    framed.add(_points(np.zeros(3), door).moved(np.zeros(3)))
+    got = _along_the_unmeasured(m, hyp, framed.field(), _points(pose, door), ST)
+    assert got.pose[0] == pytest.approx(0.3, abs=0.051) and got.cov[0, 0] < 0.25 * ST.degenerate_std_m**2
+    measured = replace(m, degenerate=False)
+    assert _along_the_unmeasured(measured, hyp, flat.field(), _points(pose, CORRIDOR), ST) is measured
+
+
 def test_correlative_search_recovers_a_guess_far_off_where_icp_alone_fails() -> None:
     a = np.array([3.0, 2.5, 0.4])
     b = compose(a, np.array([0.1, 0.0, 0.05]))

@@ -15,6 +15,7 @@ from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import maximum_filter1d
 
 from .. import se2
 from ..config import ScanMatchSettings
@@ -23,6 +24,7 @@ from .correlative import SearchWindow, search
 from .submap import LikelihoodField, LocalMap, ScanPoints, scan_points
 
 HUBER_M = 0.05
+MAX_PROBE_CELLS = 20  # how far the likelihood field is probed along an unmeasured direction
 ICP_ITERATIONS = 12
 CONVERGED = 1e-5
 
@@ -223,9 +225,10 @@ def register_scan(
     if len(tracker.local_map) and len(scan) >= settings.min_inliers:
         field = tracker.local_map.field()
         found = [search(field, scan.xy, h.guess, h.window) for h in hyps]
-        best = max(found, key=lambda c: c.score)  # the wheels' on a tie
-        m = icp(tracker.local_map, scan, best.pose, guess, settings)
-        m = _kept_refinement(m, best.pose, field, scan, settings, warnings)
+        k = max(range(len(found)), key=lambda i: found[i].score)  # the wheels' on a tie
+        m = icp(tracker.local_map, scan, found[k].pose, guess, settings)
+        m = _kept_refinement(m, found[k].pose, field, scan, settings, warnings)
+        m = _along_the_unmeasured(m, hyps[k], field, scan, settings)
         if not m.ok:
             warnings["laser odometry: match failed"] += 1
         elif m.degenerate:
@@ -260,6 +263,37 @@ def _kept_refinement(
         return m
     warnings["laser odometry: ICP left the correlative match for a worse one, not taken"] += 1
     return Match(np.array(searched, dtype=np.float64), m.cov, True, m.inliers, m.degenerate)
+
+
+def _along_the_unmeasured(
+    m: Match, hyp: Hypothesis, field: LikelihoodField, scan: ScanPoints, settings: ScanMatchSettings
+) -> Match:
+    """Along the direction ICP cannot measure (a corridor's axis), ask the likelihood field: over the
+    stretch where it stays within ``refine_tolerance`` of the match's score, the prediction is as good as
+    any pose, so it is kept there and the variance spans the stretch; where the field peaks (a door
+    frame the ICP's share test thought too few points), the match stands, as precise as the peak."""
+    if not m.ok or not m.degenerate:
+        return m
+    ev, vec = np.linalg.eigh(m.cov[:2, :2])
+    if ev[1] < 0.99 * settings.degenerate_std_m**2:
+        return m  # the rotation is what is unmeasured: the search's yaw stands
+    d, res = vec[:, 1], field.resolution_m
+    k = max(1, min(MAX_PROBE_CELLS, math.ceil(hyp.window.linear_m / res)))
+    offsets = res * np.arange(-k, k + 1)
+    along = np.array([d[0], d[1], 0.0])
+    scores = np.array([field_score(field, scan.xy, m.pose + t * along) for t in offsets])
+    # the field ripples with the spacing of the voxelised points; its upper envelope does not
+    envelope = maximum_filter1d(scores, size=math.ceil(settings.voxel_m / res) + 1, mode="nearest")
+    flat = envelope >= (1 - settings.refine_tolerance) * envelope[k]
+    lo = k - int(np.argmin(flat[k::-1])) + 1 if not flat[: k + 1].all() else 0
+    hi = k + int(np.argmin(flat[k:])) - 1 if not flat[k:].all() else 2 * k
+    t = float(np.clip(np.dot(hyp.guess[:2] - m.pose[:2], d), offsets[lo], offsets[hi]))
+    var = max((offsets[hi] - offsets[lo] + res) ** 2 / 12.0, settings.std_xy_m**2)
+    if lo == 0 or hi == 2 * k:  # flat to the end of the probe: no bound on the match from the field
+        var = max(var, float(ev[1]))
+    cov = m.cov.copy()
+    cov[:2, :2] += (var - ev[1]) * np.outer(d, d)
+    return Match(m.pose + t * along, cov, True, m.inliers, True)
 
 
 def field_score(field: LikelihoodField, points_xy: np.ndarray, pose: np.ndarray) -> float:
