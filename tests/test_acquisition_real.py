@@ -52,7 +52,9 @@ def main_wall_directions_deg(grid: Grid) -> tuple[float, float]:
 
 @pytest.mark.xfail(
     reason="laser path 9.78 m, EKF 9.57 m vs wheels 8.35 m (+17% / +15%, limit 10%) since the "
-    "scan-to-submap rewrite (walls still 89.2 deg apart); cause not established",
+    "scan-to-submap rewrite (walls still 89.2 deg apart): per-scan jitter of the matches, 8 mm (std, "
+    "along the base's x) while the wheels stand and 14 mm sideways while they move, adds up in the path "
+    "length; forward motion agrees with the wheels to 2.6 % (median)",
     strict=False,
 )
 def test_turtlebot4_laser_path_and_straight_walls() -> None:
@@ -90,12 +92,6 @@ def test_ros1_demo_maps_from_laser_odometry_alone() -> None:
     assert steps.max() < 0.1
 
 
-@pytest.mark.xfail(
-    reason="office3 tb3_1 (drift-free wheels, ATE 0.000 m): laser ATE 1.17 m, EKF 0.87 m since the "
-    "scan-to-submap rewrite: its laser odometry fails twice and is degenerate 14 times, and the EKF "
-    "follows it off the wheels (tb3_0 EKF 0.043 / odom 0.518, tb3_2 0.022 / 1.235 pass)",
-    strict=False,
-)
 def test_sample_session_targets() -> None:
     """Issue 4's targets on the simulated sample session office3 (ground truth, drifting and drift-free
     robots)."""
