@@ -8,9 +8,11 @@ from merging_helpers import RES, crop_world, identical_rooms, masked, office_pla
 
 from msotool.config import MergingSettings
 from msotool.merging import frame_errors, resolve_frames
+from msotool.merging.crosscheck import cross_check
+from msotool.merging.frames import verify
 from msotool.merging.geometry import place_grid
 from msotool.merging.joint import pair_edges, place_jointly
-from msotool.model import Grid, Pose2D
+from msotool.model import Frame, Grid, Pose2D
 from msotool.se2 import between, invert
 
 JOINT = MergingSettings(frames="estimated", placement="joint")
@@ -93,3 +95,48 @@ def test_joint_placement_reports_a_robot_in_one_of_identical_rooms_unplaced_with
         assert res.reasons[r].startswith("ambiguous: a placement > 1 m away keeps"), res.reasons[r]
     fr = resolve_frames(grids, {}, JOINT)
     assert fr["b"].source == fr["c"].source == "unplaced" and "ambiguous" in fr["b"].reason
+
+
+def test_a_robot_placed_one_room_over_is_unplaced_by_the_check_against_all_the_others() -> None:
+    # a row of identical rooms: a mapped rooms 0-1, b rooms 1-2, c rooms 2-3; c sits one room left, right
+    # over b's rooms, where its map fits the maps placed before it perfectly (nothing contradicts it)
+    plan = identical_rooms(4)
+    truth = {"a": (0.0, 0.0, 0.0), "b": (3.5, 1.0, 0.3), "c": (6.5, 1.5, -0.4)}
+    grids = {
+        "a": robot_map(plan, truth["a"], 0.3, 0.3, 6.7, 6.2),
+        "b": robot_map(plan, truth["b"], 3.3, 0.3, 9.7, 6.2),
+        "c": robot_map(plan, truth["c"], 6.3, 0.3, 12.8, 6.2),
+    }
+    wrong_c = (3.5, 1.5, -0.4)
+    frames = {
+        "a": Frame((0.0, 0.0, 0.0), "estimated", 1.0),
+        "b": Frame(truth["b"], "estimated", 0.98),
+        "c": Frame(wrong_c, "estimated", 0.98),
+    }
+    assert verify(grids["c"], grids["b"], between(truth["b"], wrong_c)).wall_fit > 0.9  # a perfect fit
+    out = cross_check(grids, frames, "a", SEQUENTIAL)
+    assert not out["c"].placed and "ambiguous against the others" in out["c"].reason, out["c"]
+    # the anchor's own rooms fit the others' rooms one over as well: nothing of this row is placed
+    assert not out["b"].placed and out["b"].reason
+    assert out["a"].placed
+
+
+def test_the_check_against_the_others_keeps_and_refines_a_consistent_placement() -> None:
+    plan = office_plan()
+    truth = {"a": (1.0, 1.0, 0.0), "b": (8.5, 6.3, math.radians(90)), "c": (12.0, 2.0, math.radians(-37))}
+    grids = {
+        "a": robot_map(plan, truth["a"], 0.4, 0.4, 9.5, 11.6),
+        "b": robot_map(plan, truth["b"], 5.0, 4.0, 15.6, 11.6),
+        "c": robot_map(plan, truth["c"], 6.0, 0.4, 15.6, 8.0),
+    }
+    rel = {r: between(truth["a"], p) for r, p in truth.items()}
+    off = (rel["c"][0] + 0.12, rel["c"][1] - 0.08, rel["c"][2] + math.radians(0.8))  # a refinement away
+    frames = {
+        "a": Frame((0.0, 0.0, 0.0), "estimated", 1.0),
+        "b": Frame(rel["b"], "estimated", 0.97),
+        "c": Frame(off, "estimated", 0.9),
+    }
+    out = cross_check(grids, frames, "a", SEQUENTIAL)
+    assert all(f.placed for f in out.values()), out
+    errs = frame_errors(out, truth, "a")
+    assert errs["c"][0] < 0.05 and errs["c"][1] < 0.5, errs

@@ -104,8 +104,13 @@ def resolve_frames(
             anchor = max(names, key=lambda r: (grids[r].known_cells, -names.index(r)))
             frames[anchor] = Frame((0.0, 0.0, 0.0), "estimated", 1.0)
     todo = [r for r in names if r not in frames]
-    if settings.placement == "joint" and todo:
-        return _joint_frames(grids, frames, todo, settings)
+    if not todo:
+        return {r: frames[r] for r in names}
+    from .crosscheck import cross_check  # here, not at the top: it builds on this module
+
+    anchor = next(r for r in sorted(frames) if frames[r].placed)
+    if settings.placement == "joint":
+        return cross_check(grids, _joint_frames(grids, frames, todo, settings), anchor, settings)
     last: dict[str, Placement | None] = dict.fromkeys(todo)
     while todo:
         target = max_merge([(grids[r], f.pose) for r, f in frames.items() if f.placed])
@@ -120,7 +125,7 @@ def resolve_frames(
     for r in todo:
         p = last[r]
         frames[r] = Frame.unplaced(0.0 if p is None else round(p.acceptance, 4), _why_not(p, settings))
-    return {r: frames[r] for r in names}
+    return cross_check(grids, {r: frames[r] for r in names}, anchor, settings)
 
 
 def _joint_frames(
