@@ -9,6 +9,12 @@ world both are in) or "unplaced"; per session and method: placed within 0.1 m / 
     python3 bench/placement_accuracy.py                             # the sample sessions
     python3 bench/placement_accuracy.py --office3 11 12 13 --office5 21 22 23 --rooms 1
     python3 bench/placement_accuracy.py --methods joint --robots    # per-robot rows too
+    python3 bench/placement_accuracy.py --plan                      # and where each map fits the plan
+
+``--plan`` also fits each robot's map onto the session's true floor plan (``reference.yaml``) from its
+true start pose and prints how far that fit lies from the start (its *map-frame offset*): a map built
+turned or shifted from its start cannot be placed within that of its start by any map matching, and an
+anchor's offset shows up in every robot's error.
 """
 
 from __future__ import annotations
@@ -24,9 +30,12 @@ from pathlib import Path
 import numpy as np
 
 from msotool import config, pipeline
+from msotool.io.mapfile import load_map
 from msotool.io.recordings import open_session
-from msotool.merging import frame_errors, resolve_frames, uipm
+from msotool.merging import frame_errors, place_grid, resolve_frames, uipm
+from msotool.merging.frames import local_search, occupied_points, polish, verify
 from msotool.model import Frame, Grid, Pose2D
+from msotool.se2 import between
 
 ROOT = Path(__file__).resolve().parents[1]
 GOOD_M, GOOD_DEG = 0.1, 2.0
@@ -75,6 +84,23 @@ def anchor_of(frames: dict[str, Frame]) -> str | None:
     return (ident or placed or [None])[0]
 
 
+def map_offsets(
+    folder: Path, grids: dict[str, Grid], truth: dict[str, Pose2D]
+) -> dict[str, tuple[float, float]]:
+    """Per robot: (m, deg) from its true start pose to where its map best fits the true floor plan."""
+    from scipy.spatial import cKDTree
+
+    plan = place_grid(load_map(folder / "reference.yaml"), (0.0, 0.0, 0.0))
+    pts = occupied_points(plan)
+    tree = cKDTree(pts)
+    out = {}
+    for r, g in sorted(grids.items()):
+        v = polish(g, plan, local_search(g, plan, verify(g, plan, truth[r])), occupied_points(g), tree, pts)
+        d = between(truth[r], v.pose)
+        out[r] = (float(np.hypot(d[0], d[1])), abs(float(np.degrees(d[2]))))
+    return out
+
+
 def simulate(world: str, seed: int, tmp: Path) -> Path:
     d = tmp / f"{world}-seed{seed}"
     if not d.exists():
@@ -91,6 +117,7 @@ def main() -> None:
         ap.add_argument(f"--{world}", nargs="*", type=int, default=[], help=f"fresh {world} seeds")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/msotool-placement"))
     ap.add_argument("--robots", action="store_true", help="a row per robot, not only per session")
+    ap.add_argument("--plan", action="store_true", help="each map's offset from its start on the true plan")
     args = ap.parse_args()
     sessions = list(args.sessions)
     for world in ("office3", "office5", "building7", "rooms"):
@@ -106,6 +133,12 @@ def main() -> None:
     rows = []
     for s in sessions:
         grids, truth = session_grids(s, args.cache)
+        if args.plan and (s / "reference.yaml").exists():
+            offs = map_offsets(s, grids, truth)
+            rows += [
+                f"| {s.name} | map-frame offset | {n} | {m:.3f} m / {d:.2f}° | |"
+                for n, (m, d) in offs.items()
+            ]
         for method in args.methods:
             frames, dt = place(method, grids)
             anchor = anchor_of(frames)
@@ -138,7 +171,7 @@ def main() -> None:
     for m, c in totals.items():
         share = c["good"] / max(c["robots"], 1)
         print(f"| {m} | {c['robots']} | {c['good']} ({share:.0%}) | {c['wrong']} | {c['unplaced']} |")
-    if args.robots:
+    if args.robots or args.plan:
         print()
         print("| session | method | robot | error | confidence / reason |")
         print("|---|---|---|---|---|")

@@ -67,7 +67,9 @@ def check_robot(source: Grid, target: Grid, pose: Pose2D, settings: MergingSetti
     d = between(pose, best.pose)
     moved_m, moved_deg = math.hypot(d[0], d[1]), abs(math.degrees(d[2]))
     if moved_m > _ADOPT_M or moved_deg > _ADOPT_DEG:
-        why.append(f"its best pose against the others lies {moved_m:.2f} m / {moved_deg:.1f}° from its placement")
+        why.append(
+            f"its best pose against the others lies {moved_m:.2f} m / {moved_deg:.1f}° from its placement"
+        )
     yaws = rotation_candidates(src, tgt, source.resolution)
     amb = ambiguity(source, target, TargetSpectra(target, source), best, yaws, settings)
     if amb > settings.max_ambiguity:
@@ -100,6 +102,7 @@ def cross_check(
         pool = failing or movable
         worst = max(pool, key=lambda r: (checks[r].ambiguity, -checks[r].placement.wall_fit, r))
         why = checks[worst].failures or tuple(
-            f"the anchor {anchor} fits the others' map elsewhere as well: {w}" for w in checks[anchor].failures
+            f"the anchor {anchor} fits the others' map elsewhere as well: {w}"
+            for w in checks[anchor].failures
         )
         out[worst] = Frame.unplaced(round(checks[worst].placement.acceptance, 4), "; ".join(why))
