@@ -260,18 +260,15 @@ def estimate_pose(source: Grid, target: Grid, settings: MergingSettings) -> Plac
     tree = cKDTree(tgt_pts)
     checked = [(verify(source, target, p), p) for _, p in hyps]
     checked.sort(key=lambda v: -v[0].score)
-    cands: list[Placement] = []
-    for raw, pose in checked[: 2 * settings.refine_hypotheses]:
+    best: Placement | None = None
+    for raw, pose in checked[: settings.refine_hypotheses]:
         # ICP can slide along a corridor-like overlap: keep whichever of raw and refined verifies better
         refined = verify(source, target, icp(src_pts, tree, tgt_pts, pose))
-        cands.append(refined if refined.score > raw.score else raw)
-    if not cands:
+        for v in (raw, refined):
+            if best is None or v.score > best.score:
+                best = v
+    if best is None:
         return None
-    # the best that would pass: a sliver of overlap at the maps' edges has few disagreements and can
-    # outscore the true overlap of two noisy maps, then fail the overlap test (office5 seed 22: every
-    # robot unplaced with "overlap 155-209 cells" where each overlaps the anchor by thousands)
-    passing = [v for v in cands if not shortfalls(v, settings, ambiguity=False)]
-    best = max(passing or cands, key=lambda v: v.score)
     best = local_search(source, target, best)
     best = polish(source, target, best, src_pts, tree, tgt_pts)
     amb = ambiguity(source, target, spectra, best, yaws, settings)
