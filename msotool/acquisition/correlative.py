@@ -15,11 +15,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
 from .submap import BLOCK, LikelihoodField
 
 PRIOR_WIDTH = 2.0  # the motion prior's std, in window half-widths
 MAX_YAW_STEP_RAD = math.radians(1.0)
-BATCH = 64  # coarse candidates refined together
 MAX_YAWS = 121  # a wider search is first done at a coarser yaw step, then finely around its best
 
 
@@ -69,19 +69,7 @@ def _search(
     yaws = guess[2] + step * np.arange(-n_yaw, n_yaw + 1)
     n_lin = max(1, math.ceil(linear_m / (res * BLOCK)))
     coarse = np.arange(-n_lin, n_lin) * BLOCK  # fine-cell offsets of the coarse blocks' corners
-    coarse_vals = field.block_max
-    h, w = field.values.shape
-    # per yaw, the points' cells with the guess's translation
-    c, s = np.cos(yaws)[:, None], np.sin(yaws)[:, None]
-    px = c * points_xy[None, :, 0] - s * points_xy[None, :, 1] + guess[0]
-    py = s * points_xy[None, :, 0] + c * points_xy[None, :, 1] + guess[1]
-    col = np.floor((px - field.origin_xy[0]) / res).astype(np.int64)  # [Y, N]
-    row = np.floor((py - field.origin_xy[1]) / res).astype(np.int64)
-    n = points_xy.shape[0]
-    # coarse bounds for every (yaw, dy, dx): [Y, C, C]
-    rr = np.clip(row[:, None, :] + coarse[None, :, None], 0, h - 1)  # [Y, C, N]
-    cc = np.clip(col[:, None, :] + coarse[None, :, None], 0, w - 1)
-    bound = coarse_vals[rr[:, :, None, :], cc[:, None, :, :]].sum(axis=-1) / n  # [Y, Cy, Cx]
+    row, col = _cells(field, points_xy, guess, yaws)
     # the motion prior (Olson's p(x | u)): a Gaussian as wide as the window; in a coarse block it is at
     # most its value at the block's offset nearest the guess
     sig_lin = PRIOR_WIDTH * max(linear_m, res) / res
@@ -89,34 +77,25 @@ def _search(
     yaw_prior = np.exp(-0.5 * ((yaws - guess[2]) / sig_ang) ** 2)
     near = np.clip(0, coarse, coarse + BLOCK - 1).astype(np.float64)
     lin_prior = np.exp(-0.5 * (near / sig_lin) ** 2)
-    bound = bound * yaw_prior[:, None, None] * lin_prior[None, :, None] * lin_prior[None, None, :]
+    bound = kernels.search_bounds(field.block_max, row, col, coarse, yaw_prior, lin_prior)  # [Y, Cy, Cx]
     order = np.argsort(-bound, axis=None, kind="stable")
-    best_score, best = -1.0, (n_yaw, 0, 0)
-    fine = np.arange(BLOCK)
-    for start in range(0, len(order), BATCH):
-        idx = order[start : start + BATCH]
-        vals = bound.ravel()[idx]
-        if vals[0] <= best_score:
-            break
-        yi, cy, cx = np.unravel_index(idx, bound.shape)
-        # the BLOCK × BLOCK fine offsets under each coarse candidate
-        dy = coarse[cy][:, None, None] + fine[None, :, None]  # [B, F, 1]
-        dx = coarse[cx][:, None, None] + fine[None, None, :]  # [B, 1, F]
-        r = np.clip(row[yi][:, None, None, :] + dy[..., None], 0, h - 1)
-        cl = np.clip(col[yi][:, None, None, :] + dx[..., None], 0, w - 1)
-        scores = field.values[r, cl].sum(axis=-1) / n  # [B, F, F]
-        scores = (
-            scores
-            * yaw_prior[yi][:, None, None]
-            * np.exp(-0.5 * (dy / sig_lin) ** 2)
-            * np.exp(-0.5 * (dx / sig_lin) ** 2)
-        )
-        scores = np.where(vals[:, None, None] > best_score, scores, -1.0)
-        k = int(np.argmax(scores))
-        b, fy, fx = np.unravel_index(k, scores.shape)
-        if scores[b, fy, fx] > best_score:
-            best_score = float(scores[b, fy, fx])
-            best = (int(yi[b]), int(dy[b, fy, 0]), int(dx[b, 0, fx]))
-    by, boy, box = best
+    offsets = np.arange(coarse[0], coarse[-1] + BLOCK)  # every fine offset a candidate can take
+    fine_prior = np.exp(-0.5 * (offsets / sig_lin) ** 2)
+    best_score, by, boy, box = kernels.search_refine(
+        field.values, row, col, coarse, yaw_prior, fine_prior, bound, order, BLOCK
+    )
     pose = np.array([guess[0] + box * res, guess[1] + boy * res, yaws[by]])
     return Correlation(pose, max(best_score, 0.0))
+
+
+def _cells(
+    field: LikelihoodField, points_xy: np.ndarray, guess: np.ndarray, yaws: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """int64 [Y, N] (row, col) of the points' cells, per yaw, at the guess's translation (not clipped)."""
+    res = field.resolution_m
+    c, s = np.cos(yaws)[:, None], np.sin(yaws)[:, None]
+    px = c * points_xy[None, :, 0] - s * points_xy[None, :, 1] + guess[0]
+    py = s * points_xy[None, :, 0] + c * points_xy[None, :, 1] + guess[1]
+    col = np.floor((px - field.origin_xy[0]) / res).astype(np.int64)
+    row = np.floor((py - field.origin_xy[1]) / res).astype(np.int64)
+    return row, col

@@ -18,6 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .. import se2
+from . import kernels
 
 FIELD_MARGIN_M = 2.0  # the field extends this far beyond the points (a scan seen from a little farther)
 BLOCK = 4  # fine cells per coarse cell of the branch-and-bound search, along each axis
@@ -150,38 +151,8 @@ NORMAL_HALF = 2  # a normal is fitted to 2 * NORMAL_HALF + 1 consecutive beams
 
 
 def _beam_normals(xy: np.ndarray, ok: np.ndarray, ranges: np.ndarray) -> np.ndarray:
-    """Unit normals (pointing to the sensor side) from a line fit over neighbouring valid beams."""
-    n = len(xy)
-    out = np.full((n, 2), np.nan)
-    k = NORMAL_HALF
-    if n < 2 * k + 1:
-        return out
-    idx = np.arange(n)[:, None] + np.arange(-k, k + 1)[None, :]
-    valid = (idx >= 0) & (idx < n)
-    idx = np.clip(idx, 0, n - 1)
-    valid &= ok[idx]
-    pts = xy[idx]  # [n, 2k+1, 2]
-    wv = valid.astype(np.float64)[..., None]
-    cnt = valid.sum(axis=1)
-    mean = (pts * wv).sum(axis=1) / np.maximum(cnt, 1)[:, None]
-    d = (pts - mean[:, None, :]) * wv
-    sxx = np.sum(d[..., 0] ** 2, axis=1)
-    syy = np.sum(d[..., 1] ** 2, axis=1)
-    sxy = np.sum(d[..., 0] * d[..., 1], axis=1)
-    # the smaller eigenvector of the scatter matrix is the normal; the ratio of eigenvalues says how line-like
-    tr, det = sxx + syy, sxx * syy - sxy * sxy
-    disc = np.sqrt(np.maximum(tr * tr / 4 - det, 0.0))
-    lmin, lmax = tr / 2 - disc, tr / 2 + disc
-    nx, ny = sxy, lmin - sxx
-    bad = np.hypot(nx, ny) < 1e-12
-    nx, ny = np.where(bad, lmin - syy, nx), np.where(bad, sxy, ny)
-    norm = np.hypot(nx, ny)
-    # a neighbourhood spread over more than a few beams' spacing at this range is a corner or a gap
-    spread = np.sqrt(np.maximum(lmax, 0.0) / np.maximum(cnt, 1))
-    line = (cnt >= k + 2) & (lmin <= 0.01 * np.maximum(lmax, 1e-12)) & (spread < 0.1 + 0.05 * ranges)
-    good = ok & line & (norm > 0)
-    nx, ny = nx / np.where(norm > 0, norm, 1), ny / np.where(norm > 0, norm, 1)
-    flip = (nx * xy[:, 0] + ny * xy[:, 1]) > 0
-    nx, ny = np.where(flip, -nx, nx), np.where(flip, -ny, ny)
-    out[good, 0], out[good, 1] = nx[good], ny[good]
-    return out
+    """Unit normals (pointing to the sensor side) from a line fit over neighbouring valid beams: the
+    smaller eigenvector of the window's scatter matrix, kept where the eigenvalues' ratio says the
+    window is line-like and its spread is within a few beams' spacing at this range (not a corner or a
+    gap); NaN elsewhere."""
+    return kernels.beam_normals(xy, ok, ranges, NORMAL_HALF)

@@ -1,0 +1,118 @@
+"""The numpy implementations the compiled kernels of msotool/acquisition/kernels.py replaced, kept as
+their references: tests/test_kernels.py asserts the kernels give the same bits, bench/bench_kernels.py
+times both."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from msotool.acquisition.correlative import PRIOR_WIDTH, Correlation
+from msotool.acquisition.submap import BLOCK, NORMAL_HALF, LikelihoodField
+
+BATCH = 64  # coarse candidates the numpy search refined together
+
+
+def search_window(
+    field: LikelihoodField,
+    points_xy: np.ndarray,
+    guess: np.ndarray,
+    linear_m: float,
+    angular_rad: float,
+    step: float,
+) -> Correlation:
+    res = field.resolution_m
+    n_yaw = max(0, math.ceil(angular_rad / step))
+    yaws = guess[2] + step * np.arange(-n_yaw, n_yaw + 1)
+    n_lin = max(1, math.ceil(linear_m / (res * BLOCK)))
+    coarse = np.arange(-n_lin, n_lin) * BLOCK  # fine-cell offsets of the coarse blocks' corners
+    coarse_vals = field.block_max
+    h, w = field.values.shape
+    # per yaw, the points' cells with the guess's translation
+    c, s = np.cos(yaws)[:, None], np.sin(yaws)[:, None]
+    px = c * points_xy[None, :, 0] - s * points_xy[None, :, 1] + guess[0]
+    py = s * points_xy[None, :, 0] + c * points_xy[None, :, 1] + guess[1]
+    col = np.floor((px - field.origin_xy[0]) / res).astype(np.int64)  # [Y, N]
+    row = np.floor((py - field.origin_xy[1]) / res).astype(np.int64)
+    n = points_xy.shape[0]
+    # coarse bounds for every (yaw, dy, dx): [Y, C, C]
+    rr = np.clip(row[:, None, :] + coarse[None, :, None], 0, h - 1)  # [Y, C, N]
+    cc = np.clip(col[:, None, :] + coarse[None, :, None], 0, w - 1)
+    bound = coarse_vals[rr[:, :, None, :], cc[:, None, :, :]].sum(axis=-1) / n  # [Y, Cy, Cx]
+    # the motion prior (Olson's p(x | u)): a Gaussian as wide as the window; in a coarse block it is at
+    # most its value at the block's offset nearest the guess
+    sig_lin = PRIOR_WIDTH * max(linear_m, res) / res
+    sig_ang = PRIOR_WIDTH * max(angular_rad, step)
+    yaw_prior = np.exp(-0.5 * ((yaws - guess[2]) / sig_ang) ** 2)
+    near = np.clip(0, coarse, coarse + BLOCK - 1).astype(np.float64)
+    lin_prior = np.exp(-0.5 * (near / sig_lin) ** 2)
+    bound = bound * yaw_prior[:, None, None] * lin_prior[None, :, None] * lin_prior[None, None, :]
+    order = np.argsort(-bound, axis=None, kind="stable")
+    best_score, best = -1.0, (n_yaw, 0, 0)
+    fine = np.arange(BLOCK)
+    for start in range(0, len(order), BATCH):
+        idx = order[start : start + BATCH]
+        vals = bound.ravel()[idx]
+        if vals[0] <= best_score:
+            break
+        yi, cy, cx = np.unravel_index(idx, bound.shape)
+        # the BLOCK × BLOCK fine offsets under each coarse candidate
+        dy = coarse[cy][:, None, None] + fine[None, :, None]  # [B, F, 1]
+        dx = coarse[cx][:, None, None] + fine[None, None, :]  # [B, 1, F]
+        r = np.clip(row[yi][:, None, None, :] + dy[..., None], 0, h - 1)
+        cl = np.clip(col[yi][:, None, None, :] + dx[..., None], 0, w - 1)
+        scores = field.values[r, cl].sum(axis=-1) / n  # [B, F, F]
+        scores = (
+            scores
+            * yaw_prior[yi][:, None, None]
+            * np.exp(-0.5 * (dy / sig_lin) ** 2)
+            * np.exp(-0.5 * (dx / sig_lin) ** 2)
+        )
+        scores = np.where(vals[:, None, None] > best_score, scores, -1.0)
+        k = int(np.argmax(scores))
+        b, fy, fx = np.unravel_index(k, scores.shape)
+        if scores[b, fy, fx] > best_score:
+            best_score = float(scores[b, fy, fx])
+            best = (int(yi[b]), int(dy[b, fy, 0]), int(dx[b, 0, fx]))
+    by, boy, box = best
+    pose = np.array([guess[0] + box * res, guess[1] + boy * res, yaws[by]])
+    return Correlation(pose, max(best_score, 0.0))
+
+
+def beam_normals(xy: np.ndarray, ok: np.ndarray, ranges: np.ndarray) -> np.ndarray:
+    """Unit normals (pointing to the sensor side) from a line fit over neighbouring valid beams."""
+    n = len(xy)
+    out = np.full((n, 2), np.nan)
+    k = NORMAL_HALF
+    if n < 2 * k + 1:
+        return out
+    idx = np.arange(n)[:, None] + np.arange(-k, k + 1)[None, :]
+    valid = (idx >= 0) & (idx < n)
+    idx = np.clip(idx, 0, n - 1)
+    valid &= ok[idx]
+    pts = xy[idx]  # [n, 2k+1, 2]
+    wv = valid.astype(np.float64)[..., None]
+    cnt = valid.sum(axis=1)
+    mean = (pts * wv).sum(axis=1) / np.maximum(cnt, 1)[:, None]
+    d = (pts - mean[:, None, :]) * wv
+    sxx = np.sum(d[..., 0] ** 2, axis=1)
+    syy = np.sum(d[..., 1] ** 2, axis=1)
+    sxy = np.sum(d[..., 0] * d[..., 1], axis=1)
+    # the smaller eigenvector of the scatter matrix is the normal; the ratio of eigenvalues says how line-like
+    tr, det = sxx + syy, sxx * syy - sxy * sxy
+    disc = np.sqrt(np.maximum(tr * tr / 4 - det, 0.0))
+    lmin, lmax = tr / 2 - disc, tr / 2 + disc
+    nx, ny = sxy, lmin - sxx
+    bad = np.hypot(nx, ny) < 1e-12
+    nx, ny = np.where(bad, lmin - syy, nx), np.where(bad, sxy, ny)
+    norm = np.hypot(nx, ny)
+    # a neighbourhood spread over more than a few beams' spacing at this range is a corner or a gap
+    spread = np.sqrt(np.maximum(lmax, 0.0) / np.maximum(cnt, 1))
+    line = (cnt >= k + 2) & (lmin <= 0.01 * np.maximum(lmax, 1e-12)) & (spread < 0.1 + 0.05 * ranges)
+    good = ok & line & (norm > 0)
+    nx, ny = nx / np.where(norm > 0, norm, 1), ny / np.where(norm > 0, norm, 1)
+    flip = (nx * xy[:, 0] + ny * xy[:, 1]) > 0
+    nx, ny = np.where(flip, -nx, nx), np.where(flip, -ny, ny)
+    out[good, 0], out[good, 1] = nx[good], ny[good]
+    return out
