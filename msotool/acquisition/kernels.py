@@ -248,3 +248,66 @@ def _scatter(
         syy += dy**2
         sxy += dx * dy
     return sxx, syy, sxy
+
+
+@njit(cache=True)
+def grid_index(xy: np.ndarray, cell_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
+    """A bucket grid over points [M, 2]: (point order by cell, each cell's first position in that order
+    [cells + 1], the lower-left corner, columns, rows)."""
+    lo = np.array([xy[:, 0].min(), xy[:, 1].min()]) if xy.shape[0] else np.zeros(2)
+    hi = np.array([xy[:, 0].max(), xy[:, 1].max()]) if xy.shape[0] else np.zeros(2)
+    nx = int((hi[0] - lo[0]) / cell_m) + 1
+    ny = int((hi[1] - lo[1]) / cell_m) + 1
+    cell = np.empty(xy.shape[0], np.int64)
+    for i in range(xy.shape[0]):
+        cx = min(int((xy[i, 0] - lo[0]) / cell_m), nx - 1)
+        cy = min(int((xy[i, 1] - lo[1]) / cell_m), ny - 1)
+        cell[i] = cy * nx + cx
+    order = np.argsort(cell, kind="mergesort")
+    start = np.zeros(nx * ny + 1, np.int64)
+    for i in range(xy.shape[0]):
+        start[cell[i] + 1] += 1
+    for c in range(nx * ny):
+        start[c + 1] += start[c]
+    return order, start, lo, nx, ny
+
+
+@njit(cache=True)
+def nearest(
+    xy: np.ndarray,
+    order: np.ndarray,
+    start: np.ndarray,
+    lo: np.ndarray,
+    nx: int,
+    ny: int,
+    cell_m: float,
+    queries: np.ndarray,
+    max_d: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each query's nearest point closer than ``max_d`` (strictly): (distances, inf where none; indices,
+    M where none), as scipy's ``cKDTree.query(queries, distance_upper_bound=max_d)`` answers."""
+    m = xy.shape[0]
+    dist = np.full(queries.shape[0], np.inf)
+    idx = np.full(queries.shape[0], m, np.int64)
+    bound = max_d * max_d
+    for q in range(queries.shape[0]):
+        px, py = queries[q, 0], queries[q, 1]
+        if not (np.isfinite(px) and np.isfinite(py)):
+            continue
+        c0 = max(int(np.floor((px - max_d - lo[0]) / cell_m)), 0)
+        c1 = min(int(np.floor((px + max_d - lo[0]) / cell_m)), nx - 1)
+        r0 = max(int(np.floor((py - max_d - lo[1]) / cell_m)), 0)
+        r1 = min(int(np.floor((py + max_d - lo[1]) / cell_m)), ny - 1)
+        best, bi = bound, m
+        for r in range(r0, r1 + 1):
+            for c in range(c0, c1 + 1):
+                cell = r * nx + c
+                for k in range(start[cell], start[cell + 1]):
+                    i = order[k]
+                    dx, dy = px - xy[i, 0], py - xy[i, 1]
+                    d2 = dx * dx + dy * dy
+                    if d2 < best or (d2 == best and bi < m and i < bi):
+                        best, bi = d2, i
+        if bi < m:
+            dist[q], idx[q] = np.sqrt(best), bi
+    return dist, idx

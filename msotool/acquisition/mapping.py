@@ -117,8 +117,18 @@ class LogOddsMap:
         if len(sensor_poses) == 0:
             return
         length, hit = beam_endpoints(ranges_m, range_min_m, range_max_m, self.settings.no_return_clear_m)
+        boxes, polygons, hu, hv = self._footprints(sensor_poses, angles_rad, length, hit)
+        for j in range(len(sensor_poses)):
+            self._update(boxes[j], polygons[j], hv[j][hit[j]], hu[j][hit[j]])
+        self.scans += len(sensor_poses)
+
+    def _footprints(
+        self, sensor_poses: np.ndarray, angles_rad: np.ndarray, length: np.ndarray, hit: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per scan, after growing the grid to hold them all: its box (v0, v1, u0, u1) int64 [N, 4], its
+        visibility polygon in 1/16 cells of the box int32 [N, beams + 1, 2] and its beams' hit cells in
+        the box (hu, hv) [N, beams]."""
         res = self.resolution_m
-        sx, sy = sensor_poses[:, 0:1], sensor_poses[:, 1:2]
         a = angles_rad[None, :] + sensor_poses[:, 2:3]
         ca, sa = np.cos(a), np.sin(a)
         lc = length / res  # end points in cells from the sensor
@@ -138,12 +148,11 @@ class LogOddsMap:
             float((py + hi_v * res).max()),
         )
         ox, oy = self.origin_xy
-        su = (sx[:, 0] - ox) / res
-        sv = (sy[:, 0] - oy) / res
+        su = (px - ox) / res
+        sv = (py - oy) / res
         u0 = (su + lo_u).astype(np.int64)  # positive: the grid holds the box with a margin
         v0 = (sv + lo_v).astype(np.int64)
-        u1 = (su + hi_u).astype(np.int64) + 1
-        v1 = (sv + hi_v).astype(np.int64) + 1
+        boxes = np.column_stack([v0, (sv + hi_v).astype(np.int64) + 1, u0, (su + hi_u).astype(np.int64) + 1])
         cu += (su - u0)[:, None]  # relative to each scan's box corner
         cv += (sv - v0)[:, None]
         # the polygon's edges join neighbouring end points, i.e. they run along the walls: pulled back
@@ -156,23 +165,20 @@ class LogOddsMap:
         pts[:, 0, 1] = (sv - v0 - 0.5) * 16.0
         pts[:, 1:, 0] = (cu - back * ca - 0.5) * 16.0
         pts[:, 1:, 1] = (cv - back * sa - 0.5) * 16.0
-        hu = (cu + du).astype(np.intp)
-        hv = (cv + dv).astype(np.intp)
+        return boxes, pts, (cu + du).astype(np.intp), (cv + dv).astype(np.intp)
+
+    def _update(self, box: np.ndarray, polygon: np.ndarray, hv: np.ndarray, hu: np.ndarray) -> None:
+        """One scan: a miss in every cell of its polygon that no beam hit, then a hit in the hit cells."""
         st = self.settings
-        miss = (float(st.logodds_miss), 0.0, 0.0, 0.0)
-        lmin, lmax, lhit = float(st.logodds_min), np.float32(st.logodds_max), np.float32(st.logodds_hit)
-        for j in range(n):
-            mask = np.zeros((int(v1[j] - v0[j]), int(u1[j] - u0[j])), dtype=np.uint8)
-            cv2.fillPoly(mask, [pts[j]], 1, cv2.LINE_8, _SHIFT)
-            h = hit[j]
-            hvj, huj = hv[j][h], hu[j][h]
-            mask[hvj, huj] = 0  # a hit wins over a miss in the same cell
-            box = self.logodds[v0[j] : v1[j], u0[j] : u1[j]]  # a view: cv2 updates it in place
-            cv2.add(box, miss, dst=box, mask=mask)
-            cv2.max(box, lmin, dst=box)
-            # fancy assignment: a cell hit by several beams is updated once
-            box[hvj, huj] = np.minimum(box[hvj, huj] + lhit, lmax)
-        self.scans += n
+        v0, v1, u0, u1 = (int(b) for b in box)
+        mask = np.zeros((v1 - v0, u1 - u0), dtype=np.uint8)
+        cv2.fillPoly(mask, [polygon], 1, cv2.LINE_8, _SHIFT)
+        mask[hv, hu] = 0  # a hit wins over a miss in the same cell
+        cells = self.logodds[v0:v1, u0:u1]  # a view: cv2 updates it in place
+        cv2.add(cells, (float(st.logodds_miss), 0.0, 0.0, 0.0), dst=cells, mask=mask)
+        cv2.max(cells, float(st.logodds_min), dst=cells)
+        # fancy assignment: a cell hit by several beams is updated once
+        cells[hv, hu] = np.minimum(cells[hv, hu] + np.float32(st.logodds_hit), np.float32(st.logodds_max))
 
     # -- output ---------------------------------------------------------------------------------------
     def cells(self, logodds: np.ndarray | None = None) -> np.ndarray:

@@ -15,13 +15,13 @@ from functools import cached_property
 
 import cv2
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .. import se2
 from . import kernels
 
 FIELD_MARGIN_M = 2.0  # the field extends this far beyond the points (a scan seen from a little farther)
 BLOCK = 4  # fine cells per coarse cell of the branch-and-bound search, along each axis
+INDEX_CELLS = 2  # the nearest-neighbour buckets' side, in map cells (a third of ICP's first correspondence bound)
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,24 @@ class LikelihoodField:
         return np.clip(row, 0, h - 1), np.clip(col, 0, w - 1)
 
 
+class PointIndex:
+    """The nearest-neighbour index ICP associates with: a bucket grid of ``cell_m`` cells (the local map's
+    points cover a few rooms, so a query looks at a few buckets). ``query`` answers as scipy's
+    ``cKDTree.query(points, distance_upper_bound=d)`` does, without a tree to build for every map."""
+
+    def __init__(self, xy: np.ndarray, cell_m: float) -> None:
+        self.xy = np.ascontiguousarray(xy, dtype=np.float64)
+        self.cell_m = float(cell_m)
+        self._order, self._start, self._lo, self._nx, self._ny = kernels.grid_index(self.xy, self.cell_m)
+
+    def query(self, points: np.ndarray, distance_upper_bound: float) -> tuple[np.ndarray, np.ndarray]:
+        """(distances, indices) of each point's nearest indexed point closer than the bound (inf and
+        ``len(xy)`` where none is)."""
+        q = np.ascontiguousarray(points, dtype=np.float64)
+        idx = (self._order, self._start, self._lo, self._nx, self._ny, self.cell_m)
+        return kernels.nearest(self.xy, *idx, q, float(distance_upper_bound))
+
+
 @dataclass(frozen=True)
 class ScanPoints:
     """One scan's returns in the base frame, with unit surface normals (NaN where none could be fit)."""
@@ -73,7 +91,7 @@ class LocalMap:
         self.field_sigma_m = field_sigma_m
         self._scans: deque[ScanPoints] = deque(maxlen=max_scans)
         self._field: LikelihoodField | None = None
-        self._tree: tuple[cKDTree, np.ndarray, np.ndarray] | None = None
+        self._tree: tuple[PointIndex, np.ndarray, np.ndarray] | None = None
 
     def __len__(self) -> int:
         return sum(len(s) for s in self._scans)
@@ -93,12 +111,12 @@ class LocalMap:
             self._field = _likelihood_field(self.points()[0], self.resolution_m, self.field_sigma_m)
         return self._field
 
-    def tree(self) -> tuple[cKDTree, np.ndarray, np.ndarray]:
-        """A k-d tree over the points that have a normal, with those points and normals."""
+    def tree(self) -> tuple[PointIndex, np.ndarray, np.ndarray]:
+        """A nearest-neighbour index over the points that have a normal, with those points and normals."""
         if self._tree is None:
             xy, normals = self.points()
             ok = np.isfinite(normals[:, 0])
-            self._tree = (cKDTree(xy[ok]), xy[ok], normals[ok])
+            self._tree = (PointIndex(xy[ok], INDEX_CELLS * self.resolution_m), xy[ok], normals[ok])
         return self._tree
 
 
