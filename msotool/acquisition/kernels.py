@@ -311,3 +311,41 @@ def nearest(
         if bi < m:
             dist[q], idx[q] = np.sqrt(best), bi
     return dist, idx
+
+
+@njit(cache=True)
+def point_to_line(
+    p: np.ndarray,
+    j: np.ndarray,
+    ok: np.ndarray,
+    mxy: np.ndarray,
+    mnor: np.ndarray,
+    x: np.ndarray,
+    huber_m: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Point-to-line ICP's Huber-weighted normal equations for the points ``p`` [N, 2] (at pose ``x``)
+    matched (where ``ok``) to the map points ``mxy[j]`` with normals ``mnor[j]``: (residuals, weights and
+    points of the matched [M], the Gauss-Newton matrix JᵀWJ [3, 3], JᵀWr [3]). Sums in point order, so
+    they differ from BLAS's in the last bits."""
+    m = 0
+    for i in range(p.shape[0]):
+        m += 1 if ok[i] else 0
+    r, w, pk = np.empty(m), np.empty(m), np.empty((m, 2))
+    hess, grad = np.zeros((3, 3)), np.zeros(3)
+    jac = np.empty(3)
+    k = 0
+    for i in range(p.shape[0]):
+        if not ok[i]:
+            continue
+        n0, n1, px, py = mnor[j[i], 0], mnor[j[i], 1], p[i, 0], p[i, 1]
+        ri = n0 * (px - mxy[j[i], 0]) + n1 * (py - mxy[j[i], 1])
+        wi = min(1.0, huber_m / max(abs(ri), 1e-12))
+        jac[0], jac[1], jac[2] = n0, n1, n1 * (px - x[0]) - n0 * (py - x[1])
+        for a in range(3):
+            wa = jac[a] * wi
+            grad[a] += wa * ri
+            for b in range(3):
+                hess[a, b] += wa * jac[b]
+        r[k], w[k], pk[k, 0], pk[k, 1] = ri, wi, px, py
+        k += 1
+    return r, w, pk, hess, grad

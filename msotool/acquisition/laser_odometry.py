@@ -19,6 +19,7 @@ import numpy as np
 from .. import se2
 from ..config import ScanMatchSettings
 from ..model import Pose2D, Scans
+from . import kernels
 from .correlative import SearchWindow, search
 from .submap import LocalMap, ScanPoints, scan_points
 
@@ -112,12 +113,8 @@ def icp(
         ok = np.isfinite(d)
         if int(ok.sum()) < settings.min_inliers:
             return fail
-        q, n, pk = mxy[j[ok]], mnor[j[ok]], p[ok]
-        r = np.einsum("ij,ij->i", n, pk - q)
-        jac = np.column_stack([n[:, 0], n[:, 1], n[:, 1] * (pk[:, 0] - x[0]) - n[:, 0] * (pk[:, 1] - x[1])])
-        w = np.minimum(1.0, HUBER_M / np.maximum(np.abs(r), 1e-12))
-        hess = (jac * w[:, None]).T @ jac
-        step = -np.linalg.solve(hess + 1e-9 * np.eye(3), (jac * w[:, None]).T @ r)
+        r, w, pk, hess, grad = kernels.point_to_line(p, j, ok, mxy, mnor, x, HUBER_M)
+        step = -np.linalg.solve(hess + 1e-9 * np.eye(3), grad)
         x += step
         if np.abs(step).max() < CONVERGED:
             break
