@@ -133,3 +133,11 @@ def test_normal_equations_match_numpys(captured: dict[str, list]) -> None:
         scale = max(float(np.abs(hess).max()), 1e-300)
         np.testing.assert_allclose(got[3], hess, rtol=1e-9, atol=1e-9 * scale)
         np.testing.assert_allclose(got[4], grad, rtol=1e-9, atol=1e-9 * max(float(np.abs(grad).max()), 1e-300))
+
+
+def test_percentile95_is_numpys() -> None:
+    rng = np.random.default_rng(3)
+    for n in range(1, 400):
+        v = rng.random(n) * rng.choice([1e-3, 1.0, 30.0])
+        v[: n // 5] = v[0]  # repeated values
+        assert np.float64(correlative.percentile95(v)).tobytes() == np.float64(np.percentile(v, 95)).tobytes()

@@ -39,8 +39,20 @@ class Correlation:
 
 def yaw_step(points_xy: np.ndarray, resolution_m: float) -> float:
     """The yaw step that moves the far points (95th percentile of range) by one cell."""
-    far = float(np.percentile(np.hypot(points_xy[:, 0], points_xy[:, 1]), 95)) if len(points_xy) else 1.0
+    far = percentile95(np.hypot(points_xy[:, 0], points_xy[:, 1])) if len(points_xy) else 1.0
     return min(MAX_YAW_STEP_RAD, resolution_m / max(far, resolution_m))
+
+
+def percentile95(values: np.ndarray) -> float:
+    """``np.percentile(values, 95)`` (its linear method, to the bit) without its general machinery, which
+    took as long as the search itself."""
+    s = np.sort(values)
+    at = (len(s) - 1) * 0.95
+    if at >= len(s) - 1:
+        return float(s[-1])
+    i = math.floor(at)
+    a, b, g = s[i], s[i + 1], at - i
+    return float(b - (b - a) * (1 - g) if g >= 0.5 else a + (b - a) * g)
 
 
 def search(

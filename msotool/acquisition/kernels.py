@@ -349,3 +349,23 @@ def point_to_line(
         r[k], w[k], pk[k, 0], pk[k, 1] = ri, wi, px, py
         k += 1
     return r, w, pk, hess, grad
+
+
+def _warm() -> None:
+    """Load every kernel's compiled code now (from the cache; compiled on a machine's first run): the
+    acquisition workers are forked from a process that imported this module, so they inherit it rather
+    than each loading it on its first scan."""
+    xy = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.1], [3.0, 0.0], [4.0, 0.1], [5.0, 0.0]])
+    ok = np.ones(len(xy), dtype=np.bool_)
+    beam_normals(xy, ok, np.ones(len(xy)), 2)
+    index = grid_index(xy, 0.5)
+    _, j = nearest(xy, *index, 0.5, xy, 0.3)
+    point_to_line(xy, j, ok, xy, xy, np.zeros(3), 0.05)
+    vals = np.ones((8, 8), np.float32)
+    cells = np.zeros((1, len(xy)), np.int64)
+    coarse = np.array([-4, 0], np.int64)
+    bound = search_bounds(vals, cells, cells, coarse, np.ones(1), np.ones(2))
+    search_refine(vals, cells, cells, coarse, np.ones(1), np.ones(8), bound, np.arange(4), 4)
+
+
+_warm()
