@@ -58,7 +58,13 @@ def capture(n_scans: int) -> tuple[dict[str, list], object]:
     laser_odometry.search, laser_odometry.icp = spy_search, spy_icp
     try:
         laser_odometry.laser_odometry(
-            log.scans, np.arange(n_scans), (0.0, 0.0, 0.0), settings.acquisition.scanmatch, 0.05, None, Counter()
+            log.scans,
+            np.arange(n_scans),
+            (0.0, 0.0, 0.0),
+            settings.acquisition.scanmatch,
+            0.05,
+            None,
+            Counter(),
         )
     finally:
         laser_odometry.search, laser_odometry.icp = search, icp
@@ -76,7 +82,9 @@ def per_call(fn: Callable[[], object], calls: int, repeats: int) -> float:
 
 
 def kernel_rows(cases: dict[str, list], scans: object, repeats: int) -> list[tuple[str, float, float]]:
-    search = [(f, p, g, w.linear_m, w.angular_rad, yaw_step(p, f.resolution_m)) for f, p, g, w in cases["search"]]
+    search = [
+        (f, p, g, w.linear_m, w.angular_rad, yaw_step(p, f.resolution_m)) for f, p, g, w in cases["search"]
+    ]
     beams = []
     for i in range(len(cases["icp"])):
         r = np.asarray(scans.ranges[i], np.float64)  # type: ignore[attr-defined]
@@ -105,7 +113,9 @@ def kernel_rows(cases: dict[str, list], scans: object, repeats: int) -> list[tup
         for p, j, ok, mxy, mnor, x in matched:
             q, n, pk = mxy[j[ok]], mnor[j[ok]], p[ok]
             r = np.einsum("ij,ij->i", n, pk - q)
-            jac = np.column_stack([n[:, 0], n[:, 1], n[:, 1] * (pk[:, 0] - x[0]) - n[:, 0] * (pk[:, 1] - x[1])])
+            jac = np.column_stack(
+                [n[:, 0], n[:, 1], n[:, 1] * (pk[:, 0] - x[0]) - n[:, 0] * (pk[:, 1] - x[1])]
+            )
             w = np.minimum(1.0, laser_odometry.HUBER_M / np.maximum(np.abs(r), 1e-12))
             _ = (jac * w[:, None]).T @ jac, (jac * w[:, None]).T @ r
 
@@ -129,7 +139,9 @@ def kernel_rows(cases: dict[str, list], scans: object, repeats: int) -> list[tup
             "ICP normal equations",
             per_call(normal_numpy, len(matched), repeats),
             per_call(
-                lambda: [kernels.point_to_line(*m, laser_odometry.HUBER_M) for m in matched], len(matched), repeats
+                lambda: [kernels.point_to_line(*m, laser_odometry.HUBER_M) for m in matched],
+                len(matched),
+                repeats,
             ),
         ),
     ]
@@ -186,7 +198,9 @@ def main() -> None:
     print(f"\n{'kernel':38s} {'numpy µs':>10s} {'compiled µs':>12s} {'speed-up':>9s}")
     for name, slow, fast in kernel_rows(cases, scans, args.repeats):
         print(f"{name:38s} {slow:10.1f} {fast:12.1f} {slow / fast:8.1f} ×")
-    print(f"\ngrid update (integrate_batch, 64 scans a batch): {grid_update(scans, args.repeats):.0f} scans/s")
+    print(
+        f"\ngrid update (integrate_batch, 64 scans a batch): {grid_update(scans, args.repeats):.0f} scans/s"
+    )
     ev, paths = world(args.world)
     s = per_call(lambda: apply_mlif(ev, paths, LayerSettings()), 1, args.repeats) * 1e-6
     print(f"MLIF, all layers, {args.world} × {args.world} cells, 3 robots: {s:.3f} s CPU")

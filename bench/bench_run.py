@@ -1,6 +1,7 @@
 """`msotool run` against the floor of merely reading the same recordings, on this machine.
 
     python3 bench/bench_run.py [SESSION] [--repeats N] [--robots 3,5,7] [--durations 900,1800,3600]
+                               [--sim-cache DIR] [--no-main]
 
 SESSION (default ``sample_logs/office3``): prints, from one run of this command,
 
@@ -13,7 +14,10 @@ SESSION (default ``sample_logs/office3``): prints, from one run of this command,
 - the same with ``--workers 1`` (one core) for the parallel speed-up;
 - a scaling table over robot counts (``msotool simulate office5 --robots N``, building7 above 5;
   ``--robots ''`` skips it)
-  and, with ``--durations``, over session lengths (``msotool simulate office3 --duration S``: long).
+  and, with ``--durations``, over session lengths (``msotool simulate office3 --duration S``: long;
+  ``--sim-cache DIR`` keeps the simulated sessions for the next run, ``--no-main`` skips the rest).
+
+The compiled kernels against their numpy references, and MLIF on a large world: bench/bench_kernels.py.
 
 Wall times on a shared machine measure the neighbours too: the load average is printed with them.
 """
@@ -190,14 +194,15 @@ def print_run(label: str, run: dict[str, Any], floor: float) -> None:
     )
 
 
-def scaling(rows: list[tuple[str, list[str]]], repeats: int, tmp: Path) -> None:
-    """Simulate each session, then time its run: one table row each."""
+def scaling(rows: list[tuple[str, list[str]]], repeats: int, tmp: Path, cache: Path | None) -> None:
+    """Simulate each session (or take it from ``cache``), then time its run: one table row each."""
     print(f"\n{'session':28s} {'floor s':>8s} {'wall s':>8s} {'× floor':>8s} {'× real':>8s} {'RSS MB':>7s}")
     for i, (label, sim_args) in enumerate(rows):
-        sess = tmp / f"sim{i}"
-        timed_command(
-            [sys.executable, "-m", "msotool", "-q", "simulate", *sim_args, "-o", str(sess), "--force"]
-        )
+        sess = (cache / "_".join(sim_args)) if cache is not None else tmp / f"sim{i}"
+        if not (sess / "simulation.yaml").is_file():
+            timed_command(
+                [sys.executable, "-m", "msotool", "-q", "simulate", *sim_args, "-o", str(sess), "--force"]
+            )
         run, floor = best_of(sess, tmp / f"out{i}", repeats)
         rt = run["robots"] * run["duration"] / run["wall"]
         print(
@@ -213,22 +218,15 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=2, help="runs per figure (best is kept)")
     ap.add_argument("--robots", default="3,5,7", help="robot counts of the scaling table ('' skips it)")
     ap.add_argument("--durations", default="", help="session lengths, s, e.g. 900,1800,3600 (long)")
+    ap.add_argument("--sim-cache", type=Path, help="keep the simulated sessions here and reuse them")
+    ap.add_argument("--no-main", action="store_true", help="only the scaling tables")
     args = ap.parse_args()
     session = Path(args.session)
     print(f"machine: {os.cpu_count()} cores, Python {sys.version.split()[0]}, load {_load()}")
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        _, n = read_floor(recordings(session))  # warm the page cache and the typestore
-        run, floor = best_of(session, tmp / "out", args.repeats)
-        print(f"read floor: {floor:.3f} s ({n} messages of {len(recordings(session))} recordings)")
-        print_run(f"msotool run {session.name}", run, floor)
-        serial, _ = best_of(session, tmp / "out", args.repeats, ("--workers", "1"))
-        print_run(f"msotool run {session.name} --workers 1", serial, floor)
-        print(
-            f"  parallel speed-up {serial['wall'] / run['wall']:.2f} × "
-            f"(acquisition {serial['timings']['acquisition'] / run['timings']['acquisition']:.2f} ×)"
-        )
-        print_acquisition_bound(session)
+        if not args.no_main:
+            main_figures(session, tmp, args.repeats)
         robots = [int(r) for r in args.robots.split(",") if r.strip()]
         # the office world holds at most 5 robots; building7's world holds 7
         worlds = {r: "office5" if r <= 5 else "building7" for r in robots}
@@ -237,7 +235,22 @@ def main() -> None:
             (f"office3 --duration {s}", ["office3", "--duration", s]) for s in args.durations.split(",") if s
         ]
         if rows:
-            scaling(rows, args.repeats, tmp)
+            scaling(rows, args.repeats, tmp, args.sim_cache)
+
+
+def main_figures(session: Path, tmp: Path, repeats: int) -> None:
+    """The read floor, the run (default and one worker) and the acquisition's parallel bound."""
+    _, n = read_floor(recordings(session))  # warm the page cache and the typestore
+    run, floor = best_of(session, tmp / "out", repeats)
+    print(f"read floor: {floor:.3f} s ({n} messages of {len(recordings(session))} recordings)")
+    print_run(f"msotool run {session.name}", run, floor)
+    serial, _ = best_of(session, tmp / "out", repeats, ("--workers", "1"))
+    print_run(f"msotool run {session.name} --workers 1", serial, floor)
+    print(
+        f"  parallel speed-up {serial['wall'] / run['wall']:.2f} × "
+        f"(acquisition {serial['timings']['acquisition'] / run['timings']['acquisition']:.2f} ×)"
+    )
+    print_acquisition_bound(session)
 
 
 if __name__ == "__main__":

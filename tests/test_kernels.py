@@ -98,7 +98,10 @@ def test_beam_normals_edge_cases(beams: int) -> None:
     ranges[::7] = np.nan
     ok = np.isfinite(ranges)
     r = np.where(ok, ranges, 0.0)
-    for xy in (np.column_stack([r * np.cos(angles), r * np.sin(angles)]), np.column_stack([r, np.ones(beams)])):
+    for xy in (
+        np.column_stack([r * np.cos(angles), r * np.sin(angles)]),
+        np.column_stack([r, np.ones(beams)]),
+    ):
         got = kernels.beam_normals(xy, ok, r, NORMAL_HALF)
         assert same_bits(got, naive.beam_normals(xy, ok, r))
     assert beams < 90 or np.isfinite(got).any()  # the walls of the dense scans are fitted
@@ -125,14 +128,18 @@ def test_normal_equations_match_numpys(captured: dict[str, list]) -> None:
         ok = np.isfinite(d)
         q, n, pk = mxy[j[ok]], mnor[j[ok]], p[ok]
         r = np.einsum("ij,ij->i", n, pk - q)
-        jac = np.column_stack([n[:, 0], n[:, 1], n[:, 1] * (pk[:, 0] - init[0]) - n[:, 0] * (pk[:, 1] - init[1])])
+        jac = np.column_stack(
+            [n[:, 0], n[:, 1], n[:, 1] * (pk[:, 0] - init[0]) - n[:, 0] * (pk[:, 1] - init[1])]
+        )
         w = np.minimum(1.0, laser_odometry.HUBER_M / np.maximum(np.abs(r), 1e-12))
         hess, grad = (jac * w[:, None]).T @ jac, (jac * w[:, None]).T @ r
         got = kernels.point_to_line(p, j, ok, mxy, mnor, init, laser_odometry.HUBER_M)
         assert same_bits(got[0], r) and same_bits(got[1], w) and same_bits(got[2], pk)
         scale = max(float(np.abs(hess).max()), 1e-300)
         np.testing.assert_allclose(got[3], hess, rtol=1e-9, atol=1e-9 * scale)
-        np.testing.assert_allclose(got[4], grad, rtol=1e-9, atol=1e-9 * max(float(np.abs(grad).max()), 1e-300))
+        np.testing.assert_allclose(
+            got[4], grad, rtol=1e-9, atol=1e-9 * max(float(np.abs(grad).max()), 1e-300)
+        )
 
 
 def test_percentile95_is_numpys() -> None:

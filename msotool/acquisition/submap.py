@@ -21,7 +21,9 @@ from . import kernels
 
 FIELD_MARGIN_M = 2.0  # the field extends this far beyond the points (a scan seen from a little farther)
 BLOCK = 4  # fine cells per coarse cell of the branch-and-bound search, along each axis
-INDEX_CELLS = 2  # the nearest-neighbour buckets' side, in map cells (a third of ICP's first correspondence bound)
+INDEX_CELLS = (
+    2  # the nearest-neighbour buckets' side, in map cells (a third of ICP's first correspondence bound)
+)
 
 
 @dataclass(frozen=True)
