@@ -10,7 +10,8 @@ SESSION (default ``sample_logs/office3``): prints, from one run of this command,
 - ``msotool run SESSION -o OUT --force`` as a user types it (a new process, best of N by wall time):
   its wall time, each ``timings_s`` stage's share of it, wall / floor, the pipeline alone
   (read to metrics) / floor, the real-time factor (robots × session length / wall) and the peak RSS
-  of the run's processes together (the main process and its acquisition workers);
+  of the run's processes together (the main process and its acquisition workers; PSS, so the pages
+  they share count once);
 - the same with ``--workers 1`` (one core) for the parallel speed-up;
 - a scaling table over robot counts (``msotool simulate office5 --robots N``, building7 above 5;
   ``--robots ''`` skips it)
@@ -63,7 +64,7 @@ def read_floor(paths: list[Path]) -> tuple[float, int]:
 
 
 def _tree_rss(root: int) -> int:
-    """Resident bytes of ``root`` and all its descendants now (from /proc)."""
+    """Resident bytes (PSS) of ``root`` and all its descendants now (from /proc)."""
     parent: dict[int, int] = {}
     for entry in os.scandir("/proc"):
         if entry.name.isdigit():
@@ -77,13 +78,23 @@ def _tree_rss(root: int) -> int:
         more = {p for p, pp in parent.items() if pp in tree} - tree
         tree |= more
         grew = bool(more)
-    rss = 0
-    for pid in tree:
-        try:
-            rss += int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * PAGE
-        except (OSError, ValueError, IndexError):
-            continue
-    return rss
+    return sum(_resident(pid) for pid in tree)
+
+
+def _resident(pid: int) -> int:
+    """Bytes resident in ``pid``, its pages shared with other processes counted by their share (PSS: the
+    acquisition workers share the fork server's pages, numba's compiled code among them, and RSS summed
+    over the processes would count those once per process); RSS where PSS cannot be read."""
+    try:
+        for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+            if line.startswith("Pss:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * PAGE
+    except (OSError, ValueError, IndexError):
+        return 0
 
 
 def timed_command(args: list[str]) -> tuple[float, int]:

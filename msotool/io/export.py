@@ -21,15 +21,16 @@ from __future__ import annotations
 import io
 import json
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
 from ..model import EventKind, Grid, Pose2D, RobotResult, RunResult, Trajectory
 from ..se2 import compose
-from .atomic import write_bytes
+from .atomic import atomic_open
 from .rosmsg import GRID, PATH, SCAN, TF, Messages, ns_of_s
 
 WORLD_FRAME = "map"
@@ -86,32 +87,42 @@ def base_frame(r: RobotResult) -> str:
     return f"{r.name}/{BASE_FRAMES[0]}"
 
 
-# (log time ns, topic, type, message, latched): what session.mcap holds, before it is sorted by time
-Item = tuple[int, str, str, Any, bool]
+# (log time ns, topic, type, the message's maker, latched): what session.mcap holds, before it is sorted by
+# time. Each message is made only when it is written, then dropped: made all at once they were the largest
+# thing a run held (a path message holds every pose so far, so their poses grow with the square of the
+# session's length: 2.4 GB for a 30-minute 3-robot session).
+Item = tuple[int, str, str, Callable[[], Any], bool]
 
 
 def _robot_items(m: Messages, r: RobotResult, end_s: float) -> Iterator[Item]:
     placed = r.frame.placed
     frame_id = WORLD_FRAME if placed else f"{r.name}/map"
     pose: Pose2D = r.frame.pose if placed else (0.0, 0.0, 0.0)
+    grid_pose = compose(pose, r.grid.origin)
     yield (
         ns_of_s(end_s),
         f"/{r.name}/map",
         GRID,
-        m.grid(r.grid, ns_of_s(end_s), frame_id, compose(pose, r.grid.origin)),
+        partial(m.grid, r.grid, ns_of_s(end_s), frame_id, grid_pose),
         True,
     )
     base = base_frame(r)
     for t, x, y, yaw in zip(r.ekf.stamps, r.ekf.x, r.ekf.y, r.ekf.yaw, strict=True):
         k = ns_of_s(float(t))
-        yield k, "/tf", TF, m.tf(k, f"{r.name}/map", base, x, y, yaw), False
+        yield k, "/tf", TF, partial(m.tf, k, f"{r.name}/map", base, x, y, yaw), False
     if len(r.ekf):
         cuts = [*np.arange(float(r.ekf.stamps[0]) + PATH_EVERY_S, float(r.ekf.stamps[-1]), PATH_EVERY_S)]
         for t_s in [*cuts, float(r.ekf.stamps[-1])]:
-            upto = r.ekf.stamps <= t_s + 1e-9
-            part = Trajectory(r.ekf.stamps[upto], r.ekf.x[upto], r.ekf.y[upto], r.ekf.yaw[upto])
-            yield ns_of_s(t_s), f"/{r.name}/path", PATH, path_message(m, part, pose, t_s, frame_id), False
+            path = partial(_path_upto, m, r.ekf, pose, t_s, frame_id)
+            yield ns_of_s(t_s), f"/{r.name}/path", PATH, path, False
     yield from _scan_items(m, r)
+
+
+def _path_upto(m: Messages, ekf: Trajectory, pose: Pose2D, t_s: float, frame_id: str) -> Any:
+    """The path message of the fused poses up to ``t_s``."""
+    upto = ekf.stamps <= t_s + 1e-9
+    part = Trajectory(ekf.stamps[upto], ekf.x[upto], ekf.y[upto], ekf.yaw[upto])
+    return path_message(m, part, pose, t_s, frame_id)
 
 
 def _scan_items(m: Messages, r: RobotResult) -> Iterator[Item]:
@@ -129,7 +140,7 @@ def _scan_items(m: Messages, r: RobotResult) -> Iterator[Item]:
             continue
         last = float(t)
         k = ns_of_s(float(t))
-        yield k, f"/{r.name}/scan", SCAN, m.scan(k, frame, ranges, geometry), False
+        yield k, f"/{r.name}/scan", SCAN, partial(m.scan, k, frame, ranges, geometry), False
 
 
 def _static_tf(m: Messages, result: RunResult, stamp_s: float) -> Item:
@@ -141,14 +152,15 @@ def _static_tf(m: Messages, result: RunResult, stamp_s: float) -> Item:
             transforms.append(m.transform(k, WORLD_FRAME, f"{name}/map", *r.frame.pose))
         for t in r.static_tf:
             transforms.append(m.transform(k, _ns(name, t.parent), _ns(name, t.child), t.x, t.y, t.yaw))
-    return k, "/tf_static", TF, m.types[TF](transforms=transforms), True
+    return k, "/tf_static", TF, partial(m.types[TF], transforms=transforms), True
 
 
 def _event_items(m: Messages, result: RunResult) -> Iterator[Item]:
     for e in result.transmission.events:
         k = ns_of_s(result.start_s + e.t_s)
         text = f"{e.kind.value} {e.robot or '-'} " + json.dumps(dict(e.details), sort_keys=True, default=str)
-        msg = m.types[LOG](
+        msg = partial(
+            m.types[LOG],
             stamp=m.stamp(k),
             level=LEVELS.get(e.kind, 20),
             name="msotool.dsct",
@@ -161,7 +173,7 @@ def _event_items(m: Messages, result: RunResult) -> Iterator[Item]:
 
 
 def session_items(result: RunResult) -> list[Item]:
-    """Every message of session.mcap, in time order (ties kept in the order they were made)."""
+    """Every message of session.mcap (its maker), in time order (ties kept in the order they were listed)."""
     m = Messages()
     ends = [float(r.ekf.stamps[-1]) for r in result.robots.values() if len(r.ekf)]
     end_s = max([result.start_s + result.session_duration_s, *ends])
@@ -174,13 +186,12 @@ def session_items(result: RunResult) -> list[Item]:
                 ns_of_s(result.start_s + t_s),
                 "/map",
                 GRID,
-                m.grid(grid, ns_of_s(result.start_s + t_s), WORLD_FRAME),
+                partial(m.grid, grid, ns_of_s(result.start_s + t_s), WORLD_FRAME),
                 True,
             )
         )
-    items.append(
-        (ns_of_s(end_s), "/map", GRID, m.grid(result.global_grid, ns_of_s(end_s), WORLD_FRAME), True)
-    )
+    final = partial(m.grid, result.global_grid, ns_of_s(end_s), WORLD_FRAME)
+    items.append((ns_of_s(end_s), "/map", GRID, final, True))
     for name in sorted(result.robots):
         items.extend(_robot_items(m, result.robots[name], end_s))
     items.extend(_event_items(m, result))
@@ -190,28 +201,34 @@ def session_items(result: RunResult) -> list[Item]:
 
 def session_mcap_bytes(result: RunResult) -> bytes:
     """The bytes of session.mcap for a run."""
+    buf = io.BytesIO()
+    _write_mcap(result, buf)
+    return buf.getvalue()
+
+
+def _write_mcap(result: RunResult, stream: IO[bytes]) -> None:
+    """Write session.mcap's bytes to ``stream``, one message made, serialized and written at a time."""
     from mcap.writer import Writer
 
     from .. import __version__
 
-    buf = io.BytesIO()
-    writer = Writer(buf)
+    writer = Writer(stream)
     writer.start(profile="ros2", library=f"msotool {__version__}")
     m = Messages()
     schemas: dict[str, int] = {}
     channels: dict[str, int] = {}
-    for seq, (log_ns, topic, msgtype, msg, latched) in enumerate(session_items(result)):
+    for seq, (log_ns, topic, msgtype, make, latched) in enumerate(session_items(result)):
         if msgtype not in schemas:
             schemas[msgtype] = writer.register_schema(msgtype, "ros2msg", m.msgdef(msgtype))
         if topic not in channels:
             meta = {"offered_qos_profiles": qos_profiles(latched)}
             channels[topic] = writer.register_channel(topic, "cdr", schemas[msgtype], metadata=meta)
-        data = m.serialize(msg, msgtype)
+        data = m.serialize(make(), msgtype)
         writer.add_message(channels[topic], log_time=log_ns, data=data, publish_time=log_ns, sequence=seq)
     writer.finish()
-    return buf.getvalue()
 
 
 def write_session_mcap(result: RunResult, path: str | Path) -> None:
-    """Write session.mcap atomically."""
-    write_bytes(path, session_mcap_bytes(result))
+    """Write session.mcap atomically (streamed to the file, not assembled in memory first)."""
+    with atomic_open(path, "wb") as fh:
+        _write_mcap(result, fh)
