@@ -26,7 +26,10 @@ from msotool.acquisition.ekf import (
     sane_variances,
 )
 from msotool.acquisition.laser_odometry import (
+    Anchor,
     Match,
+    Tracker,
+    _credible,
     _kept_refinement,
     field_score,
     icp,
@@ -360,6 +363,33 @@ def test_laser_odometry_through_wheels_that_stall_in_a_turn_and_catch_up() -> No
     assert w["laser odometry: implausible wheel motion, searched around the laser's own"] == 0
     err = between(between(truth[0], truth), lo.poses)
     assert np.hypot(err[:, 0], err[:, 1]).max() < 0.02 and np.abs(err[:, 2]).max() < math.radians(0.5)
+
+
+def test_a_yaw_glitch_over_a_long_interval_is_searched_past() -> None:
+    """Logged every 0.5 m, scans are 2 s apart, and a 45° wheel yaw glitch is a plausible turn for that
+    long. The robot turns faster just then (so its steady motion predicts wrong too): nothing fits around
+    either prediction, so every turn the robot could make is searched."""
+    n = 12
+    yaw = np.cumsum(np.where(np.arange(n) == 7, 0.5, 0.05)) - 0.05
+    truth = np.column_stack([1.5 + 0.4 * np.arange(n), 3.0 + np.cumsum(0.4 * np.sin(yaw)), yaw])
+    scans = _scans(np.array([_room_scan(p) for p in truth]), 2.0 * np.arange(n))
+    seed = truth.copy()
+    glitch = np.array([0.0, 0.0, math.radians(45.0)])
+    seed[7:] = compose(compose(seed[6], glitch), between(truth[6], truth[7:]))
+    w: Counter[str] = Counter()
+    lo = laser_odometry(scans, np.arange(n), tuple(OFF), ST, 0.05, seed, w)
+    assert w["laser odometry: no match around the prediction, searched every turn"] == 1
+    assert lo.ok.all()
+    err = between(between(truth[0], truth), lo.poses)
+    assert np.hypot(err[:, 0], err[:, 1]).max() < 0.02 and np.abs(err[:, 2]).max() < math.radians(0.5)
+
+
+def test_a_match_scoring_under_half_the_recent_ones_is_not_credible() -> None:
+    tracker = Tracker(LocalMap(0.05, 30, 0.1), Anchor(np.zeros(3), None, 0.0), np.zeros(3), np.zeros(3))
+    tracker.scores.extend([0.9] * 10)
+    m = Match(np.zeros(3), np.eye(3), True, 100, False)
+    assert not _credible(m, 0.3, tracker) and _credible(m, 0.6, tracker)
+    assert not _credible(Match(np.zeros(3), np.eye(3), False, 0, False), 0.9, tracker)
 
 
 def test_a_failed_match_is_not_the_next_scans_reference() -> None:

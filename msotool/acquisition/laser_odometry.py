@@ -11,8 +11,8 @@ every turn the robot could have made.
 from __future__ import annotations
 
 import math
-from collections import Counter
-from dataclasses import dataclass
+from collections import Counter, deque
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.ndimage import maximum_filter1d
@@ -25,6 +25,7 @@ from .correlative import SearchWindow, search
 from .submap import LikelihoodField, LocalMap, ScanPoints, scan_points
 
 HUBER_M = 0.05
+RECOVERY_SHARE = 0.75  # of the recent matches' median score, that a match found past a glitch must reach
 MAX_PROBE_CELLS = 20  # how far the likelihood field is probed along an unmeasured direction
 ICP_ITERATIONS = 12
 CONVERGED = 1e-5
@@ -72,6 +73,7 @@ class Tracker:
     pose: np.ndarray  # the last scan's pose (its guess, where its match failed)
     last_added: np.ndarray | None = None  # pose of the last scan added to the local map
     unmatched: int = 0  # scans since the anchor whose match failed
+    scores: deque[float] = field(default_factory=lambda: deque(maxlen=20))  # the last matches' scores
 
 
 def plausible_increments(stamps: np.ndarray, poses: np.ndarray, settings: ScanMatchSettings) -> np.ndarray:
@@ -220,12 +222,20 @@ def register_scan(
     guess = hyps[0].guess
     m = Match(guess, np.eye(3) * settings.failure_std_m**2, False, 0, False)
     if len(tracker.local_map) and len(scan) >= settings.min_inliers:
-        field = tracker.local_map.field()
-        found = [search(field, scan.xy, h.guess, h.window) for h in hyps]
-        k = max(range(len(found)), key=lambda i: found[i].score)  # the wheels' on a tie
-        m = icp(tracker.local_map, scan, found[k].pose, guess, settings)
-        m = _kept_refinement(m, found[k].pose, field, scan, settings, warnings)
-        m = _along_the_unmeasured(m, hyps[k], field, scan, settings)
+        m, score = _match(tracker.local_map, scan, hyps, settings, warnings)
+        turn = min(settings.max_turn_rate_rad_s * dt, math.pi)
+        if not _credible(m, score, tracker) and turn > hyps[0].window.angular_rad:
+            # nothing fits around the prediction: a yaw glitch the plausibility test let through (over a
+            # long interval every glitch is plausible); every turn the robot could make is searched, and
+            # taken where it matches better, and as well as the robot's matches usually do (a corridor
+            # turned round matches too, but worse than the right pose would)
+            wide = Hypothesis(guess, SearchWindow(hyps[0].window.linear_m, turn))
+            m_wide, score_wide = _match(tracker.local_map, scan, [wide], settings, warnings)
+            warnings["laser odometry: no match around the prediction, searched every turn"] += 1
+            if _credible(m_wide, score_wide, tracker, RECOVERY_SHARE) and (score_wide > score or not m.ok):
+                m, score = m_wide, score_wide
+        if m.ok:
+            tracker.scores.append(score)
         if not m.ok:
             warnings["laser odometry: match failed"] += 1
         elif m.degenerate:
@@ -243,6 +253,29 @@ def register_scan(
             tracker.local_map.add(scan.moved(tracker.pose))
             tracker.last_added = tracker.pose
     return m
+
+
+def _match(
+    local_map: LocalMap,
+    scan: ScanPoints,
+    hyps: list[Hypothesis],
+    settings: ScanMatchSettings,
+    warnings: Counter[str],
+) -> tuple[Match, float]:
+    """The best correlative match over the hypotheses' windows, refined by ICP, and its score."""
+    field = local_map.field()
+    found = [search(field, scan.xy, h.guess, h.window) for h in hyps]
+    k = max(range(len(found)), key=lambda i: found[i].score)  # the wheels' on a tie
+    m = icp(local_map, scan, found[k].pose, hyps[0].guess, settings)
+    m = _kept_refinement(m, found[k].pose, field, scan, settings, warnings)
+    return _along_the_unmeasured(m, hyps[k], field, scan, settings), found[k].score
+
+
+def _credible(m: Match, score: float, tracker: Tracker, share: float = 0.5) -> bool:
+    """Whether a match is one: ICP converged, and it scores at least ``share`` of the median of the
+    robot's recent matches (a window that did not hold the pose still has a best pose in it)."""
+    recent = tracker.scores
+    return m.ok and (len(recent) < 5 or score >= share * float(np.median(recent)))
 
 
 def _kept_refinement(
