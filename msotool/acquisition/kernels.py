@@ -189,6 +189,8 @@ def search_refine(
     return best, by, bdy, bdx
 
 
+# ruff's C901 (complexity 11 > 10) accepted: one compiled pass over the beams, kept whole so that numba
+# compiles one loop and its sums follow numpy's order (bit-identical to submap's reference)
 @njit(cache=True)
 def beam_normals(xy: np.ndarray, ok: np.ndarray, ranges: np.ndarray, k: int) -> np.ndarray:
     """[N, 2] unit normals (towards the sensor) of a line fitted to the valid beams among each beam's

@@ -219,40 +219,63 @@ def register_scan(
     hyps, used_wheels = hypotheses(tracker, motion, dt, settings)
     if motion is not None and not used_wheels:
         warnings["laser odometry: implausible wheel motion, searched around the laser's own"] += 1
-    guess = hyps[0].guess
-    m = Match(guess, np.eye(3) * settings.failure_std_m**2, False, 0, False)
+    m = Match(hyps[0].guess, np.eye(3) * settings.failure_std_m**2, False, 0, False)
     if len(tracker.local_map) and len(scan) >= settings.min_inliers:
-        m, score = _match(tracker.local_map, scan, hyps, settings, warnings)
-        turn = min(settings.max_turn_rate_rad_s * dt, math.pi)
-        if not _credible(m, score, tracker) and turn > hyps[0].window.angular_rad:
-            # nothing fits around the prediction: a yaw glitch the plausibility test let through (over a
-            # long interval every glitch is plausible); every turn the robot could make is searched, and
-            # taken where it matches better, and as well as the robot's matches usually do (a corridor
-            # turned round matches too, but worse than the right pose would)
-            wide = Hypothesis(guess, SearchWindow(hyps[0].window.linear_m, turn))
-            m_wide, score_wide = _match(tracker.local_map, scan, [wide], settings, warnings)
-            warnings["laser odometry: no match around the prediction, searched every turn"] += 1
-            if _credible(m_wide, score_wide, tracker, RECOVERY_SHARE) and (score_wide > score or not m.ok):
-                m, score = m_wide, score_wide
-        if m.ok:
-            tracker.scores.append(score)
-        if not m.ok:
-            warnings["laser odometry: match failed"] += 1
-        elif m.degenerate:
-            warnings["laser odometry: degenerate geometry (the wheels' motion kept along it)"] += 1
-    tracker.pose = m.pose if m.ok else guess
-    # a failed match tells nothing: the next scans are predicted from the anchor still, for a few scans,
-    # after which the robot is taken where the prediction puts it (the local map would fall behind)
-    tracker.unmatched = 0 if m.ok else tracker.unmatched + 1
-    if m.ok or not len(tracker.local_map) or tracker.unmatched > settings.max_unmatched_scans:
-        if m.ok and dt > 0:
-            tracker.velocity = se2.between(anchor.pose, tracker.pose) / dt
-        tracker.anchor = Anchor(tracker.pose, wheels, stamp)
-        tracker.unmatched = 0
-        if _moved(tracker.last_added, tracker.pose, settings) and len(scan) >= settings.min_inliers:
-            tracker.local_map.add(scan.moved(tracker.pose))
-            tracker.last_added = tracker.pose
+        m = _matched(tracker, scan, hyps, dt, settings, warnings)
+    _advance(tracker, scan, m, hyps[0].guess, Anchor(m.pose, wheels, stamp), settings)
     return m
+
+
+def _matched(
+    tracker: Tracker,
+    scan: ScanPoints,
+    hyps: list[Hypothesis],
+    dt: float,
+    settings: ScanMatchSettings,
+    warnings: Counter[str],
+) -> Match:
+    """The scan's match around the predictions, or past a glitch over every turn the robot could make."""
+    m, score = _match(tracker.local_map, scan, hyps, settings, warnings)
+    turn = min(settings.max_turn_rate_rad_s * dt, math.pi)
+    if not _credible(m, score, tracker) and turn > hyps[0].window.angular_rad:
+        # nothing fits around the prediction: a yaw glitch the plausibility test let through (over a long
+        # interval every glitch is plausible); every turn the robot could make is searched, and taken
+        # where it matches better, and as well as the robot's matches usually do (a corridor turned round
+        # matches too, but worse than the right pose would)
+        wide = Hypothesis(hyps[0].guess, SearchWindow(hyps[0].window.linear_m, turn))
+        m_wide, score_wide = _match(tracker.local_map, scan, [wide], settings, warnings)
+        warnings["laser odometry: no match around the prediction, searched every turn"] += 1
+        if _credible(m_wide, score_wide, tracker, RECOVERY_SHARE) and (score_wide > score or not m.ok):
+            m, score = m_wide, score_wide
+    if m.ok:
+        tracker.scores.append(score)
+        if m.degenerate:
+            warnings["laser odometry: degenerate geometry (the wheels' motion kept along it)"] += 1
+    else:
+        warnings["laser odometry: match failed"] += 1
+    return m
+
+
+def _advance(
+    tracker: Tracker, scan: ScanPoints, m: Match, guess: np.ndarray, here: Anchor, settings: ScanMatchSettings
+) -> None:
+    """Move the tracker to the scan; a matched scan becomes the anchor and joins the local map.
+
+    A failed match tells nothing: the next scans are predicted from the anchor still, for a few scans,
+    after which the robot is taken where the prediction puts it (the local map would fall behind)."""
+    anchor = tracker.anchor
+    tracker.pose = m.pose if m.ok else guess
+    tracker.unmatched = 0 if m.ok else tracker.unmatched + 1
+    if not (m.ok or not len(tracker.local_map) or tracker.unmatched > settings.max_unmatched_scans):
+        return
+    dt = here.stamp - anchor.stamp
+    if m.ok and dt > 0:
+        tracker.velocity = se2.between(anchor.pose, tracker.pose) / dt
+    tracker.anchor = Anchor(tracker.pose, here.wheels, here.stamp)
+    tracker.unmatched = 0
+    if _moved(tracker.last_added, tracker.pose, settings) and len(scan) >= settings.min_inliers:
+        tracker.local_map.add(scan.moved(tracker.pose))
+        tracker.last_added = tracker.pose
 
 
 def _match(

@@ -197,6 +197,33 @@ def unknown_pixel_warning(
     )
 
 
+def _cells(
+    shade: np.ndarray,
+    alpha: np.ndarray | None,
+    mode: str,
+    negate: int,
+    free_thresh: float,
+    occupied_thresh: float,
+) -> np.ndarray:
+    """The image's pixels as OccupancyGrid values by map_io's rules for ``mode`` (rows as in the image)."""
+    occ = shade if negate else 1.0 - shade
+    cells = np.full(shade.shape, -1, dtype=np.int8)
+    if mode == "trinary":
+        cells[occ < free_thresh] = 0
+        cells[occupied_thresh < occ] = 100
+    elif mode == "scale":
+        scaled = np.rint((occ - free_thresh) / (occupied_thresh - free_thresh) * 100.0)
+        cells = np.clip(scaled, -1, 100).astype(np.int8)
+        cells[occ < free_thresh] = 0
+        cells[occupied_thresh < occ] = 100
+        if alpha is not None:
+            cells[alpha < 1.0] = -1
+    else:
+        pct = np.round(shade * 255.0)
+        cells[(pct >= 0) & (pct <= 100)] = pct[(pct >= 0) & (pct <= 100)].astype(np.int8)
+    return cells
+
+
 def load_map(yaml_path: str | Path, max_cells: int = MAX_CELLS, warnings: list[str] | None = None) -> Grid:
     """Load a nav2 map (YAML + image) into a :class:`Grid`, following map_io's rules for every mode.
 
@@ -227,23 +254,10 @@ def load_map(yaml_path: str | Path, max_cells: int = MAX_CELLS, warnings: list[s
     if not image.is_absolute():
         image = yaml_path.parent / image
     shade, alpha = _read_image(image, mode, max_cells)
-    occ = shade if negate else 1.0 - shade
-    cells = np.full(shade.shape, -1, dtype=np.int8)
-    if mode == "trinary":
-        cells[occ < free_thresh] = 0
-        cells[occupied_thresh < occ] = 100
-        if warnings is not None and (w := unknown_pixel_warning(shade, negate, free_thresh, occupied_thresh)):
-            warnings.append(w)
-    elif mode == "scale":
-        scaled = np.rint((occ - free_thresh) / (occupied_thresh - free_thresh) * 100.0)
-        cells = np.clip(scaled, -1, 100).astype(np.int8)
-        cells[occ < free_thresh] = 0
-        cells[occupied_thresh < occ] = 100
-        if alpha is not None:
-            cells[alpha < 1.0] = -1
-    else:
-        pct = np.round(shade * 255.0)
-        cells[(pct >= 0) & (pct <= 100)] = pct[(pct >= 0) & (pct <= 100)].astype(np.int8)
+    cells = _cells(shade, alpha, mode, negate, free_thresh, occupied_thresh)
+    unknown_free = mode == "trinary" and unknown_pixel_warning(shade, negate, free_thresh, occupied_thresh)
+    if warnings is not None and unknown_free:
+        warnings.append(unknown_free)
     return Grid(np.ascontiguousarray(cells[::-1]), resolution, (origin[0], origin[1], origin[2]))
 
 

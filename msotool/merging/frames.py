@@ -82,27 +82,12 @@ def resolve_frames(
     names = sorted(grids)
     if not names:
         return {}
-    frames: dict[str, Frame] = {}
     given: dict[str, Pose2D] = {
         r: (float(known[r][0]), float(known[r][1]), float(known[r][2])) for r in names if r in known
     }
     if settings.frames == "known":
-        for r in names:
-            frames[r] = Frame(given[r], "known", 1.0) if r in given else Frame.unplaced()
-        return frames
-    if settings.frames == "auto":
-        for r, pose in given.items():
-            frames[r] = Frame(pose, "known", 1.0)
-        if settings.refine_known:
-            frames.update(refine_known_frames(grids, frames, settings))
-    if not frames:
-        with_pose = [r for r in names if r in given and grids[r].known_cells > 0]
-        if with_pose:
-            anchor = with_pose[0]
-            frames[anchor] = Frame(given[anchor], "known", 1.0)
-        else:
-            anchor = max(names, key=lambda r: (grids[r].known_cells, -names.index(r)))
-            frames[anchor] = Frame((0.0, 0.0, 0.0), "estimated", 1.0)
+        return {r: Frame(given[r], "known", 1.0) if r in given else Frame.unplaced() for r in names}
+    frames = _starting_frames(grids, names, given, settings)
     todo = [r for r in names if r not in frames]
     if not todo:
         return {r: frames[r] for r in names}
@@ -111,6 +96,37 @@ def resolve_frames(
     anchor = next(r for r in sorted(frames) if frames[r].placed)
     if settings.placement == "joint":
         return cross_check(grids, _joint_frames(grids, frames, todo, settings), anchor, settings)
+    frames.update(_sequential_frames(grids, frames, todo, settings))
+    return cross_check(grids, {r: frames[r] for r in names}, anchor, settings)
+
+
+def _starting_frames(
+    grids: Mapping[str, Grid], names: list[str], given: dict[str, Pose2D], settings: MergingSettings
+) -> dict[str, Frame]:
+    """The frames known before any estimation: the given poses (``auto``), else the anchor alone (the
+    first robot with a known pose and a map, else the largest map, at the origin)."""
+    frames: dict[str, Frame] = {}
+    if settings.frames == "auto":
+        for r, pose in given.items():
+            frames[r] = Frame(pose, "known", 1.0)
+        if settings.refine_known:
+            frames.update(refine_known_frames(grids, frames, settings))
+    if not frames:
+        with_pose = [r for r in names if r in given and grids[r].known_cells > 0]
+        if with_pose:
+            frames[with_pose[0]] = Frame(given[with_pose[0]], "known", 1.0)
+        else:
+            anchor = max(names, key=lambda r: (grids[r].known_cells, -names.index(r)))
+            frames[anchor] = Frame((0.0, 0.0, 0.0), "estimated", 1.0)
+    return frames
+
+
+def _sequential_frames(
+    grids: Mapping[str, Grid], placed: Mapping[str, Frame], todo: list[str], settings: MergingSettings
+) -> dict[str, Frame]:
+    """Place the robots of ``todo`` one at a time, the best-scoring passing one first, each against the
+    merge of those placed so far; the rest unplaced with the reason of their last try."""
+    frames, todo = dict(placed), list(todo)
     last: dict[str, Placement | None] = dict.fromkeys(todo)
     while todo:
         target = max_merge([(grids[r], f.pose) for r, f in frames.items() if f.placed])
@@ -125,7 +141,7 @@ def resolve_frames(
     for r in todo:
         p = last[r]
         frames[r] = Frame.unplaced(0.0 if p is None else round(p.acceptance, 4), _why_not(p, settings))
-    return cross_check(grids, {r: frames[r] for r in names}, anchor, settings)
+    return frames
 
 
 def _joint_frames(

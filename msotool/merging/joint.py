@@ -179,7 +179,13 @@ def grow(
     poses: dict[str, Pose2D], names: list[str], edges: Edges, scores: PairScores, fixed: set[str]
 ) -> dict[str, Pose2D]:
     """Pose the unposed robots greedily (best-scoring candidate first), then improve by ICM sweeps."""
-    poses = dict(poses)
+    return _improve(_greedy(dict(poses), names, edges, scores), edges, scores, fixed)
+
+
+def _greedy(
+    poses: dict[str, Pose2D], names: list[str], edges: Edges, scores: PairScores
+) -> dict[str, Pose2D]:
+    """Add the unposed robots one at a time, the best-scoring candidate pose of any first."""
     while True:
         best: tuple[float, str, Pose2D] | None = None
         for r in names:
@@ -190,9 +196,15 @@ def grow(
                 if s > 0 and (best is None or s > best[0]):
                     best = (s, r, p)
         if best is None:
-            break
+            return poses
         poses[best[1]] = best[2]
-    for _ in range(4):  # iterated conditional modes: each robot to its best candidate given the others
+
+
+def _improve(
+    poses: dict[str, Pose2D], edges: Edges, scores: PairScores, fixed: set[str]
+) -> dict[str, Pose2D]:
+    """Iterated conditional modes: each robot moved to its best candidate given the others."""
+    for _ in range(4):
         changed = False
         for r in sorted(poses):
             if r in fixed:
