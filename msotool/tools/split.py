@@ -7,8 +7,9 @@ The run is cut into overlapping stretches (fractions of its scan time span); str
   robots explore in parallel; the stretches were driven one after the other);
 - each robot's wheel odometry restarts at (0, 0, 0) at its first scan (interpolated there);
 - ground truth stays in the world frame (only its stamps shift);
-- ``initial_poses.yaml``: each robot's ground truth at its first scan, linearly interpolated (x, y, and the
-  yaw the short way round) between the ground-truth poses around it, or the nearest one outside them;
+- each stretch starts at its first scan that has a ground-truth pose of its own, so that
+  ``initial_poses.yaml`` holds each robot's true pose at its first scan (where no scan of the stretch has
+  one, it is interpolated linearly — x, y and the yaw the short way round — or the nearest pose used);
 - ``reference.pgm``/``.yaml``: a log-odds map of the whole run's scans at their ground-truth poses
   (msotool's own mapper), with every beam cleared no further than ``map_range_m``.
 
@@ -178,13 +179,13 @@ def _stretch(
     scans, odom, gt = parts
     span = scans.stamps[-1] - scans.stamps[0]
     lo, hi = scans.stamps[0] + seg[0] * span, scans.stamps[0] + seg[1] * span
-    inside = scans.stamps[(scans.stamps >= lo) & (scans.stamps <= hi)]
+    truth = gt.trajectory()
+    inside = _from_first_truth(scans.stamps[(scans.stamps >= lo) & (scans.stamps <= hi)], truth.stamps)
     if inside.size < 2:
         raise InputError(f"segment {seg[0]}:{seg[1]} holds fewer than 2 scans", log.name)
     first, last = float(inside[0]), float(inside[-1])
     shift = (t0 if k else first) - first
     name = f"{opts.prefix}{k}"
-    truth = gt.trajectory()
     pose, had_it = interpolate_pose(truth, first)
     exact = bool(np.any(np.abs(truth.stamps - first) <= 1e-3))
     warnings = [] if had_it else [f"{name}: first scan outside the ground truth; its nearest pose used"]
@@ -197,6 +198,17 @@ def _stretch(
     )
     info = Stretch(name, seg, first, last, shift, int(inside.size), pose, not exact)
     return info, rec, warnings
+
+
+def _from_first_truth(stamps: np.ndarray, truth_stamps: np.ndarray) -> np.ndarray:
+    """The stretch's scan stamps from its first one with a ground-truth pose of its own (within 1 ms):
+    a robot's frame starts at its first scan, and its initial pose must be where it truly was then; a
+    pose interpolated over a second of turning is a few degrees off, which turns the robot's whole map
+    (the MIT CSAIL log's corrected poses come about once a second). All of them where none has one."""
+    j = np.searchsorted(truth_stamps, stamps).clip(1, max(len(truth_stamps) - 1, 1))
+    near = np.minimum(np.abs(truth_stamps[j - 1] - stamps), np.abs(truth_stamps[j] - stamps))
+    exact = np.flatnonzero(near <= 1e-3)
+    return stamps[exact[0] :] if exact.size else stamps
 
 
 def _mount(log: RobotLog, scans: Scans) -> Pose2D:
