@@ -176,7 +176,15 @@ def test_split_csail_into_three_then_run_scores_every_robot(tmp_path: Path) -> N
         assert (o.position.x, o.position.y, o.orientation.z) == pytest.approx((0, 0, 0), abs=1e-9)
         s = msgs[f"/{n}/scan"][0].header.stamp
         starts.append(s.sec + s.nanosec * 1e-9)
-        assert len(poses[n]["initial_pose"]) == 3
+        # the stretch starts at a scan with a corrected pose of its own, and that pose is its initial pose
+        # (interpolated over a second of turning, r2's was 11° off and turned its whole map)
+        g = msgs[f"/{n}/ground_truth"][0]
+        assert g.header.stamp.sec + g.header.stamp.nanosec * 1e-9 == pytest.approx(starts[-1], abs=1e-3)
+        p = g.pose.pose
+        x, y, yaw = poses[n]["initial_pose"]
+        assert (p.position.x, p.position.y) == pytest.approx((x, y), abs=1e-6)
+        assert 2 * math.atan2(p.orientation.z, p.orientation.w) == pytest.approx(yaw, abs=1e-6)
+        assert not info[n]["initial_pose_interpolated"]
     assert max(starts) - min(starts) < 1e-6  # every robot starts at the session's start
     out = tmp_path / "run"
     result = runner.invoke(main, ["run", str(session), "-o", str(out), "--json"])
