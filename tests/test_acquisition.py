@@ -368,7 +368,7 @@ def test_laser_odometry_through_wheels_that_stall_in_a_turn_and_catch_up() -> No
 def test_a_yaw_glitch_over_a_long_interval_is_searched_past() -> None:
     """Logged every 0.5 m, scans are 2 s apart, and a 45° wheel yaw glitch is a plausible turn for that
     long. The robot turns faster just then (so its steady motion predicts wrong too): nothing fits around
-    either prediction, so every turn the robot could make is searched."""
+    either prediction, so with ``glitch_search`` every turn the robot could make is searched."""
     n = 12
     yaw = np.cumsum(np.where(np.arange(n) == 7, 0.5, 0.05)) - 0.05
     truth = np.column_stack([1.5 + 0.4 * np.arange(n), 3.0 + np.cumsum(0.4 * np.sin(yaw)), yaw])
@@ -377,7 +377,7 @@ def test_a_yaw_glitch_over_a_long_interval_is_searched_past() -> None:
     glitch = np.array([0.0, 0.0, math.radians(45.0)])
     seed[7:] = compose(compose(seed[6], glitch), between(truth[6], truth[7:]))
     w: Counter[str] = Counter()
-    lo = laser_odometry(scans, np.arange(n), tuple(OFF), ST, 0.05, seed, w)
+    lo = laser_odometry(scans, np.arange(n), tuple(OFF), replace(ST, glitch_search=True), 0.05, seed, w)
     assert w["laser odometry: no match around the prediction, searched every turn"] == 1
     assert lo.ok.all()
     err = between(between(truth[0], truth), lo.poses)

@@ -237,7 +237,7 @@ def _matched(
     """The scan's match around the predictions, or past a glitch over every turn the robot could make."""
     m, score = _match(tracker.local_map, scan, hyps, settings, warnings)
     turn = min(settings.max_turn_rate_rad_s * dt, math.pi)
-    if not _credible(m, score, tracker) and turn > hyps[0].window.angular_rad:
+    if settings.glitch_search and not _credible(m, score, tracker) and turn > hyps[0].window.angular_rad:
         # nothing fits around the prediction: a yaw glitch the plausibility test let through (over a long
         # interval every glitch is plausible); every turn the robot could make is searched, and taken
         # where it matches better, and as well as the robot's matches usually do (a corridor turned round
