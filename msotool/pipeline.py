@@ -360,14 +360,31 @@ def merge(
 ) -> tuple[Grid, tuple[LayerChange, ...]]:
     """The global map by the settings' method, and (mso) what each MLIF layer changed."""
     if settings.method == "mso":
-        evidence = rep.global_map
-        assert isinstance(evidence, EvidenceMap)  # replay hands back the map new_map made
+        evidence = _evidence(settings, acquired, estimate, rep)
         grid, layers = apply_mlif(evidence, paths_world, settings.merging.layers)
         return grid, tuple(layers)
     if settings.method == "kipm":
         return kipm({n: a.grid for n, a in acquired.items()}, estimate.frames), ()
     assert estimate.baseline is not None  # uipm merged while it estimated the frames
     return estimate.baseline, ()
+
+
+def _evidence(
+    settings: Settings, acquired: Mapping[str, Acquired], estimate: FrameEstimate, rep: Replay
+) -> EvidenceMap:
+    """What MLIF filters: the windows that reached the master; a lone robot's whole map.
+
+    A lone robot is its own master and sends nothing: its windows are only the crops it would have
+    sent, and a long-range lidar sees far beyond them.
+    """
+    if len(acquired) == 1 and len(estimate.placed) == 1:
+        ((name, a),) = acquired.items()
+        evidence = EvidenceMap(settings.acquisition.resolution_m, dict(estimate.placed))
+        evidence.merge_grid(name, a.grid)
+        return evidence
+    global_map = rep.global_map
+    assert isinstance(global_map, EvidenceMap)  # replay hands back the map new_map made
+    return global_map
 
 
 def robot_results(

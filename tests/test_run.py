@@ -140,6 +140,23 @@ def test_bad_settings_exit_2(tmp_path: Path, args: list[str], code: int, words: 
     assert words in proc.stderr and "Traceback" not in proc.stderr
 
 
+def test_a_single_robots_global_map_is_its_whole_map(tmp_path: Path) -> None:
+    # windows of 1 m hold a fraction of what the lidar saw; a lone robot sends none, so its map is whole
+    out = tmp_path / "one"
+    layers = [f"merging.layers.{k}=false" for k in ("connectivity", "path_clearing", "voting", "smoothing")]
+    sets = [a for kv in ["acquisition.window_m=1", *layers] for a in ("--set", kv)]
+    proc = msotool("-q", "run", str(OFFICE3 / "tb3_0.mcap"), "-o", str(out), *sets)
+    assert proc.returncode == 0, proc.stderr
+    world, own = load_map(out / "map.yaml"), load_map(out / "robots" / "tb3_0" / "map.yaml")
+    assert own.known_cells > 10_000
+    assert world.known_cells == own.known_cells
+    assert np.count_nonzero(world.cells == 100) == np.count_nonzero(own.cells == 100)
+    # with the layers on, they only filter that map (leaks and specks), never crop it
+    proc = msotool("-q", "run", str(OFFICE3 / "tb3_0.mcap"), "-o", str(tmp_path / "on"), "--set", sets[1])
+    assert proc.returncode == 0, proc.stderr
+    assert load_map(tmp_path / "on" / "map.yaml").known_cells >= 0.97 * own.known_cells
+
+
 def test_missing_recording_exits_3(tmp_path: Path) -> None:
     empty = tmp_path / "empty.mcap"
     empty.write_bytes(b"")
