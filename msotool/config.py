@@ -88,7 +88,8 @@ class MappingSettings:
 @dataclass(frozen=True)
 class AcquisitionSettings:
     resolution_m: float = 0.05
-    window_m: float = 6.0  # side of the square local window sent each tick
+    window_m: float | Literal["auto"] = "auto"  # side of the square local window sent each tick (auto:
+    # twice the robot's useful lidar range, acquisition/window.py)
     map_source: Literal["auto", "scans", "recorded"] = "auto"
     laser_odometry: Literal["scanmatch", "recorded"] = "scanmatch"
     scanmatch: ScanMatchSettings = field(default_factory=ScanMatchSettings)
@@ -229,6 +230,10 @@ def _convert_union(args: tuple[Any, ...], value: Any, key: str) -> Any:
             return _convert(arg, value, key)
         except SettingsError as exc:
             errors.append(str(exc))
+    scalars = [_SCALARS[a][1] for a in args if a in _SCALARS]
+    words = [str(c) for a in args if typing.get_origin(a) is Literal for c in typing.get_args(a)]
+    if scalars and words:
+        raise SettingsError(f"{key}: expected {scalars[0]} or {', '.join(words)}, got {value!r}")
     raise SettingsError(errors[0] if errors else f"{key}: invalid value {value!r}")
 
 

@@ -303,6 +303,7 @@ class RobotResult:
     warnings: Counter[str] = field(default_factory=Counter)
     scan_log: Scans | None = None  # the recording's scans, for session.mcap's playback
     static_tf: tuple[Transform2D, ...] = ()  # the recording's static transforms (its base → laser)
+    window_m: float | None = None  # the side of the windows it sent (acquisition.window_m, resolved)
 
 
 @dataclass(frozen=True)

@@ -407,6 +407,7 @@ def robot_results(
             warnings=a.warnings,
             scan_log=session.robots[n].scans,
             static_tf=session.robots[n].static_tf,
+            window_m=a.window_m,
         )
     return robots
 

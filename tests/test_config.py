@@ -115,6 +115,8 @@ def test_settings_command_refuses_bad_values_with_one_line_and_exit_2() -> None:
     bad = CliRunner().invoke(main, ["settings", "--set", "acquisition.window_m=-3"])
     assert bad.exit_code == 2 and bad.output.count("\n") == 1
     assert "acquisition.window_m: -3.0 is out of range (must be > 0" in bad.output
+    word = CliRunner().invoke(main, ["settings", "--set", "acquisition.window_m=big"])
+    assert word.exit_code == 2 and "acquisition.window_m: expected a number or auto, got 'big'" in word.output
     typo = CliRunner().invoke(main, ["settings", "--set", "merging.layers.smothing=false"])
     assert typo.exit_code == 2 and "did you mean merging.layers.smoothing?" in typo.output
 
@@ -145,4 +147,8 @@ def test_settings_schema_accepts_the_defaults_and_rejects_what_msotool_rejects()
         with pytest.raises(SettingsError):
             config.from_dict(bad)
     window = schema["properties"]["acquisition"]["properties"]["window_m"]
-    assert window["exclusiveMinimum"] == 0.0 and window["default"] == 6.0
+    assert window["default"] == "auto"
+    assert {"type": "number", "exclusiveMinimum": 0.0, "maximum": 1000.0} in window["anyOf"]
+    assert {"enum": ["auto"]} in window["anyOf"]
+    validator.validate({"acquisition": {"window_m": 12.5}})
+    assert not validator.is_valid({"acquisition": {"window_m": "big"}})

@@ -76,6 +76,8 @@ def test_report_has_the_contract_keys(office3_run: Path) -> None:
     for r in report["robots"].values():
         assert set(r["ate_m"]) == {"odom", "laser", "ekf"}  # the simulator records ground truth
         assert r["scans"] > 0 and r["path_length_m"] > 0
+        assert r["window_m"] == 6.0  # auto: twice the LDS-01's useful range (3 m), as the default was
+    assert report["settings"]["acquisition"]["window_m"] == "auto"
     m = report["metrics"]
     assert 0.0 < m["sts"] <= 1.0  # the session folder has a reference map
     assert 0.0 <= m["fpr"] <= 1.0

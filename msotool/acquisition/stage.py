@@ -22,7 +22,7 @@ from .laser_odometry import laser_odometry, plausible_increments
 from .mapping import LogOddsMap, crop_grid
 from .mount import BASE_FRAMES, sensor_offset
 from .wheels import SLIP_LEVER_M, calibrate_odometry, measured_noise, scan_time_offset_s, twist_noise
-from .window import make_window
+from .window import make_window, window_side_m
 
 MAP_BATCH = 64  # scans whose map-update geometry is computed together
 CLOCK_MISMATCH_S = 1.0  # header stamps this far from log times run on another clock (e.g. sim time)
@@ -41,6 +41,7 @@ class Acquired:
     windows: tuple[Window, ...]
     scans: int
     warnings: Counter[str] = field(default_factory=Counter)
+    window_m: float = 0.0  # the side of its windows (acquisition.window_m, resolved)
 
 
 @dataclass(frozen=True)
@@ -93,10 +94,11 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
     track = laser_track(log, kept, wheels, settings, warnings)
     fused = fuse(log.name, fusion_wheels(wheels, track, settings, warnings), track, settings, warnings)
     ticks = np.sort(np.asarray(tick_times_s, dtype=np.float64))
+    side = window_side_m(settings.window_m, kept.scans, settings.resolution_m)
     if maps_from_scans(log, kept, settings, warnings):
-        grid, windows = scan_map(log.name, kept, track, fused, ticks, t0_s, settings, warnings)
+        grid, windows = scan_map(log.name, kept, track, fused, ticks, t0_s, settings, side, warnings)
     elif log.maps:
-        grid, windows = recorded_map(log, fused, ticks, t0_s, settings, warnings)
+        grid, windows = recorded_map(log, fused, ticks, t0_s, side, warnings)
     else:
         warnings["no scans and no recorded map: empty grid"] += 1
         grid = Grid(np.full((1, 1), -1, dtype=np.int8), settings.resolution_m, AT_BASE)
@@ -104,7 +106,7 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
     # wheel and laser odometry start at (0, 0, 0) too (their first stamps are within a message of it)
     odom = _trajectory(wheels.stamps, wheels.poses) if wheels is not None else None
     laser = _from_first(_trajectory(track.matches.stamps, track.poses)) if track is not None else None
-    return Acquired(log.name, fused.trajectory, odom, laser, grid, windows, len(kept.order), warnings)
+    return Acquired(log.name, fused.trajectory, odom, laser, grid, windows, len(kept.order), warnings, side)
 
 
 # --- wheels ----------------------------------------------------------------------------------------
@@ -348,10 +350,11 @@ def scan_map(
     ticks: np.ndarray,
     t0_s: float,
     settings: AcquisitionSettings,
+    window_m: float,
     warnings: Counter[str],
 ) -> tuple[Grid, tuple[Window, ...]]:
-    """The map built from the scans at the fused poses, and a window at each tick from the first scan
-    to the robot's last data (the scans up to a tick's stamp are in its window)."""
+    """The map built from the scans at the fused poses, and a ``window_m`` window at each tick from the
+    first scan to the robot's last data (the scans up to a tick's stamp are in its window)."""
     scans = kept.scans
     assert scans is not None
     stamps = kept.stamps()
@@ -379,7 +382,7 @@ def scan_map(
             break
         feed(int(np.searchsorted(stamps, tick_stamps[k], side="right")))
         pose = se2.interpolate(np.array([tick_stamps[k]]), fused.stamps, fused.poses)[0]
-        window = grid.crop(float(pose[0]), float(pose[1]), settings.window_m)
+        window = grid.crop(float(pose[0]), float(pose[1]), window_m)
         windows.append(make_window(name, float(ticks[k]), window, _pose(pose), grid.logodds.size))
     feed(len(kept.order))
     return grid.grid(), tuple(windows)
@@ -390,10 +393,11 @@ def recorded_map(
     fused: Fused,
     ticks: np.ndarray,
     t0_s: float,
-    settings: AcquisitionSettings,
+    window_m: float,
     warnings: Counter[str],
 ) -> tuple[Grid, tuple[Window, ...]]:
-    """The last recorded /map, and at each tick the latest one before it cropped around the fused pose."""
+    """The last recorded /map, and at each tick the latest one before it cropped (``window_m``) around
+    the fused pose."""
     maps: list[RecordedMap] = sorted(log.maps, key=lambda m: m.log_ns)
     map_times = np.array([m.log_ns * 1e-9 for m in maps])
     stamp_offset = 0.0
@@ -408,7 +412,7 @@ def recorded_map(
             continue
         full = maps[j].grid
         pose = se2.interpolate(np.array([log_t + stamp_offset]), fused.stamps, fused.poses)[0]
-        window = crop_grid(full, float(pose[0]), float(pose[1]), settings.window_m)
+        window = crop_grid(full, float(pose[0]), float(pose[1]), window_m)
         windows.append(make_window(log.name, float(t), window, _pose(pose), full.cells.size))
     return maps[-1].grid, tuple(windows)
 

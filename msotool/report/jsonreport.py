@@ -55,6 +55,8 @@ def robots_block(result: RunResult) -> dict[str, Any]:
         entry["dir"] = f"robots/{dirs[name]}"  # the robot's folder in OUT (the name made safe)
         entry.update(errors.get(name, {}))  # ate_m and rpe_m, with ground truth only
         entry["ground_truth"] = r.ground_truth is not None
+        if r.window_m is not None:
+            entry["window_m"] = r.window_m
         entry["map"] = {"width": r.grid.width, "height": r.grid.height, **cell_counts(r.grid)}
         entry["warnings"] = dict(sorted(r.warnings.items()))
         out[name] = entry
