@@ -184,11 +184,17 @@ def simulate(
 ) -> None:
     """Simulate a multi-robot session (office3, office5, building7, office, building, rooms, campus)."""
 
-    from .sim.recorder import write_session
+    from .sim.recorder import check_out_dir, write_session
+    from .sim.scenario import check_options
     from .sim.scenario import simulate as run_simulation
 
     quiet = bool(ctx.find_root().obj.get("quiet"))
     t = time.monotonic()
+    # every option and OUT checked before the progress starts: a wrong one is the only line printed
+    check_options(
+        scenario, robots, duration_s, lidar=lidar, scan_rate_hz=scan_rate_hz, log_every_m=log_every_m
+    )
+    check_out_dir(Path(out_dir), force)
     with _stage_status(ctx, f"simulating {scenario}") as status:
         sess = run_simulation(
             scenario,

@@ -402,3 +402,23 @@ def test_every_command_says_a_missing_input_before_any_progress(
     assert got == code
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"error: {missing}: "), err
+
+
+@pytest.mark.parametrize(
+    ("args", "out", "words"),
+    [
+        (["--robots", "9"], "new", "error: --robots must be 1..5 for world 'office'"),
+        (["--duration", "-1"], "new", "error: --duration must be positive"),
+        ([], "mine", "output directory exists and is not empty (use --force to overwrite)"),
+    ],
+)
+def test_simulate_says_a_wrong_option_before_any_progress(
+    tmp_path: Path, args: list[str], out: str, words: str
+) -> None:
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("mine\n")
+    got, err = _on_a_terminal("simulate", "office3", *args, "-o", str(tmp_path / out))
+    assert got == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and words in lines[0], err
+    assert not (tmp_path / "new").exists()

@@ -107,6 +107,12 @@ def recording_name(robot: str, fmt: str) -> str:
     return {"mcap": f"{robot}.mcap", "rosbag2": robot, "rosbag1": f"{robot}.bag"}[fmt]
 
 
+def check_out_dir(out: Path, force: bool) -> None:
+    """A non-empty OUT without ``force`` is refused (UsageError), before a simulation is spent on it."""
+    if out.exists() and any(out.iterdir()) and not force:
+        raise UsageError("output directory exists and is not empty (use --force to overwrite)", str(out))
+
+
 def write_session(
     sess: SimSession, out_dir: str | Path, fmt: str = "mcap", force: bool = False
 ) -> list[Path]:
@@ -114,8 +120,7 @@ def write_session(
     if fmt not in FORMATS:
         raise UsageError(f"unknown format {fmt!r}; choose one of {', '.join(FORMATS)}")
     out = Path(out_dir)
-    if out.exists() and any(out.iterdir()) and not force:
-        raise UsageError("output directory exists and is not empty (use --force to overwrite)", str(out))
+    check_out_dir(out, force)
     targets = [out / recording_name(r.name, fmt) for r in sess.robots.values()]
     sidecars = [
         out / n

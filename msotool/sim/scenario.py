@@ -207,6 +207,28 @@ def _check(
     return PRESETS[scenario]
 
 
+def check_options(
+    scenario: str,
+    robots: int | None = None,
+    duration_s: float | None = None,
+    map_poses: str = "slam",
+    lidar: str | None = None,
+    scan_rate_hz: float | None = None,
+    log_every_m: float | None = None,
+) -> tuple[Preset, World, int, float]:
+    """:func:`simulate`'s options checked (UsageError) before any work: its preset, world, robots and
+    duration. The CLI calls it before it shows progress, so a wrong option is the only line printed."""
+    pre = _check(scenario, map_poses, lidar, scan_rate_hz, log_every_m)
+    world = WORLDS[pre.world]()  # cheap: a few walls and routes
+    n = pre.robots if robots is None else robots
+    dur = pre.duration_s if duration_s is None else float(duration_s)
+    if not 1 <= n <= len(world.starts):
+        raise UsageError(f"--robots must be 1..{len(world.starts)} for world {world.name!r}")
+    if not (math.isfinite(dur) and dur > 0):
+        raise UsageError("--duration must be positive")
+    return pre, world, n, dur
+
+
 def simulate(
     scenario: str,
     robots: int | None = None,
@@ -225,15 +247,10 @@ def simulate(
     drifting wheel odometry). ``lidar`` (``LIDARS``), ``scan_rate_hz`` (1-40) and ``faults`` (wheel stalls
     and yaw glitches) override the preset's; ``log_every_m`` keeps a scan and its odometry only after that
     much travel by odometry, as CARMEN loggers do."""
-    pre = _check(scenario, map_poses, lidar, scan_rate_hz, log_every_m)
-    world = WORLDS[pre.world]()
-    n = pre.robots if robots is None else robots
+    pre, world, n, dur = check_options(
+        scenario, robots, duration_s, map_poses, lidar, scan_rate_hz, log_every_m
+    )
     seed = pre.seed if seed is None else seed
-    dur = pre.duration_s if duration_s is None else float(duration_s)
-    if not 1 <= n <= len(world.starts):
-        raise UsageError(f"--robots must be 1..{len(world.starts)} for world {world.name!r}")
-    if dur <= 0:
-        raise UsageError("--duration must be positive")
     spec = lidar_spec(lidar or pre.lidar, scan_rate_hz)
     faulty = pre.faults if faults is None else faults
     names = [f"tb3_{i}" for i in range(n)]
