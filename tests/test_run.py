@@ -283,6 +283,22 @@ def test_session_mcap_plays_back_the_session_with_a_tf_tree(office3_run: Path) -
         assert yaml.safe_load(text)[0]["durability"] == (1 if latched else 2), topic
 
 
+def test_the_foxglove_layout_shows_topics_session_mcap_has(office3_run: Path) -> None:
+    from mcap.reader import make_reader
+
+    layout = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
+    with open(office3_run / "session.mcap", "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    have = {c.topic for c in summary.channels.values()}
+    panels = layout["configById"]
+    shown = set(panels["3D!msotool"]["topics"]) | {panels["Log!msotool"]["topicToRender"]}
+    assert shown == have - {"/tf", "/tf_static"}  # every topic but the transforms, which place them
+    assert panels["3D!msotool"]["followTf"] == "map"
+    leaves = {layout["layout"]["first"], layout["layout"]["second"]}
+    assert leaves == set(panels)
+
+
 def test_merge_saved_nav2_maps_with_known_or_mexplore_or_estimated_poses(
     office3_run: Path, tmp_path: Path
 ) -> None:
