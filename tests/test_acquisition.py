@@ -797,7 +797,7 @@ def test_outputs_frames_windows_and_sizes() -> None:
     assert a.grid.resolution == 0.05
 
 
-def _scans(ranges: np.ndarray, range_max: float) -> Scans:
+def _lidar(ranges: np.ndarray, range_max: float) -> Scans:
     n = ranges.shape[0]
     return Scans(
         np.arange(n, dtype=np.float64), np.arange(n, dtype=np.int64), ranges, -np.pi, 0.01, 0.1, range_max
@@ -807,21 +807,21 @@ def _scans(ranges: np.ndarray, range_max: float) -> Scans:
 def test_auto_window_is_twice_the_lidars_useful_range_capped() -> None:
     rng = np.random.default_rng(0)
     lds = rng.uniform(0.1, 3.5, (200, 360)).astype(np.float32)  # 95th percentile 3.33 m
-    assert window_side_m("auto", _scans(lds, 3.5), 0.05) == 7.0
+    assert window_side_m("auto", _lidar(lds, 3.5), 0.05) == 7.0
     # no-returns, NaN and readings beyond range_max (mapping drops them) do not lengthen it
     noisy = lds.copy()
     noisy[:, ::4], noisy[:, 1::4], noisy[:, 2::8] = np.inf, np.nan, 24.8
-    assert window_side_m("auto", _scans(noisy, 3.5), 0.05) == window_side_m(
-        "auto", _scans(lds[:, 3::4], 3.5), 0.05
+    assert window_side_m("auto", _lidar(noisy, 3.5), 0.05) == window_side_m(
+        "auto", _lidar(lds[:, 3::4], 3.5), 0.05
     )
     # an 80 m SICK: 152 m by its range, capped at 512 cells a side
     sick = rng.uniform(0.1, 80.0, (200, 361)).astype(np.float32)
-    assert window_side_m("auto", _scans(sick, 81.9), 0.05) == pytest.approx(25.6)
-    assert window_side_m("auto", _scans(sick, 81.9), 0.1) == pytest.approx(51.2)
+    assert window_side_m("auto", _lidar(sick, 81.9), 0.05) == pytest.approx(25.6)
+    assert window_side_m("auto", _lidar(sick, 81.9), 0.1) == pytest.approx(51.2)
     # nothing to measure: the LDS-01's 6 m; a number is used as given
-    assert window_side_m("auto", _scans(np.full((5, 9), np.inf, np.float32), 3.5), 0.05) == 6.0
+    assert window_side_m("auto", _lidar(np.full((5, 9), np.inf, np.float32), 3.5), 0.05) == 6.0
     assert window_side_m("auto", None, 0.05) == 6.0
-    assert window_side_m(4.5, _scans(sick, 81.9), 0.05) == 4.5
+    assert window_side_m(4.5, _lidar(sick, 81.9), 0.05) == 4.5
 
 
 def test_auto_windows_follow_the_scans_and_a_number_overrides_them() -> None:
