@@ -76,6 +76,8 @@ def test_report_has_the_contract_keys(office3_run: Path) -> None:
     for r in report["robots"].values():
         assert set(r["ate_m"]) == {"odom", "laser", "ekf"}  # the simulator records ground truth
         assert r["scans"] > 0 and r["path_length_m"] > 0
+        assert r["window_m"] == 6.0  # auto: twice the LDS-01's useful range (3 m), as the default was
+    assert report["settings"]["acquisition"]["window_m"] == "auto"
     m = report["metrics"]
     assert 0.0 < m["sts"] <= 1.0  # the session folder has a reference map
     assert 0.0 <= m["fpr"] <= 1.0
@@ -138,6 +140,23 @@ def test_bad_settings_exit_2(tmp_path: Path, args: list[str], code: int, words: 
     proc = msotool("run", str(OFFICE3), "-o", str(tmp_path / "x"), *args)
     assert proc.returncode == code
     assert words in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_a_single_robots_global_map_is_its_whole_map(tmp_path: Path) -> None:
+    # windows of 1 m hold a fraction of what the lidar saw; a lone robot sends none, so its map is whole
+    out = tmp_path / "one"
+    layers = [f"merging.layers.{k}=false" for k in ("connectivity", "path_clearing", "voting", "smoothing")]
+    sets = [a for kv in ["acquisition.window_m=1", *layers] for a in ("--set", kv)]
+    proc = msotool("-q", "run", str(OFFICE3 / "tb3_0.mcap"), "-o", str(out), *sets)
+    assert proc.returncode == 0, proc.stderr
+    world, own = load_map(out / "map.yaml"), load_map(out / "robots" / "tb3_0" / "map.yaml")
+    assert own.known_cells > 10_000
+    assert world.known_cells == own.known_cells
+    assert np.count_nonzero(world.cells == 100) == np.count_nonzero(own.cells == 100)
+    # with the layers on, they only filter that map (leaks and specks), never crop it
+    proc = msotool("-q", "run", str(OFFICE3 / "tb3_0.mcap"), "-o", str(tmp_path / "on"), "--set", sets[1])
+    assert proc.returncode == 0, proc.stderr
+    assert load_map(tmp_path / "on" / "map.yaml").known_cells >= 0.97 * own.known_cells
 
 
 def test_missing_recording_exits_3(tmp_path: Path) -> None:
@@ -264,6 +283,22 @@ def test_session_mcap_plays_back_the_session_with_a_tf_tree(office3_run: Path) -
         assert yaml.safe_load(text)[0]["durability"] == (1 if latched else 2), topic
 
 
+def test_the_foxglove_layout_shows_topics_session_mcap_has(office3_run: Path) -> None:
+    from mcap.reader import make_reader
+
+    layout = json.loads((ROOT / "docs" / "foxglove-layout.json").read_text())
+    with open(office3_run / "session.mcap", "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    have = {c.topic for c in summary.channels.values()}
+    panels = layout["configById"]
+    shown = set(panels["3D!msotool"]["topics"]) | {panels["Log!msotool"]["topicToRender"]}
+    assert shown == have - {"/tf", "/tf_static"}  # every topic but the transforms, which place them
+    assert panels["3D!msotool"]["followTf"] == "map"
+    leaves = {layout["layout"]["first"], layout["layout"]["second"]}
+    assert leaves == set(panels)
+
+
 def test_merge_saved_nav2_maps_with_known_or_mexplore_or_estimated_poses(
     office3_run: Path, tmp_path: Path
 ) -> None:
@@ -383,3 +418,23 @@ def test_every_command_says_a_missing_input_before_any_progress(
     assert got == code
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"error: {missing}: "), err
+
+
+@pytest.mark.parametrize(
+    ("args", "out", "words"),
+    [
+        (["--robots", "9"], "new", "error: --robots must be 1..5 for world 'office'"),
+        (["--duration", "-1"], "new", "error: --duration must be positive"),
+        ([], "mine", "output directory exists and is not empty (use --force to overwrite)"),
+    ],
+)
+def test_simulate_says_a_wrong_option_before_any_progress(
+    tmp_path: Path, args: list[str], out: str, words: str
+) -> None:
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "notes.txt").write_text("mine\n")
+    got, err = _on_a_terminal("simulate", "office3", *args, "-o", str(tmp_path / out))
+    assert got == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and words in lines[0], err
+    assert not (tmp_path / "new").exists()
