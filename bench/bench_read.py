@@ -26,7 +26,7 @@ from msotool.errors import MsoError
 from msotool.io import open_session
 from msotool.io.recordings import Collected, _read_mcap_stream, resolve_paths
 from msotool.io.topics import wanted_topics
-from msotool.model import Session
+from msotool.model import PackedGrid, Session
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL = ROOT.parent / "shared" / "data" / "real"
@@ -64,7 +64,7 @@ def _rosbags(paths: list[Path], only_wanted: bool) -> int:
 
 
 def _held_bytes(session: Session) -> int:
-    """Bytes of the arrays a Session keeps (shared map arrays counted once)."""
+    """Bytes of the arrays a Session keeps (shared map cells counted once)."""
     seen: set[int] = set()
     total = 0
     for log in session.robots.values():
@@ -75,11 +75,15 @@ def _held_bytes(session: Session) -> int:
             for f in ("stamps", "log_ns", "ranges", "x", "y", "yaw", "vx", "wz", "pose_cov", "twist_cov")
             if hasattr(x, f)
         ]
-        arrays += [m.grid.cells for m in log.maps]
         for a in arrays:
             if id(a) not in seen:
                 seen.add(id(a))
                 total += a.nbytes
+        for m in log.maps:  # the recorded maps are kept packed: their packed bytes
+            held = m.map.data if isinstance(m.map, PackedGrid) else m.map.cells
+            if id(held) not in seen:
+                seen.add(id(held))
+                total += len(held) if isinstance(held, bytes) else held.nbytes
     return total
 
 

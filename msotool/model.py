@@ -12,6 +12,8 @@ Conventions used everywhere in msotool:
 
 from __future__ import annotations
 
+import weakref
+import zlib
 from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -147,13 +149,64 @@ class Trajectory:
         return float(np.sum(np.hypot(np.diff(self.x), np.diff(self.y))))
 
 
+class PackedGrid:
+    """An occupancy grid kept deflated until it is used.
+
+    A recorded SLAM map is mostly unknown and free cells, so it packs to a few percent of its cells; a run
+    that maps from the scans never unpacks it, and workers receive it packed. Unpacking gives a read-only
+    array, the same one as long as any user still holds it (so maps that share packed cells share it).
+    """
+
+    __slots__ = ("_cells", "data", "origin", "resolution", "shape")
+
+    def __init__(self, data: bytes, shape: tuple[int, int], resolution: float, origin: Pose2D) -> None:
+        self.data = data  # zlib of the int8 cells, row-major
+        self.shape = shape
+        self.resolution = resolution
+        self.origin = origin
+        self._cells: weakref.ref[np.ndarray] | None = None
+
+    @staticmethod
+    def pack(cells: np.ndarray) -> bytes:
+        """The packed form of int8 cells (zlib level 1: the cells are runs, more effort gains little)."""
+        return zlib.compress(np.ascontiguousarray(cells, dtype=np.int8).tobytes(), 1)
+
+    @property
+    def size(self) -> int:
+        return self.shape[0] * self.shape[1]
+
+    def unpack(self) -> Grid:
+        cells = self._cells() if self._cells is not None else None
+        if cells is None:
+            cells = np.frombuffer(zlib.decompress(self.data), dtype=np.int8).reshape(self.shape)
+            self._cells = weakref.ref(cells)
+        return Grid(cells, self.resolution, self.origin)
+
+    def __getstate__(self) -> tuple[bytes, tuple[int, int], float, Pose2D]:
+        return self.data, self.shape, self.resolution, self.origin
+
+    def __setstate__(self, state: tuple[bytes, tuple[int, int], float, Pose2D]) -> None:
+        self.data, self.shape, self.resolution, self.origin = state
+        self._cells = None
+
+
 @dataclass(frozen=True)
 class RecordedMap:
-    """One nav_msgs/OccupancyGrid message of a robot's own SLAM map."""
+    """One nav_msgs/OccupancyGrid message of a robot's own SLAM map, whole or packed."""
 
     stamp: float
     log_ns: int
-    grid: Grid
+    map: Grid | PackedGrid
+
+    @property
+    def grid(self) -> Grid:
+        """The map as a Grid (unpacked here when it was kept packed)."""
+        return self.map if isinstance(self.map, Grid) else self.map.unpack()
+
+    @property
+    def size(self) -> int:
+        """Its number of cells, without unpacking it."""
+        return self.map.size if isinstance(self.map, PackedGrid) else int(self.map.cells.size)
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -34,7 +35,7 @@ from msotool.errors import InputError
 from msotool.io import inspect_paths, open_session
 from msotool.io.mapfile import save_map
 from msotool.io.sidecars import save_dropouts, save_initial_poses
-from msotool.model import Grid, LinkOutage, NetworkEvents
+from msotool.model import Grid, LinkOutage, NetworkEvents, PackedGrid
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 REAL = SHARED / "data" / "real"
@@ -173,6 +174,13 @@ def test_roles_by_name_and_recorded_map(tmp_path: Path) -> None:
     grid = log.maps[0].grid
     np.testing.assert_array_equal(grid.cells, cells)
     assert grid.resolution == pytest.approx(0.05) and grid.origin[:2] == pytest.approx((-1.0, 2.0))
+    # kept packed (a run mapping from scans never unpacks them); workers receive them packed
+    packed = log.maps[0].map
+    assert isinstance(packed, PackedGrid) and len(packed.data) < cells.size + 20
+    assert not grid.cells.flags.writeable  # one array for every user: none may change it
+    again = pickle.loads(pickle.dumps(log.maps[0]))
+    np.testing.assert_array_equal(again.grid.cells, cells)
+    assert again.grid.origin == grid.origin and again.size == cells.size
 
 
 def test_settings_override_topics(tmp_path: Path) -> None:

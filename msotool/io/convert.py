@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from .. import se2
-from ..model import Grid, Odometry, RecordedMap, Scans, Transform2D
+from ..model import Odometry, PackedGrid, RecordedMap, Scans, Transform2D
 from .topics import GRID, ODOM, SCAN
 
 # Covariance entries kept from the 6x6 ROS row-major matrices, over (x, y, yaw) and (vx, wz).
@@ -309,13 +309,14 @@ class OdomAcc(Accumulator):
 
 
 class MapAcc(Accumulator):
-    """nav_msgs/OccupancyGrid → RecordedMap per message."""
+    """nav_msgs/OccupancyGrid → RecordedMap per message, its cells packed (see PackedGrid)."""
 
     def __init__(self, topic: str, max_cells: int = MAX_CELLS) -> None:
         super().__init__(topic)
         self.maps: list[RecordedMap] = []
         self.max_cells = max_cells
-        self.kept_cells = 0  # cells held by distinct arrays of self.maps
+        self.kept_cells = 0  # cells held by distinct packed cells of self.maps
+        self._last: np.ndarray | None = None  # the newest map's cells, to spot a republished one unpacked
 
     def add(self, log_ns: int, msg: Any) -> None:
         self._seen(log_ns)
@@ -328,19 +329,22 @@ class MapAcc(Accumulator):
         if w * h > self.max_cells:  # limits.max_cells: one message this large would cost its size again
             self.warnings["too_many_cells_dropped"] += 1
             return
-        origin = info.origin
-        cells = data.astype(np.int8, copy=True).reshape(h, w)
-        if self.maps:
-            prev = self.maps[-1].grid.cells
-            if prev.shape == cells.shape and np.array_equal(prev, cells):
-                cells = prev  # SLAM nodes republish unchanged maps: share one array, not one per message
-        if not self.maps or cells is not self.maps[-1].grid.cells:
-            self.kept_cells += cells.size
-        grid = Grid(
-            cells, res, (float(origin.position.x), float(origin.position.y), yaw_of(origin.orientation))
-        )
-        self.maps.append(RecordedMap(self._stamp(msg, log_ns), int(log_ns), grid))
+        o = info.origin
+        origin = (float(o.position.x), float(o.position.y), yaw_of(o.orientation))
+        cells = data.astype(np.int8, copy=False).reshape(h, w)
+        self.maps.append(RecordedMap(self._stamp(msg, log_ns), int(log_ns), self._packed(cells, res, origin)))
         self._thin()
+
+    def _packed(self, cells: np.ndarray, res: float, origin: tuple[float, float, float]) -> PackedGrid:
+        """The cells packed; a republished unchanged map (SLAM nodes do) shares the newest map's bytes."""
+        prev = self.maps[-1].map if self.maps else None
+        if isinstance(prev, PackedGrid) and self._last is not None and np.array_equal(self._last, cells):
+            if prev.resolution == res and prev.origin == origin:
+                return prev
+            return PackedGrid(prev.data, prev.shape, res, origin)
+        self._last = cells.copy()  # msg.data may be a view of the message buffer
+        self.kept_cells += cells.size
+        return PackedGrid(PackedGrid.pack(cells), (int(cells.shape[0]), int(cells.shape[1])), res, origin)
 
     def _thin(self) -> None:
         """Over MAPS_KEPT_CELLS maps' worth of ``max_cells`` kept: drop every second map but the newest."""
@@ -348,7 +352,8 @@ class MapAcc(Accumulator):
             keep = self.maps[-1::-2][::-1]
             self.warnings["thinned_dropped"] += len(self.maps) - len(keep)
             self.maps = keep
-            self.kept_cells = sum(a.size for a in {id(m.grid.cells): m.grid.cells for m in keep}.values())
+            packed = [m.map for m in keep if isinstance(m.map, PackedGrid)]
+            self.kept_cells = sum({id(p.data): p.size for p in packed}.values())
 
     def result(self) -> tuple[RecordedMap, ...]:
         stamps = np.array([m.stamp for m in self.maps], dtype=np.float64)
