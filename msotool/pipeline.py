@@ -23,7 +23,7 @@ import numpy as np
 import yaml
 
 from . import config
-from .acquisition import Acquired, acquire
+from .acquisition import Acquired, acquire, kernels
 from .config import Settings
 from .errors import InputError, OutputError, UsageError
 from .merging import EvidenceMap, apply_mlif, kipm, map_growth, resolve_frames, uipm
@@ -244,7 +244,8 @@ def _one_thread() -> None:
 
 def _workers_context() -> multiprocessing.context.BaseContext:
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(["msotool.acquisition"])
+    # the workers' code, the compiled kernels included (this process loads them only if it acquires too)
+    ctx.set_forkserver_preload(["msotool.acquisition", kernels.COMPILED])
     return ctx
 
 

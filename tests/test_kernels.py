@@ -1,9 +1,11 @@
-"""The compiled kernels (msotool/acquisition/kernels.py) against the numpy code they replaced
+"""The compiled kernels (msotool/acquisition/_compiled.py) against the numpy code they replaced
 (tests/naive_kernels.py), on the searches, scans and local maps of a real recording (sample_logs/office3):
 the same bits, or, for ICP's normal equations (summed in another order than BLAS's), to 1e-9."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from collections import Counter
 from pathlib import Path
 
@@ -148,3 +150,17 @@ def test_percentile95_is_numpys() -> None:
         v = rng.random(n) * rng.choice([1e-3, 1.0, 30.0])
         v[: n // 5] = v[0]  # repeated values
         assert np.float64(correlative.percentile95(v)).tobytes() == np.float64(np.percentile(v, 95)).tobytes()
+
+
+def test_numba_is_loaded_only_where_a_kernel_is_used() -> None:
+    """The main process of a run with workers imports the pipeline but never calls a kernel."""
+    code = (
+        "import sys, msotool.pipeline\n"
+        "print('numba' in sys.modules)\n"
+        "from msotool.acquisition import kernels\n"
+        "kernels.beam_normals\n"
+        "print('numba' in sys.modules)\n"
+    )
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, check=True)
+    assert out.stdout.split() == ["False", "True"]
