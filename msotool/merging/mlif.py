@@ -32,7 +32,7 @@ import numpy as np
 
 from ..config import LayerSettings
 from ..model import FREE, OCCUPIED, UNKNOWN, Grid, LayerChange
-from .evidence import EvidenceMap, plain_cells, robot_judgments
+from .evidence import EvidenceMap, plain_cells
 from .geometry import WorldBox, world_points_to_cells
 
 _MAX_STEP_M = 0.5  # path gaps longer than this are not joined (a jump, not a drive: don't draw through walls)
@@ -49,26 +49,24 @@ def apply_mlif(
     changes: list[LayerChange] = []
 
     def record(name: str, new: np.ndarray) -> np.ndarray:
+        """Take a layer's cells; what it changed is recorded and returned."""
+        nonlocal cells
         changed = new != cells
         changes.append(LayerChange(name, int(np.count_nonzero(changed)), changed))
-        return new
+        cells = new
+        return changed
 
     if settings.connectivity:
-        new = connectivity_layer(cells, path)
-        decided |= new != cells
-        cells = record("connectivity", new)
+        decided |= record("connectivity", connectivity_layer(cells, path))
     if settings.path_clearing:
-        new = path_clearing_layer(cells, path, settings.path_clearing_radius_m / box.resolution)
-        decided |= new != cells
-        cells = record("path_clearing", new)
+        radius = settings.path_clearing_radius_m / box.resolution
+        decided |= record("path_clearing", path_clearing_layer(cells, path, radius))
     if settings.voting:
-        cells = record("voting", voting_layer(cells, counts, decided))
+        record("voting", voting_layer(cells, counts, decided))
     if settings.smoothing:
         has_free = np.asarray((counts[:, 0] > 0).any(axis=0))
         holes = int(settings.smoothing_max_hole_m2 / box.resolution**2)
-        cells = record(
-            "smoothing", smoothing_layer(cells, settings.smoothing_kernel_cells, path, has_free, holes)
-        )
+        record("smoothing", smoothing_layer(cells, settings.smoothing_kernel_cells, path, has_free, holes))
     return Grid(cells, box.resolution, box.origin), tuple(changes)
 
 
@@ -107,7 +105,7 @@ def connectivity_layer(cells: np.ndarray, path: np.ndarray) -> np.ndarray:
     # an unknown cell with at least 5 free neighbours (of 8) is a pinhole, not a frontier
     free_nb = cv2.filter2D(free.astype(np.uint8), -1, kernel, borderType=cv2.BORDER_CONSTANT) - free
     passable = free | ((free_nb >= 5) & (cells == UNKNOWN))
-    _, labels = cv2.connectedComponents(passable.astype(np.uint8), connectivity=4)
+    n, labels = cv2.connectedComponents(passable.astype(np.uint8), connectivity=4)
     # a path point may sit on an obstacle cell (a person, a graze): seed from its 3x3 neighbourhood
     seeds = cv2.dilate(path.astype(np.uint8), kernel).astype(bool) & passable
     keep = np.unique(labels[seeds])
@@ -115,7 +113,9 @@ def connectivity_layer(cells: np.ndarray, path: np.ndarray) -> np.ndarray:
     out = cells.copy()
     if keep.size == 0:
         return out
-    out[free & ~np.isin(labels, keep)] = UNKNOWN
+    kept = np.zeros(n, dtype=bool)  # a label lookup table: np.isin sorts the whole label image
+    kept[keep] = True
+    out[free & ~kept[labels]] = UNKNOWN
     return out
 
 
@@ -132,17 +132,20 @@ def path_clearing_layer(cells: np.ndarray, path: np.ndarray, radius_cells: float
 
 def voting_layer(cells: np.ndarray, counts: np.ndarray, decided: np.ndarray) -> np.ndarray:
     """Rule 3 (eq. 10): known cells not decided by earlier layers take the robots' majority judgment."""
-    votes = robot_judgments(counts)
-    n_occ = np.count_nonzero(votes == 1, axis=0)
-    n_free = np.count_nonzero(votes == 0, axis=0)
-    pooled_occ = counts[:, 1].astype(np.int64).sum(axis=0)
-    pooled_free = counts[:, 0].astype(np.int64).sum(axis=0)
+    # robot_judgments' votes counted robot by robot, without its [robot, H, W] arrays (2000² cells: 0.3 s)
+    n_occ = np.zeros(cells.shape, dtype=np.int32)
+    n_free = np.zeros(cells.shape, dtype=np.int32)
+    pooled_occ = np.zeros(cells.shape, dtype=np.int64)
+    pooled_free = np.zeros(cells.shape, dtype=np.int64)
+    for free, occ in zip(counts[:, 0], counts[:, 1], strict=True):
+        n_occ += occ > free
+        n_free += free > occ
+        pooled_occ += occ
+        pooled_free += free
     occupied = (n_occ > n_free) | ((n_occ == n_free) & (pooled_occ >= pooled_free))
-    state = np.where(occupied, OCCUPIED, FREE).astype(np.int8)
-    out = cells.copy()
+    state = np.where(occupied, np.int8(OCCUPIED), np.int8(FREE))
     sel = (cells != UNKNOWN) & ~decided
-    out[sel] = state[sel]
-    return out
+    return np.where(sel, state, cells)
 
 
 def smoothing_layer(
