@@ -1,11 +1,12 @@
 """Laser odometry: each scan registered against a local map of the last scans (scan-to-submap).
 
-``register_scan`` is the whole step: predict the pose from the wheels (or the laser's own steady motion),
-search the window the prediction's uncertainty spans by correlative matching, refine by point-to-line ICP,
-and add the scan to the local map once the robot has moved. The window widens with the motion since the
-last scan, and where the wheels report a turn or a speed no robot makes in one scan interval (a yaw step
-of 85° in 0.2 s in the MIT CSAIL log), their motion is replaced by the laser's own and the window spans
-every turn the robot could have made.
+``register_scan`` is the whole step: predict the pose from the last matched scan (the anchor) by the
+wheels' motion since then, and by the laser's own steady motion where the two disagree; search the windows
+the predictions' uncertainty spans by correlative matching; refine by point-to-line ICP where it does not
+slide off the correlative match; along a direction ICP cannot measure, keep the prediction where the
+likelihood field is flat; and add the scan to the local map once the robot has moved. Where the wheels
+report a turn or a speed no robot makes in the interval (a yaw step of 85° in 0.2 s in the MIT CSAIL log),
+their motion is replaced by the laser's own and the window spans every turn the robot could have made.
 """
 
 from __future__ import annotations
