@@ -223,7 +223,7 @@ def register_scan(
     m = Match(hyps[0].guess, np.eye(3) * settings.failure_std_m**2, False, 0, False)
     if len(tracker.local_map) and len(scan) >= settings.min_inliers:
         m = _matched(tracker, scan, hyps, dt, settings, warnings)
-    _advance(tracker, scan, m, hyps[0].guess, Anchor(m.pose, wheels, stamp), settings)
+    _advance(tracker, scan, m, hyps[0].guess, wheels, stamp, settings)
     return m
 
 
@@ -258,7 +258,13 @@ def _matched(
 
 
 def _advance(
-    tracker: Tracker, scan: ScanPoints, m: Match, guess: np.ndarray, here: Anchor, settings: ScanMatchSettings
+    tracker: Tracker,
+    scan: ScanPoints,
+    m: Match,
+    guess: np.ndarray,
+    wheels: np.ndarray | None,
+    stamp: float,
+    settings: ScanMatchSettings,
 ) -> None:
     """Move the tracker to the scan; a matched scan becomes the anchor and joins the local map.
 
@@ -269,10 +275,10 @@ def _advance(
     tracker.unmatched = 0 if m.ok else tracker.unmatched + 1
     if not (m.ok or not len(tracker.local_map) or tracker.unmatched > settings.max_unmatched_scans):
         return
-    dt = here.stamp - anchor.stamp
+    dt = stamp - anchor.stamp
     if m.ok and dt > 0:
         tracker.velocity = se2.between(anchor.pose, tracker.pose) / dt
-    tracker.anchor = Anchor(tracker.pose, here.wheels, here.stamp)
+    tracker.anchor = Anchor(tracker.pose, wheels, stamp)
     tracker.unmatched = 0
     if _moved(tracker.last_added, tracker.pose, settings) and len(scan) >= settings.min_inliers:
         tracker.local_map.add(scan.moved(tracker.pose))
