@@ -249,6 +249,37 @@ def test_along_a_corridor_the_prediction_stands_unless_the_field_peaks() -> None
     assert _along_the_unmeasured(measured, hyp, flat.field(), _points(pose, CORRIDOR), ST) is measured
 
 
+def test_a_turn_about_far_walls_is_measured_by_the_field_and_not_taken_from_the_wheels() -> None:
+    """A match whose weakest direction mixes rotation with translation (ICP's share test flags it): the
+    field is probed along it; in a room it peaks, so the variance there drops below the degenerate
+    floor, and the pose stays the match's (keeping the prediction would take the wheels' yaw)."""
+    from msotool.acquisition.correlative import SearchWindow
+    from msotool.acquisition.laser_odometry import Hypothesis, _along_the_unmeasured
+
+    pose, guess = np.array([4.0, 4.5, 0.3]), np.array([4.0, 4.5, 0.34])
+    lever = 3.0
+    d = np.array([0.0, 0.6, 0.8]) * np.array([1.0, 1.0, 1.0 / lever])  # lateral and turning
+    cov = np.diag([1e-5, 1e-5, 1e-6]) + ST.degenerate_std_m**2 * np.outer(d, d)
+    m = Match(pose, cov, True, 300, True, lever)
+    room = LocalMap(0.05, 30, 0.1)
+    room.add(_points(pose).moved(pose))
+    got = _along_the_unmeasured(m, Hypothesis(guess, SearchWindow(0.3, 0.1)), room.field(), _points(pose), ST)
+    assert got.pose == pytest.approx(pose, abs=1e-12)
+    assert float(d @ got.cov @ d) / float(d @ d) ** 2 < 0.25 * ST.degenerate_std_m**2
+
+
+def test_a_robot_standing_still_is_not_moved_by_its_matches_jitter() -> None:
+    from msotool.acquisition.laser_odometry import _standing_still
+
+    guess = np.array([1.0, 2.0, 0.5])
+    m = Match(guess + np.array([0.006, -0.002, 0.001]), np.diag([1e-5, 1e-5, 1e-6]), True, 300, False)
+    assert np.array_equal(_standing_still(m, guess, np.zeros(3)).pose, guess)
+    assert _standing_still(m, guess, np.array([0.01, 0.0, 0.0])) is m  # the wheels moved
+    assert _standing_still(m, guess, None) is m
+    pushed = replace(m, pose=guess + np.array([0.05, 0.0, 0.0]))  # 16 sigma: it did move
+    assert _standing_still(pushed, guess, np.zeros(3)) is pushed
+
+
 def test_correlative_search_recovers_a_guess_far_off_where_icp_alone_fails() -> None:
     a = np.array([3.0, 2.5, 0.4])
     b = compose(a, np.array([0.1, 0.0, 0.05]))
@@ -713,6 +744,20 @@ def test_late_scan_stamps_are_found_from_the_turns() -> None:
     late = scan_time_offset_s(t, wheels, taken + 0.08, laser.keyframe, laser.relative, usable)
     assert late == pytest.approx(-0.08, abs=0.011)
     assert scan_time_offset_s(t, wheels, taken, laser.keyframe, laser.relative, usable) == 0.0
+
+
+def test_odometry_logged_at_the_scans_own_stamps_has_no_offset_to_find() -> None:
+    """A CARMEN log writes each scan with the odometry at its stamp: there is nothing to shift, though
+    the wheels interpolated between scans (5 Hz here, in a weave) disagree most with the matches at a
+    shift of about a scan interval."""
+    taken = np.arange(0.0, 60.0, 0.2)
+    truth = np.column_stack([np.zeros_like(taken), np.zeros_like(taken), 0.5 * np.sin(0.5 * taken)])
+    lagging = truth.copy()
+    lagging[1:, 2] = truth[:-1, 2]  # odometry a scan behind, logged at the scan's stamp
+    laser = _steps(taken, truth)
+    usable = np.ones(len(taken), dtype=bool)
+    assert scan_time_offset_s(taken, lagging, taken + 1e-3, laser.keyframe, laser.relative, usable) < 0
+    assert scan_time_offset_s(taken, lagging, taken, laser.keyframe, laser.relative, usable) == 0.0
 
 
 # -- acquire end to end -------------------------------------------------------------------------------

@@ -83,6 +83,17 @@ def test_ate_needs_matching_stamps() -> None:
         ate_m(far, ref)
 
 
+def test_ate_of_an_estimate_stamped_apart_is_computed_where_they_overlap() -> None:
+    """A laser track shifted by a found clock offset (0.18 s) no longer meets a 1 Hz ground truth's
+    stamps: it is interpolated at them rather than left uncomputed."""
+    t = np.arange(0.0, 60.0, 0.2)
+    ref = Trajectory(t[::5], np.cos(0.1 * t[::5]), np.sin(0.1 * t[::5]), 0.1 * t[::5])
+    est = Trajectory(t + 0.18, np.cos(0.1 * (t + 0.18)), np.sin(0.1 * (t + 0.18)), 0.1 * (t + 0.18))
+    assert ate_m(est, ref) < 2e-4
+    sparse = Trajectory(t[::25], ref.x[::5], ref.y[::5], ref.yaw[::5])  # a decimated estimate: evo's pairs
+    assert ate_m(sparse, ref) < 1e-12
+
+
 def test_robot_metrics_scores_each_trajectory_against_ground_truth() -> None:
     ref, est = _pair(6)
     far = Trajectory(est.stamps + 1000.0, est.x, est.y, est.yaw)

@@ -30,6 +30,8 @@ RECOVERY_SHARE = 0.75  # of the recent matches' median score, that a match found
 MAX_PROBE_CELLS = 20  # how far the likelihood field is probed along an unmeasured direction
 ICP_ITERATIONS = 12
 CONVERGED = 1e-5
+STILL = 1e-6  # m, rad: a wheel motion below this is no encoder tick
+STILL_CHI2 = 11.34  # chi² (3 dof, 99 %) within which a match agrees with standing still
 
 
 @dataclass(frozen=True)
@@ -39,6 +41,7 @@ class Match:
     ok: bool
     inliers: int
     degenerate: bool
+    lever_m: float = 1.0  # rotation counts as motion at this distance (the points' RMS range) in ``cov``
 
 
 @dataclass(frozen=True)
@@ -199,7 +202,7 @@ def _covariance(
     cov = (vec * var) @ vec.T * np.outer(scale, scale)
     cov += np.diag([settings.std_xy_m**2, settings.std_xy_m**2, settings.std_yaw_rad**2])
     x[2] = float(se2.wrap(x[2]))
-    return Match(x, cov, True, len(r), degenerate)
+    return Match(x, cov, True, len(r), degenerate, lever)
 
 
 def register_scan(
@@ -223,6 +226,7 @@ def register_scan(
     m = Match(hyps[0].guess, np.eye(3) * settings.failure_std_m**2, False, 0, False)
     if len(tracker.local_map) and len(scan) >= settings.min_inliers:
         m = _matched(tracker, scan, hyps, dt, settings, warnings)
+        m = _standing_still(m, hyps[0].guess, motion)
     _advance(tracker, scan, m, hyps[0].guess, wheels, stamp, settings)
     return m
 
@@ -255,6 +259,19 @@ def _matched(
     else:
         warnings["laser odometry: match failed"] += 1
     return m
+
+
+def _standing_still(m: Match, guess: np.ndarray, motion: np.ndarray | None) -> Match:
+    """Where the wheels counted no motion since the anchor and the match agrees to within its noise, the
+    robot stood still: it is kept at the prediction, not moved by the match's jitter (a real scan's noise
+    moves the match by millimetres from scan to scan, which would add up to a path where there is none)."""
+    if not m.ok or motion is None or np.abs(motion).max() > STILL:
+        return m
+    d = m.pose - guess
+    d[2] = float(se2.wrap(d[2]))
+    if float(d @ np.linalg.solve(m.cov, d)) > STILL_CHI2:
+        return m  # the laser sees it move: pushed, or the wheels are blocked
+    return Match(np.array(guess, dtype=np.float64), m.cov, True, m.inliers, m.degenerate, m.lever_m)
 
 
 def _advance(
@@ -322,38 +339,61 @@ def _kept_refinement(
     if not m.ok or field_score(field, scan.xy, m.pose) >= floor:
         return m
     warnings["laser odometry: ICP left the correlative match for a worse one, not taken"] += 1
-    return Match(np.array(searched, dtype=np.float64), m.cov, True, m.inliers, m.degenerate)
+    return Match(np.array(searched, dtype=np.float64), m.cov, True, m.inliers, m.degenerate, m.lever_m)
 
 
 def _along_the_unmeasured(
     m: Match, hyp: Hypothesis, field: LikelihoodField, scan: ScanPoints, settings: ScanMatchSettings
 ) -> Match:
-    """Along the direction ICP cannot measure (a corridor's axis), ask the likelihood field: over the
-    stretch where it stays within ``refine_tolerance`` of the match's score, the prediction is as good as
-    any pose, so it is kept there and the variance spans the stretch; where the field peaks (a door
-    frame the ICP's share test thought too few points), the match stands, as precise as the peak."""
+    """Along the direction ICP cannot measure, ask the likelihood field how far the match could slide.
+
+    Along a corridor's axis: over the stretch where the field stays within ``refine_tolerance`` of the
+    match's score, the prediction is as good as any pose, so it is kept there and the variance spans the
+    stretch; where the field peaks (a door frame the ICP's share test thought too few points), the match
+    stands, as precise as the peak. Along a turn about a few far walls (rotation mixed with translation)
+    only the variance is measured: keeping the prediction there would hand the wheels' yaw the match."""
     if not m.ok or not m.degenerate:
         return m
     ev, vec = np.linalg.eigh(m.cov[:2, :2])
-    if ev[1] < 0.99 * settings.degenerate_std_m**2:
-        return m  # the rotation is what is unmeasured: the search's yaw stands
-    d, res = vec[:, 1], field.resolution_m
+    if ev[1] >= 0.99 * settings.degenerate_std_m**2:
+        along, var0 = np.array([vec[0, 1], vec[1, 1], 0.0]), float(ev[1])
+        toward = float(np.dot(hyp.guess[:2] - m.pose[:2], along[:2]))
+    else:
+        scale = np.array([1.0, 1.0, 1.0 / m.lever_m])  # rotation in metres at the points' range, as ICP's
+        ev, vec = np.linalg.eigh(m.cov / np.outer(scale, scale))
+        if ev[2] < 0.99 * settings.degenerate_std_m**2:
+            return m
+        along, var0, toward = scale * vec[:, 2], float(ev[2]), 0.0
+    lo, hi, unbounded = _flat_stretch(m.pose, along, hyp, field, scan, settings)
+    var = max((hi - lo + field.resolution_m) ** 2 / 12.0, settings.std_xy_m**2)
+    if unbounded:  # flat to the end of the probe: no bound on the match from the field
+        var = max(var, var0)
+    t = float(np.clip(toward, lo, hi))
+    pose = m.pose + t * along
+    pose[2] = float(se2.wrap(pose[2]))
+    return Match(pose, m.cov + (var - var0) * np.outer(along, along), True, m.inliers, True, m.lever_m)
+
+
+def _flat_stretch(
+    pose: np.ndarray,
+    along: np.ndarray,
+    hyp: Hypothesis,
+    field: LikelihoodField,
+    scan: ScanPoints,
+    settings: ScanMatchSettings,
+) -> tuple[float, float, bool]:
+    """The stretch (m, from ``pose`` along the unit step ``along``) over which the field's score stays
+    within ``refine_tolerance`` of the pose's, and whether it reaches an end of the probe."""
+    res = field.resolution_m
     k = max(1, min(MAX_PROBE_CELLS, math.ceil(hyp.window.linear_m / res)))
     offsets = res * np.arange(-k, k + 1)
-    along = np.array([d[0], d[1], 0.0])
-    scores = np.array([field_score(field, scan.xy, m.pose + t * along) for t in offsets])
+    scores = np.array([field_score(field, scan.xy, pose + t * along) for t in offsets])
     # the field ripples with the spacing of the voxelised points; its upper envelope does not
     envelope = maximum_filter1d(scores, size=math.ceil(settings.voxel_m / res) + 1, mode="nearest")
     flat = envelope >= (1 - settings.refine_tolerance) * envelope[k]
     lo = k - int(np.argmin(flat[k::-1])) + 1 if not flat[: k + 1].all() else 0
     hi = k + int(np.argmin(flat[k:])) - 1 if not flat[k:].all() else 2 * k
-    t = float(np.clip(np.dot(hyp.guess[:2] - m.pose[:2], d), offsets[lo], offsets[hi]))
-    var = max((offsets[hi] - offsets[lo] + res) ** 2 / 12.0, settings.std_xy_m**2)
-    if lo == 0 or hi == 2 * k:  # flat to the end of the probe: no bound on the match from the field
-        var = max(var, float(ev[1]))
-    cov = m.cov.copy()
-    cov[:2, :2] += (var - ev[1]) * np.outer(d, d)
-    return Match(m.pose + t * along, cov, True, m.inliers, True)
+    return float(offsets[lo]), float(offsets[hi]), lo == 0 or hi == 2 * k
 
 
 def field_score(field: LikelihoodField, points_xy: np.ndarray, pose: np.ndarray) -> float:

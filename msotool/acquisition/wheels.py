@@ -73,8 +73,10 @@ def scan_time_offset_s(
     """The shift (s) to add to the scan stamps so that the keyframe matches agree best with the wheels'
     yaw: a driver that stamps a scan at its end, or late, shows as a yaw disagreement proportional to
     the turn rate. 0 unless the best shift (searched in ±``MAX_SCAN_OFFSET_S``) halves the median
-    squared disagreement."""
-    if len(odom_stamps) < 2:
+    squared disagreement, and 0 where the odometry was logged at the scans' own stamps (CARMEN's laser
+    lines): the logger paired them, and a shift would only measure the wheels interpolated between scans.
+    """
+    if len(odom_stamps) < 2 or _logged_with_scans(odom_stamps, scan_stamps):
         return 0.0
 
     def cost(shift: float) -> float:
@@ -86,6 +88,13 @@ def scan_time_offset_s(
     best = int(np.argmin(costs))
     at_zero = float(costs[np.flatnonzero(shifts == 0.0)[0]])
     return float(shifts[best]) if np.isfinite(costs[best]) and costs[best] < 0.5 * at_zero else 0.0
+
+
+def _logged_with_scans(odom_stamps: np.ndarray, scan_stamps: np.ndarray) -> bool:
+    """Whether nearly every scan has an odometry message at its very stamp, and there is no other."""
+    at = np.searchsorted(odom_stamps, scan_stamps).clip(0, len(odom_stamps) - 1)
+    paired = np.abs(odom_stamps[at] - scan_stamps) < 1e-6
+    return bool(paired.mean() >= 0.9 and len(odom_stamps) <= 1.1 * len(scan_stamps))
 
 
 def _integrate(start: np.ndarray, inc: np.ndarray) -> np.ndarray:

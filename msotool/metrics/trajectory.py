@@ -1,7 +1,8 @@
 """Trajectory accuracy as evo computes it (evo_ape / evo_rpe with translation errors, no scale).
 
 - association: ``evo.core.sync.associate_trajectories`` (nearest stamp within ``max_diff_s``, searched from
-  the shorter trajectory into the longer one);
+  the shorter trajectory into the longer one); an estimate it pairs with fewer than a tenth of the poses it
+  could (stamped apart, e.g. by a clock offset) is interpolated at the reference's stamps;
 - ATE: RMSE of position errors after the Umeyama rigid alignment of the estimate onto the reference (for
   planar trajectories SE(3) Umeyama is the SE(2) one computed here);
 - RPE: consecutive pairs ``delta_m`` of path apart along the *estimate* (evo's default), error
@@ -66,14 +67,28 @@ def umeyama_se2(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 def ate_errors(est: Trajectory, ref: Trajectory, max_diff_s: float = MAX_DIFF_S) -> np.ndarray:
     """Per-pose position errors (m) after association and alignment."""
-    i_ref, i_est = associate(ref, est, max_diff_s)
-    if len(i_ref) < 2:
-        raise ValueError("fewer than 2 matching stamps between the trajectories")
-    p_ref = ref.xy[i_ref]
-    p_est = est.xy[i_est]
+    p_ref, p_est = _paired_positions(est, ref, max_diff_s)
     rot, t = umeyama_se2(p_est, p_ref)
     aligned = p_est @ rot.T + t
     return np.asarray(np.linalg.norm(p_ref - aligned, axis=1))
+
+
+def _paired_positions(est: Trajectory, ref: Trajectory, max_diff_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Reference and estimate positions at the same times: evo's association, unless it pairs fewer than
+    a tenth of the poses it could (the shorter trajectory's, within the other's span), which means the two
+    are stamped apart (a clock offset): then the estimate is interpolated at the reference's stamps."""
+    i_ref, i_est = associate(ref, est, max_diff_s)
+    if not len(est) or not len(ref):
+        raise ValueError("fewer than 2 matching stamps between the trajectories")
+    inside = np.flatnonzero((ref.stamps >= est.stamps[0]) & (ref.stamps <= est.stamps[-1]))
+    shorter = min(len(inside), int(np.sum((est.stamps >= ref.stamps[0]) & (est.stamps <= ref.stamps[-1]))))
+    if len(i_ref) >= max(2.0, 0.1 * shorter):
+        return ref.xy[i_ref], est.xy[i_est]
+    if len(inside) < 2:
+        raise ValueError("fewer than 2 matching stamps between the trajectories")
+    s = ref.stamps[inside]
+    xy = np.column_stack([np.interp(s, est.stamps, est.xy[:, k]) for k in (0, 1)])
+    return ref.xy[inside], xy
 
 
 def ate_m(est: Trajectory, ref: Trajectory) -> float:
