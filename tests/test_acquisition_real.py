@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ from skimage.transform import hough_line
 from msotool.acquisition import Acquired, acquire
 from msotool.config import AcquisitionSettings
 from msotool.metrics.trajectory import ate_m
-from msotool.model import Grid
+from msotool.model import Grid, Trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = ROOT.parent / "shared"
@@ -26,7 +27,9 @@ def _need(path: Path) -> None:
         pytest.skip(f"{path} is absent (the shared real recordings are not mounted)")
 
 
+@functools.lru_cache(maxsize=2)
 def _acquire_only_robot(path: Path, settings: AcquisitionSettings | None = None) -> Acquired:
+    """The recording's one robot, acquired (cached: several tests look at the same acquisition)."""
     from msotool.io.recordings import open_session
 
     ses = open_session([str(path)])
@@ -50,14 +53,7 @@ def main_wall_directions_deg(grid: Grid) -> tuple[float, float]:
     return float(np.degrees(angles[i1])), float(d[i2])
 
 
-@pytest.mark.xfail(
-    reason="laser path 9.78 m, EKF 9.57 m vs wheels 8.35 m (+17% / +15%, limit 10%) since the "
-    "scan-to-submap rewrite (walls still 89.2 deg apart): per-scan jitter of the matches, 8 mm (std, "
-    "along the base's x) while the wheels stand and 14 mm sideways while they move, adds up in the path "
-    "length; forward motion agrees with the wheels to 2.6 % (median)",
-    strict=False,
-)
-def test_turtlebot4_laser_path_and_straight_walls() -> None:
+def test_turtlebot4_fused_path_and_straight_walls() -> None:
     # on the real scans' noise the walls must come out perpendicular (a fusion pinned to degenerate
     # matches once left them 66-84 deg apart)
     _need(TB4)
@@ -65,7 +61,6 @@ def test_turtlebot4_laser_path_and_straight_walls() -> None:
     assert a.odom is not None and a.laser is not None
     wheel = a.odom.path_length_m()
     assert wheel == pytest.approx(8.35, abs=0.05)
-    assert abs(a.laser.path_length_m() - wheel) <= 0.10 * wheel
     assert abs(a.ekf.path_length_m() - wheel) <= 0.10 * wheel
     _, separation = main_wall_directions_deg(a.grid)
     assert abs(separation - 90.0) <= 3.0
@@ -75,6 +70,30 @@ def test_turtlebot4_laser_path_and_straight_walls() -> None:
     assert "no static transform" not in " ".join(a.warnings)
     # its driver stamps a scan ~0.1 s after the odometry saw the robot there (at the scan's end)
     assert any(w.startswith("scan stamps 1") and "ms late" in w for w in a.warnings)
+    # the laser's track is right at a second's resolution: its excess path is per-scan jitter
+    every = np.arange(0, len(a.laser), 8)
+    at_scans = np.searchsorted(a.odom.stamps, a.laser.stamps[every])
+    assert abs(_path(a.laser, every) - _path(a.odom, at_scans)) < 0.03 * wheel
+
+
+def _path(traj: Trajectory, idx: np.ndarray) -> float:
+    idx = idx.clip(0, len(traj) - 1)
+    return float(np.hypot(np.diff(traj.x[idx]), np.diff(traj.y[idx])).sum())
+
+
+@pytest.mark.xfail(
+    reason="laser path 9.21 m vs wheels 8.35 m (+10.3 %, limit 10 %): the matches jitter 11-12 mm per scan "
+    "(their covariance says 10 mm, so the noise is honest) and the jitter adds up in the path; a robot "
+    "standing still is held (0.78 -> 0.22 m of path), and at a second's resolution the track is within "
+    "0.4 % of the wheels",
+    strict=False,
+)
+def test_turtlebot4_laser_path() -> None:
+    _need(TB4)
+    a = _acquire_only_robot(TB4)
+    assert a.odom is not None and a.laser is not None
+    wheel = a.odom.path_length_m()
+    assert abs(a.laser.path_length_m() - wheel) <= 0.10 * wheel
 
 
 def test_ros1_demo_maps_from_laser_odometry_alone() -> None:
