@@ -243,6 +243,33 @@ def test_damaged_rows_are_dropped_reordered_and_counted(tmp_path: Path) -> None:
     assert any("nonfinite" in w for w in report["recordings"][0]["warnings"])
 
 
+def test_scans_whose_beam_count_varies_are_resampled_onto_the_majoritys_angles(tmp_path: Path) -> None:
+    """Some lidar drivers (LD06, YDLidar, RPLidar S2) publish a few beams more or fewer each turn over the
+    same field of view: every scan is kept, each beam at the reference angle nearest its own."""
+
+    def wall(angles: np.ndarray) -> np.ndarray:  # a room's ranges as a smooth function of the angle
+        return (3.0 + np.cos(2.0 * angles)).astype(np.float32)
+
+    recs = []
+    counts = [360, 358, 360, 361, 360, 357, 360, 4000]  # the last: another resolution, dropped
+    for i, n in enumerate(counts):
+        t = T0_NS + i * 10**8
+        inc = 2 * math.pi / n
+        ranges = wall(-math.pi + inc * np.arange(n))
+        ranges[5] = np.inf  # a no-return: it loses to a return falling on the same beam, never to NaN
+        recs.append(Rec("/scan", SCAN_T, t, scan_msg(t, ranges, angle_min=-math.pi, angle_increment=inc)))
+    log = open_session([str(write(tmp_path / "varying.mcap", "mcap", recs))]).robots["varying"]
+    assert log.scans is not None and log.scans.ranges.shape == (7, 360)
+    assert log.warnings["scan_beams_changed_resampled"] == 3 and log.warnings["scan_beams_changed_dropped"] == 1
+    assert np.all(np.diff(log.scans.stamps) > 0) and "scan_stamps_reordered" not in log.warnings
+    angles = log.scans.angles
+    got = log.scans.ranges
+    finite = np.isfinite(got)
+    assert finite.sum(axis=1).min() >= 355  # a beam or two can fall between the reference's
+    error = np.abs(got - wall(angles)[None, :])[finite]
+    assert error.max() < 2.0 * (2 * math.pi / 357)  # the slope of the walls times half a beam, at most
+
+
 def test_scan_angles_disagreeing_with_length_are_dropped(tmp_path: Path) -> None:
     recs = []
     for i in range(6):

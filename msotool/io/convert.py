@@ -140,6 +140,26 @@ def _sane_geometry(msg: Any, beams: int) -> bool:
     return beams <= MAX_BEAMS and 0.0 < abs(inc) <= 2 * math.pi and 0.0 <= rmin < rmax and abs(amin) < 100.0
 
 
+def _alike(geo: tuple[float, float, float, float], ref: tuple[float, float, float, float]) -> bool:
+    """Whether a scan's angular step is near enough the reference's to resample it (within a third)."""
+    return geo[1] * ref[1] > 0 and abs(geo[1] / ref[1] - 1.0) <= 1.0 / 3.0
+
+
+def resampled(
+    ranges: np.ndarray, angle_min: np.ndarray, increment: np.ndarray, ref: tuple[float, ...], beams: int
+) -> np.ndarray:
+    """Scans [M, n] with their own angles, onto the reference's ``beams`` angles (nearest beam). Where several
+    beams fall on one, the nearest return wins, then a no-return (+inf) over no reading (NaN)."""
+    n = ranges.shape[1]
+    angles = angle_min[:, None] + increment[:, None] * np.arange(n)[None, :]
+    j = np.rint((angles - ref[0]) / ref[1]).astype(np.int64)
+    rows = np.broadcast_to(np.arange(len(ranges))[:, None], j.shape)
+    inside = (j >= 0) & (j < beams)
+    out = np.full((len(ranges), beams), np.nan, dtype=np.float32)
+    np.fmin.at(out, (rows[inside], j[inside]), ranges[inside])  # fmin: a number over NaN, the least
+    return out
+
+
 @dataclass
 class _Width:
     """The scans of one beam count."""
@@ -148,8 +168,19 @@ class _Width:
     log_ns: list[int] = field(default_factory=list)
     geom: list[tuple[float, float, float, float]] = field(default_factory=list)
     consistent: list[bool] = field(default_factory=list)
+    arrival: list[int] = field(default_factory=list)  # the scans' places in the topic's stream
     ranges: Rows | None = None
     frame_id: str = ""
+
+    def in_arrival_order(self) -> None:
+        """Put the scans back in the order they came (after scans of other beam counts joined)."""
+        order = np.argsort(np.asarray(self.arrival), kind="stable")
+        if np.all(order == np.arange(len(order))) or self.ranges is None:
+            return
+        for name in ("stamps", "log_ns", "geom", "consistent", "arrival"):
+            items = getattr(self, name)
+            setattr(self, name, [items[i] for i in order])
+        self.ranges.data[: self.ranges.n] = self.ranges.array()[order]
 
 
 class ScanAcc(Accumulator):
@@ -162,6 +193,7 @@ class ScanAcc(Accumulator):
     def __init__(self, topic: str) -> None:
         super().__init__(topic)
         self.widths: dict[int, _Width] = {}
+        self._arrived = 0
 
     def add(self, log_ns: int, msg: Any) -> None:
         self._seen(log_ns)
@@ -182,21 +214,45 @@ class ScanAcc(Accumulator):
         expected = round(span) + 1 if math.isfinite(span) else -1
         group.consistent.append(abs(n - expected) <= 1)
         group.stamps.append(self._stamp(msg, log_ns))
+        group.arrival.append(self._arrived)
+        self._arrived += 1
         group.log_ns.append(int(log_ns))
         group.geom.append((amin, inc, float(msg.range_min), float(msg.range_max)))
         assert group.ranges is not None
         group.ranges.append(ranges)
 
     def _majority(self) -> _Width | None:
-        """The beam count most scans have (the first seen on a tie); the others counted as dropped."""
+        """The beam count most scans have (the first seen on a tie). Scans of nearly its resolution (drivers
+        whose beam count varies by a few beams from scan to scan) are resampled onto its angles; the
+        others are counted as dropped."""
         if not self.widths:
             return None
         best = max(self.widths.values(), key=lambda g: len(g.stamps))  # max keeps the first of equals
-        dropped = sum(len(g.stamps) for g in self.widths.values() if g is not best)
-        if dropped:
-            self.warnings["beams_changed_dropped"] += dropped
+        for g in self.widths.values():
+            if g is not best:
+                self._join(best, g)
+        best.in_arrival_order()
         self.widths = {}
         return best
+
+    def _join(self, best: _Width, g: _Width) -> None:
+        ref = next((geo for ok, geo in zip(best.consistent, best.geom, strict=True) if ok), best.geom[0])
+        rows = [
+            i for i, (ok, geo) in enumerate(zip(g.consistent, g.geom, strict=True)) if ok and _alike(geo, ref)
+        ]
+        self.warnings["beams_changed_dropped"] += len(g.stamps) - len(rows)
+        if not rows or g.ranges is None or best.ranges is None:
+            return
+        self.warnings["beams_changed_resampled"] += len(rows)
+        geo = np.asarray(g.geom, dtype=np.float64)[rows]
+        onto = resampled(g.ranges.array()[rows], geo[:, 0], geo[:, 1], ref, best.ranges.data.shape[1])
+        for i, r in zip(rows, onto, strict=True):
+            best.stamps.append(g.stamps[i])
+            best.log_ns.append(g.log_ns[i])
+            best.geom.append(ref)
+            best.consistent.append(True)
+            best.arrival.append(g.arrival[i])
+            best.ranges.append(r)
 
     def result(self) -> Scans | None:
         group = self._majority()
