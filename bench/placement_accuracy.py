@@ -10,6 +10,14 @@ world both are in) or "unplaced"; per session and method: placed within 0.1 m / 
     python3 bench/placement_accuracy.py --office3 11 12 13 --office5 21 22 23 --rooms 1
     python3 bench/placement_accuracy.py --methods joint --robots    # per-robot rows too
     python3 bench/placement_accuracy.py --plan                      # and where each map fits the plan
+    python3 bench/placement_accuracy.py --fit-confidence            # refit merging/confidence.py's model
+    python3 bench/placement_accuracy.py --office3 14 15 --reliability   # check it on other sessions
+
+``--fit-confidence`` fits the placement confidence's logistic model (:mod:`msotool.merging.confidence`)
+on every placed robot of the sessions and methods given (label: within 0.1 m / 2°) and prints the
+coefficients to paste; ``--reliability`` prints, per bin of the confidence the placement reported, how
+many robots, their mean confidence and the share actually within 0.1 m / 2° (run it on seeds not used
+for the fit).
 
 ``--plan`` also fits each robot's map onto the session's true floor plan (``reference.yaml``) from its
 true start pose and prints how far that fit lies from the start (its *map-frame offset*): a map built
@@ -20,6 +28,8 @@ anchor's offset shows up in every robot's error.
 from __future__ import annotations
 
 import argparse
+import itertools
+import json
 import subprocess
 import sys
 import time
@@ -33,6 +43,7 @@ from msotool import config, pipeline
 from msotool.io.mapfile import load_map
 from msotool.io.recordings import open_session
 from msotool.merging import frame_errors, place_grid, resolve_frames, uipm
+from msotool.merging.confidence import FEATURES, fit
 from msotool.merging.frames import local_search, occupied_points, polish, verify
 from msotool.model import Frame, Grid, Pose2D
 from msotool.se2 import between
@@ -66,14 +77,16 @@ def session_grids(folder: Path, cache: Path) -> tuple[dict[str, Grid], dict[str,
     return grids, dict(session.initial_poses)
 
 
-def place(method: str, grids: dict[str, Grid]) -> tuple[dict[str, Frame], float]:
-    """Frames by one method (no pose known), and the seconds it took."""
+def place(
+    method: str, grids: dict[str, Grid], found: dict[str, tuple[float, ...]] | None = None
+) -> tuple[dict[str, Frame], float]:
+    """Frames by one method (no pose known), and the seconds it took; ``found``: placement features."""
     m = config.load().merging
     t = time.perf_counter()
     if method == "uipm":
         _, frames = uipm(grids, m)
     else:
-        frames = resolve_frames(grids, {}, replace(m, frames="estimated", placement=method))
+        frames = resolve_frames(grids, {}, replace(m, frames="estimated", placement=method), found)
     return frames, time.perf_counter() - t
 
 
@@ -101,6 +114,33 @@ def map_offsets(
     return out
 
 
+def print_fit(samples: list[tuple[tuple[float, ...], bool, float]]) -> None:
+    """The confidence model's coefficients fitted on ``samples``, as the constant to paste."""
+    x = np.array([f for f, _, _ in samples], dtype=np.float64)
+    y = np.array([g for _, g, _ in samples], dtype=np.float64)
+    coef = fit(x, y)
+    print()
+    print(f"fitted on {len(y)} placed robots, {int(y.sum())} within 0.1 m / 2°; features {FEATURES}")
+    print("COEFFICIENTS = (" + ", ".join(f"{c:.4g}" for c in coef) + ")")
+
+
+def print_reliability(samples: list[tuple[tuple[float, ...], bool, float]]) -> None:
+    """Reported confidence against the outcome, in bins of confidence, and the Brier score."""
+    print()
+    print("| confidence | robots | mean confidence | within 0.1 m / 2° |")
+    print("|---|---|---|---|")
+    edges = [0.0, 0.2, 0.4, 0.6, 0.8, 1.0001]
+    for lo, hi in itertools.pairwise(edges):
+        sel = [(g, c) for _, g, c in samples if lo <= c < hi]
+        if sel:
+            mean_c = sum(c for _, c in sel) / len(sel)
+            share = sum(g for g, _ in sel) / len(sel)
+            print(f"| {lo:.1f}-{min(hi, 1.0):.1f} | {len(sel)} | {mean_c:.2f} | {share:.2f} |")
+    if samples:
+        brier = sum((c - g) ** 2 for _, g, c in samples) / len(samples)
+        print(f"Brier score {brier:.3f} over {len(samples)} placed robots")
+
+
 def simulate(world: str, seed: int, tmp: Path) -> Path:
     d = tmp / f"{world}-seed{seed}"
     if not d.exists():
@@ -118,6 +158,8 @@ def main() -> None:
     ap.add_argument("--cache", type=Path, default=Path("/tmp/msotool-placement"))
     ap.add_argument("--robots", action="store_true", help="a row per robot, not only per session")
     ap.add_argument("--plan", action="store_true", help="each map's offset from its start on the true plan")
+    ap.add_argument("--fit-confidence", action="store_true", help="fit and print the confidence model")
+    ap.add_argument("--reliability", action="store_true", help="reported confidence against outcome")
     args = ap.parse_args()
     sessions = list(args.sessions)
     for world in ("office3", "office5", "building7", "rooms"):
@@ -131,6 +173,7 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|")
     rows = []
+    samples: list[tuple[tuple[float, ...], bool, float]] = []  # features, good, reported confidence
     for s in sessions:
         grids, truth = session_grids(s, args.cache)
         if args.plan and (s / "reference.yaml").exists():
@@ -140,7 +183,8 @@ def main() -> None:
                 for n, (m, d) in offs.items()
             ]
         for method in args.methods:
-            frames, dt = place(method, grids)
+            found: dict[str, tuple[float, ...]] = {}
+            frames, dt = place(method, grids, found)
             anchor = anchor_of(frames)
             errs = frame_errors(frames, truth, anchor) if anchor else {}
             c: Counter[str] = Counter()
@@ -155,7 +199,10 @@ def main() -> None:
                     rows.append(f"| {s.name} | {method} | {n} | unplaced | {f.reason} |")
                     continue
                 e_m, e_deg = errs[n]
-                c["good"] += e_m <= GOOD_M and e_deg <= GOOD_DEG
+                good = e_m <= GOOD_M and e_deg <= GOOD_DEG
+                if n in found:
+                    samples.append((found[n], good, f.confidence))
+                c["good"] += good
                 c["wrong"] += e_m > WRONG_M or e_deg > WRONG_DEG
                 rows.append(f"| {s.name} | {method} | {n} | {e_m:.3f} m / {e_deg:.2f}° | {f.confidence} |")
                 worst = max(worst, (e_m, e_deg))
@@ -171,6 +218,13 @@ def main() -> None:
     for m, c in totals.items():
         share = c["good"] / max(c["robots"], 1)
         print(f"| {m} | {c['robots']} | {c['good']} ({share:.0%}) | {c['wrong']} | {c['unplaced']} |")
+    # kept to refit or re-bin without placing again: features, good, reported confidence
+    dump = [{"features": list(f), "good": g, "confidence": c} for f, g, c in samples]
+    (args.cache / "confidence-samples.json").write_text(json.dumps(dump, indent=0) + "\n")
+    if args.fit_confidence:
+        print_fit(samples)
+    if args.reliability:
+        print_reliability(samples)
     if args.robots or args.plan:
         print()
         print("| session | method | robot | error | confidence / reason |")

@@ -8,6 +8,7 @@ from merging_helpers import RES, crop_world, identical_rooms, masked, office_pla
 
 from msotool.config import MergingSettings
 from msotool.merging import frame_errors, resolve_frames
+from msotool.merging.confidence import FEATURES, calibrated
 from msotool.merging.crosscheck import cross_check
 from msotool.merging.frames import verify
 from msotool.merging.geometry import place_grid
@@ -136,7 +137,13 @@ def test_the_check_against_the_others_keeps_and_refines_a_consistent_placement()
         "b": Frame(rel["b"], "estimated", 0.97),
         "c": Frame(off, "estimated", 0.9),
     }
-    out = cross_check(grids, frames, "a", SEQUENTIAL)
+    found: dict[str, tuple[float, ...]] = {}
+    out = cross_check(grids, frames, "a", SEQUENTIAL, found)
     assert all(f.placed for f in out.values()), out
     errs = frame_errors(out, truth, "a")
     assert errs["c"][0] < 0.05 and errs["c"][1] < 0.5, errs
+    # the confidence is the calibrated model's, of the features the check measured (c moved ~0.15 m)
+    assert set(found) == {"b", "c"}
+    assert 0.1 < found["c"][FEATURES.index("moved_m")] < 0.2, found["c"]
+    for r in ("b", "c"):
+        assert out[r].confidence == round(calibrated(found[r]), 4)

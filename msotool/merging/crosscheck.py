@@ -29,6 +29,7 @@ from ..config import MergingSettings
 from ..model import Frame, Grid, Pose2D
 from ..se2 import between
 from .baselines import max_merge
+from .confidence import calibrated, features
 from .frames import (
     Placement,
     TargetSpectra,
@@ -52,6 +53,8 @@ class Check:
     placement: Placement
     ambiguity: float
     failures: tuple[str, ...]
+    moved_m: float = 0.0  # how far the refinement against the others moved it
+    moved_deg: float = 0.0
 
 
 def check_robot(source: Grid, target: Grid, pose: Pose2D, settings: MergingSettings) -> Check:
@@ -59,7 +62,7 @@ def check_robot(source: Grid, target: Grid, pose: Pose2D, settings: MergingSetti
     start = verify(source, target, pose)
     src, tgt = occupied_points(source), occupied_points(target)
     if len(src) < 10 or len(tgt) < 10:
-        return Check(start, 1.0, ("its map or the others' has too few walls to check it",))
+        return Check(start, 1.0, ("its map or the others' has too few walls to check it",), math.inf, 180.0)
     best = polish(source, target, local_search(source, target, start), src, cKDTree(tgt), tgt)
     if best.score < start.score:
         best = start
@@ -74,14 +77,22 @@ def check_robot(source: Grid, target: Grid, pose: Pose2D, settings: MergingSetti
     amb = ambiguity(source, target, TargetSpectra(target, source), best, yaws, settings)
     if amb > settings.max_ambiguity:
         why.append(f"ambiguous against the others: a placement > 1 m away matches {amb:.2f} as many walls")
-    return Check(best, amb, tuple(why))
+    return Check(best, amb, tuple(why), moved_m, moved_deg)
 
 
 def cross_check(
-    grids: Mapping[str, Grid], frames: Mapping[str, Frame], anchor: str, settings: MergingSettings
+    grids: Mapping[str, Grid],
+    frames: Mapping[str, Frame],
+    anchor: str,
+    settings: MergingSettings,
+    found: dict[str, tuple[float, ...]] | None = None,
 ) -> dict[str, Frame]:
     """``frames`` with every estimated robot that fails against the others' merged map unplaced (with the
-    reason) and the others' poses refined there; the anchor and known or refined frames never move."""
+    reason) and the others' poses refined there; the anchor and known or refined frames never move.
+
+    A kept robot's confidence is the calibrated probability that it lies within 0.1 m / 2°
+    (:mod:`.confidence`); ``found``, if given, receives each kept robot's features.
+    """
     out = dict(frames)
     while True:
         placed = sorted(r for r, f in out.items() if f.placed)
@@ -95,8 +106,11 @@ def cross_check(
         failing = [r for r in movable if checks[r].failures]
         if not failing and not checks[anchor].failures:
             for r in movable:
-                p = checks[r].placement
-                out[r] = Frame(p.pose, "estimated", round(p.acceptance, 4))
+                c = checks[r]
+                x = features(c.placement, c.ambiguity, c.moved_m, c.moved_deg)
+                if found is not None:
+                    found[r] = x
+                out[r] = Frame(c.placement.pose, "estimated", round(calibrated(x), 4))
             return out
         # the worst failing robot goes first; if only the anchor fails, the loosest tie to it goes
         pool = failing or movable

@@ -71,8 +71,12 @@ def resolve_frames(
     grids: Mapping[str, Grid],
     known: Mapping[str, Pose2D],
     settings: MergingSettings,
+    found: dict[str, tuple[float, ...]] | None = None,
 ) -> dict[str, Frame]:
-    """Frames for every robot of ``grids``: known (confidence 1), estimated (confidence ω) or unplaced.
+    """Frames for every robot of ``grids``: known (confidence 1), estimated or unplaced.
+
+    An estimated robot's confidence is the calibrated probability that it lies within 0.1 m / 2° (see
+    :mod:`.confidence`; ``found`` receives its features, for the calibration bench).
 
     ``settings.frames``: ``known`` uses only known poses (others unplaced), ``estimated`` estimates all but
     the anchor (whose known pose, if any, ties the estimate to the world), ``auto`` estimates only where no
@@ -95,9 +99,9 @@ def resolve_frames(
 
     anchor = next(r for r in sorted(frames) if frames[r].placed)
     if settings.placement == "joint":
-        return cross_check(grids, _joint_frames(grids, frames, todo, settings), anchor, settings)
+        return cross_check(grids, _joint_frames(grids, frames, todo, settings), anchor, settings, found)
     frames.update(_sequential_frames(grids, frames, todo, settings))
-    return cross_check(grids, {r: frames[r] for r in names}, anchor, settings)
+    return cross_check(grids, {r: frames[r] for r in names}, anchor, settings, found)
 
 
 def _starting_frames(

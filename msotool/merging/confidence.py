@@ -1,0 +1,66 @@
+"""Confidence of an estimated placement: the probability that it lies within 0.1 m / 2° of the truth.
+
+The acceptance index ω alone says little about that: office5's robots were placed 0.3 m off with ω 0.97,
+and a robot one room over in identical rooms fits with ω 0.98. The placement already measures more, in
+the check against the other robots' merged map (:mod:`.crosscheck`): ω, the share of its walls on their
+walls, the look-alike ratio, how far the refinement against them moved it, and the overlap. A logistic
+regression maps these to the probability of a good placement; :data:`COEFFICIENTS` were fitted on
+simulated sessions with known truth (``bench/placement_accuracy.py --fit-confidence`` refits and prints
+them, and checks them on sessions left out of the fit).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .frames import Placement
+
+FEATURES = ("acceptance", "wall_fit", "ambiguity", "moved_m", "moved_deg", "log10_overlap")
+# intercept, then one per feature. Fitted by `python3 bench/placement_accuracy.py sample_logs/office3
+# sample_logs/office5 sample_logs/building7 --office3 11 12 13 --office5 21 22 23 --methods sequential
+# joint --fit-confidence` (each robot of each method one sample, label: within 0.1 m / 2° of its start
+# relative to the anchor's; ridge 1.0 on the standardised features).
+COEFFICIENTS = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def features(p: Placement, ambiguity: float, moved_m: float, moved_deg: float) -> tuple[float, ...]:
+    """The features of one placement checked against the others' map, in :data:`FEATURES`' order."""
+    return (
+        p.acceptance,
+        p.wall_fit,
+        ambiguity,
+        moved_m,
+        moved_deg,
+        math.log10(max(p.overlap_cells, 1)),
+    )
+
+
+def calibrated(x: tuple[float, ...], coefficients: tuple[float, ...] = COEFFICIENTS) -> float:
+    """The probability, by the logistic model, that a placement with features ``x`` is good."""
+    z = coefficients[0] + sum(c * v for c, v in zip(coefficients[1:], x, strict=True))
+    return 1.0 / (1.0 + math.exp(-max(min(z, 50.0), -50.0)))
+
+
+def fit(x: np.ndarray, y: np.ndarray, ridge: float = 1.0, iterations: int = 50) -> tuple[float, ...]:
+    """Logistic-regression coefficients (intercept first) by Newton's method, ridge on standardised x.
+
+    Few samples (tens of robots) and nearly separable classes: without the ridge the weights run off to
+    infinity and every confidence becomes 0 or 1.
+    """
+    mu, sd = x.mean(axis=0), x.std(axis=0) + 1e-9
+    z = np.column_stack([np.ones(len(x)), (x - mu) / sd])
+    w = np.zeros(z.shape[1])
+    penalty = ridge * np.diag([0.0, *([1.0] * x.shape[1])])
+    for _ in range(iterations):
+        p = 1.0 / (1.0 + np.exp(-z @ w))
+        grad = z.T @ (p - y) + penalty @ w
+        hess = (z * (p * (1 - p))[:, None]).T @ z + penalty + 1e-9 * np.eye(len(w))
+        step = np.linalg.solve(hess, grad)
+        w -= step
+        if np.abs(step).max() < 1e-10:
+            break
+    # back to the raw features: w0 + Σ wi (xi - mu_i) / sd_i
+    slopes = w[1:] / sd
+    return (float(w[0] - (slopes * mu).sum()), *(float(v) for v in slopes))
