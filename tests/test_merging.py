@@ -313,7 +313,7 @@ def test_frame_estimation_recovers_rotation_and_translation(yaw_deg: float) -> N
     assert fr["a"].source == "known" and fr["b"].source == "estimated"
     err_m, err_deg = frame_errors(fr, truth, "a")["b"]
     assert err_m < 0.1 and err_deg < 2.0
-    assert fr["b"].confidence >= MergingSettings().min_acceptance
+    assert fr["b"].confidence > 0.5  # the calibrated probability of lying within 0.1 m / 2°
     assert fr["b"].pose[:2] == pytest.approx(truth["b"][:2], abs=0.1)
 
 
