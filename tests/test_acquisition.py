@@ -415,6 +415,31 @@ def test_a_yaw_glitch_over_a_long_interval_is_searched_past() -> None:
     assert np.hypot(err[:, 0], err[:, 1]).max() < 0.02 and np.abs(err[:, 2]).max() < math.radians(0.5)
 
 
+def test_where_icp_finds_too_few_correspondences_a_search_that_scores_well_is_taken() -> None:
+    """A big step into new ground leaves ICP few correspondences (here: it asks for more inliers than the
+    scan has); the search's pose is taken where it scores as the robot's matches usually do, so the
+    scan joins the local map; where it scores far below them, the match fails."""
+    from msotool.acquisition.laser_odometry import Anchor, Tracker, register_scan
+
+    a, b = np.array([4.0, 4.5, 0.3]), np.array([4.6, 4.4, 0.45])
+    picky = replace(ST, min_inlier_ratio=1.5)
+    results = []
+    for usual in (0.6, 6.0):  # the median score of the robot's recent matches
+        tracker = Tracker(LocalMap(0.05, 30, 0.1), Anchor(a, a, 0.0), np.zeros(3), a)
+        tracker.local_map.add(_points(a).moved(a))
+        tracker.scores.extend([usual] * 5)
+        w: Counter[str] = Counter()
+        scan = _points(b)
+        m = register_scan(tracker, scan, compose(b, np.array([0.08, -0.05, 0.04])), 1.0, picky, w)
+        results.append((m, w, len(tracker.local_map)))
+    (taken, w_taken, grown), (failed, _, same) = results
+    assert taken.ok and taken.pose == pytest.approx(b, abs=0.06) and taken.inliers == 0
+    assert w_taken["laser odometry: ICP found too few correspondences, the search's match taken"] == 1
+    assert np.sqrt(taken.cov[0, 0]) == pytest.approx(4 * 0.05, rel=0.01)
+    assert grown > same  # the scan joined the local map
+    assert not failed.ok
+
+
 def test_a_match_scoring_under_half_the_recent_ones_is_not_credible() -> None:
     tracker = Tracker(LocalMap(0.05, 30, 0.1), Anchor(np.zeros(3), None, 0.0), np.zeros(3), np.zeros(3))
     tracker.scores.extend([0.9] * 10)

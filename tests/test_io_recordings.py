@@ -260,7 +260,8 @@ def test_scans_whose_beam_count_varies_are_resampled_onto_the_majoritys_angles(t
         recs.append(Rec("/scan", SCAN_T, t, scan_msg(t, ranges, angle_min=-math.pi, angle_increment=inc)))
     log = open_session([str(write(tmp_path / "varying.mcap", "mcap", recs))]).robots["varying"]
     assert log.scans is not None and log.scans.ranges.shape == (7, 360)
-    assert log.warnings["scan_beams_changed_resampled"] == 3 and log.warnings["scan_beams_changed_dropped"] == 1
+    assert log.warnings["scan_beams_changed_resampled"] == 3
+    assert log.warnings["scan_beams_changed_dropped"] == 1
     assert np.all(np.diff(log.scans.stamps) > 0) and "scan_stamps_reordered" not in log.warnings
     angles = log.scans.angles
     got = log.scans.ranges

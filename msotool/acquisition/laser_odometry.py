@@ -22,11 +22,12 @@ from .. import se2
 from ..config import ScanMatchSettings
 from ..model import Pose2D, Scans
 from . import kernels
-from .correlative import SearchWindow, search
+from .correlative import BLOCK, Correlation, SearchWindow, search, yaw_step
 from .submap import LikelihoodField, LocalMap, ScanPoints, scan_points
 
 HUBER_M = 0.05
 RECOVERY_SHARE = 0.75  # of the recent matches' median score, that a match found past a glitch must reach
+UNREFINED_SHARE = 0.3  # ... and that the search's pose must reach to be taken where ICP finds too few points
 MAX_PROBE_CELLS = 20  # how far the likelihood field is probed along an unmeasured direction
 ICP_ITERATIONS = 12
 CONVERGED = 1e-5
@@ -240,7 +241,8 @@ def _matched(
     warnings: Counter[str],
 ) -> Match:
     """The scan's match around the predictions, or past a glitch over every turn the robot could make."""
-    m, score = _match(tracker.local_map, scan, hyps, settings, warnings)
+    m, found = _match(tracker.local_map, scan, hyps, settings, warnings)
+    score = found.score
     turn = min(settings.max_turn_rate_rad_s * dt, math.pi)
     if settings.glitch_search and not _credible(m, score, tracker) and turn > hyps[0].window.angular_rad:
         # nothing fits around the prediction: a yaw glitch the plausibility test let through (over a long
@@ -248,10 +250,17 @@ def _matched(
         # where it matches better, and as well as the robot's matches usually do (a corridor turned round
         # matches too, but worse than the right pose would)
         wide = Hypothesis(hyps[0].guess, SearchWindow(hyps[0].window.linear_m, turn))
-        m_wide, score_wide = _match(tracker.local_map, scan, [wide], settings, warnings)
+        m_wide, found_wide = _match(tracker.local_map, scan, [wide], settings, warnings)
+        score_wide = found_wide.score
         warnings["laser odometry: no match around the prediction, searched every turn"] += 1
         if _credible(m_wide, score_wide, tracker, RECOVERY_SHARE) and (score_wide > score or not m.ok):
             m, score = m_wide, score_wide
+    if not m.ok and _searched_well(score, tracker):
+        # a big step into new ground leaves ICP too few correspondences, but the search scores the pose as
+        # well as the robot's matches usually score: taken at the search's resolution, so that the scan
+        # joins the local map (else every next scan is matched against an ever staler one)
+        m = _unrefined(found, scan, tracker.local_map.resolution_m, settings)
+        warnings["laser odometry: ICP found too few correspondences, the search's match taken"] += 1
     if m.ok:
         tracker.scores.append(score)
         if m.degenerate:
@@ -308,14 +317,28 @@ def _match(
     hyps: list[Hypothesis],
     settings: ScanMatchSettings,
     warnings: Counter[str],
-) -> tuple[Match, float]:
-    """The best correlative match over the hypotheses' windows, refined by ICP, and its score."""
+) -> tuple[Match, Correlation]:
+    """The best correlative match over the hypotheses' windows, refined by ICP, and the search's best."""
     field = local_map.field()
     found = [search(field, scan.xy, h.guess, h.window) for h in hyps]
     k = max(range(len(found)), key=lambda i: found[i].score)  # the wheels' on a tie
     m = icp(local_map, scan, found[k].pose, hyps[0].guess, settings)
     m = _kept_refinement(m, found[k].pose, field, scan, settings, warnings)
-    return _along_the_unmeasured(m, hyps[k], field, scan, settings), found[k].score
+    return _along_the_unmeasured(m, hyps[k], field, scan, settings), found[k]
+
+
+def _searched_well(score: float, tracker: Tracker) -> bool:
+    """Whether the search's best scores at least ``UNREFINED_SHARE`` of the robot's recent matches' median
+    (a scan stepping into new ground overlaps the local map less, and scores less, than most)."""
+    recent = tracker.scores
+    return len(recent) >= 5 and score >= UNREFINED_SHARE * float(np.median(recent))
+
+
+def _unrefined(found: Correlation, scan: ScanPoints, res: float, settings: ScanMatchSettings) -> Match:
+    """The search's pose as a match, as uncertain as a block of the search's grid (cells and yaw steps)."""
+    std = np.array([BLOCK * res, BLOCK * res, BLOCK * yaw_step(scan.xy, res)])
+    floor = np.array([settings.std_xy_m, settings.std_xy_m, settings.std_yaw_rad])
+    return Match(np.array(found.pose, dtype=np.float64), np.diag(std**2 + floor**2), True, 0, False)
 
 
 def _credible(m: Match, score: float, tracker: Tracker, share: float = 0.5) -> bool:
