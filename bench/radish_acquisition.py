@@ -30,7 +30,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -136,22 +136,29 @@ def run(job: Job) -> dict[str, object]:
     }
 
 
-def _report(rows: list[dict[str, object]]) -> None:
-    cols = list(WARN.values())
+def _header() -> None:
     print(f"{'log':18s} {'scans':>5s} {'path':>6s} {'wheels':>7s} {'laser':>7s} {'ekf':>7s} {'e/w':>5s}  ", end="")
-    print(" ".join(f"{c:>7s}" for c in cols), f"{'secs':>5s}")
+    print(" ".join(f"{c:>10s}" for c in WARN.values()), f"{'secs':>5s}", flush=True)
+
+
+def _row(r: dict[str, object]) -> None:
+    w, la, e = r["ate"]  # type: ignore[misc]
+    warn: dict[str, int] = r["warn"]  # type: ignore[assignment]
+    print(
+        f"{r['name']:18s} {r['scans']:5d} {r['path']:6.0f} {w:7.3f} {la:7.3f} {e:7.3f} {e / w:5.2f}  "
+        + " ".join(f"{warn[c]:10d}" for c in WARN.values())
+        + f" {r['secs']:5.0f}",
+        flush=True,
+    )
+
+
+def _summary(rows: list[dict[str, object]]) -> None:
     ok = [0, 0, 0]
     for r in rows:
         w, la, e = r["ate"]  # type: ignore[misc]
         ok[0] += bool(e <= 0.2 * w)
         ok[1] += bool(e <= w)
         ok[2] += bool(e <= la + 0.05)
-        warn: dict[str, int] = r["warn"]  # type: ignore[assignment]
-        print(
-            f"{r['name']:18s} {r['scans']:5d} {r['path']:6.0f} {w:7.3f} {la:7.3f} {e:7.3f} {e / w:5.2f}  "
-            + " ".join(f"{warn[c]:7d}" for c in cols)
-            + f" {r['secs']:5.0f}"
-        )
     n = len(rows)
     print(f"{n} logs: EKF <= 0.2 x wheels {ok[0]}/{n}, EKF <= wheels {ok[1]}/{n}, EKF <= laser + 5 cm {ok[2]}/{n}")
 
@@ -191,9 +198,14 @@ def main() -> None:
             for p in logs
         ]
         t = time.monotonic()
+        jobs.sort(key=lambda j: -Path(j.log).stat().st_size)  # the longest first: the pool ends sooner
+        _header()
+        rows = []
         with ProcessPoolExecutor(args.jobs) as pool:
-            rows = list(pool.map(run, jobs))
-    _report(rows)
+            for fut in as_completed([pool.submit(run, j) for j in jobs]):
+                rows.append(fut.result())
+                _row(rows[-1])
+    _summary(rows)
     print(f"every {args.every}, noise {args.noise}, seed {args.seed}, {time.monotonic() - t:.0f} s wall")
 
 
