@@ -137,7 +137,8 @@ def run(job: Job) -> dict[str, object]:
 
 
 def _header() -> None:
-    print(f"{'log':18s} {'scans':>5s} {'path':>6s} {'wheels':>7s} {'laser':>7s} {'ekf':>7s} {'e/w':>5s}  ", end="")
+    head = ("log", "scans", "path", "wheels", "laser", "ekf", "e/w")
+    print(f"{head[0]:18s} " + " ".join(f"{h:>{w}s}" for h, w in zip(head[1:], (5, 6, 7, 7, 7, 5))), end="  ")
     print(" ".join(f"{c:>10s}" for c in WARN.values()), f"{'secs':>5s}", flush=True)
 
 
@@ -160,7 +161,8 @@ def _summary(rows: list[dict[str, object]]) -> None:
         ok[1] += bool(e <= w)
         ok[2] += bool(e <= la + 0.05)
     n = len(rows)
-    print(f"{n} logs: EKF <= 0.2 x wheels {ok[0]}/{n}, EKF <= wheels {ok[1]}/{n}, EKF <= laser + 5 cm {ok[2]}/{n}")
+    print(f"{n} logs: EKF <= 0.2 x wheels {ok[0]}/{n}, EKF <= wheels {ok[1]}/{n}, ", end="")
+    print(f"EKF <= laser + 5 cm {ok[2]}/{n}")
 
 
 def main() -> None:
