@@ -138,7 +138,8 @@ def run(job: Job) -> dict[str, object]:
 
 def _header() -> None:
     head = ("log", "scans", "path", "wheels", "laser", "ekf", "e/w")
-    print(f"{head[0]:18s} " + " ".join(f"{h:>{w}s}" for h, w in zip(head[1:], (5, 6, 7, 7, 7, 5))), end="  ")
+    widths = (5, 6, 7, 7, 7, 5)
+    print(f"{head[0]:18s} " + " ".join(f"{h:>{w}s}" for h, w in zip(head[1:], widths, strict=True)), end="  ")
     print(" ".join(f"{c:>10s}" for c in WARN.values()), f"{'secs':>5s}", flush=True)
 
 
