@@ -27,6 +27,7 @@ from .submap import LikelihoodField, LocalMap, ScanPoints, scan_points
 
 HUBER_M = 0.05
 RECOVERY_SHARE = 0.75  # of the recent matches' median score, that a match found past a glitch must reach
+STEADY_HORIZON = 2.0  # the laser's steady motion predicts this many times the interval it was measured over
 UNREFINED_SHARE = 0.3  # ... and that the search's pose must reach to be taken where ICP finds too few points
 MAX_PROBE_CELLS = 20  # how far the likelihood field is probed along an unmeasured direction
 ICP_ITERATIONS = 12
@@ -74,10 +75,11 @@ class Tracker:
 
     local_map: LocalMap
     anchor: Anchor
-    velocity: np.ndarray  # per second, base frame: the laser's own steady motion
+    velocity: np.ndarray  # per second, base frame: the laser's own steady motion ...
     pose: np.ndarray  # the last scan's pose (its guess, where its match failed)
     last_added: np.ndarray | None = None  # pose of the last scan added to the local map
     unmatched: int = 0  # scans since the anchor whose match failed
+    velocity_s: float = 0.0  # ... measured over this interval
     scores: deque[float] = field(default_factory=lambda: deque(maxlen=20))  # the last matches' scores
 
 
@@ -129,7 +131,9 @@ def hypotheses(
     wheels = Hypothesis(se2.compose(start, wheel_motion), SearchWindow(*_window(wheel_motion, settings)))
     gap = se2.between(wheel_motion, steady)
     inside = math.hypot(gap[0], gap[1]) <= wheels.window.linear_m and abs(gap[2]) <= wheels.window.angular_rad
-    if inside or tracker.unmatched:  # steady motion extrapolated past a failed match predicts nothing
+    # steady motion extrapolated past a failed match, or far beyond the interval it was measured over (a
+    # recording paused for half a minute), predicts nothing
+    if inside or tracker.unmatched or dt > STEADY_HORIZON * tracker.velocity_s:
         return [wheels], True
     return [wheels, Hypothesis(se2.compose(start, steady), SearchWindow(*_window(steady, settings)))], True
 
@@ -304,6 +308,7 @@ def _advance(
     dt = stamp - anchor.stamp
     if m.ok and dt > 0:
         tracker.velocity = se2.between(anchor.pose, tracker.pose) / dt
+        tracker.velocity_s = dt
     tracker.anchor = Anchor(tracker.pose, wheels, stamp)
     tracker.unmatched = 0
     if _moved(tracker.last_added, tracker.pose, settings) and len(scan) >= settings.min_inliers:
