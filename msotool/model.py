@@ -444,4 +444,4 @@ class RunResult:
     warnings: Counter[str] = field(default_factory=Counter)
     session_duration_s: float = 0.0
     start_s: float = 0.0  # the session's first log time (s since the epoch): events' t_s count from it
-    growth: tuple[tuple[float, Grid], ...] = ()  # (t_s, the merged windows' map then), as the map grew
+    growth: tuple[tuple[float, PackedGrid], ...] = ()  # (t_s, the merged windows' map then), packed

@@ -9,9 +9,9 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
+import importlib
 import json
 import multiprocessing
-import importlib
 import os
 import threading
 import time
@@ -30,7 +30,7 @@ from .config import Settings
 from .errors import InputError, OutputError, UsageError
 from .merging import EvidenceMap, apply_mlif, kipm, map_growth, resolve_frames, uipm
 from .metrics import compute_run_metrics, robot_metrics
-from .model import Frame, Grid, LayerChange, Pose2D, RobotLog, RobotResult, RunResult, Session
+from .model import Frame, Grid, LayerChange, PackedGrid, Pose2D, RobotLog, RobotResult, RunResult, Session
 from .timing import Stopwatch
 from .transmission import Replay, replay
 
@@ -155,7 +155,7 @@ def _input_warnings(
     return warnings
 
 
-def _growth(settings: Settings, rep: Replay, estimate: FrameEstimate) -> tuple[tuple[float, Grid], ...]:
+def _growth(settings: Settings, rep: Replay, estimate: FrameEstimate) -> tuple[tuple[float, PackedGrid], ...]:
     """The global map's known cells over time, from the windows as they were delivered."""
     return map_growth(
         rep.delivered,

@@ -28,7 +28,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from ..model import EventKind, Grid, Pose2D, RobotResult, RunResult, Trajectory
+from ..model import EventKind, Grid, PackedGrid, Pose2D, RobotResult, RunResult, Trajectory
 from ..se2 import compose
 from .atomic import atomic_open
 from .rosmsg import GRID, PATH, SCAN, TF, Messages, ns_of_s
@@ -172,6 +172,11 @@ def _event_items(m: Messages, result: RunResult) -> Iterator[Item]:
         yield k, "/rosout", LOG, msg, False
 
 
+def _unpacked_grid(m: Messages, packed: PackedGrid, stamp_ns: int) -> Any:
+    """The global map's message at one step of its growth (kept packed until written)."""
+    return m.grid(packed.unpack(), stamp_ns, WORLD_FRAME)
+
+
 def session_items(result: RunResult) -> list[Item]:
     """Every message of session.mcap (its maker), in time order (ties kept in the order they were listed)."""
     m = Messages()
@@ -186,7 +191,7 @@ def session_items(result: RunResult) -> list[Item]:
                 ns_of_s(result.start_s + t_s),
                 "/map",
                 GRID,
-                partial(m.grid, grid, ns_of_s(result.start_s + t_s), WORLD_FRAME),
+                partial(_unpacked_grid, m, grid, ns_of_s(result.start_s + t_s)),
                 True,
             )
         )

@@ -28,8 +28,9 @@ def tum_text(traj: Trajectory) -> str:
             np.cos(half),
         ]
     )
-    lines = ["# timestamp tx ty tz qx qy qz qw"]
-    lines += [" ".join(f"{v:.9f}" for v in row) for row in rows]
+    # one %-format per row of Python floats: the text of f"{v:.9f}" per value, in half the time
+    fmt = " ".join(["%.9f"] * 8)
+    lines = ["# timestamp tx ty tz qx qy qz qw", *(fmt % tuple(row) for row in rows.tolist())]
     return "\n".join(lines) + "\n"
 
 

@@ -16,7 +16,7 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
-from ..model import FREE, FREE_MAX_PCT, OCCUPIED, OCCUPIED_MIN_PCT, UNKNOWN, Grid, Pose2D, Window
+from ..model import FREE, FREE_MAX_PCT, OCCUPIED, OCCUPIED_MIN_PCT, UNKNOWN, Grid, PackedGrid, Pose2D, Window
 from .geometry import WorldBox, box_of, warp_cells
 
 FREE_MAX = FREE_MAX_PCT  # occupancy ≤ this is a free judgment (nav2's free_thresh 0.25 · 100)
@@ -181,14 +181,19 @@ def robot_judgments(counts: np.ndarray) -> np.ndarray:
 
 def map_growth(
     delivered: Sequence[Window], resolution_m: float, frames: Mapping[str, Pose2D], every_s: float
-) -> tuple[tuple[float, Grid], ...]:
+) -> tuple[tuple[float, PackedGrid], ...]:
     """The map the delivered windows made as they arrived: (t_s, plain merged grid), at most one snapshot
-    per ``every_s`` of session time and one after the last window (for playback, not for scoring)."""
+    per ``every_s`` of session time and one after the last window (for playback, not for scoring).
+
+    The snapshots are kept packed: one whole global map every ``every_s`` grew with the session's length
+    (about 290 MB for an hour of office3), and only session.mcap's export reads them, one at a time."""
     acc = EvidenceMap(resolution_m, frames)
-    out: list[tuple[float, Grid]] = []
+    out: list[tuple[float, PackedGrid]] = []
     for k, w in enumerate(delivered):
         acc.merge(w)
         last = k == len(delivered) - 1
         if (last or not out or w.t_s - out[-1][0] >= every_s) and acc.known_cells():
-            out.append((float(w.t_s), acc.to_grid()))
+            g = acc.to_grid()
+            packed = PackedGrid(PackedGrid.pack(g.cells), (g.height, g.width), g.resolution, g.origin)
+            out.append((float(w.t_s), packed))
     return tuple(out)
