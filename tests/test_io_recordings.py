@@ -8,6 +8,7 @@ import pickle
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -541,3 +542,59 @@ def test_inspect_searches_folders_recursively(tmp_path: Path) -> None:
     r0 = _topics(report, "robot_a")
     (rec,) = [r for r in report["recordings"] if Path(r["path"]).name == "robot_a"]
     assert sum(t["messages"] for t in r0.values()) == rec["messages"] == 4 + 6 + 1  # scans, odom, tf_static
+
+
+def _odometry_fields(msg: Any) -> tuple[Any, ...]:
+    p, t = msg.pose, msg.twist
+    return (
+        msg.header.stamp.sec,
+        msg.header.stamp.nanosec,
+        msg.header.frame_id,
+        msg.child_frame_id,
+        p.pose.position.x,
+        p.pose.position.y,
+        p.pose.position.z,
+        p.pose.orientation.x,
+        p.pose.orientation.y,
+        p.pose.orientation.z,
+        p.pose.orientation.w,
+        t.twist.linear.x,
+        t.twist.linear.y,
+        t.twist.linear.z,
+        t.twist.angular.x,
+        t.twist.angular.y,
+        t.twist.angular.z,
+        p.covariance.tolist(),
+        t.covariance.tolist(),
+    )
+
+
+def test_odometry_straight_from_cdr_is_rosbags_own_decoding() -> None:
+    """Every Odometry of office3 and odd frame ids (alignment) decode as rosbags decodes them; what is
+    not a plain little-endian Odometry is left to rosbags (None)."""
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from msotool.io.cdr_odometry import TYPE, OdometryDecoder
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    fast = OdometryDecoder(ts)
+    raws = []
+    root = Path(__file__).resolve().parents[1] / "sample_logs" / "office3"
+    with open(root / "tb3_0.mcap", "rb") as fh:
+        for _schema, channel, message in make_reader(fh).iter_messages():
+            if channel.topic.endswith(("/odom", "/ground_truth")):
+                raws.append(bytes(message.data))
+    for frame, child in [("", "b"), ("o", ""), ("odom", "base_link"), ("αβ", "x" * 7)]:
+        msg = odom_msg(123_456_789, 1.5, -2.0, 0.3, 0.2, -0.1, frame=frame, child=child)
+        raws.append(ts.serialize_cdr(msg, TYPE))
+    assert len(raws) > 3000
+    for raw in raws:
+        assert _odometry_fields(fast.decode(raw)) == _odometry_fields(ts.deserialize_cdr(raw, TYPE))
+    raw = raws[0]
+    assert fast.decode(raw[:-8]) is None  # cut off
+    assert fast.decode(raw + b"\0" * 8) is None  # longer than an Odometry
+    assert fast.decode(raw[:1] + b"\0" + raw[2:]) is None  # big-endian
+    no_nul = bytearray(raw)
+    no_nul[16 + int.from_bytes(raw[12:16], "little") - 1] = ord("x")
+    assert fast.decode(bytes(no_nul)) is None

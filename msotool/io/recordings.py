@@ -29,7 +29,7 @@ from ..model import (
     Session,
     Transform2D,
 )
-from . import convert
+from . import cdr_odometry, convert
 from . import topics as tp
 from .mcap_recover import StreamState, is_mcap, stream_messages
 from .rosbag1_recover import BagFormatError, ScanState, bound_chunks, scan_bag
@@ -319,6 +319,7 @@ class _Decoder:
         self.store = get_typestore(Stores.EMPTY)
         self.fallback = _typestore("ros1" if ros1 else "ros2")
         self.registered: dict[str, Any] = {}
+        self.fast: cdr_odometry.OdometryDecoder | None = None  # Odometry of the standard definition
 
     def register(self, msgtype: str, msgdef: str) -> None:
         if msgtype in self.registered:
@@ -337,8 +338,14 @@ class _Decoder:
             except Exception:
                 store = self.fallback
         self.registered[msgtype] = store
+        if not self.ros1 and msgtype == cdr_odometry.TYPE and _same_definition(store, self.fallback, msgtype):
+            self.fast = cdr_odometry.OdometryDecoder(self.fallback)
 
     def decode(self, raw: Any, msgtype: str) -> Any:
+        if self.fast is not None and msgtype == cdr_odometry.TYPE:
+            msg = self.fast.decode(raw)
+            if msg is not None:
+                return msg
         store = self.registered.get(msgtype, self.fallback)
         try:
             return store.deserialize_ros1(raw, msgtype) if self.ros1 else store.deserialize_cdr(raw, msgtype)
@@ -348,6 +355,14 @@ class _Decoder:
             # the file's own definition is unusable (e.g. refers to a type it does not define)
             self.registered[msgtype] = self.fallback
             return self.decode(raw, msgtype)
+
+
+def _same_definition(store: Any, other: Any, msgtype: str) -> bool:
+    """Whether two typestores define ``msgtype`` alike (its ROS 1 md5 covers every nested field)."""
+    try:
+        return bool(store.generate_msgdef(msgtype)[1] == other.generate_msgdef(msgtype)[1])
+    except Exception:  # a definition that refers to a type it does not define
+        return False
 
 
 def _ros2_type(msgtype: str) -> str:
