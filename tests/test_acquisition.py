@@ -440,6 +440,21 @@ def test_where_icp_finds_too_few_correspondences_a_search_that_scores_well_is_ta
     assert not failed.ok
 
 
+def test_the_laser_s_steady_motion_predicts_only_a_little_past_the_interval_it_was_measured_over() -> None:
+    """Turning at 0.5 rad/s over the last 0.2 s predicts a pose 0.2 s on (the wheels lagging mid-turn);
+    after a recording paused for 36 s it predicts nothing (it would be 18 rad of turn)."""
+    from msotool.acquisition.laser_odometry import Anchor, Tracker, hypotheses
+
+    anchor = Anchor(np.zeros(3), np.zeros(3), 0.0)
+    tracker = Tracker(LocalMap(0.05, 30, 0.1), anchor, np.zeros(3), np.zeros(3))
+    tracker.velocity, tracker.velocity_s = np.array([0.3, 0.0, 0.5]), 0.2
+    stopped = np.zeros(3)  # the wheels report no motion
+    near, _ = hypotheses(tracker, stopped, 0.2, ST)
+    assert len(near) == 2 and near[1].guess[2] == pytest.approx(0.1)
+    paused, used_wheels = hypotheses(tracker, stopped, 36.0, ST)
+    assert len(paused) == 1 and used_wheels and np.array_equal(paused[0].guess, np.zeros(3))
+
+
 def test_a_match_scoring_under_half_the_recent_ones_is_not_credible() -> None:
     tracker = Tracker(LocalMap(0.05, 30, 0.1), Anchor(np.zeros(3), None, 0.0), np.zeros(3), np.zeros(3))
     tracker.scores.extend([0.9] * 10)
