@@ -303,10 +303,14 @@ class Window:
 
     robot: str
     t_s: float  # seconds from session start
-    grid: Grid  # in the robot's own map frame
+    grid: Grid | PackedGrid  # in the robot's own map frame (packed: a session holds one per robot and tick)
     pose: Pose2D  # the robot's fused pose in its map frame at t_s
     nbytes: int  # size of the window as a message
     full_map_nbytes: int  # size the robot's whole map would have had at t_s
+
+    def unpacked(self) -> Grid:
+        """The window's grid, unpacked if it is kept packed."""
+        return self.grid.unpack() if isinstance(self.grid, PackedGrid) else self.grid
 
 
 class MapMerger(Protocol):

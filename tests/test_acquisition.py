@@ -870,14 +870,14 @@ def test_outputs_frames_windows_and_sizes() -> None:
     last = None
     for w in a.windows:
         assert w.robot == log.name
-        assert w.grid.cells.shape[0] <= 61 and w.grid.cells.shape[1] <= 61
-        assert w.nbytes == OCCUPANCY_GRID_OVERHEAD_BYTES + w.grid.cells.size
+        assert w.unpacked().cells.shape[0] <= 61 and w.unpacked().cells.shape[1] <= 61
+        assert w.nbytes == OCCUPANCY_GRID_OVERHEAD_BYTES + w.unpacked().cells.size
         assert w.full_map_nbytes >= w.nbytes
         # the window is centred on the fused pose (unless clipped at the map's edge)
-        cx = w.grid.origin[0] + 0.5 * w.grid.width * w.grid.resolution
+        cx = w.unpacked().origin[0] + 0.5 * w.unpacked().width * w.unpacked().resolution
         assert abs(cx - w.pose[0]) < 1.6
         last = w
-    assert last is not None and a.grid.known_cells > last.grid.known_cells
+    assert last is not None and a.grid.known_cells > last.unpacked().known_cells
     # a window's known cells agree with the final map where nothing changed much: most are known there
     assert a.grid.resolution == 0.05
 
@@ -918,7 +918,7 @@ def test_auto_windows_follow_the_scans_and_a_number_overrides_them() -> None:
         a = _acquire(robot)
         sides.append(a.window_m)
         cells = round(a.window_m / 0.05)
-        widest = max(max(w.grid.cells.shape) for w in a.windows)
+        widest = max(max(w.unpacked().cells.shape) for w in a.windows)
         assert cells - 1 <= widest <= cells + 1  # the windows are that wide (the map holds them)
     assert sides[1] == pytest.approx(0.4 * sides[0], abs=1.0)  # ranges × 0.4: the window × 0.4
     assert _acquire(near, AcquisitionSettings(window_m=2.0)).window_m == 2.0
@@ -937,7 +937,7 @@ def test_recorded_maps_that_grow_and_move_their_origin() -> None:
     assert ts[0] == 1.0
     for w in a.windows:
         src = small if w.t_s < 5.0 else big
-        assert np.all(w.grid.cells == src.cells[0, 0])
+        assert np.all(w.unpacked().cells == src.cells[0, 0])
         assert w.full_map_nbytes == OCCUPANCY_GRID_OVERHEAD_BYTES + src.cells.size
     with pytest.raises(InputError):
         _acquire(rlog, AcquisitionSettings(map_source="scans"))

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from ..model import Grid, Pose2D, Scans, Window
+from ..model import Grid, PackedGrid, Pose2D, Scans, Window
 
 # nav_msgs/OccupancyGrid as CDR with frame_id "map": encapsulation 4, header 16, MapMetaData 80
 # (load time 8, resolution 4, width 4, height 4, padding 4, origin pose 56), data length 4
@@ -47,11 +47,12 @@ def window_side_m(setting: float | str, scans: Scans | None, resolution_m: float
 
 
 def make_window(robot: str, t_s: float, window: Grid, pose: Pose2D, full_cells: int) -> Window:
-    """A Window with its own size and the size the whole map (``full_cells`` cells) would have had."""
+    """A Window with its own size and the size the whole map (``full_cells`` cells) would have had; its
+    grid kept packed (a robot-hour of windows at 1 Hz is 53 MB unpacked, most of it unknown cells)."""
     return Window(
         robot=robot,
         t_s=float(t_s),
-        grid=window,
+        grid=PackedGrid(PackedGrid.pack(window.cells), window.cells.shape, window.resolution, window.origin),
         pose=(float(pose[0]), float(pose[1]), float(pose[2])),
         nbytes=occupancy_grid_nbytes(window),
         full_map_nbytes=OCCUPANCY_GRID_OVERHEAD_BYTES + int(full_cells),

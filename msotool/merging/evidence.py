@@ -48,7 +48,7 @@ class EvidenceMap:
     # --- MapMerger -----------------------------------------------------------------------------------
     def merge(self, window: Window) -> None:
         """Count one delivered window's judgments (windows of robots without a frame are skipped)."""
-        self.merge_grid(window.robot, window.grid)
+        self.merge_grid(window.robot, window.unpacked())
 
     def copy(self) -> EvidenceMap:
         """An independent snapshot (arrays copied; the frames are immutable tuples and are shared)."""
