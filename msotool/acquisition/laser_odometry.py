@@ -4,7 +4,9 @@
 wheels' motion since then, and by the laser's own steady motion where the two disagree; search the windows
 the predictions' uncertainty spans by correlative matching; refine by point-to-line ICP where it does not
 slide off the correlative match; along a direction ICP cannot measure, keep the prediction where the
-likelihood field is flat; and add the scan to the local map once the robot has moved. Where the wheels
+likelihood field is flat; where ICP finds too few correspondences (a big step into new ground), take the
+search's pose if it scores as the robot's matches usually do; keep a robot whose wheels counted no motion
+where it stood; and add the scan to the local map once the robot has moved. Where the wheels
 report a turn or a speed no robot makes in the interval (a yaw step of 85° in 0.2 s in the MIT CSAIL log),
 their motion is replaced by the laser's own and the window spans every turn the robot could have made.
 """
@@ -27,8 +29,8 @@ from .submap import LikelihoodField, LocalMap, ScanPoints, scan_points
 
 HUBER_M = 0.05
 RECOVERY_SHARE = 0.75  # of the recent matches' median score, that a match found past a glitch must reach
-STEADY_HORIZON = 2.0  # the laser's steady motion predicts this many times the interval it was measured over
 UNREFINED_SHARE = 0.3  # ... and that the search's pose must reach to be taken where ICP finds too few points
+STEADY_HORIZON = 2.0  # the laser's steady motion predicts this many times the interval it was measured over
 MAX_PROBE_CELLS = 20  # how far the likelihood field is probed along an unmeasured direction
 ICP_ITERATIONS = 12
 CONVERGED = 1e-5
@@ -75,11 +77,11 @@ class Tracker:
 
     local_map: LocalMap
     anchor: Anchor
-    velocity: np.ndarray  # per second, base frame: the laser's own steady motion ...
+    velocity: np.ndarray  # per second, base frame: the laser's own steady motion
     pose: np.ndarray  # the last scan's pose (its guess, where its match failed)
     last_added: np.ndarray | None = None  # pose of the last scan added to the local map
     unmatched: int = 0  # scans since the anchor whose match failed
-    velocity_s: float = 0.0  # ... measured over this interval
+    velocity_s: float = 0.0  # the interval the steady motion was measured over
     scores: deque[float] = field(default_factory=lambda: deque(maxlen=20))  # the last matches' scores
 
 
