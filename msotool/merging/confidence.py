@@ -18,14 +18,14 @@ import numpy as np
 from .frames import Placement
 
 FEATURES = ("acceptance", "wall_fit", "ambiguity", "moved_m", "moved_deg", "log10_overlap")
-# intercept, then one per feature. PROVISIONAL: fitted on 12 placed robots only (the office3 and office5
-# samples, sequential and joint: 4 within 0.1 m / 2°, office5's 6 placed onto its turned anchor map
-# look as good as the rest) by `fit` with ridge 1.0 on the standardised features; refit on more
-# sessions with `python3 bench/placement_accuracy.py sample_logs/office3 sample_logs/office5
+# intercept, then one per feature: fitted by `fit` (ridge 1.0 on the standardised features) on the 42
+# robots placed by the sequential and joint searches in the office3, office5 and building7 samples and
+# office3 seeds 11-13 and office5 seeds 21-23 (31 of them within 0.1 m / 2° of their start relative to the
+# anchor's): `python3 bench/placement_accuracy.py sample_logs/office3 sample_logs/office5
 # sample_logs/building7 --office3 11 12 13 --office5 21 22 23 --methods sequential joint
-# --fit-confidence` (label: within 0.1 m / 2° of its start relative to the anchor's). The look-alike
-# ratio was 0 for every sample, so its weight is 0.
-COEFFICIENTS = (-26.71, 104.96, -15.35, 0.0, -44.79, -1.329, -14.24)
+# --fit-confidence`. The look-alike ratio was 0 for every robot the check kept, so its weight is 0; the
+# wall fit's weight is negative because it moves with ω (their own weights are not meaningful apart).
+COEFFICIENTS = (0.8746, 2.525, -11.12, 0.0, -9.664, -4.747, 2.173)
 
 
 def features(p: Placement, ambiguity: float, moved_m: float, moved_deg: float) -> tuple[float, ...]:
