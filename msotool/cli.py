@@ -18,7 +18,6 @@ from . import __version__
 from .errors import InputError, MsoError, UsageError
 
 F = TypeVar("F", bound=Callable[..., Any])
-FIGURES = "msotool.report.figures"  # matplotlib and the figures: imported only where figures are drawn
 
 
 def _fail(message: str, code: int) -> None:
@@ -282,10 +281,7 @@ def run(
     with _stage_status(ctx, "reading recordings") as status:
         session = replace(open_session(list(paths), settings), **given)
         clock.lap("read")
-        # the figures' matplotlib is imported while the acquisition workers run (this process waits then)
-        result = pipeline.run(
-            session, settings, poses, progress=status, workers=workers, clock=clock, preload=(FIGURES,)
-        )
+        result = pipeline.run(session, settings, poses, progress=status, workers=workers, clock=clock)
         status("writing outputs")
         result = pipeline.write_run(result, out, force=force, clock=clock)
     report = report_dict(result)

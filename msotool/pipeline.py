@@ -9,11 +9,9 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
-import importlib
 import json
 import multiprocessing
 import os
-import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
@@ -174,14 +172,12 @@ def run(
     *,
     workers: int | None = None,
     clock: Stopwatch | None = None,
-    preload: tuple[str, ...] = (),
 ) -> RunResult:
     """Run the method of ``settings.method`` on a session.
 
     ``clock``: the command's stopwatch, whose laps so far (import, read) the timings carry on from;
     without one, the timings start with a ``read`` lap of ``read_s``. ``workers``: acquisition
-    processes (:func:`acquire_all`). ``preload``: modules the caller needs after the run (e.g. the
-    figures' matplotlib), imported while acquisition workers run (:func:`acquire_all`).
+    processes (:func:`acquire_all`).
     """
     say = progress or (lambda _stage: None)
     if clock is None:
@@ -190,7 +186,7 @@ def run(
     if not session.robots:
         raise InputError("no robot found in the recordings", ",".join(r.path for r in session.recordings))
     warnings = _input_warnings(session, settings, initial_poses)
-    acquired = acquire_all(session, settings, warnings, say, workers, preload)
+    acquired = acquire_all(session, settings, warnings, say, workers)
     clock.lap("acquisition")
     say("merging: frames")
     estimate = estimate_frames(session, settings, acquired, initial_poses, warnings)
@@ -273,7 +269,6 @@ def acquire_all(
     warnings: Counter[str],
     say: Progress | None = None,
     workers: int | None = None,
-    preload: tuple[str, ...] = (),
 ) -> dict[str, Acquired]:
     """The acquisition stage for every robot (by name), in ``workers`` processes (None:
     :func:`default_workers`); their warnings prefixed with the robot's.
@@ -281,8 +276,7 @@ def acquire_all(
     Robots are independent until transmission and acquisition is deterministic, so any number of
     workers gives the serial result bit for bit (progress and warnings in the same order too).
     Workers come from a fork server (no fork of this process's threads, e.g. the progress
-    spinner's) that has imported acquisition once. While they run, this process only waits, so it
-    imports ``preload`` then, in a thread (with fewer robots left than workers a core is idle).
+    spinner's) that has imported acquisition once.
     """
     ticks = tick_times_s(session, settings)
     t0_s = session.start_ns * 1e-9
@@ -298,7 +292,6 @@ def acquire_all(
             # the longest recordings first, so that no worker is left alone with a long one at the end
             for name in sorted(names, key=lambda name: (-_scan_count(session.robots[name]), name)):
                 futures[name] = pool.submit(acquire, session.robots[name], settings.acquisition, ticks, t0_s)
-            _import_in_background(preload)
         for name in names:
             if say is not None:
                 say(f"acquisition: {name}")
@@ -308,19 +301,6 @@ def acquire_all(
                 acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, t0_s)
             warnings.update({f"{name}: {k}": v for k, v in acquired[name].warnings.items()})
     return acquired
-
-
-def _import_in_background(modules: tuple[str, ...]) -> None:
-    """Import ``modules`` in a daemon thread; whoever imports one later waits for it (the import lock)."""
-    if not modules:
-        return
-
-    def load() -> None:
-        for name in modules:
-            with contextlib.suppress(Exception):  # a failure shows where the module is really imported
-                importlib.import_module(name)
-
-    threading.Thread(target=load, name="msotool-preload", daemon=True).start()
 
 
 def estimate_frames(
