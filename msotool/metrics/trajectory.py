@@ -77,9 +77,9 @@ def _paired_positions(est: Trajectory, ref: Trajectory, max_diff_s: float) -> tu
     """Reference and estimate positions at the same times: evo's association, unless it pairs fewer than
     a tenth of the poses it could (the shorter trajectory's, within the other's span), which means the two
     are stamped apart (a clock offset): then the estimate is interpolated at the reference's stamps."""
-    i_ref, i_est = associate(ref, est, max_diff_s)
-    if not len(est) or not len(ref):
+    if len(est) < 2 or len(ref) < 2:
         raise ValueError("fewer than 2 matching stamps between the trajectories")
+    i_ref, i_est = associate(ref, est, max_diff_s)
     inside = np.flatnonzero((ref.stamps >= est.stamps[0]) & (ref.stamps <= est.stamps[-1]))
     shorter = min(len(inside), int(np.sum((est.stamps >= ref.stamps[0]) & (est.stamps <= ref.stamps[-1]))))
     if len(i_ref) >= max(2.0, 0.1 * shorter):
