@@ -87,6 +87,24 @@ class MappingSettings:
 
 
 @dataclass(frozen=True)
+class LoopClosureSettings:
+    """Loop closure on each robot's own trajectory: a pose graph over its fused poses (beyond the paper)."""
+
+    enabled: bool = False
+    node_spacing_m: float = 0.5  # a pose-graph node every this much travel ...
+    node_spacing_rad: float = 0.35  # ... or this much turn
+    node_scans_m: float = 1.0  # a node's points: the scans within this much travel of it
+    submap_m: float = 4.0  # a loop candidate's map: the scans within this much travel of it
+    min_path_m: float = 10.0  # loops are sought between poses at least this far apart along the path
+    drift_share: float = 0.05  # the search spans this share of the path since the candidate ...
+    drift_yaw_rad_per_m: float = 0.005  # ... and this much yaw per metre of it
+    max_search_m: float = 3.0  # ... at most (and at least the scan matcher's own window)
+    max_search_rad: float = 0.35
+    min_score: float = 0.5  # mean likelihood a loop match's points must reach on the candidate's field
+    odometry_std_m_per_m: float = 0.03  # the fused odometry's drift between nodes, per metre travelled
+
+
+@dataclass(frozen=True)
 class AcquisitionSettings:
     resolution_m: float = 0.05
     window_m: float | Literal["auto"] = "auto"  # side of the square local window sent each tick (auto:
@@ -96,6 +114,7 @@ class AcquisitionSettings:
     scanmatch: ScanMatchSettings = field(default_factory=ScanMatchSettings)
     ekf: EkfSettings = field(default_factory=EkfSettings)
     mapping: MappingSettings = field(default_factory=MappingSettings)
+    loop_closure: LoopClosureSettings = field(default_factory=LoopClosureSettings)
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ from ..model import Grid, Odometry, Pose2D, RecordedMap, RobotLog, Scans, Trajec
 from ..se2 import between, compose
 from .ekf import LaserMatches, Wheels, run_ekf, sane_variances
 from .laser_odometry import laser_odometry, plausible_increments
+from .loop_closure import ScanCloud, close_loops
 from .mapping import LogOddsMap, crop_grid
 from .mount import BASE_FRAMES, sensor_offset
 from .wheels import SLIP_LEVER_M, calibrate_odometry, measured_noise, scan_time_offset_s, twist_noise
@@ -93,6 +94,8 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
     kept = kept_scans(log, settings, warnings)
     track = laser_track(log, kept, wheels, settings, warnings)
     fused = fuse(log.name, fusion_wheels(wheels, track, settings, warnings), track, settings, warnings)
+    if settings.loop_closure.enabled and track is not None and kept.scans is not None:
+        fused = closed_loops(fused, kept, track, settings, warnings)
     ticks = np.sort(np.asarray(tick_times_s, dtype=np.float64))
     side = window_side_m(settings.window_m, kept.scans, settings.resolution_m)
     if maps_from_scans(log, kept, settings, warnings):
@@ -323,6 +326,26 @@ def fuse(
         reported = np.ones(len(result.stamps), dtype=bool)
     poses = between(result.poses[reported][0], result.poses)
     return Fused(result.stamps, poses, _trajectory(result.stamps[reported], poses[reported]))
+
+
+def closed_loops(
+    fused: Fused, kept: KeptScans, track: LaserTrack, settings: AcquisitionSettings, warnings: Counter[str]
+) -> Fused:
+    """The fused poses corrected where the robot's own scans close a loop (acquisition.loop_closure)."""
+    assert kept.scans is not None
+    stamps = kept.stamps() + track.scan_delay_s
+    at_scans = se2.interpolate(stamps, fused.stamps, fused.poses)
+    cloud = ScanCloud(
+        kept.scans, kept.order, np.asarray(track.mount, dtype=np.float64), settings.scanmatch, {}
+    )
+    correction = close_loops(stamps, at_scans, cloud, settings.loop_closure, settings.resolution_m)
+    if not correction.loops:
+        return fused
+    warnings["loop closure: loops closed"] += correction.loops
+    poses = correction.apply(fused.stamps, fused.poses)
+    t = fused.trajectory
+    reported = correction.apply(t.stamps, np.column_stack([t.x, t.y, t.yaw]))
+    return Fused(fused.stamps, poses, _trajectory(t.stamps, reported))
 
 
 # --- map and windows -------------------------------------------------------------------------------

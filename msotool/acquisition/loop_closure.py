@@ -1,0 +1,243 @@
+"""Loop closure on one robot's own trajectory: where it comes back to ground it mapped long before, its
+scans there are matched against that older part of its map, and a pose graph spreads the mismatch over
+the path between (beyond the paper, whose robots only fuse wheels and laser odometry).
+
+Nodes are taken along the fused trajectory every ``node_spacing_m`` of travel. In time order, each node
+looks for the nearest older node at least ``min_path_m`` back along the path that its current pose
+estimate puts within the drift the path since could have built up; the node's points (the scans around
+it) are searched on that older node's submap by correlative matching over that window, refined by ICP,
+and kept as a loop edge where the match is well constrained and scores as a real overlap does. After each
+loop the graph is solved (robust kernel, disagreeing loops dropped), so later nodes look for their loops
+from corrected poses.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import se2
+from ..config import LoopClosureSettings, ScanMatchSettings
+from ..model import Scans
+from .correlative import SearchWindow, search
+from .laser_odometry import field_score, icp
+from .pose_graph import CHI2_3DOF_99, Edge, solve
+from .submap import LocalMap, ScanPoints, scan_points
+
+LEVER_M = 1.0  # a turn counts as this much travel in a node edge's drift
+CONFIRM_NODES = 3  # a loop is confirmed by another found this few nodes later
+
+
+@dataclass(frozen=True)
+class Nodes:
+    """The pose-graph nodes: each one scan's index (into the scans given) and the travel up to it."""
+
+    scan: np.ndarray  # int [N]
+    path_m: np.ndarray  # [N]
+    scan_path_m: np.ndarray  # [M] the travel up to every scan
+
+    def near(self, k: int, span_m: float) -> np.ndarray:
+        """Indices of the scans within ``span_m`` of travel of node ``k``."""
+        return np.flatnonzero(np.abs(self.scan_path_m - self.path_m[k]) <= span_m)
+
+
+@dataclass(frozen=True)
+class ScanCloud:
+    """The scans' points in the base frame, computed as they are asked for."""
+
+    scans: Scans
+    order: np.ndarray  # indices into ``scans`` of the scans matched, in time order
+    mount: np.ndarray  # [3] the lidar on the base
+    settings: ScanMatchSettings
+    cache: dict[int, ScanPoints]
+
+    def points(self, j: int) -> ScanPoints:
+        if j not in self.cache:
+            s, sm = self.scans, self.settings
+            rmax = min(s.range_max, sm.match_range_max_m)
+            i = int(self.order[j])
+            self.cache[j] = scan_points(s.ranges[i], s.angles, s.range_min, rmax, self.mount, sm.voxel_m)
+        return self.cache[j]
+
+
+def travel(poses: np.ndarray) -> np.ndarray:
+    """[M] the path length from the first pose to each (a turn counting as LEVER_M per radian)."""
+    step = se2.between(poses[:-1], poses[1:])
+    d = np.hypot(step[:, 0], step[:, 1]) + LEVER_M * np.abs(step[:, 2])
+    return np.concatenate([[0.0], np.cumsum(d)])
+
+
+def select_nodes(poses: np.ndarray, settings: LoopClosureSettings) -> Nodes:
+    """A node at the first pose, then at each one ``node_spacing_m`` or ``node_spacing_rad`` past the last."""
+    path = travel(poses)
+    chosen = [0]
+    for j in range(1, len(poses)):
+        d = se2.between(poses[chosen[-1]], poses[j])
+        if math.hypot(d[0], d[1]) >= settings.node_spacing_m or abs(d[2]) >= settings.node_spacing_rad:
+            chosen.append(j)
+    idx = np.array(chosen, dtype=np.int64)
+    return Nodes(idx, path[idx], path)
+
+
+def odometry_edges(poses: np.ndarray, nodes: Nodes, settings: LoopClosureSettings) -> list[Edge]:
+    """Consecutive nodes linked by the fused motion between them, uncertain in proportion to its length."""
+    edges = []
+    s = settings.odometry_std_m_per_m
+    for k in range(1, len(nodes.scan)):
+        z = se2.between(poses[nodes.scan[k - 1]], poses[nodes.scan[k]])
+        d = max(float(nodes.path_m[k] - nodes.path_m[k - 1]), 1e-3)
+        cov = np.diag([s * s * d, s * s * d, settings.drift_yaw_rad_per_m**2 * d])
+        edges.append(Edge(k - 1, k, z, cov))
+    return edges
+
+
+@dataclass(frozen=True)
+class Correction:
+    """What the loops moved each node by: ``estimate ⊖ initial``, at the nodes' stamps."""
+
+    stamps: np.ndarray  # [N]
+    delta: np.ndarray  # [N, 3] world-frame motion of each node
+    loops: int
+
+    def apply(self, stamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """``poses`` at ``stamps`` moved by the correction interpolated between the nodes (held before the
+        first and after the last)."""
+        yaw = np.unwrap(self.delta[:, 2])
+        d = np.column_stack([np.interp(stamps, self.stamps, v) for v in (*self.delta[:, :2].T, yaw)])
+        return se2.compose(d, poses)
+
+
+def close_loops(
+    stamps: np.ndarray,
+    poses: np.ndarray,
+    cloud: ScanCloud,
+    settings: LoopClosureSettings,
+    resolution_m: float,
+) -> Correction:
+    """The correction the loops found make to the scans' base poses ``poses`` (at ``stamps``)."""
+    nodes = select_nodes(poses, settings)
+    initial = poses[nodes.scan]
+    estimate = initial.copy()
+    odometry = odometry_edges(poses, nodes, settings)
+    loops: list[Edge] = []
+    last: Edge | None = None  # the latest loop edge found, kept or not yet
+    for i in range(len(nodes.scan)):
+        j = _candidate(i, nodes, estimate, settings)
+        edge = (
+            _loop_edge(i, j, poses, nodes, estimate, cloud, settings, resolution_m) if j is not None else None
+        )
+        if edge is None:
+            continue
+        # a loop is kept once a neighbouring node's loop confirms it: one match can be a look-alike, two
+        # that agree around their short cycle rarely are
+        confirmed = (
+            last is not None
+            and edge.b - last.b <= CONFIRM_NODES
+            and consistent(last, edge, poses, nodes, settings)
+        )
+        if confirmed:
+            assert last is not None
+            loops += [e for e in (last, edge) if e not in loops]
+            solution = solve(estimate, odometry, loops)
+            estimate, loops = solution.poses, list(solution.kept)
+        last = edge
+    delta = se2.compose(estimate, se2.invert(initial))
+    return Correction(stamps[nodes.scan], delta, len(loops))
+
+
+def consistent(
+    first: Edge, second: Edge, poses: np.ndarray, nodes: Nodes, settings: LoopClosureSettings
+) -> bool:
+    """Whether two loop edges agree: the cycle first → fused motion → second⁻¹ → fused motion back is the
+    identity within their covariances and the short motions' drift (χ², 3 dof, 99 %)."""
+    at = poses[nodes.scan]
+    ahead = se2.between(at[first.b], at[second.b])
+    back = se2.between(at[second.a], at[first.a])
+    cycle = se2.compose(se2.compose(se2.compose(first.z, ahead), se2.invert(second.z)), back)
+    s = settings.odometry_std_m_per_m
+    d = abs(nodes.path_m[second.b] - nodes.path_m[first.b]) + abs(
+        nodes.path_m[second.a] - nodes.path_m[first.a]
+    )
+    cov = first.cov + second.cov + np.diag([s * s * d, s * s * d, settings.drift_yaw_rad_per_m**2 * d])
+    return float(cycle @ np.linalg.solve(cov, cycle)) <= CHI2_3DOF_99
+
+
+def _candidate(i: int, nodes: Nodes, estimate: np.ndarray, settings: LoopClosureSettings) -> int | None:
+    """The older node nearest node ``i``'s estimate, within the drift its path since allows."""
+    gap = nodes.path_m[i] - nodes.path_m[:i]
+    older = np.flatnonzero(gap >= settings.min_path_m)
+    if not len(older):
+        return None
+    dist = np.hypot(*(estimate[older, :2] - estimate[i, :2]).T)
+    reach = np.minimum(settings.drift_share * gap[older], settings.max_search_m)
+    near = dist <= np.maximum(reach, 0.5)
+    if not near.any():
+        return None
+    return int(older[near][np.argmin(dist[near])])
+
+
+def _loop_edge(
+    i: int,
+    j: int,
+    poses: np.ndarray,
+    nodes: Nodes,
+    estimate: np.ndarray,
+    cloud: ScanCloud,
+    settings: LoopClosureSettings,
+    resolution_m: float,
+) -> Edge | None:
+    """Node ``i``'s points matched on node ``j``'s submap (both placed by ``estimate``), as an edge j → i."""
+    sm = cloud.settings
+    query = _node_points(i, poses, nodes, cloud, settings.node_scans_m)
+    submap = _submap(j, poses, nodes, estimate, cloud, settings.submap_m, resolution_m)
+    if len(query) < sm.min_inliers or len(submap) < sm.min_inliers:
+        return None
+    gap = float(nodes.path_m[i] - nodes.path_m[j])
+    window = SearchWindow(
+        float(np.clip(settings.drift_share * gap, sm.search_linear_m, settings.max_search_m)),
+        float(np.clip(settings.drift_yaw_rad_per_m * gap, sm.search_angular_rad, settings.max_search_rad)),
+    )
+    found = search(submap.field(), query.xy, estimate[i], window)
+    m = icp(submap, query, found.pose, estimate[i], sm)
+    if not m.ok or m.degenerate or field_score(submap.field(), query.xy, m.pose) < settings.min_score:
+        return None
+    c, s = math.cos(float(m.pose[2])), math.sin(float(m.pose[2]))
+    rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world → node i's frame
+    return Edge(j, i, se2.between(estimate[j], m.pose), rot @ m.cov @ rot.T)
+
+
+def _node_points(i: int, poses: np.ndarray, nodes: Nodes, cloud: ScanCloud, span_m: float) -> ScanPoints:
+    """The points of the scans around node ``i``, in its frame (placed by the fused motion, which is
+    accurate over a metre), one per voxel."""
+    centre = poses[nodes.scan[i]]
+    parts = [cloud.points(int(s)).moved(se2.between(centre, poses[s])) for s in nodes.near(i, span_m)]
+    return _thinned(parts, cloud.settings.voxel_m)
+
+
+def _submap(
+    j: int,
+    poses: np.ndarray,
+    nodes: Nodes,
+    estimate: np.ndarray,
+    cloud: ScanCloud,
+    span_m: float,
+    resolution_m: float,
+) -> LocalMap:
+    """The scans around node ``j`` in the world frame, placed from node ``j``'s estimate."""
+    centre = poses[nodes.scan[j]]
+    near = nodes.near(j, span_m)
+    submap = LocalMap(resolution_m, len(near), cloud.settings.field_sigma_m)
+    for s in near:
+        submap.add(cloud.points(int(s)).moved(se2.compose(estimate[j], se2.between(centre, poses[s]))))
+    return submap
+
+
+def _thinned(parts: list[ScanPoints], voxel_m: float) -> ScanPoints:
+    xy = np.concatenate([p.xy for p in parts])
+    normals = np.concatenate([p.normals for p in parts])
+    keys = np.floor(xy / voxel_m).astype(np.int64)
+    _, first = np.unique(keys[:, 0] * 1_000_003 + keys[:, 1], return_index=True)
+    first.sort()
+    return ScanPoints(xy[first], normals[first])
