@@ -22,7 +22,7 @@ from .. import se2
 from ..config import LoopClosureSettings, ScanMatchSettings
 from ..model import Scans
 from .correlative import SearchWindow, search
-from .laser_odometry import field_score, icp
+from .laser_odometry import Match, field_score, icp
 from .pose_graph import CHI2_3DOF_99, Edge, solve
 from .submap import LocalMap, ScanPoints, scan_points
 
@@ -195,17 +195,32 @@ def _loop_edge(
     if len(query) < sm.min_inliers or len(submap) < sm.min_inliers:
         return None
     gap = float(nodes.path_m[i] - nodes.path_m[j])
-    window = SearchWindow(
+    widest = SearchWindow(
         float(np.clip(settings.drift_share * gap, sm.search_linear_m, settings.max_search_m)),
         float(np.clip(settings.drift_yaw_rad_per_m * gap, sm.search_angular_rad, settings.max_search_rad)),
     )
-    found = search(submap.field(), query.xy, estimate[i], window)
+    # the scan matcher's own window first, the drift's only where nothing fits there: a corridor's next door
+    # metres away can score as well as the true place, and the smaller correction is the likelier one
+    field = submap.field()
+    for window in (SearchWindow(sm.search_linear_m, sm.search_angular_rad), widest):
+        found = search(field, query.xy, estimate[i], window)
+        if field_score(field, query.xy, found.pose) >= settings.min_score:
+            break
+    else:
+        return None
     m = icp(submap, query, found.pose, estimate[i], sm)
-    if not m.ok or m.degenerate or field_score(submap.field(), query.xy, m.pose) < settings.min_score:
+    if not _refined(m, found.pose, sm) or field_score(field, query.xy, m.pose) < settings.min_score:
         return None
     c, s = math.cos(float(m.pose[2])), math.sin(float(m.pose[2]))
     rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world → node i's frame
     return Edge(j, i, se2.between(estimate[j], m.pose), rot @ m.cov @ rot.T)
+
+
+def _refined(m: Match, searched: np.ndarray, sm: ScanMatchSettings) -> bool:
+    """Whether ICP refined the search's match: converged, constrained in every direction, and not slid
+    along a corridor beyond its own correspondence gate (then it is another alignment, not this one)."""
+    moved = se2.between(searched, m.pose)
+    return m.ok and not m.degenerate and math.hypot(moved[0], moved[1]) <= sm.max_correspondence_m
 
 
 def _node_points(i: int, poses: np.ndarray, nodes: Nodes, cloud: ScanCloud, span_m: float) -> ScanPoints:
