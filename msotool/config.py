@@ -96,12 +96,11 @@ class LoopClosureSettings:
     node_scans_m: float = 1.0  # a node's points: the scans within this much travel of it
     submap_m: float = 4.0  # a loop candidate's map: the scans within this much travel of it
     min_path_m: float = 10.0  # loops are sought between poses at least this far apart along the path
-    drift_share: float = 0.05  # the search spans this share of the path since the candidate ...
-    drift_yaw_rad_per_m: float = 0.005  # ... and this much yaw per metre of it
-    max_search_m: float = 3.0  # ... at most (and at least the scan matcher's own window)
+    odometry_std_m_per_m: float = 0.03  # the fused odometry's drift, per √m travelled (the search spans 3 σ)
+    drift_yaw_rad_per_m: float = 0.005  # ... and its yaw drift, per √m
+    max_search_m: float = 3.0  # the search's half-width at most (at least the scan matcher's own window)
     max_search_rad: float = 0.35
     min_score: float = 0.5  # mean likelihood a loop match's points must reach on the candidate's field
-    odometry_std_m_per_m: float = 0.03  # the fused odometry's drift between nodes, per metre travelled
 
 
 @dataclass(frozen=True)

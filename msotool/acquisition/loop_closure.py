@@ -28,6 +28,7 @@ from .submap import LocalMap, ScanPoints, scan_points
 
 LEVER_M = 1.0  # a turn counts as this much travel in a node edge's drift
 CONFIRM_NODES = 3  # a loop is confirmed by another found this few nodes later
+DRIFT_SIGMAS = 3.0  # a loop is searched for this many standard deviations of the path's drift away
 
 
 @dataclass(frozen=True)
@@ -124,7 +125,7 @@ def close_loops(
     loops: list[Edge] = []
     last: Edge | None = None  # the latest loop edge found, kept or not yet
     for i in range(len(nodes.scan)):
-        j = _candidate(i, nodes, estimate, settings)
+        j = _candidate(i, nodes, estimate, settings, cloud.settings)
         edge = (
             _loop_edge(i, j, poses, nodes, estimate, cloud, settings, resolution_m) if j is not None else None
         )
@@ -164,15 +165,30 @@ def consistent(
     return float(cycle @ np.linalg.solve(cov, cycle)) <= CHI2_3DOF_99
 
 
-def _candidate(i: int, nodes: Nodes, estimate: np.ndarray, settings: LoopClosureSettings) -> int | None:
+def drift_window(gap_m: float, settings: LoopClosureSettings, sm: ScanMatchSettings) -> SearchWindow:
+    """The search window for a loop ``gap_m`` along the path: DRIFT_SIGMAS of the drift the graph's own
+    node edges allow over that path, between the scan matcher's window and ``max_search_*``. A match
+    outside it would be an outlier to the graph anyway: in look-alike rooms it is the next room."""
+    root = math.sqrt(max(gap_m, 0.0))
+    lin = DRIFT_SIGMAS * settings.odometry_std_m_per_m * root
+    ang = DRIFT_SIGMAS * settings.drift_yaw_rad_per_m * root
+    return SearchWindow(
+        float(np.clip(lin, sm.search_linear_m, settings.max_search_m)),
+        float(np.clip(ang, sm.search_angular_rad, settings.max_search_rad)),
+    )
+
+
+def _candidate(
+    i: int, nodes: Nodes, estimate: np.ndarray, settings: LoopClosureSettings, sm: ScanMatchSettings
+) -> int | None:
     """The older node nearest node ``i``'s estimate, within the drift its path since allows."""
     gap = nodes.path_m[i] - nodes.path_m[:i]
     older = np.flatnonzero(gap >= settings.min_path_m)
     if not len(older):
         return None
     dist = np.hypot(*(estimate[older, :2] - estimate[i, :2]).T)
-    reach = np.minimum(settings.drift_share * gap[older], settings.max_search_m)
-    near = dist <= np.maximum(reach, 0.5)
+    reach = np.array([drift_window(float(g), settings, sm).linear_m for g in gap[older]])
+    near = dist <= reach
     if not near.any():
         return None
     return int(older[near][np.argmin(dist[near])])
@@ -194,11 +210,7 @@ def _loop_edge(
     submap = _submap(j, poses, nodes, estimate, cloud, settings.submap_m, resolution_m)
     if len(query) < sm.min_inliers or len(submap) < sm.min_inliers:
         return None
-    gap = float(nodes.path_m[i] - nodes.path_m[j])
-    widest = SearchWindow(
-        float(np.clip(settings.drift_share * gap, sm.search_linear_m, settings.max_search_m)),
-        float(np.clip(settings.drift_yaw_rad_per_m * gap, sm.search_angular_rad, settings.max_search_rad)),
-    )
+    widest = drift_window(float(nodes.path_m[i] - nodes.path_m[j]), settings, sm)
     # the scan matcher's own window first, the drift's only where nothing fits there: a corridor's next door
     # metres away can score as well as the true place, and the smaller correction is the likelier one
     field = submap.field()
