@@ -78,10 +78,15 @@ def session_grids(folder: Path, cache: Path) -> tuple[dict[str, Grid], dict[str,
 
 
 def place(
-    method: str, grids: dict[str, Grid], found: dict[str, tuple[float, ...]] | None = None
+    method: str,
+    grids: dict[str, Grid],
+    found: dict[str, tuple[float, ...]] | None = None,
+    min_confidence: float | None = None,
 ) -> tuple[dict[str, Frame], float]:
     """Frames by one method (no pose known), and the seconds it took; ``found``: placement features."""
     m = config.load().merging
+    if min_confidence is not None:
+        m = replace(m, min_confidence=min_confidence)
     t = time.perf_counter()
     if method == "uipm":
         _, frames = uipm(grids, m)
@@ -141,6 +146,25 @@ def print_reliability(samples: list[tuple[tuple[float, ...], bool, float]]) -> N
         print(f"Brier score {brier:.3f} over {len(samples)} placed robots")
 
 
+def print_thresholds(outcomes: list[tuple[float, bool, bool]]) -> None:
+    """Per threshold on the reported confidence: the placed robots it would keep and drop, by outcome.
+
+    One pass over the confidences of a run with ``--min-confidence 0``: the rule itself drops one robot at
+    a time and checks the rest again, so its counts can differ a little (run with the threshold to see).
+    """
+    print()
+    print("| min confidence | kept within | kept wrong | kept between | dropped within | dropped wrong |")
+    print("|---|---|---|---|---|---|")
+    for t in (0.0, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9):
+        keep = [(g, w) for c, g, w in outcomes if c >= t]
+        drop = [(g, w) for c, g, w in outcomes if c < t]
+        between = sum(not g and not w for g, w in keep)
+        print(
+            f"| {t:.1f} | {sum(g for g, _ in keep)} | {sum(w for _, w in keep)} | {between} "
+            f"| {sum(g for g, _ in drop)} | {sum(w for _, w in drop)} |"
+        )
+
+
 def simulate(world: str, seed: int, tmp: Path) -> Path:
     d = tmp / f"{world}-seed{seed}"
     if not d.exists():
@@ -160,6 +184,8 @@ def main() -> None:
     ap.add_argument("--plan", action="store_true", help="each map's offset from its start on the true plan")
     ap.add_argument("--fit-confidence", action="store_true", help="fit and print the confidence model")
     ap.add_argument("--reliability", action="store_true", help="reported confidence against outcome")
+    ap.add_argument("--min-confidence", type=float, help="merging.min_confidence (default: the setting's)")
+    ap.add_argument("--thresholds", action="store_true", help="what each min confidence would keep")
     args = ap.parse_args()
     sessions = list(args.sessions)
     for world in ("office3", "office5", "building7", "rooms"):
@@ -174,6 +200,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     rows = []
     samples: list[tuple[tuple[float, ...], bool, float]] = []  # features, good, reported confidence
+    outcomes: list[tuple[float, bool, bool]] = []  # reported confidence, good, wrong
     for s in sessions:
         grids, truth = session_grids(s, args.cache)
         if args.plan and (s / "reference.yaml").exists():
@@ -184,7 +211,7 @@ def main() -> None:
             ]
         for method in args.methods:
             found: dict[str, tuple[float, ...]] = {}
-            frames, dt = place(method, grids, found)
+            frames, dt = place(method, grids, found, args.min_confidence)
             anchor = anchor_of(frames)
             errs = frame_errors(frames, truth, anchor) if anchor else {}
             c: Counter[str] = Counter()
@@ -202,8 +229,10 @@ def main() -> None:
                 good = e_m <= GOOD_M and e_deg <= GOOD_DEG
                 if n in found:
                     samples.append((found[n], good, f.confidence))
+                wrong = e_m > WRONG_M or e_deg > WRONG_DEG
+                outcomes.append((f.confidence, good, wrong))
                 c["good"] += good
-                c["wrong"] += e_m > WRONG_M or e_deg > WRONG_DEG
+                c["wrong"] += wrong
                 rows.append(f"| {s.name} | {method} | {n} | {e_m:.3f} m / {e_deg:.2f}° | {f.confidence} |")
                 worst = max(worst, (e_m, e_deg))
             totals[method].update(c)
@@ -225,6 +254,8 @@ def main() -> None:
         print_fit(samples)
     if args.reliability:
         print_reliability(samples)
+    if args.thresholds:
+        print_thresholds(outcomes)
     if args.robots or args.plan:
         print()
         print("| session | method | robot | error | confidence / reason |")

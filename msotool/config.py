@@ -132,6 +132,7 @@ class MergingSettings:
     hypotheses_per_rotation: int = 3  # translations tried per candidate heading
     refine_hypotheses: int = 8  # best raw hypotheses refined by ICP and verified
     max_ambiguity: float = 0.45  # MSO frame estimation: share of walls a placement > 1 m away may match
+    min_confidence: float = 0.5  # MSO frame estimation: calibrated P(within 0.1 m / 2°) a robot needs
     placement: Literal["joint", "sequential"] = "sequential"  # one by one; joint: experimental (issue 20)
     refine_known: bool = False  # nudge known frames to fit the maps (within refine_max_m / refine_max_deg)
     refine_max_m: float = 0.5
@@ -289,6 +290,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "merging.min_overlap_cells": (0, 10**9, True, True),
     "merging.min_wall_fit": (0.0, 1.0, True, True),
     "merging.max_ambiguity": (0.0, 1.0, True, True),
+    "merging.min_confidence": (0.0, 1.0, True, True),
     "merging.hypotheses_per_rotation": (1, 100, True, True),
     "merging.refine_hypotheses": (1, 100, True, True),
     "merging.layers.path_clearing_radius_m": (0.0, 10.0, True, True),

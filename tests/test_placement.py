@@ -16,8 +16,10 @@ from msotool.merging.joint import pair_edges, place_jointly
 from msotool.model import Frame, Grid, Pose2D
 from msotool.se2 import between, invert
 
-JOINT = MergingSettings(frames="estimated", placement="joint")
-SEQUENTIAL = MergingSettings(frames="estimated", placement="sequential")
+# the confidence is calibrated on simulated LDS-01 maps, not on these noise-free hand-built ones: the
+# searches and checks are tested here with the confidence rule off (min_confidence 0)
+JOINT = MergingSettings(frames="estimated", placement="joint", min_confidence=0.0)
+SEQUENTIAL = MergingSettings(frames="estimated", placement="sequential", min_confidence=0.0)
 
 
 def errors(grids: dict[str, Grid], truth: dict[str, Pose2D], settings: MergingSettings) -> dict:

@@ -80,6 +80,24 @@ def check_robot(source: Grid, target: Grid, pose: Pose2D, settings: MergingSetti
     return Check(best, amb, tuple(why), moved_m, moved_deg)
 
 
+def _confident(
+    checks: Mapping[str, Check],
+    movable: list[str],
+    settings: MergingSettings,
+    found: dict[str, tuple[float, ...]] | None,
+) -> dict[str, Frame]:
+    """The frames of ``movable`` robots that passed the check, at their refined poses, each with its
+    calibrated confidence; ``found``, if given, receives their features."""
+    kept = {}
+    for r in movable:
+        c = checks[r]
+        x = features(c.placement, c.ambiguity, c.moved_m, c.moved_deg)
+        if found is not None:
+            found[r] = x
+        kept[r] = Frame(c.placement.pose, "estimated", round(calibrated(x), 4))
+    return kept
+
+
 def cross_check(
     grids: Mapping[str, Grid],
     frames: Mapping[str, Frame],
@@ -91,7 +109,9 @@ def cross_check(
     reason) and the others' poses refined there; the anchor and known or refined frames never move.
 
     A kept robot's confidence is the calibrated probability that it lies within 0.1 m / 2°
-    (:mod:`.confidence`); ``found``, if given, receives each kept robot's features.
+    (:mod:`.confidence`); below ``settings.min_confidence`` the least confident robot is unplaced (the
+    reason says its confidence) and the rest checked again. ``found``, if given, receives each checked
+    robot's features (of its last check).
     """
     out = dict(frames)
     while True:
@@ -105,13 +125,17 @@ def cross_check(
             checks[r] = check_robot(grids[r], target, out[r].pose, settings)
         failing = [r for r in movable if checks[r].failures]
         if not failing and not checks[anchor].failures:
-            for r in movable:
-                c = checks[r]
-                x = features(c.placement, c.ambiguity, c.moved_m, c.moved_deg)
-                if found is not None:
-                    found[r] = x
-                out[r] = Frame(c.placement.pose, "estimated", round(calibrated(x), 4))
-            return out
+            kept = _confident(checks, movable, settings, found)
+            doubtful = [r for r in movable if kept[r].confidence < settings.min_confidence]
+            if not doubtful:
+                out.update(kept)
+                return out
+            # the least confident goes, with its confidence as the reason; the rest are checked again
+            # without its map, which may be what made them look doubtful
+            worst = min(doubtful, key=lambda r: (kept[r].confidence, r))
+            c = kept[worst].confidence
+            out[worst] = Frame.unplaced(c, f"confidence {c:.2f} < {settings.min_confidence}")
+            continue
         # the worst failing robot goes first; if only the anchor fails, the loosest tie to it goes
         pool = failing or movable
         worst = max(pool, key=lambda r: (checks[r].ambiguity, -checks[r].placement.wall_fit, r))
