@@ -417,14 +417,15 @@ def frames_yaml(frames: Mapping[str, Frame]) -> str:
     """``frames.yaml`` in initial_poses.yaml's format, emitted by a YAML emitter (names are data).
 
     Each frame's source and confidence are comments above, the names JSON-quoted (a comment holds no
-    newline); an unplaced robot is only a comment.
+    newline); an unplaced robot is only a comment, with the reason it was not placed.
     """
     notes = ["# source and confidence of each robot's frame:"]
     robots: dict[str, dict[str, list[float]]] = {}
     for n in sorted(frames):
         f = frames[n]
         if not f.placed:
-            notes.append(f"# {json.dumps(n)}: could not be placed")
+            why = f": {' '.join(f.reason.split())}" if f.reason else ""  # one line: a comment ends at one
+            notes.append(f"# {json.dumps(n)}: could not be placed{why}")
             continue
         robots[n] = {"initial_pose": [round(float(v), 6) + 0.0 for v in f.pose]}
         notes.append(f"# {json.dumps(n)}: {f.source}, confidence {f.confidence:.3f}")

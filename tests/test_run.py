@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -332,6 +333,36 @@ def test_merge_saved_nav2_maps_with_known_or_mexplore_or_estimated_poses(
     assert [0.0, 0.0, 0.0] in [f["pose"] for f in frames.values()]  # the anchor map defines the world
     both = msotool("merge", *maps, "-o", str(tmp_path / "x"), "--estimate", "--initial-poses", str(poses))
     assert both.returncode == 2 and both.stderr.startswith("error: ") and len(both.stderr.splitlines()) == 1
+
+
+def test_a_placement_below_min_confidence_is_reported_unplaced_with_the_reason(
+    office3_run: Path, tmp_path: Path
+) -> None:
+    maps = [str(office3_run / "robots" / n / "map.yaml") for n in ("tb3_0", "tb3_1", "tb3_2")]
+    est = msotool("-q", "merge", *maps, "-o", str(tmp_path / "est"), "--estimate")
+    assert est.returncode == 0, est.stderr
+    notes = (tmp_path / "est" / "frames.yaml").read_text()
+    conf = {n: float(v) for n, v in re.findall(r'# "(\w+)": estimated, confidence ([\d.]+)', notes)}
+    assert len(conf) == 3  # the anchor (confidence 1) and two placed by the maps, above the default
+    anchor = max(conf, key=lambda n: conf[n])
+    placed = sorted(n for n in conf if n != anchor)
+    # a threshold above the placements' confidence: each is reported unplaced, saying its confidence
+    bar = 0.9999
+    assert all(conf[n] < bar for n in placed), conf
+    strict = msotool(
+        "-q", "merge", *maps, "-o", str(tmp_path / "strict"), "--set", f"merging.min_confidence={bar}"
+    )
+    assert strict.returncode == 0, strict.stderr
+    frames = json.loads((tmp_path / "strict" / "merge.json").read_text())["frames"]
+    assert frames[anchor]["source"] == "estimated" and "reason" not in frames[anchor]
+    notes = (tmp_path / "strict" / "frames.yaml").read_text()
+    for n in placed:
+        assert frames[n]["source"] == "unplaced"
+        assert re.fullmatch(rf"confidence 0\.\d\d < {bar}", frames[n]["reason"]), frames[n]
+        assert f'# "{n}": could not be placed: {frames[n]["reason"]}\n' in notes
+        assert n not in yaml.safe_load(notes)["robots"]
+    bad = msotool("merge", *maps, "-o", str(tmp_path / "bad"), "--set", "merging.min_confidence=1.5")
+    assert bad.returncode == 2 and bad.stderr.startswith("error: ") and "min_confidence" in bad.stderr
 
 
 def test_an_error_in_a_worker_process_comes_back_whole() -> None:

@@ -95,6 +95,7 @@ def report_dict(result: RunResult) -> dict[str, Any]:
                     "pose": list(result.robots[n].frame.pose),
                     "source": result.robots[n].frame.source,
                     "confidence": result.robots[n].frame.confidence,
+                    **({"reason": r} if (r := result.robots[n].frame.reason) else {}),
                 }
                 for n in sorted(result.robots)
             },
