@@ -6,7 +6,8 @@ the check against the other robots' merged map (:mod:`.crosscheck`): ω, the sha
 walls, the look-alike ratio, how far the refinement against them moved it, and the overlap. A logistic
 regression maps these to the probability of a good placement; :data:`COEFFICIENTS` were fitted on
 simulated sessions with known truth (``bench/placement_accuracy.py --fit-confidence`` refits and prints
-them, and checks them on sessions left out of the fit).
+them, and checks them on sessions left out of the fit). :func:`.crosscheck.cross_check` reports a
+placement below ``merging.min_confidence`` unplaced.
 """
 
 from __future__ import annotations
