@@ -90,7 +90,7 @@ class MappingSettings:
 class LoopClosureSettings:
     """Loop closure on each robot's own trajectory: a pose graph over its fused poses (beyond the paper)."""
 
-    enabled: bool = False
+    enabled: bool = True  # off: the paper's acquisition (wheels and laser odometry only)
     node_spacing_m: float = 0.5  # a pose-graph node every this much travel ...
     node_spacing_rad: float = 0.35  # ... or this much turn
     node_scans_m: float = 1.0  # a node's points: the scans within this much travel of it
