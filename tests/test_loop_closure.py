@@ -14,7 +14,7 @@ from acquisition_helpers import synthetic_robot
 from msotool import config, se2
 from msotool.acquisition import acquire
 from msotool.acquisition.loop_closure import Nodes, consistent, select_nodes, travel
-from msotool.acquisition.pose_graph import Edge, solve
+from msotool.acquisition.pose_graph import Edge, agree, chi2_bound, solve
 from msotool.config import LoopClosureSettings
 from msotool.io.recordings import open_session
 from msotool.metrics.trajectory import ate_m
@@ -66,6 +66,22 @@ def test_a_loop_the_others_contradict_is_rejected() -> None:
     assert sol.rejected == (wrong,)
     assert set(sol.kept) == set(good)
     assert np.hypot(*(sol.poses[n, :2] - truth[n, :2])) < 0.05
+
+
+def test_loops_that_the_trajectory_already_meets_show_no_drift() -> None:
+    truth = square()
+    n = len(truth) - 1
+    cov = np.diag([0.01**2, 0.01**2, 0.005**2])
+    noisy = [
+        Edge(a, n - a, se2.compose(se2.between(truth[a], truth[n - a]), np.array([0.01, -0.01, 0.004])), cov)
+        for a in (0, 1, 2)
+    ]
+    assert agree(truth, noisy)  # each within about 1 σ
+    drifted, _ = odometry(truth, yaw_bias=0.01)
+    assert not agree(drifted, noisy)
+    assert chi2_bound(3) == pytest.approx(11.34, rel=0.01) and chi2_bound(60) == pytest.approx(
+        88.38, rel=0.01
+    )
 
 
 def test_two_loops_confirm_each_other_only_around_a_consistent_cycle() -> None:

@@ -14,7 +14,8 @@ from corrected poses.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections import OrderedDict
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -23,11 +24,12 @@ from ..config import LoopClosureSettings, ScanMatchSettings
 from ..model import Scans
 from .correlative import SearchWindow, search
 from .laser_odometry import Match, field_score, icp
-from .pose_graph import CHI2_3DOF_99, Edge, solve
+from .pose_graph import CHI2_3DOF_99, Edge, agree, solve
 from .submap import LocalMap, ScanPoints, scan_points
 
 LEVER_M = 1.0  # a turn counts as this much travel in a node edge's drift
 CONFIRM_NODES = 3  # a loop is confirmed by another found this few nodes later
+CLOUD_CACHE = 2000  # scans whose points are kept for the next nodes' matches
 DRIFT_SIGMAS = 3.0  # a loop is searched for this many standard deviations of the path's drift away
 
 
@@ -46,21 +48,26 @@ class Nodes:
 
 @dataclass(frozen=True)
 class ScanCloud:
-    """The scans' points in the base frame, computed as they are asked for."""
+    """The scans' points in the base frame, computed as they are asked for; the last CLOUD_CACHE kept (a
+    node's submap and its neighbours' overlap), so that memory does not grow with the recording."""
 
     scans: Scans
     order: np.ndarray  # indices into ``scans`` of the scans matched, in time order
     mount: np.ndarray  # [3] the lidar on the base
     settings: ScanMatchSettings
-    cache: dict[int, ScanPoints]
+    cache: OrderedDict[int, ScanPoints] = field(default_factory=OrderedDict)
 
     def points(self, j: int) -> ScanPoints:
-        if j not in self.cache:
-            s, sm = self.scans, self.settings
-            rmax = min(s.range_max, sm.match_range_max_m)
-            i = int(self.order[j])
-            self.cache[j] = scan_points(s.ranges[i], s.angles, s.range_min, rmax, self.mount, sm.voxel_m)
-        return self.cache[j]
+        if j in self.cache:
+            self.cache.move_to_end(j)
+            return self.cache[j]
+        s, sm = self.scans, self.settings
+        rmax = min(s.range_max, sm.match_range_max_m)
+        i = int(self.order[j])
+        pts = self.cache[j] = scan_points(s.ranges[i], s.angles, s.range_min, rmax, self.mount, sm.voxel_m)
+        if len(self.cache) > CLOUD_CACHE:
+            self.cache.popitem(last=False)
+        return pts
 
 
 def travel(poses: np.ndarray) -> np.ndarray:
@@ -101,6 +108,7 @@ class Correction:
     stamps: np.ndarray  # [N]
     delta: np.ndarray  # [N, 3] world-frame motion of each node
     loops: int
+    moved: bool  # False where the loops only confirm the fused trajectory (then ``delta`` is zero)
 
     def apply(self, stamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """``poses`` at ``stamps`` moved by the correction interpolated between the nodes (held before the
@@ -144,8 +152,10 @@ def close_loops(
             solution = solve(estimate, odometry, loops)
             estimate, loops = solution.poses, list(solution.kept)
         last = edge
-    delta = se2.compose(estimate, se2.invert(initial))
-    return Correction(stamps[nodes.scan], delta, len(loops))
+    # where the loops only confirm the fused trajectory, moving it would add nothing but their noise
+    moved = bool(loops) and not agree(initial, loops)
+    delta = se2.compose(estimate, se2.invert(initial)) if moved else np.zeros_like(initial)
+    return Correction(stamps[nodes.scan], delta, len(loops), moved)
 
 
 def consistent(

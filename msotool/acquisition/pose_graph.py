@@ -5,12 +5,14 @@ drift, the one that corrects the most."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import gtsam
 import numpy as np
 
 CHI2_3DOF_99 = 11.34  # a loop edge left with a larger whitened residual disagrees with the rest
+Z_99 = 2.3263  # the standard normal's 99 % quantile
 
 
 @dataclass(frozen=True, eq=False)  # an edge is itself (compared and hashed by identity), not its arrays
@@ -63,6 +65,19 @@ def mahalanobis2(poses: np.ndarray, e: Edge) -> float:
     err = _pose(e.z).between(rel)
     r = np.array([err.x(), err.y(), err.theta()])
     return float(r @ np.linalg.solve(e.cov, r))
+
+
+def chi2_bound(dof: int, z: float = Z_99) -> float:
+    """The χ² quantile at the normal quantile ``z`` (Wilson–Hilferty: within 1 % from 3 dof)."""
+    k = float(dof)
+    return k * (1.0 - 2.0 / (9.0 * k) + z * math.sqrt(2.0 / (9.0 * k))) ** 3
+
+
+def agree(poses: np.ndarray, loops: list[Edge] | tuple[Edge, ...]) -> bool:
+    """Whether ``poses`` already meet the loops within their covariances, all together (χ², 99 %): then
+    the loops show no drift to correct."""
+    total = sum(mahalanobis2(poses, e) for e in loops)
+    return total <= chi2_bound(3 * len(loops))
 
 
 def solve(initial: np.ndarray, odometry: list[Edge], loops: list[Edge]) -> Solution:

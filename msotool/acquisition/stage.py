@@ -335,13 +335,14 @@ def closed_loops(
     assert kept.scans is not None
     stamps = kept.stamps() + track.scan_delay_s
     at_scans = se2.interpolate(stamps, fused.stamps, fused.poses)
-    cloud = ScanCloud(
-        kept.scans, kept.order, np.asarray(track.mount, dtype=np.float64), settings.scanmatch, {}
-    )
+    cloud = ScanCloud(kept.scans, kept.order, np.asarray(track.mount, dtype=np.float64), settings.scanmatch)
     correction = close_loops(stamps, at_scans, cloud, settings.loop_closure, settings.resolution_m)
-    if not correction.loops:
+    if correction.loops:
+        warnings["loop closure: loops closed"] += correction.loops
+    if not correction.moved:
+        if correction.loops:
+            warnings["loop closure: the loops agree with the fused trajectory, not moved"] += 1
         return fused
-    warnings["loop closure: loops closed"] += correction.loops
     poses = correction.apply(fused.stamps, fused.poses)
     t = fused.trajectory
     reported = correction.apply(t.stamps, np.column_stack([t.x, t.y, t.yaw]))
