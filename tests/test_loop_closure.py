@@ -20,7 +20,7 @@ from msotool.io.recordings import open_session
 from msotool.metrics.trajectory import ate_m
 from msotool.model import RobotLog
 
-CSAIL_SPLIT = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "mit_csail"
+CSAIL_DIR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "mit_csail"
 
 
 def square(n_side: int = 10, step: float = 1.0) -> np.ndarray:
@@ -107,7 +107,7 @@ def test_nodes_are_spaced_by_travel_and_turn() -> None:
 
 @pytest.fixture(scope="module")
 def csail_split(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    if not CSAIL_SPLIT.is_dir():
+    if not CSAIL_DIR.is_dir():
         pytest.skip("../shared/data/real/mit_csail is absent (a user's clone): no real CSAIL log to test on")
     from click.testing import CliRunner
 
@@ -115,10 +115,10 @@ def csail_split(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     tmp = tmp_path_factory.mktemp("csail")
     whole, split = tmp / "csail.mcap", tmp / "split"
-    clf, truth = CSAIL_SPLIT / "mit-csail.clf", CSAIL_SPLIT / "csail.corrected.log"
+    clf, truth = CSAIL_DIR / "mit-csail.clf", CSAIL_DIR / "csail.corrected.log"
     r = CliRunner().invoke(main, ["convert", "carmen", str(clf), "--truth", str(truth), "-o", str(whole)])
     assert r.exit_code == 0, r.output
-    r = CliRunner().invoke(main, ["split", str(whole), "--segments", "0-42,30-72,60-100", "-o", str(split)])
+    r = CliRunner().invoke(main, ["split", str(whole), "--segments", "0:0.42,0.30:0.72,0.60:1.0", "-o", str(split)])
     assert r.exit_code == 0, r.output
     return split
 
