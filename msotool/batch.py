@@ -189,7 +189,9 @@ def run_one(spec: RunSpec, out_dir: str, report: bool = True) -> dict[str, Any]:
         t_read = time.perf_counter()
         session = open_session([spec.recording], settings)
         # one acquisition process per run: the sweep's workers already use every core
-        result = pipeline.run(session, settings, read_s=time.perf_counter() - t_read, workers=1)
+        result = pipeline.run(
+            session, settings, read_s=time.perf_counter() - t_read, workers=1, release_recordings=True
+        )
         pipeline.write_run(result, run_dir, force=True, figures=report)
         row = completed_row(spec, Path(out_dir)) or row  # the row a resume reads back: the same numbers
     except MsoError as exc:

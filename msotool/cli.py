@@ -281,7 +281,9 @@ def run(
     with _stage_status(ctx, "reading recordings") as status:
         session = replace(open_session(list(paths), settings), **given)
         clock.lap("read")
-        result = pipeline.run(session, settings, poses, progress=status, workers=workers, clock=clock)
+        result = pipeline.run(
+            session, settings, poses, progress=status, workers=workers, clock=clock, release_recordings=True
+        )
         status("writing outputs")
         result = pipeline.write_run(result, out, force=force, clock=clock)
     report = report_dict(result)

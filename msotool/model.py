@@ -15,7 +15,7 @@ from __future__ import annotations
 import weakref
 import zlib
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import TYPE_CHECKING, Protocol, TypedDict
@@ -85,6 +85,8 @@ class Scans:
     range_min: float
     range_max: float
     frame_id: str = ""
+    # each scan's place among its topic's usable messages, as read (None: not read from a recording)
+    arrival: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.stamps.shape[0])
@@ -232,6 +234,38 @@ class RobotTopics:
 
 
 @dataclass(frozen=True)
+class ScanOrigin:
+    """Where a robot's scans can be read again, one at a time: its recording's MCAP files and topic."""
+
+    files: tuple[str, ...]  # in the order they were read
+    topic: str
+    arrival: np.ndarray  # int64 [N] ascending: each kept scan's place among the topic's usable scans
+    log_ns: np.ndarray  # int64 [N]: their log times, to check that the files are still those read
+    beams: int
+
+
+@dataclass(frozen=True)
+class ScanPlayback:
+    """A robot's scans as session.mcap plays them back: stamps and geometry here, ranges one at a time.
+
+    ``ranges`` holds them all in memory; otherwise ``rows()`` yields each scan's, in order (read again
+    from the recording: they are the largest part of a recording, kept no longer than acquisition).
+    """
+
+    stamps: np.ndarray  # float64 [N] s, ascending
+    angle_min: float
+    angle_increment: float
+    range_min: float
+    range_max: float
+    frame_id: str
+    ranges: np.ndarray | None = None  # float32 [N, beams]
+    rows: Callable[[], Iterable[np.ndarray]] | None = None
+
+    def __len__(self) -> int:
+        return int(self.stamps.shape[0])
+
+
+@dataclass(frozen=True)
 class RobotLog:
     """Everything msotool uses of one robot's recording, already converted to arrays."""
 
@@ -243,6 +277,7 @@ class RobotLog:
     laser_odom: Odometry | None = None
     maps: tuple[RecordedMap, ...] = ()
     static_tf: tuple[Transform2D, ...] = ()
+    scan_origin: ScanOrigin | None = None  # where ``scans`` can be read again (None: nowhere)
     start_ns: int = 0  # first log time of any of this robot's messages
     end_ns: int = 0  # last log time
     warnings: Counter[str] = field(default_factory=Counter)
@@ -358,7 +393,7 @@ class RobotResult:
     ground_truth: Trajectory | None = None  # in the world frame
     scans: int = 0
     warnings: Counter[str] = field(default_factory=Counter)
-    scan_log: Scans | None = None  # the recording's scans, for session.mcap's playback
+    scan_log: ScanPlayback | None = None  # the recording's scans, for session.mcap's playback
     static_tf: tuple[Transform2D, ...] = ()  # the recording's static transforms (its base → laser)
     window_m: float | None = None  # the side of the windows it sent (acquisition.window_m, resolved)
 

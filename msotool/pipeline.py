@@ -17,6 +17,7 @@ from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -26,9 +27,22 @@ from . import config
 from .acquisition import Acquired, acquire, kernels
 from .config import Settings
 from .errors import InputError, OutputError, UsageError
+from .io.recordings import reread_scans
 from .merging import EvidenceMap, apply_mlif, kipm, map_growth, resolve_frames, uipm
 from .metrics import compute_run_metrics, robot_metrics
-from .model import Frame, Grid, LayerChange, PackedGrid, Pose2D, RobotLog, RobotResult, RunResult, Session
+from .model import (
+    Frame,
+    Grid,
+    LayerChange,
+    PackedGrid,
+    Pose2D,
+    RobotLog,
+    RobotResult,
+    RunResult,
+    ScanPlayback,
+    Session,
+    Trajectory,
+)
 from .timing import Stopwatch
 from .transmission import Replay, replay
 
@@ -110,6 +124,37 @@ def _message_times_s(log: RobotLog, start_ns: int) -> np.ndarray:
     return (np.sort(np.concatenate(parts)) - start_ns) * 1e-9
 
 
+@dataclass(frozen=True)
+class Kept:
+    """What the stages after acquisition need of one robot's recording: a small part of it."""
+
+    message_times_s: np.ndarray  # when the recording holds a message (transmission's link model)
+    ground_truth: Trajectory | None
+    scans: ScanPlayback | None  # for session.mcap
+
+
+def keep(log: RobotLog, start_ns: int) -> Kept:
+    """The part of a robot's recording kept past its acquisition; its scans' ranges only where they
+    cannot be read again from the recording."""
+    gt = log.ground_truth.trajectory() if log.ground_truth is not None and len(log.ground_truth) else None
+    playback = None
+    if (sc := log.scans) is not None and len(sc):
+        origin = log.scan_origin
+        rows = {"rows": partial(reread_scans, origin)} if origin is not None else {"ranges": sc.ranges}
+        geometry = (sc.angle_min, sc.angle_increment, sc.range_min, sc.range_max, sc.frame_id)
+        playback = ScanPlayback(sc.stamps, *geometry, **rows)  # type: ignore[arg-type]
+    return Kept(_message_times_s(log, start_ns), gt, playback)
+
+
+def release(session: Session, name: str) -> None:
+    """Drop a robot's recording from ``session`` once acquired (its arrays: scans, odometry, maps), keeping
+    its name, topics, transforms and span: hour-long sessions then need no memory for what was read."""
+    log = session.robots[name]
+    session.robots[name] = replace(
+        log, scans=None, odom=None, ground_truth=None, laser_odom=None, maps=(), scan_origin=None
+    )
+
+
 def _inputs_hashes(session: Session) -> tuple[dict[str, str], ...]:
     out = []
     for rec in session.recordings:
@@ -172,12 +217,15 @@ def run(
     *,
     workers: int | None = None,
     clock: Stopwatch | None = None,
+    release_recordings: bool = False,
 ) -> RunResult:
     """Run the method of ``settings.method`` on a session.
 
     ``clock``: the command's stopwatch, whose laps so far (import, read) the timings carry on from;
     without one, the timings start with a ``read`` lap of ``read_s``. ``workers``: acquisition
-    processes (:func:`acquire_all`).
+    processes (:func:`acquire_all`). ``release_recordings``: drop each robot's recording from
+    ``session`` as soon as it is acquired (:func:`release`; the session cannot be run again), so that
+    memory does not grow with the recordings' length; the outputs are the same.
     """
     say = progress or (lambda _stage: None)
     if clock is None:
@@ -186,20 +234,21 @@ def run(
     if not session.robots:
         raise InputError("no robot found in the recordings", ",".join(r.path for r in session.recordings))
     warnings = _input_warnings(session, settings, initial_poses)
-    acquired = acquire_all(session, settings, warnings, say, workers)
+    kept = {n: keep(log, session.start_ns) for n, log in session.robots.items()}
+    acquired = acquire_all(session, settings, warnings, say, workers, release_recordings)
     clock.lap("acquisition")
     say("merging: frames")
     estimate = estimate_frames(session, settings, acquired, initial_poses, warnings)
     clock.lap("frames")
     say("transmission")
-    rep = transmit(session, settings, acquired, estimate.placed)
+    rep = transmit(session, settings, acquired, estimate.placed, kept)
     clock.lap("transmission")
     say("merging")
     paths_world = {n: acquired[n].ekf.in_frame(p).xy for n, p in estimate.placed.items()}
     global_grid, layers = merge(settings, acquired, estimate, rep, paths_world)
     clock.lap("merging")
     warnings.update(_reference_overlap(session.reference, global_grid))
-    robots = robot_results(session, acquired, estimate.frames)
+    robots = robot_results(session, acquired, estimate.frames, kept)
     say("metrics")
     result = RunResult(
         method=settings.method,
@@ -269,9 +318,11 @@ def acquire_all(
     warnings: Counter[str],
     say: Progress | None = None,
     workers: int | None = None,
+    release_recordings: bool = False,
 ) -> dict[str, Acquired]:
     """The acquisition stage for every robot (by name), in ``workers`` processes (None:
-    :func:`default_workers`); their warnings prefixed with the robot's.
+    :func:`default_workers`); their warnings prefixed with the robot's. ``release_recordings``:
+    :func:`release` each robot's recording once a worker has it, or once acquired here.
 
     Robots are independent until transmission and acquisition is deterministic, so any number of
     workers gives the serial result bit for bit (progress and warnings in the same order too).
@@ -292,6 +343,8 @@ def acquire_all(
             # the longest recordings first, so that no worker is left alone with a long one at the end
             for name in sorted(names, key=lambda name: (-_scan_count(session.robots[name]), name)):
                 futures[name] = pool.submit(acquire, session.robots[name], settings.acquisition, ticks, t0_s)
+                if release_recordings:  # the call holds the recording until it is sent to a worker
+                    release(session, name)
         for name in names:
             if say is not None:
                 say(f"acquisition: {name}")
@@ -299,6 +352,8 @@ def acquire_all(
                 acquired[name] = futures[name].result()
             else:
                 acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, t0_s)
+                if release_recordings:
+                    release(session, name)
             warnings.update({f"{name}: {k}": v for k, v in acquired[name].warnings.items()})
     return acquired
 
@@ -331,7 +386,11 @@ def estimate_frames(
 
 
 def transmit(
-    session: Session, settings: Settings, acquired: Mapping[str, Acquired], placed: Mapping[str, Pose2D]
+    session: Session,
+    settings: Settings,
+    acquired: Mapping[str, Acquired],
+    placed: Mapping[str, Pose2D],
+    kept: Mapping[str, Kept],
 ) -> Replay:
     """The transmission stage over the placed robots' windows, into an evidence map in the world frame."""
     order = robot_order(sorted(session.robots), settings)
@@ -348,7 +407,7 @@ def transmit(
         settings.transmission,
         lambda: EvidenceMap(resolution, dict(placed)),
         end_s=session.duration_s,
-        message_times_s={n: _message_times_s(session.robots[n], session.start_ns) for n in placed},
+        message_times_s={n: kept[n].message_times_s for n in placed},
     )
 
 
@@ -389,13 +448,11 @@ def _evidence(
 
 
 def robot_results(
-    session: Session, acquired: Mapping[str, Acquired], frames: Mapping[str, Frame]
+    session: Session, acquired: Mapping[str, Acquired], frames: Mapping[str, Frame], kept: Mapping[str, Kept]
 ) -> dict[str, RobotResult]:
     """What the run made of each robot, with its ground truth (world frame) where it has one."""
     robots: dict[str, RobotResult] = {}
     for n, a in acquired.items():
-        log = session.robots[n]
-        gt = log.ground_truth.trajectory() if log.ground_truth is not None and len(log.ground_truth) else None
         robots[n] = RobotResult(
             name=n,
             ekf=a.ekf,
@@ -403,10 +460,10 @@ def robot_results(
             frame=frames.get(n, Frame.unplaced()),
             odom=a.odom,
             laser=a.laser,
-            ground_truth=gt,
+            ground_truth=kept[n].ground_truth,
             scans=a.scans,
             warnings=a.warnings,
-            scan_log=session.robots[n].scans,
+            scan_log=kept[n].scans,
             static_tf=session.robots[n].static_tf,
             window_m=a.window_m,
         )

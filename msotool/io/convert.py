@@ -196,15 +196,10 @@ class ScanAcc(Accumulator):
         self._arrived = 0
 
     def add(self, log_ns: int, msg: Any) -> None:
-        self._seen(log_ns)
-        ranges = msg.ranges
+        ranges = self._usable(log_ns, msg)
+        if ranges is None:
+            return
         n = len(ranges)
-        if n == 0:
-            self.warnings["empty_dropped"] += 1
-            return
-        if not _sane_geometry(msg, n):
-            self.warnings["bad_geometry_dropped"] += 1
-            return
         group = self.widths.get(n)
         if group is None:
             group = self.widths[n] = _Width(ranges=Rows(n, np.float32))
@@ -220,6 +215,19 @@ class ScanAcc(Accumulator):
         group.geom.append((amin, inc, float(msg.range_min), float(msg.range_max)))
         assert group.ranges is not None
         group.ranges.append(ranges)
+
+    def _usable(self, log_ns: int, msg: Any) -> Any:
+        """The scan's ranges if it is kept for its beam count (the others counted), else None."""
+        self._seen(log_ns)
+        ranges = msg.ranges
+        n = len(ranges)
+        if n == 0:
+            self.warnings["empty_dropped"] += 1
+            return None
+        if not _sane_geometry(msg, n):
+            self.warnings["bad_geometry_dropped"] += 1
+            return None
+        return ranges
 
     def _majority(self) -> _Width | None:
         """The beam count most scans have (the first seen on a tie). Scans of nearly its resolution (drivers
@@ -274,9 +282,11 @@ class ScanAcc(Accumulator):
             angle_min, inc, rmin, rmax = geom[0]
         stamps = np.asarray(group.stamps, dtype=np.float64)
         log_ns = np.asarray(group.log_ns, dtype=np.int64)
+        arrival = np.asarray(group.arrival, dtype=np.int64)
         ok &= self._near_the_others(stamps, log_ns)
         keep = None if ok.all() else ok
         stamps, log_ns, ranges = _take(stamps, keep), _take(log_ns, keep), _take(ranges, keep)
+        arrival = _take(arrival, keep)
         idx, back, rep = order_stamps(stamps)
         if back:
             self.warnings["stamps_reordered"] += back
@@ -287,12 +297,42 @@ class ScanAcc(Accumulator):
             stamps=_take(stamps, order),
             log_ns=_take(log_ns, order),
             ranges=_take(ranges, order),
+            arrival=_take(arrival, order),
             angle_min=float(angle_min),
             angle_increment=float(inc),
             range_min=float(rmin),
             range_max=float(rmax),
             frame_id=group.frame_id,
         )
+
+
+class ScanReplay(ScanAcc):
+    """A scan topic read again, message by message as the first time: the ranges of the scans kept then.
+
+    ``arrival``: the kept scans' places among the topic's usable scans (``Scans.arrival``), ascending. A
+    scan is usable, and counted, exactly as :meth:`ScanAcc.add` counts it.
+    """
+
+    def __init__(self, topic: str, arrival: np.ndarray, beams: int) -> None:
+        super().__init__(topic)
+        self.arrival = arrival
+        self.beams = beams
+        self.taken = 0  # how many of ``arrival`` were found so far
+
+    def take(self, log_ns: int, msg: Any) -> np.ndarray | None:
+        """The scan's ranges (float32) if it is the next one kept, else None."""
+        ranges = self._usable(log_ns, msg)
+        if ranges is None:
+            return None
+        self._stamp(msg, log_ns)  # raises where add() would, before counting the scan
+        place = self._arrived
+        self._arrived += 1
+        if self.taken >= len(self.arrival) or int(self.arrival[self.taken]) != place:
+            return None
+        self.taken += 1
+        row = np.empty(self.beams, dtype=np.float32)
+        row[:] = ranges  # the cast Rows.append makes
+        return row
 
 
 class OdomAcc(Accumulator):

@@ -21,7 +21,7 @@ from __future__ import annotations
 import io
 import json
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from functools import partial
 from pathlib import Path
 from typing import IO, Any
@@ -31,7 +31,7 @@ import numpy as np
 from ..model import EventKind, Grid, PackedGrid, Pose2D, RobotResult, RunResult, Trajectory
 from ..se2 import compose
 from .atomic import atomic_open
-from .rosmsg import GRID, PATH, SCAN, TF, Messages, ns_of_s
+from .rosmsg import GRID, PATH, SCAN, TF, Messages, ScanGeometry, ns_of_s
 
 WORLD_FRAME = "map"
 LOG = "rcl_interfaces/msg/Log"
@@ -125,6 +125,30 @@ def _path_upto(m: Messages, ekf: Trajectory, pose: Pose2D, t_s: float, frame_id:
     return path_message(m, part, pose, t_s, frame_id)
 
 
+class _Forward:
+    """A playback's ranges read forward, as session.mcap writes its scans (in time order, each once)."""
+
+    def __init__(self, rows: Callable[[], Iterable[np.ndarray]]) -> None:
+        self._rows = rows
+        self._it: Iterator[np.ndarray] | None = None
+        self._at = -1
+        self._row: np.ndarray | None = None
+
+    def row(self, i: int) -> np.ndarray:
+        if i < self._at:
+            raise ValueError(f"scan {i} asked for after scan {self._at}: the scans are read forward only")
+        if self._it is None:
+            self._it = iter(self._rows())
+        while self._at < i:
+            self._row = next(self._it)
+            self._at += 1
+        assert self._row is not None
+        return self._row
+
+    def scan(self, m: Messages, i: int, k: int, frame: str, geometry: ScanGeometry) -> Any:
+        return m.scan(k, frame, self.row(i), geometry)
+
+
 def _scan_items(m: Messages, r: RobotResult) -> Iterator[Item]:
     scans = r.scan_log
     if scans is None or not len(scans):
@@ -134,13 +158,20 @@ def _scan_items(m: Messages, r: RobotResult) -> Iterator[Item]:
     frame = frame if frame in frames else base_frame(r)  # no mount transform: the laser is at the base
     scan_time = float(np.median(np.diff(scans.stamps))) if len(scans) > 1 else 0.0
     geometry = (scans.angle_min, scans.angle_increment, scans.range_min, scans.range_max, scan_time)
+    # read again from the recording, one at a time (stamps ascend, so their messages come in this order)
+    forward = _Forward(scans.rows) if scans.ranges is None and scans.rows is not None else None
     last = -math.inf
-    for t, ranges in zip(scans.stamps, scans.ranges, strict=True):
+    for i, t in enumerate(scans.stamps):
         if t - last < 1.0 / SCAN_MAX_HZ - 1e-6:
             continue
         last = float(t)
         k = ns_of_s(float(t))
-        yield k, f"/{r.name}/scan", SCAN, partial(m.scan, k, frame, ranges, geometry), False
+        if forward is not None:
+            make = partial(forward.scan, m, i, k, frame, geometry)
+        else:
+            assert scans.ranges is not None
+            make = partial(m.scan, k, frame, scans.ranges[i], geometry)
+        yield k, f"/{r.name}/scan", SCAN, make, False
 
 
 def _static_tf(m: Messages, result: RunResult, stamp_s: float) -> Item:

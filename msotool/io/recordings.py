@@ -11,6 +11,7 @@ from __future__ import annotations
 import itertools
 import re
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,7 @@ from ..model import (
     RecordingInfo,
     RobotLog,
     RobotTopics,
+    ScanOrigin,
     Scans,
     Session,
     Transform2D,
@@ -68,6 +70,7 @@ class Collected:
     bad_time: Counter[str] = field(default_factory=Counter)  # topic -> messages logged before 1970/after 2100
     max_cells: int = convert.MAX_CELLS  # limits.max_cells: the largest OccupancyGrid message kept
     topic_stats: dict[str, list[int]] = field(default_factory=dict)  # topic -> [count, first ns, last ns]
+    mcap_files: tuple[Path, ...] = ()  # the MCAP files read with the stream reader, in order
 
     def add(self, topic: str, log_ns: int, msg: Any) -> None:
         if not _sane_log_ns(log_ns):
@@ -374,6 +377,20 @@ def _ros2_type(msgtype: str) -> str:
 def _read_mcap_stream(path: Path, out: Collected) -> StreamState:
     """Read an MCAP front to back with mcap's stream reader (survives a cut-off end)."""
     state = StreamState()
+    for topic, log_ns, msg in _mcap_messages(path, out, state):
+        out.add(topic, log_ns, msg)
+    for channel in state.channels.values():  # channels without a message still name their topics
+        schema = state.schemas.get(channel.schema_id)
+        out.types.setdefault(channel.topic, _ros2_type(schema.name) if schema is not None else "")
+    return state
+
+
+def _mcap_messages(
+    path: Path, out: Collected, state: StreamState, only: str | None = None
+) -> Iterator[tuple[str, int, Any]]:
+    """An MCAP's wanted messages, decoded, in file order (``only``: decode that topic's alone); the
+    counts and span into ``out``. Every wanted type is registered as it comes whatever ``only``, so that
+    a topic is decoded with the same types on every read."""
     decoders: dict[bool, _Decoder] = {}
     wanted_cache: dict[int, bool] = {}
     for channel, schema, message in stream_messages(path, state):
@@ -390,7 +407,7 @@ def _read_mcap_stream(path: Path, out: Collected) -> StreamState:
                 dec.register(
                     msgtype, schema.data.decode(errors="replace") if schema.encoding.endswith("msg") else ""
                 )
-        if not wanted_cache[cid] or schema is None:
+        if not wanted_cache[cid] or schema is None or (only is not None and channel.topic != only):
             continue
         dec = decoders[channel.message_encoding == "ros1"]
         msgtype = _ros2_type(schema.name)
@@ -399,11 +416,7 @@ def _read_mcap_stream(path: Path, out: Collected) -> StreamState:
         except Exception:
             out.undecodable[channel.topic] += 1
             continue
-        out.add(channel.topic, int(message.log_time), msg)
-    for channel in state.channels.values():  # channels without a message still name their topics
-        schema = state.schemas.get(channel.schema_id)
-        out.types.setdefault(channel.topic, _ros2_type(schema.name) if schema is not None else "")
-    return state
+        yield channel.topic, int(message.log_time), msg
 
 
 def _read_bag_scan(path: Path, out: Collected) -> ScanState:
@@ -573,7 +586,7 @@ def _read_sqlite_tables(con: Any, out: Collected) -> None:
 
 def _read_mcaps(path: Path, files: list[Path], max_cells: int) -> Collected:
     """Every MCAP file of a recording, CRC-checked chunk by chunk; damage is skipped and counted."""
-    out = Collected(max_cells=max_cells)
+    out = Collected(max_cells=max_cells, mcap_files=tuple(files))
     damage = []
     for file in files:
         if not file.is_file():
@@ -646,6 +659,7 @@ class _Part:
     start_ns: int
     end_ns: int
     warnings: Counter[str]
+    scan_origin: ScanOrigin | None = None
 
 
 def _parts(target: Target, got: Collected, settings: Settings | None) -> list[_Part]:
@@ -684,9 +698,51 @@ def _parts(target: Target, got: Collected, settings: Settings | None) -> list[_P
                 start_ns=min(spans) if spans else int(got.start_ns or 0),
                 end_ns=max(spans) if spans else int(got.end_ns or 0),
                 warnings=warnings,
+                scan_origin=_scan_origin(got, topics.scan, scans),
             )
         )
     return parts
+
+
+def _scan_origin(got: Collected, topic: str | None, scans: Scans | None) -> ScanOrigin | None:
+    """Where the scans can be read again one by one: an MCAP recording whose scans are kept in the order
+    they came, none resampled from another beam count (those are kept in memory instead)."""
+    if not got.mcap_files or topic is None or scans is None or scans.arrival is None:
+        return None
+    acc = got.accs.get(topic)
+    if acc is None or acc.warnings.get("beams_changed_resampled"):
+        return None
+    if len(scans) > 1 and not bool(np.all(np.diff(scans.arrival) > 0)):
+        return None
+    files = tuple(str(f) for f in got.mcap_files)
+    return ScanOrigin(files, topic, scans.arrival, scans.log_ns, int(scans.ranges.shape[1]))
+
+
+def reread_scans(origin: ScanOrigin) -> Iterator[np.ndarray]:
+    """A robot's scans' ranges read again from its recording, one at a time, in order: those
+    ``origin`` names, the same as the first read's (InputError if the files changed since)."""
+    replay = convert.ScanReplay(origin.topic, origin.arrival, origin.beams)
+    scratch = Collected()
+    for file in origin.files:
+        for _topic, log_ns, msg in _mcap_messages(Path(file), scratch, StreamState(), only=origin.topic):
+            if not _sane_log_ns(log_ns):  # as Collected.add
+                continue
+            before = replay.taken
+            try:
+                row = replay.take(log_ns, msg)
+            except (AttributeError, TypeError, ValueError):
+                continue
+            if row is None:
+                continue
+            if int(origin.log_ns[before]) != log_ns:
+                raise _changed(origin)
+            yield row
+    if replay.taken != len(origin.arrival):
+        raise _changed(origin)
+
+
+def _changed(origin: ScanOrigin) -> InputError:
+    return InputError("the recording changed during the run: its scans are not those read", origin.files[0])
 
 
 def _role_results(
@@ -733,6 +789,7 @@ def _cat_scans(a: Scans | None, b: Scans | None, warnings: Counter[str]) -> Scan
         stamps=stamps[idx],
         log_ns=np.concatenate([a.log_ns, b.log_ns])[idx],
         ranges=np.concatenate([a.ranges, b.ranges])[idx],
+        arrival=None,  # places in two topics' streams
     )
 
 
@@ -770,6 +827,9 @@ def _merge_parts(parts: list[_Part]) -> dict[str, RobotLog]:
             merged[p.name] = replace(p, warnings=Counter(p.warnings), static_tf=list(p.static_tf))
             continue
         have.warnings.update(p.warnings)
+        # scans joined from two recordings are kept in memory: no one file can give them again
+        both = have.scans is not None and p.scans is not None
+        have.scan_origin = None if both else have.scan_origin or p.scan_origin
         have.scans = _cat_scans(have.scans, p.scans, have.warnings)
         have.odom = _cat_odom(have.odom, p.odom, "odom", have.warnings)
         have.ground_truth = _cat_odom(have.ground_truth, p.ground_truth, "ground_truth", have.warnings)
@@ -789,6 +849,7 @@ def _merge_parts(parts: list[_Part]) -> dict[str, RobotLog]:
             laser_odom=p.laser_odom,
             maps=p.maps,
             static_tf=tuple(p.static_tf),
+            scan_origin=p.scan_origin,
             start_ns=p.start_ns,
             end_ns=p.end_ns,
             warnings=p.warnings,
