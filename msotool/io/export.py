@@ -18,6 +18,7 @@ keeps its own frame ``<name>/map``, unconnected to ``map``. Deterministic: same 
 
 from __future__ import annotations
 
+import heapq
 import io
 import json
 import math
@@ -94,28 +95,50 @@ def base_frame(r: RobotResult) -> str:
 Item = tuple[int, str, str, Callable[[], Any], bool]
 
 
-def _robot_items(m: Messages, r: RobotResult, end_s: float) -> Iterator[Item]:
+def _robot_blocks(m: Messages, r: RobotResult, end_s: float) -> list[Iterable[Item]]:
+    """A robot's messages in four blocks, each made one message at a time: map, /tf, paths, scans."""
     placed = r.frame.placed
     frame_id = WORLD_FRAME if placed else f"{r.name}/map"
     pose: Pose2D = r.frame.pose if placed else (0.0, 0.0, 0.0)
     grid_pose = compose(pose, r.grid.origin)
-    yield (
+    map_item = (
         ns_of_s(end_s),
         f"/{r.name}/map",
         GRID,
         partial(m.grid, r.grid, ns_of_s(end_s), frame_id, grid_pose),
         True,
     )
+    blocks: list[Iterable[Item]] = [[map_item], _in_time_order(r.ekf.stamps, _tf_items(m, r))]
+    if len(r.ekf):
+        cuts = [*np.arange(float(r.ekf.stamps[0]) + PATH_EVERY_S, float(r.ekf.stamps[-1]), PATH_EVERY_S)]
+        paths = [*cuts, float(r.ekf.stamps[-1])]
+        items = (
+            (ns_of_s(t_s), f"/{r.name}/path", PATH, partial(_path_upto, m, r.ekf, pose, t_s, frame_id), False)
+            for t_s in paths
+        )
+        blocks.append(_in_time_order(np.asarray(paths), items))
+    if r.scan_log is not None:
+        blocks.append(_in_time_order(r.scan_log.stamps, _scan_items(m, r)))
+    return blocks
+
+
+def _tf_items(m: Messages, r: RobotResult) -> Iterator[Item]:
     base = base_frame(r)
     for t, x, y, yaw in zip(r.ekf.stamps, r.ekf.x, r.ekf.y, r.ekf.yaw, strict=True):
         k = ns_of_s(float(t))
         yield k, "/tf", TF, partial(m.tf, k, f"{r.name}/map", base, x, y, yaw), False
-    if len(r.ekf):
-        cuts = [*np.arange(float(r.ekf.stamps[0]) + PATH_EVERY_S, float(r.ekf.stamps[-1]), PATH_EVERY_S)]
-        for t_s in [*cuts, float(r.ekf.stamps[-1])]:
-            path = partial(_path_upto, m, r.ekf, pose, t_s, frame_id)
-            yield ns_of_s(t_s), f"/{r.name}/path", PATH, path, False
-    yield from _scan_items(m, r)
+
+
+def _in_time_order(times_s: np.ndarray, items: Iterator[Item]) -> Iterable[Item]:
+    """A block's items in time order: as they come where their times ascend (ns_of_s keeps that order),
+    else all made and sorted (stably, as the whole file's order is)."""
+    if times_s.size < 2 or bool(np.all(np.diff(times_s) >= 0)):
+        return items
+    return sorted(items, key=_time)
+
+
+def _time(item: Item) -> int:
+    return item[0]
 
 
 def _path_upto(m: Messages, ekf: Trajectory, pose: Pose2D, t_s: float, frame_id: str) -> Any:
@@ -208,31 +231,38 @@ def _unpacked_grid(m: Messages, packed: PackedGrid, stamp_ns: int) -> Any:
     return m.grid(packed.unpack(), stamp_ns, WORLD_FRAME)
 
 
-def session_items(result: RunResult) -> list[Item]:
-    """Every message of session.mcap (its maker), in time order (ties kept in the order they were listed)."""
+def session_items(result: RunResult) -> Iterator[Item]:
+    """Every message of session.mcap (its maker), in time order (ties in the order the blocks are listed
+    here: the global map's, then each robot's, then the events), made as they are taken.
+
+    Each block is in time order of its own, so merging them gives the whole file's order without
+    holding an item per message (a /tf item per fused pose, a scan item per scan: hours of them).
+    """
     m = Messages()
     ends = [float(r.ekf.stamps[-1]) for r in result.robots.values() if len(r.ekf)]
     end_s = max([result.start_s + result.session_duration_s, *ends])
     starts = [float(r.ekf.stamps[0]) for r in result.robots.values() if len(r.ekf)]
     start_s = result.start_s if result.start_s > 0 else min(starts, default=0.0)
-    items: list[Item] = [_static_tf(m, result, start_s)]
-    for t_s, grid in result.growth:
-        items.append(
-            (
-                ns_of_s(result.start_s + t_s),
-                "/map",
-                GRID,
-                partial(_unpacked_grid, m, grid, ns_of_s(result.start_s + t_s)),
-                True,
-            )
+    growth = (
+        (
+            ns_of_s(result.start_s + t_s),
+            "/map",
+            GRID,
+            partial(_unpacked_grid, m, grid, ns_of_s(result.start_s + t_s)),
+            True,
         )
+        for t_s, grid in result.growth
+    )
+    growth_s = np.asarray([t_s for t_s, _ in result.growth], dtype=np.float64)
     final = partial(m.grid, result.global_grid, ns_of_s(end_s), WORLD_FRAME)
-    items.append((ns_of_s(end_s), "/map", GRID, final, True))
+    blocks: list[Iterable[Item]] = [[_static_tf(m, result, start_s)], _in_time_order(growth_s, growth)]
+    blocks.append([(ns_of_s(end_s), "/map", GRID, final, True)])
     for name in sorted(result.robots):
-        items.extend(_robot_items(m, result.robots[name], end_s))
-    items.extend(_event_items(m, result))
-    order = sorted(range(len(items)), key=lambda i: (items[i][0], i))
-    return [items[i] for i in order]
+        blocks.extend(_robot_blocks(m, result.robots[name], end_s))
+    events_s = np.asarray([e.t_s for e in result.transmission.events], dtype=np.float64)
+    blocks.append(_in_time_order(events_s, _event_items(m, result)))
+    # heapq.merge takes equal times from the earlier block first: a stable sort of the blocks in a row
+    return heapq.merge(*blocks, key=_time)
 
 
 def session_mcap_bytes(result: RunResult) -> bytes:
