@@ -19,6 +19,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import yaml
@@ -312,6 +313,20 @@ def _scan_count(log: RobotLog) -> int:
     return len(log.scans) if log.scans is not None else 0
 
 
+class _Handoff:
+    """A robot's recording on its way to a worker: pickled as the RobotLog it holds, which it then lets
+    go of. The executor keeps a call's arguments until its result is back; this way not the recording."""
+
+    def __init__(self, log: RobotLog) -> None:
+        self._log: RobotLog | None = log
+
+    def __reduce__(self) -> tuple[type[RobotLog], tuple[object, ...]]:
+        log, self._log = self._log, None
+        if log is None:
+            raise RuntimeError("a recording is handed to one worker, once")
+        return RobotLog, tuple(getattr(log, f.name) for f in dataclasses.fields(log))
+
+
 def acquire_all(
     session: Session,
     settings: Settings,
@@ -342,7 +357,10 @@ def acquire_all(
             )
             # the longest recordings first, so that no worker is left alone with a long one at the end
             for name in sorted(names, key=lambda name: (-_scan_count(session.robots[name]), name)):
-                futures[name] = pool.submit(acquire, session.robots[name], settings.acquisition, ticks, t0_s)
+                # acquisition uses no ground truth: it stays here (a worker gets its own copy of the rest)
+                log = cast(RobotLog, _Handoff(replace(session.robots[name], ground_truth=None)))
+                futures[name] = pool.submit(acquire, log, settings.acquisition, ticks, t0_s)
+                del log
                 if release_recordings:  # the call holds the recording until it is sent to a worker
                     release(session, name)
         for name in names:

@@ -90,3 +90,28 @@ def test_run_drops_each_recording_once_acquired_and_session_mcap_keeps_every_sca
     assert data == session_mcap_bytes(kept)  # read again from the recordings: the same bytes
     assert _scan_messages(data) == {"/r0/scan": 20, "/r1/scan": 20}
     assert released.robots["r0"].scan_log is not None and released.robots["r0"].scan_log.ranges is None
+
+
+def test_a_recording_handed_to_a_worker_is_let_go_once_pickled(folder: Path) -> None:
+    import pickle
+
+    log = open_session([str(folder)]).robots["r0"]
+    handoff = pipeline._Handoff(log)
+    scans = weakref.ref(log.scans) if log.scans is not None else None
+    sent = pickle.loads(pickle.dumps(handoff))
+    assert type(sent) is type(log) and sent.scans is not None and log.scans is not None
+    assert sent.scans.ranges.tobytes() == log.scans.ranges.tobytes() and sent.odom is not None
+    del log
+    gc.collect()
+    assert scans is not None and scans() is None  # only the worker's copy is left
+    with pytest.raises(RuntimeError):
+        pickle.dumps(handoff)
+
+
+def test_workers_given_the_recordings_make_the_serial_run_bytes(folder: Path) -> None:
+    settings = Settings()
+    serial = pipeline.run(open_session([str(folder)], settings), settings, workers=1)
+    sess = open_session([str(folder)], settings)
+    parallel = pipeline.run(sess, settings, workers=2, release_recordings=True)
+    assert all(log.scans is None for log in sess.robots.values())
+    assert session_mcap_bytes(parallel) == session_mcap_bytes(serial)
