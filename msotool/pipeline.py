@@ -7,6 +7,7 @@ writes it into an output folder atomically (a killed run leaves no half-written 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import dataclasses
 import hashlib
 import json
@@ -313,6 +314,17 @@ def _scan_count(log: RobotLog) -> int:
     return len(log.scans) if log.scans is not None else 0
 
 
+def trim_heap() -> None:
+    """Give the C heap's free memory back to the system (glibc's ``malloc_trim``; nothing elsewhere).
+
+    Reading leaves the heap fragmented with what it freed (the accumulators' growing buffers, a message
+    object per message): after the recordings are released, glibc would keep about half of what they took
+    (45 of 90 MB for a 30-minute office3 session), growing with the session's length.
+    """
+    with contextlib.suppress(OSError, AttributeError):  # not glibc
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+
+
 class _Handoff:
     """A robot's recording on its way to a worker: pickled as the RobotLog it holds, which it then lets
     go of. The executor keeps a call's arguments until its result is back; this way not the recording."""
@@ -363,6 +375,8 @@ def acquire_all(
                 del log
                 if release_recordings:  # the call holds the recording until it is sent to a worker
                     release(session, name)
+            if release_recordings:
+                trim_heap()
         for name in names:
             if say is not None:
                 say(f"acquisition: {name}")
@@ -372,6 +386,7 @@ def acquire_all(
                 acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, t0_s)
                 if release_recordings:
                     release(session, name)
+                    trim_heap()
             warnings.update({f"{name}: {k}": v for k, v in acquired[name].warnings.items()})
     return acquired
 
