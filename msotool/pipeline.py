@@ -373,15 +373,17 @@ def acquire_all(
                 log = cast(RobotLog, _Handoff(replace(session.robots[name], ground_truth=None)))
                 futures[name] = pool.submit(acquire, log, settings.acquisition, ticks, t0_s)
                 del log
-                if release_recordings:  # the call holds the recording until it is sent to a worker
+                if release_recordings:  # from here only the hand-off holds it, until it is pickled
                     release(session, name)
             if release_recordings:
-                trim_heap()
+                trim_heap()  # what reading freed; the recordings' own memory once each result is back
         for name in names:
             if say is not None:
                 say(f"acquisition: {name}")
             if name in futures:
                 acquired[name] = futures[name].result()
+                if release_recordings:
+                    trim_heap()
             else:
                 acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, t0_s)
                 if release_recordings:
