@@ -16,7 +16,7 @@ import os
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
@@ -362,35 +362,68 @@ def acquire_all(
     n = default_workers(len(names)) if workers is None else max(1, min(workers, len(names)))
     acquired: dict[str, Acquired] = {}
     with contextlib.ExitStack() as stack:
-        futures: dict[str, Future[Acquired]] = {}
+        queue = None
         if n > 1:
             pool = stack.enter_context(
                 ProcessPoolExecutor(n, mp_context=_workers_context(), initializer=_one_thread)
             )
-            # the longest recordings first, so that no worker is left alone with a long one at the end
-            for name in sorted(names, key=lambda name: (-_scan_count(session.robots[name]), name)):
-                # acquisition uses no ground truth: it stays here (a worker gets its own copy of the rest)
-                log = cast(RobotLog, _Handoff(replace(session.robots[name], ground_truth=None)))
-                futures[name] = pool.submit(acquire, log, settings.acquisition, ticks, t0_s)
-                del log
-                if release_recordings:  # from here only the hand-off holds it, until it is pickled
-                    release(session, name)
-            if release_recordings:
-                trim_heap()  # what reading freed; the recordings' own memory once each result is back
+
+            def submit(log: RobotLog) -> Future[Acquired]:
+                return pool.submit(acquire, log, settings.acquisition, ticks, t0_s)
+
+            queue = _Queue(n, session, submit)
+            queue.start(release_recordings)
         for name in names:
             if say is not None:
                 say(f"acquisition: {name}")
-            if name in futures:
-                acquired[name] = futures[name].result()
-                if release_recordings:
-                    trim_heap()
+            if queue is not None:
+                acquired[name] = queue.result(name)
             else:
                 acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, t0_s)
                 if release_recordings:
                     release(session, name)
-                    trim_heap()
+            if release_recordings:
+                trim_heap()  # the recording's memory, and first what reading freed
             warnings.update({f"{name}: {k}": v for k, v in acquired[name].warnings.items()})
     return acquired
+
+
+class _Queue:
+    """The robots' acquisitions on a pool, one call per worker at a time, the longest recordings first
+    (no worker is left alone with a long one at the end). A call waiting for a worker would hold its
+    robot's recording, pickled, here."""
+
+    def __init__(
+        self, workers: int, session: Session, submit: Callable[[RobotLog], Future[Acquired]]
+    ) -> None:
+        self.workers, self.session, self.submit = workers, session, submit
+        self.waiting = sorted(session.robots, key=lambda name: (-_scan_count(session.robots[name]), name))
+        self.futures: dict[str, Future[Acquired]] = {}
+        self.release = False
+
+    def start(self, release_recordings: bool) -> None:
+        self.release = release_recordings
+        while self.waiting and len(self.futures) < self.workers:
+            self._submit()
+
+    def _submit(self) -> None:
+        name = self.waiting.pop(0)
+        # acquisition uses no ground truth: it stays here (a worker gets its own copy of the rest)
+        log = cast(RobotLog, _Handoff(replace(self.session.robots[name], ground_truth=None)))
+        self.futures[name] = self.submit(log)
+        del log
+        if self.release:  # from here only the hand-off holds it, until it is pickled
+            release(self.session, name)
+
+    def result(self, name: str) -> Acquired:
+        """The robot's result, submitting the others' calls as workers come free."""
+        while name not in self.futures or not self.futures[name].done():
+            running = [f for f in self.futures.values() if not f.done()]
+            if running:
+                wait(running, return_when=FIRST_COMPLETED)
+            while self.waiting and sum(not f.done() for f in self.futures.values()) < self.workers:
+                self._submit()
+        return self.futures[name].result()
 
 
 def estimate_frames(
