@@ -2,8 +2,8 @@
 
 Prints the traced memory after reading, after the run and after writing, with the bytes of the arrays each
 part holds: every robot's recording as read (scans, odometry, ground truth, recorded maps packed) and what
-the run made of it. Run it on sessions of two lengths to see what grows per minute, e.g.
-``python3 bench/bench_memory.py /tmp/sim900`` and ``/tmp/sim1800`` (``msotool simulate office3 --duration S``).
+the run made of it. Run it on sessions of two lengths to see what grows per minute, e.g. on
+``/tmp/sim900`` and ``/tmp/sim1800`` made by ``msotool simulate office3 --duration S -o DIR``.
 """
 
 from __future__ import annotations
