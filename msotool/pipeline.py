@@ -7,6 +7,7 @@ writes it into an output folder atomically (a killed run leaves no half-written 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import dataclasses
 import hashlib
 import json
@@ -15,9 +16,11 @@ import os
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import yaml
@@ -26,9 +29,22 @@ from . import config
 from .acquisition import Acquired, acquire, kernels
 from .config import Settings
 from .errors import InputError, OutputError, UsageError
+from .io.recordings import reread_scans
 from .merging import EvidenceMap, apply_mlif, kipm, map_growth, resolve_frames, uipm
 from .metrics import compute_run_metrics, robot_metrics
-from .model import Frame, Grid, LayerChange, PackedGrid, Pose2D, RobotLog, RobotResult, RunResult, Session
+from .model import (
+    Frame,
+    Grid,
+    LayerChange,
+    PackedGrid,
+    Pose2D,
+    RobotLog,
+    RobotResult,
+    RunResult,
+    ScanPlayback,
+    Session,
+    Trajectory,
+)
 from .timing import Stopwatch
 from .transmission import Replay, replay
 
@@ -110,6 +126,37 @@ def _message_times_s(log: RobotLog, start_ns: int) -> np.ndarray:
     return (np.sort(np.concatenate(parts)) - start_ns) * 1e-9
 
 
+@dataclass(frozen=True)
+class Kept:
+    """What the stages after acquisition need of one robot's recording: a small part of it."""
+
+    message_times_s: np.ndarray  # when the recording holds a message (transmission's link model)
+    ground_truth: Trajectory | None
+    scans: ScanPlayback | None  # for session.mcap
+
+
+def keep(log: RobotLog, start_ns: int) -> Kept:
+    """The part of a robot's recording kept past its acquisition; its scans' ranges only where they
+    cannot be read again from the recording."""
+    gt = log.ground_truth.trajectory() if log.ground_truth is not None and len(log.ground_truth) else None
+    playback = None
+    if (sc := log.scans) is not None and len(sc):
+        origin = log.scan_origin
+        rows = {"rows": partial(reread_scans, origin)} if origin is not None else {"ranges": sc.ranges}
+        geometry = (sc.angle_min, sc.angle_increment, sc.range_min, sc.range_max, sc.frame_id)
+        playback = ScanPlayback(sc.stamps, *geometry, **rows)  # type: ignore[arg-type]
+    return Kept(_message_times_s(log, start_ns), gt, playback)
+
+
+def release(session: Session, name: str) -> None:
+    """Drop a robot's recording from ``session`` once acquired (its arrays: scans, odometry, maps), keeping
+    its name, topics, transforms and span: hour-long sessions then need no memory for what was read."""
+    log = session.robots[name]
+    session.robots[name] = replace(
+        log, scans=None, odom=None, ground_truth=None, laser_odom=None, maps=(), scan_origin=None
+    )
+
+
 def _inputs_hashes(session: Session) -> tuple[dict[str, str], ...]:
     out = []
     for rec in session.recordings:
@@ -172,12 +219,15 @@ def run(
     *,
     workers: int | None = None,
     clock: Stopwatch | None = None,
+    release_recordings: bool = False,
 ) -> RunResult:
     """Run the method of ``settings.method`` on a session.
 
     ``clock``: the command's stopwatch, whose laps so far (import, read) the timings carry on from;
     without one, the timings start with a ``read`` lap of ``read_s``. ``workers``: acquisition
-    processes (:func:`acquire_all`).
+    processes (:func:`acquire_all`). ``release_recordings``: drop each robot's recording from
+    ``session`` as soon as it is acquired (:func:`release`; the session cannot be run again), so that
+    memory does not grow with the recordings' length; the outputs are the same.
     """
     say = progress or (lambda _stage: None)
     if clock is None:
@@ -186,20 +236,21 @@ def run(
     if not session.robots:
         raise InputError("no robot found in the recordings", ",".join(r.path for r in session.recordings))
     warnings = _input_warnings(session, settings, initial_poses)
-    acquired = acquire_all(session, settings, warnings, say, workers)
+    kept = {n: keep(log, session.start_ns) for n, log in session.robots.items()}
+    acquired = acquire_all(session, settings, warnings, say, workers, release_recordings)
     clock.lap("acquisition")
     say("merging: frames")
     estimate = estimate_frames(session, settings, acquired, initial_poses, warnings)
     clock.lap("frames")
     say("transmission")
-    rep = transmit(session, settings, acquired, estimate.placed)
+    rep = transmit(session, settings, acquired, estimate.placed, kept)
     clock.lap("transmission")
     say("merging")
     paths_world = {n: acquired[n].ekf.in_frame(p).xy for n, p in estimate.placed.items()}
     global_grid, layers = merge(settings, acquired, estimate, rep, paths_world)
     clock.lap("merging")
     warnings.update(_reference_overlap(session.reference, global_grid))
-    robots = robot_results(session, acquired, estimate.frames)
+    robots = robot_results(session, acquired, estimate.frames, kept)
     say("metrics")
     result = RunResult(
         method=settings.method,
@@ -263,15 +314,42 @@ def _scan_count(log: RobotLog) -> int:
     return len(log.scans) if log.scans is not None else 0
 
 
+def trim_heap() -> None:
+    """Give the C heap's free memory back to the system (glibc's ``malloc_trim``; nothing elsewhere).
+
+    Reading leaves the heap fragmented with what it freed (the accumulators' growing buffers, a message
+    object per message): after the recordings are released, glibc would keep about half of what they took
+    (45 of 90 MB for a 30-minute office3 session), growing with the session's length.
+    """
+    with contextlib.suppress(OSError, AttributeError):  # not glibc
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+
+
+class _Handoff:
+    """A robot's recording on its way to a worker: pickled as the RobotLog it holds, which it then lets
+    go of. The executor keeps a call's arguments until its result is back; this way not the recording."""
+
+    def __init__(self, log: RobotLog) -> None:
+        self._log: RobotLog | None = log
+
+    def __reduce__(self) -> tuple[type[RobotLog], tuple[object, ...]]:
+        log, self._log = self._log, None
+        if log is None:
+            raise RuntimeError("a recording is handed to one worker, once")
+        return RobotLog, tuple(getattr(log, f.name) for f in dataclasses.fields(log))
+
+
 def acquire_all(
     session: Session,
     settings: Settings,
     warnings: Counter[str],
     say: Progress | None = None,
     workers: int | None = None,
+    release_recordings: bool = False,
 ) -> dict[str, Acquired]:
     """The acquisition stage for every robot (by name), in ``workers`` processes (None:
-    :func:`default_workers`); their warnings prefixed with the robot's.
+    :func:`default_workers`); their warnings prefixed with the robot's. ``release_recordings``:
+    :func:`release` each robot's recording once a worker has it, or once acquired here.
 
     Robots are independent until transmission and acquisition is deterministic, so any number of
     workers gives the serial result bit for bit (progress and warnings in the same order too).
@@ -284,23 +362,68 @@ def acquire_all(
     n = default_workers(len(names)) if workers is None else max(1, min(workers, len(names)))
     acquired: dict[str, Acquired] = {}
     with contextlib.ExitStack() as stack:
-        futures: dict[str, Future[Acquired]] = {}
+        queue = None
         if n > 1:
             pool = stack.enter_context(
                 ProcessPoolExecutor(n, mp_context=_workers_context(), initializer=_one_thread)
             )
-            # the longest recordings first, so that no worker is left alone with a long one at the end
-            for name in sorted(names, key=lambda name: (-_scan_count(session.robots[name]), name)):
-                futures[name] = pool.submit(acquire, session.robots[name], settings.acquisition, ticks, t0_s)
+
+            def submit(log: RobotLog) -> Future[Acquired]:
+                return pool.submit(acquire, log, settings.acquisition, ticks, t0_s)
+
+            queue = _Queue(n, session, submit)
+            queue.start(release_recordings)
         for name in names:
             if say is not None:
                 say(f"acquisition: {name}")
-            if name in futures:
-                acquired[name] = futures[name].result()
+            if queue is not None:
+                acquired[name] = queue.result(name)
             else:
                 acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, t0_s)
+                if release_recordings:
+                    release(session, name)
+            if release_recordings:
+                trim_heap()  # the recording's memory, and first what reading freed
             warnings.update({f"{name}: {k}": v for k, v in acquired[name].warnings.items()})
     return acquired
+
+
+class _Queue:
+    """The robots' acquisitions on a pool, one call per worker at a time, the longest recordings first
+    (no worker is left alone with a long one at the end). A call waiting for a worker would hold its
+    robot's recording, pickled, here."""
+
+    def __init__(
+        self, workers: int, session: Session, submit: Callable[[RobotLog], Future[Acquired]]
+    ) -> None:
+        self.workers, self.session, self.submit = workers, session, submit
+        self.waiting = sorted(session.robots, key=lambda name: (-_scan_count(session.robots[name]), name))
+        self.futures: dict[str, Future[Acquired]] = {}
+        self.release = False
+
+    def start(self, release_recordings: bool) -> None:
+        self.release = release_recordings
+        while self.waiting and len(self.futures) < self.workers:
+            self._submit()
+
+    def _submit(self) -> None:
+        name = self.waiting.pop(0)
+        # acquisition uses no ground truth: it stays here (a worker gets its own copy of the rest)
+        log = cast(RobotLog, _Handoff(replace(self.session.robots[name], ground_truth=None)))
+        self.futures[name] = self.submit(log)
+        del log
+        if self.release:  # from here only the hand-off holds it, until it is pickled
+            release(self.session, name)
+
+    def result(self, name: str) -> Acquired:
+        """The robot's result, submitting the others' calls as workers come free."""
+        while name not in self.futures or not self.futures[name].done():
+            running = [f for f in self.futures.values() if not f.done()]
+            if running:
+                wait(running, return_when=FIRST_COMPLETED)
+            while self.waiting and sum(not f.done() for f in self.futures.values()) < self.workers:
+                self._submit()
+        return self.futures[name].result()
 
 
 def estimate_frames(
@@ -331,7 +454,11 @@ def estimate_frames(
 
 
 def transmit(
-    session: Session, settings: Settings, acquired: Mapping[str, Acquired], placed: Mapping[str, Pose2D]
+    session: Session,
+    settings: Settings,
+    acquired: Mapping[str, Acquired],
+    placed: Mapping[str, Pose2D],
+    kept: Mapping[str, Kept],
 ) -> Replay:
     """The transmission stage over the placed robots' windows, into an evidence map in the world frame."""
     order = robot_order(sorted(session.robots), settings)
@@ -348,7 +475,7 @@ def transmit(
         settings.transmission,
         lambda: EvidenceMap(resolution, dict(placed)),
         end_s=session.duration_s,
-        message_times_s={n: _message_times_s(session.robots[n], session.start_ns) for n in placed},
+        message_times_s={n: kept[n].message_times_s for n in placed},
     )
 
 
@@ -389,13 +516,11 @@ def _evidence(
 
 
 def robot_results(
-    session: Session, acquired: Mapping[str, Acquired], frames: Mapping[str, Frame]
+    session: Session, acquired: Mapping[str, Acquired], frames: Mapping[str, Frame], kept: Mapping[str, Kept]
 ) -> dict[str, RobotResult]:
     """What the run made of each robot, with its ground truth (world frame) where it has one."""
     robots: dict[str, RobotResult] = {}
     for n, a in acquired.items():
-        log = session.robots[n]
-        gt = log.ground_truth.trajectory() if log.ground_truth is not None and len(log.ground_truth) else None
         robots[n] = RobotResult(
             name=n,
             ekf=a.ekf,
@@ -403,10 +528,10 @@ def robot_results(
             frame=frames.get(n, Frame.unplaced()),
             odom=a.odom,
             laser=a.laser,
-            ground_truth=gt,
+            ground_truth=kept[n].ground_truth,
             scans=a.scans,
             warnings=a.warnings,
-            scan_log=session.robots[n].scans,
+            scan_log=kept[n].scans,
             static_tf=session.robots[n].static_tf,
             window_m=a.window_m,
         )
