@@ -118,7 +118,9 @@ def csail_split(tmp_path_factory: pytest.TempPathFactory) -> Path:
     clf, truth = CSAIL_DIR / "mit-csail.clf", CSAIL_DIR / "csail.corrected.log"
     r = CliRunner().invoke(main, ["convert", "carmen", str(clf), "--truth", str(truth), "-o", str(whole)])
     assert r.exit_code == 0, r.output
-    r = CliRunner().invoke(main, ["split", str(whole), "--segments", "0:0.42,0.30:0.72,0.60:1.0", "-o", str(split)])
+    r = CliRunner().invoke(
+        main, ["split", str(whole), "--segments", "0:0.42,0.30:0.72,0.60:1.0", "-o", str(split)]
+    )
     assert r.exit_code == 0, r.output
     return split
 
