@@ -197,8 +197,8 @@ def _candidate(
     if not len(older):
         return None
     dist = np.hypot(*(estimate[older, :2] - estimate[i, :2]).T)
-    reach = np.array([drift_window(float(g), settings, sm).linear_m for g in gap[older]])
-    near = dist <= reach
+    reach = DRIFT_SIGMAS * settings.odometry_std_m_per_m * np.sqrt(gap[older])  # drift_window's, vectorised
+    near = dist <= np.clip(reach, sm.search_linear_m, settings.max_search_m)
     if not near.any():
         return None
     return int(older[near][np.argmin(dist[near])])
