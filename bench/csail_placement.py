@@ -172,7 +172,10 @@ def main() -> None:
     ap.add_argument("session", type=Path, help="its session (initial_poses.yaml, reference.yaml)")
     args = ap.parse_args()
     doc = yaml.safe_load((args.session / "initial_poses.yaml").read_text())["robots"]
-    truth: dict[str, Pose2D] = {r: tuple(float(v) for v in d["initial_pose"]) for r, d in doc.items()}  # type: ignore[misc]
+    truth: dict[str, Pose2D] = {}
+    for r, d in doc.items():
+        x, y, yaw = (float(v) for v in d["initial_pose"])
+        truth[r] = (x, y, yaw)
     grids = {r: load_map(args.run / "robots" / r / "map.yaml") for r in sorted(truth)}
     for r in grids:
         print(f"{r}: map turned {map_turn_deg(args.run, r):+.2f}° from its start")
