@@ -6,9 +6,10 @@ Nodes are taken along the fused trajectory every ``node_spacing_m`` of travel. I
 looks for the nearest older node at least ``min_path_m`` back along the path that its current pose
 estimate puts within the drift the path since could have built up; the node's points (the scans around
 it) are searched on that older node's submap by correlative matching over that window, refined by ICP,
-and kept as a loop edge where the match is well constrained and scores as a real overlap does. After each
-loop the graph is solved (robust kernel, disagreeing loops dropped), so later nodes look for their loops
-from corrected poses.
+and kept as a loop edge where the match is well constrained, scores as a real overlap does and a
+neighbouring node's loop agrees with it. After each such loop the graph is solved (loops it disagrees
+with dropped), so later nodes look for their loops from corrected poses. Where the loops only confirm the
+fused trajectory, it is left as it was.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from ..model import Scans
 from .correlative import SearchWindow, search
 from .laser_odometry import Match, field_score, icp
 from .pose_graph import CHI2_3DOF_99, Edge, agree, solve
-from .submap import LocalMap, ScanPoints, scan_points
+from .submap import LocalMap, ScanPoints, one_per_voxel, scan_points
 
 LEVER_M = 1.0  # a turn counts as this much travel in a node edge's drift
 CONFIRM_NODES = 3  # a loop is confirmed by another found this few nodes later
@@ -273,8 +274,5 @@ def _submap(
 
 def _thinned(parts: list[ScanPoints], voxel_m: float) -> ScanPoints:
     xy = np.concatenate([p.xy for p in parts])
-    normals = np.concatenate([p.normals for p in parts])
-    keys = np.floor(xy / voxel_m).astype(np.int64)
-    _, first = np.unique(keys[:, 0] * 1_000_003 + keys[:, 1], return_index=True)
-    first.sort()
-    return ScanPoints(xy[first], normals[first])
+    first = one_per_voxel(xy, voxel_m)
+    return ScanPoints(xy[first], np.concatenate([p.normals for p in parts])[first])

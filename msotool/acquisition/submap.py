@@ -161,10 +161,16 @@ def scan_points(
         return ScanPoints(xy, normals)
     # one point per voxel: near walls are sampled densely by the beams, far ones sparsely; without
     # thinning the near ones would dominate every match
+    first = one_per_voxel(xy, voxel_m)
+    return ScanPoints(xy[first], normals[first])
+
+
+def one_per_voxel(xy: np.ndarray, voxel_m: float) -> np.ndarray:
+    """Indices (ascending) of the first point in each ``voxel_m`` voxel."""
     keys = np.floor(xy / voxel_m).astype(np.int64)
     _, first = np.unique(keys[:, 0] * 1_000_003 + keys[:, 1], return_index=True)
     first.sort()
-    return ScanPoints(xy[first], normals[first])
+    return first
 
 
 NORMAL_HALF = 2  # a normal is fitted to 2 * NORMAL_HALF + 1 consecutive beams
