@@ -93,13 +93,17 @@ def select_nodes(poses: np.ndarray, settings: LoopClosureSettings) -> Nodes:
 def odometry_edges(poses: np.ndarray, nodes: Nodes, settings: LoopClosureSettings) -> list[Edge]:
     """Consecutive nodes linked by the fused motion between them, uncertain in proportion to its length."""
     edges = []
-    s = settings.odometry_std_m_per_m
     for k in range(1, len(nodes.scan)):
         z = se2.between(poses[nodes.scan[k - 1]], poses[nodes.scan[k]])
         d = max(float(nodes.path_m[k] - nodes.path_m[k - 1]), 1e-3)
-        cov = np.diag([s * s * d, s * s * d, settings.drift_yaw_rad_per_m**2 * d])
-        edges.append(Edge(k - 1, k, z, cov))
+        edges.append(Edge(k - 1, k, z, drift_cov(d, settings)))
     return edges
+
+
+def drift_cov(path_m: float, settings: LoopClosureSettings) -> np.ndarray:
+    """[3, 3] the fused odometry's drift over ``path_m`` of travel, as the graph models it."""
+    s, y = settings.odometry_std_m_per_m, settings.drift_yaw_rad_per_m
+    return np.diag([s * s * path_m, s * s * path_m, y * y * path_m])
 
 
 @dataclass(frozen=True)
@@ -114,9 +118,7 @@ class Correction:
     def apply(self, stamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """``poses`` at ``stamps`` moved by the correction interpolated between the nodes (held before the
         first and after the last)."""
-        yaw = np.unwrap(self.delta[:, 2])
-        d = np.column_stack([np.interp(stamps, self.stamps, v) for v in (*self.delta[:, :2].T, yaw)])
-        return se2.compose(d, poses)
+        return se2.compose(se2.interpolate(stamps, self.stamps, self.delta), poses)
 
 
 def close_loops(
@@ -168,11 +170,10 @@ def consistent(
     ahead = se2.between(at[first.b], at[second.b])
     back = se2.between(at[second.a], at[first.a])
     cycle = se2.compose(se2.compose(se2.compose(first.z, ahead), se2.invert(second.z)), back)
-    s = settings.odometry_std_m_per_m
     d = abs(nodes.path_m[second.b] - nodes.path_m[first.b]) + abs(
         nodes.path_m[second.a] - nodes.path_m[first.a]
     )
-    cov = first.cov + second.cov + np.diag([s * s * d, s * s * d, settings.drift_yaw_rad_per_m**2 * d])
+    cov = first.cov + second.cov + drift_cov(float(d), settings)
     return float(cycle @ np.linalg.solve(cov, cycle)) <= CHI2_3DOF_99
 
 
@@ -180,13 +181,17 @@ def drift_window(gap_m: float, settings: LoopClosureSettings, sm: ScanMatchSetti
     """The search window for a loop ``gap_m`` along the path: DRIFT_SIGMAS of the drift the graph's own
     node edges allow over that path, between the scan matcher's window and ``max_search_*``. A match
     outside it would be an outlier to the graph anyway: in look-alike rooms it is the next room."""
-    root = math.sqrt(max(gap_m, 0.0))
-    lin = DRIFT_SIGMAS * settings.odometry_std_m_per_m * root
-    ang = DRIFT_SIGMAS * settings.drift_yaw_rad_per_m * root
+    ang = DRIFT_SIGMAS * settings.drift_yaw_rad_per_m * math.sqrt(max(gap_m, 0.0))
     return SearchWindow(
-        float(np.clip(lin, sm.search_linear_m, settings.max_search_m)),
+        float(drift_reach_m(np.array([gap_m]), settings, sm)[0]),
         float(np.clip(ang, sm.search_angular_rad, settings.max_search_rad)),
     )
+
+
+def drift_reach_m(gap_m: np.ndarray, settings: LoopClosureSettings, sm: ScanMatchSettings) -> np.ndarray:
+    """:func:`drift_window`'s half-width for each of the gaps ``gap_m`` along the path."""
+    lin = DRIFT_SIGMAS * settings.odometry_std_m_per_m * np.sqrt(np.maximum(gap_m, 0.0))
+    return np.clip(lin, sm.search_linear_m, settings.max_search_m)
 
 
 def _candidate(
@@ -198,8 +203,7 @@ def _candidate(
     if not len(older):
         return None
     dist = np.hypot(*(estimate[older, :2] - estimate[i, :2]).T)
-    reach = DRIFT_SIGMAS * settings.odometry_std_m_per_m * np.sqrt(gap[older])  # drift_window's, vectorised
-    near = dist <= np.clip(reach, sm.search_linear_m, settings.max_search_m)
+    near = dist <= drift_reach_m(gap[older], settings, sm)
     if not near.any():
         return None
     return int(older[near][np.argmin(dist[near])])

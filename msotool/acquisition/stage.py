@@ -344,9 +344,8 @@ def closed_loops(
             warnings["loop closure: the loops agree with the fused trajectory, not moved"] += 1
         return fused
     poses = correction.apply(fused.stamps, fused.poses)
-    t = fused.trajectory
-    reported = correction.apply(t.stamps, np.column_stack([t.x, t.y, t.yaw]))
-    return Fused(fused.stamps, poses, _trajectory(t.stamps, reported))
+    reported = fused.trajectory.stamps  # some of the event stamps
+    return Fused(fused.stamps, poses, _trajectory(reported, poses[np.isin(fused.stamps, reported)]))
 
 
 # --- map and windows -------------------------------------------------------------------------------

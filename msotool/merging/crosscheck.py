@@ -81,10 +81,7 @@ def check_robot(source: Grid, target: Grid, pose: Pose2D, settings: MergingSetti
 
 
 def _confident(
-    checks: Mapping[str, Check],
-    movable: list[str],
-    settings: MergingSettings,
-    found: dict[str, tuple[float, ...]] | None,
+    checks: Mapping[str, Check], movable: list[str], found: dict[str, tuple[float, ...]] | None
 ) -> dict[str, Frame]:
     """The frames of ``movable`` robots that passed the check, at their refined poses, each with its
     calibrated confidence; ``found``, if given, receives their features."""
@@ -125,7 +122,7 @@ def cross_check(
             checks[r] = check_robot(grids[r], target, out[r].pose, settings)
         failing = [r for r in movable if checks[r].failures]
         if not failing and not checks[anchor].failures:
-            kept = _confident(checks, movable, settings, found)
+            kept = _confident(checks, movable, found)
             doubtful = [r for r in movable if kept[r].confidence < settings.min_confidence]
             if not doubtful:
                 out.update(kept)
