@@ -232,6 +232,7 @@ def simulate(
 @click.option(
     "--workers", type=click.IntRange(min=1), help="Acquisition processes (default: one per robot and core)."
 )
+@click.option("--no-report", is_flag=True, help="Skip the figures and report.html (report.json is written).")
 @click.pass_context
 @handle_errors
 def run(
@@ -248,6 +249,7 @@ def run(
     force: bool,
     as_json: bool,
     workers: int | None,
+    no_report: bool,
 ) -> None:
     """Build the global map of a session's recordings and write maps, trajectories and reports to OUT."""
     from dataclasses import replace
@@ -285,7 +287,8 @@ def run(
             session, settings, poses, progress=status, workers=workers, clock=clock, release_recordings=True
         )
         status("writing outputs")
-        result = pipeline.write_run(result, out, force=force, clock=clock)
+        # figures drawn in a process of their own while this one writes session.mcap and the maps
+        result = pipeline.write_run(result, out, force=force, figures=not no_report, clock=clock, apart=True)
     report = report_dict(result)
     if as_json:
         _print_json(report)

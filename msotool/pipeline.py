@@ -559,45 +559,60 @@ def frames_yaml(frames: Mapping[str, Frame]) -> str:
 
 
 def write_run(
-    result: RunResult, out: Path, force: bool = False, figures: bool = True, clock: Stopwatch | None = None
+    result: RunResult,
+    out: Path,
+    force: bool = False,
+    figures: bool = True,
+    clock: Stopwatch | None = None,
+    apart: bool = False,
 ) -> RunResult:
     """Write every output of a run into ``out``: built in ``.<out>.partial``, then swapped into place.
 
     ``out`` is checked first (``outdir.check_out``): an existing one is replaced only with ``force`` and
     only if msotool wrote it. Robot folders get safe, unique names (``outdir.robot_dirs``).
     ``figures=False`` leaves out report.html and figures/ (a sweep that only needs the numbers).
-    Returns the result with the ``writing`` (and ``figures``) laps of ``clock`` (default: carrying on
-    from the result's timings) in its timings, as report.json has them.
+    ``apart``: draw the figures in another process while this one writes the rest, where there is a core
+    for it (the same bytes). Returns the result with the ``writing`` (and ``figures``) laps of ``clock``
+    (default: carrying on from the result's timings) in its timings, as report.json has them.
     """
     from .io import outdir
 
     clock = clock or Stopwatch.carry_on(dict(result.timings_s))
     out = outdir.check_out(out, [r["path"] for r in result.inputs], force=force)
     written: list[RunResult] = []
+
+    def build(tmp: Path) -> None:
+        written.append(_write_outputs(result, tmp, figures, clock, apart))
+
     try:
-        outdir.replace_dir(out, lambda tmp: written.append(_write_outputs(result, tmp, figures, clock)))
+        outdir.replace_dir(out, build)
     except OSError as exc:
         raise OutputError(f"cannot write the outputs: {exc.strerror or exc}", str(out)) from None
     return next((w for w in written if w is not None), result)  # None: a stand-in write_outputs
 
 
-def _write_outputs(result: RunResult, tmp: Path, figures: bool, clock: Stopwatch) -> RunResult:
+def _write_outputs(result: RunResult, tmp: Path, figures: bool, clock: Stopwatch, apart: bool) -> RunResult:
     from .io import atomic, outdir
     from .io.mapfile import save_map
     from .io.tum import robot_trajectories, save_tum
-    from .report import write_outputs
+    from .report import FiguresApart, write_outputs
 
-    save_map(result.global_grid, tmp / "map.yaml")
-    events = "".join(json.dumps(e.row(), sort_keys=True) + "\n" for e in result.transmission.events)
-    atomic.write_text(tmp / "events.jsonl", events)
-    atomic.write_text(tmp / "frames.yaml", frames_yaml({n: r.frame for n, r in result.robots.items()}))
-    dirs = outdir.robot_dirs(result.robots)
-    outdir.check_dirs(dirs)
-    for n, r in result.robots.items():
-        d = tmp / "robots" / dirs[n]
-        d.mkdir(parents=True, exist_ok=True)
-        save_map(r.grid, d / "map.yaml")
-        for label, traj in robot_trajectories(r).items():
-            save_tum(d / f"{label}.tum", traj)
-    clock.lap("writing")
-    return write_outputs(result, tmp, figures=figures, clock=clock)
+    drawing = FiguresApart(result, tmp) if figures and apart and FiguresApart.available() else None
+    try:
+        save_map(result.global_grid, tmp / "map.yaml")
+        events = "".join(json.dumps(e.row(), sort_keys=True) + "\n" for e in result.transmission.events)
+        atomic.write_text(tmp / "events.jsonl", events)
+        atomic.write_text(tmp / "frames.yaml", frames_yaml({n: r.frame for n, r in result.robots.items()}))
+        dirs = outdir.robot_dirs(result.robots)
+        outdir.check_dirs(dirs)
+        for n, r in result.robots.items():
+            d = tmp / "robots" / dirs[n]
+            d.mkdir(parents=True, exist_ok=True)
+            save_map(r.grid, d / "map.yaml")
+            for label, traj in robot_trajectories(r).items():
+                save_tum(d / f"{label}.tum", traj)
+        clock.lap("writing")
+        return write_outputs(result, tmp, figures=figures, clock=clock, apart=drawing)
+    finally:
+        if drawing is not None:
+            drawing.close()  # waited for already, unless something here failed first

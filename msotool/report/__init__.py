@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import multiprocessing
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import replace
 from pathlib import Path
 
@@ -11,32 +14,84 @@ from ..timing import Stopwatch
 from .jsonreport import dumps, report_dict
 
 
+def draw_figures(result: RunResult, out_dir: Path) -> dict[str, bytes]:
+    """Draw every figure of a run and write it to ``out_dir/figures/<name>.png``; returns them by name."""
+    from .figures import all_figures  # matplotlib: imported only when figures are drawn
+
+    pngs = all_figures(result, float(result.settings.metrics.tegm_fraction))
+    for name, png in pngs.items():
+        write_bytes(Path(out_dir) / "figures" / f"{name}.png", png)
+    return pngs
+
+
+class FiguresApart:
+    """The figures drawn in a process of their own while this one writes the rest (two cores, one run).
+
+    The process comes from the fork server (the acquisition workers' when they ran: no fork of this
+    process's threads); it gets the result pickled (about a megabyte). Drawing is deterministic, so its
+    PNGs are the ones :func:`draw_figures` would make here, byte for byte. If the process dies, the
+    figures are drawn here instead; an error while drawing is raised here as it would be.
+    """
+
+    def __init__(self, result: RunResult, out_dir: Path) -> None:
+        self._result, self._out_dir = result, Path(out_dir)
+        self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("forkserver"))
+        self._future: Future[dict[str, bytes]] = self._pool.submit(draw_figures, result, self._out_dir)
+
+    def wait(self) -> dict[str, bytes]:
+        """The figures by name, once written."""
+        try:
+            return self._future.result()
+        except BrokenProcessPool:
+            return draw_figures(self._result, self._out_dir)
+        finally:
+            self._pool.shutdown(wait=True)
+
+    def close(self) -> None:
+        """Wait for the process to end, whatever it did (the folder it writes into is about to go)."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    @staticmethod
+    def available() -> bool:
+        """Whether a fork server can be had here (POSIX) and a second core to draw on."""
+        import os
+
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+        return cores > 1 and "forkserver" in multiprocessing.get_all_start_methods()
+
+
 def write_outputs(
-    result: RunResult, out_dir: Path, figures: bool = True, clock: Stopwatch | None = None
+    result: RunResult,
+    out_dir: Path,
+    figures: bool = True,
+    clock: Stopwatch | None = None,
+    apart: FiguresApart | None = None,
 ) -> RunResult:
     """Write figures/*.png, session.mcap, report.json and report.html into ``out_dir`` (each atomically).
 
     ``figures=False`` writes only report.json and session.mcap: the numbers, without the slow drawing.
-    The report comes last so that, given the command's ``clock``, its ``timings_s`` hold the ``figures``
-    and ``writing`` laps too; returns the result with them. Without a clock the timings are the result's
-    (same result, same bytes).
+    ``apart``: the figures already being drawn in another process (:class:`FiguresApart`), waited for
+    after session.mcap; the ``figures`` lap is then the wait. The report comes last so that, given the
+    command's ``clock``, its ``timings_s`` hold the ``figures`` and ``writing`` laps too; returns the
+    result with them. Without a clock the timings are the result's (same result, same bytes).
     """
     from ..io.export import write_session_mcap
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     pngs: dict[str, bytes] = {}
-    if figures:
-        from .figures import all_figures  # matplotlib: imported only when figures are drawn
-
-        pngs = all_figures(result, float(result.settings.metrics.tegm_fraction))
-        for name, png in pngs.items():
-            write_bytes(out_dir / "figures" / f"{name}.png", png)
+    if figures and apart is None:
+        pngs = draw_figures(result, out_dir)
         if clock is not None:
             clock.lap("figures")
     write_session_mcap(result, out_dir / "session.mcap")
     if clock is not None:
         clock.lap("writing")
+    if figures and apart is not None:
+        pngs = apart.wait()
+        if clock is not None:
+            clock.lap("figures")
+    if clock is not None:
         result = replace(result, timings_s=clock.timings())
     report = report_dict(result)
     write_text(out_dir / "report.json", dumps(report))
@@ -47,4 +102,4 @@ def write_outputs(
     return result
 
 
-__all__ = ["report_dict", "write_outputs"]
+__all__ = ["FiguresApart", "draw_figures", "report_dict", "write_outputs"]
