@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import functools
+import gc
 import json
 import sys
 import time
@@ -18,6 +20,11 @@ from . import __version__
 from .errors import InputError, MsoError, UsageError
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+# At exit the interpreter tears its modules down, collecting garbage as it goes: over a run's heap
+# (numba, matplotlib, the typestore) that took 0.4-2 s after the last output was written. Frozen, the
+# objects are left to their reference counts (atexit handlers still run, files are already closed).
+atexit.register(gc.freeze)
 
 
 def _fail(message: str, code: int) -> None:
