@@ -190,3 +190,41 @@ def test_html_escapes_names_and_warnings_from_the_recordings() -> None:
     assert "<script" not in page.lower()
     assert "&lt;script&gt;alert(&#39;x&#39;)&lt;/script&gt;: laser odometry: match failed" in page
     assert page.count("&lt;script&gt;") >= 7  # robot column, frame, warning, layer, join, input, setting
+
+
+def _all_files(out: Path) -> dict[str, bytes]:
+    return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+
+
+def test_figures_drawn_apart_are_the_serial_ones_byte_for_byte(tmp_path: Path) -> None:
+    """`msotool run` draws the figures in a process of its own while it writes the rest: same files."""
+    from msotool import pipeline
+    from msotool.report import FiguresApart
+
+    assert FiguresApart.available()  # two cores and a fork server here, or the test shows nothing
+    result = make_run_result()
+    serial = pipeline.write_run(result, tmp_path / "serial", apart=False)
+    apart = pipeline.write_run(result, tmp_path / "apart", apart=True)
+    a, b = _all_files(tmp_path / "serial"), _all_files(tmp_path / "apart")
+    assert sorted(a) == sorted(b) and len([n for n in a if n.startswith("figures/")]) >= 6
+    for name in sorted(set(a) - {"report.json", "report.html"}):  # those two hold the timings
+        assert a[name] == b[name], name
+    ra, rb = json.loads(a["report.json"]), json.loads(b["report.json"])
+    ta, tb = ra.pop("timings_s"), rb.pop("timings_s")
+    assert ra == rb
+    # either way a writing and a figures lap (drawn, or waited for) carry on the result's timings
+    for t, r in ((ta, serial), (tb, apart)):
+        assert list(t)[-3:] == ["writing", "figures", "total"] and t == dict(r.timings_s)
+        assert t["writing"] > result.timings_s.get("writing", 0.0) and t["figures"] > 0
+
+
+def test_a_failing_figure_is_raised_from_the_drawing_process(tmp_path: Path) -> None:
+    """An error while drawing apart comes back as itself, and the half-written output goes."""
+    from msotool import pipeline
+
+    result = make_run_result()
+    bad = replace(result, settings=None)  # draw_figures reads result.settings: fails in the child
+    with pytest.raises(AttributeError) as caught:
+        pipeline.write_run(bad, tmp_path / "out", apart=True)
+    assert "draw_figures" in str(caught.value.__cause__)  # the drawing process's own traceback
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
