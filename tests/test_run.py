@@ -469,3 +469,21 @@ def test_simulate_says_a_wrong_option_before_any_progress(
     lines = err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and words in lines[0], err
     assert not (tmp_path / "new").exists()
+
+
+def test_no_report_writes_every_output_but_the_figures_and_the_page(office3_run: Path, tmp_path: Path) -> None:
+    """`--no-report` (for sweeps): no figures/ nor report.html; report.json and every map, trajectory and
+    session.mcap the full run's, byte for byte; its timings have no figures lap."""
+    bare = tmp_path / "bare"
+    proc = msotool("run", str(OFFICE3), "-o", str(bare), "--no-report")
+    assert proc.returncode == 0, proc.stderr
+    full, numbers = _files(office3_run), _files(bare)
+    assert not (bare / "figures").exists() and not (bare / "report.html").exists()
+    assert sorted(numbers) == sorted(n for n in full if not n.startswith("figures/") and n != "report.html")
+    for name in sorted(set(numbers) - {"report.json"}):
+        assert numbers[name] == full[name], name
+    ra, rb = json.loads(full["report.json"]), json.loads(numbers["report.json"])
+    ta, tb = ra.pop("timings_s"), rb.pop("timings_s")
+    assert ra == rb and ra["metrics"] == rb["metrics"] and ra["metrics"]
+    assert "figures" not in tb and "figures" in ta
+    assert sum(v for k, v in tb.items() if k != "total") == pytest.approx(tb["total"], abs=1e-6)
