@@ -195,7 +195,7 @@ def print_run(label: str, run: dict[str, Any], floor: float) -> None:
             print(f"  {stage:14s} {s:7.3f} s  {100 * s / wall:5.1f} %")
     print(
         f"  {'(outside)':14s} {wall - t['total']:7.3f} s  {100 * (wall - t['total']) / wall:5.1f} %"
-        "  interpreter start, folder swap"
+        "  interpreter start and exit, report.json/html, folder swap"
     )
     pipe = sum(t.get(k, 0.0) for k in ("read", "acquisition", "frames", "transmission", "merging", "metrics"))
     rt = run["robots"] * run["duration"] / wall
