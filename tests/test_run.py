@@ -471,7 +471,7 @@ def test_simulate_says_a_wrong_option_before_any_progress(
     assert not (tmp_path / "new").exists()
 
 
-def test_no_report_writes_every_output_but_the_figures_and_the_page(office3_run: Path, tmp_path: Path) -> None:
+def test_no_report_writes_all_but_the_figures_and_the_page(office3_run: Path, tmp_path: Path) -> None:
     """`--no-report` (for sweeps): no figures/ nor report.html; report.json and every map, trajectory and
     session.mcap the full run's, byte for byte; its timings have no figures lap."""
     bare = tmp_path / "bare"
