@@ -88,6 +88,9 @@ def write_outputs(
     if clock is not None:
         clock.lap("writing")
     if figures and apart is not None:
+        from .html import prepare
+
+        prepare()  # while the figures are drawn: this process has nothing else to do
         pngs = apart.wait()
         if clock is not None:
             clock.lap("figures")

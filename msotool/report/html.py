@@ -92,6 +92,12 @@ def _template() -> jinja2.Template:
     return env.get_template("report.html.j2")
 
 
+def prepare() -> None:
+    """Compile the page's template now (it is cached): while the figures are drawn elsewhere, rather
+    than after ``timings_s`` has stopped."""
+    _template()
+
+
 def _cards(metrics: Mapping[str, Any]) -> list[dict[str, Any]]:
     """The headline metrics: the big number, its unit (after the first space) in small type."""
     cards = []
