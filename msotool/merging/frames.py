@@ -108,7 +108,13 @@ def _starting_frames(
     grids: Mapping[str, Grid], names: list[str], given: dict[str, Pose2D], settings: MergingSettings
 ) -> dict[str, Frame]:
     """The frames known before any estimation: the given poses (``auto``), else the anchor alone (the
-    first robot with a known pose and a map, else the largest map, at the origin)."""
+    robot with the largest map among those with a known pose, at it; without one, the largest map, at
+    the origin).
+
+    The largest map, known pose or not, so that which robots' poses happen to be known changes only
+    where the world is, not which map the others are fitted onto (the first by name had the sample
+    sessions' ``msotool run --set merging.frames=estimated`` place onto another map than the bench,
+    which knows no pose, and give other placements)."""
     frames: dict[str, Frame] = {}
     if settings.frames == "auto":
         for r, pose in given.items():
@@ -117,10 +123,10 @@ def _starting_frames(
             frames.update(refine_known_frames(grids, frames, settings))
     if not frames:
         with_pose = [r for r in names if r in given and grids[r].known_cells > 0]
+        anchor = max(with_pose or names, key=lambda r: (grids[r].known_cells, -names.index(r)))
         if with_pose:
-            frames[with_pose[0]] = Frame(given[with_pose[0]], "known", 1.0)
+            frames[anchor] = Frame(given[anchor], "known", 1.0)
         else:
-            anchor = max(names, key=lambda r: (grids[r].known_cells, -names.index(r)))
             frames[anchor] = Frame((0.0, 0.0, 0.0), "estimated", 1.0)
     return frames
 
@@ -279,13 +285,13 @@ def estimate_pose(source: Grid, target: Grid, settings: MergingSettings) -> Plac
     # rank the raw guesses by how they verify, then refine only the most promising
     tree = cKDTree(tgt_pts)
     checked = [(verify(source, target, p), p) for _, p in hyps]
-    checked.sort(key=lambda v: -v[0].score)
+    checked.sort(key=lambda v: _rank(v[0], settings, raw=True), reverse=True)
     best: Placement | None = None
     for raw, pose in checked[: settings.refine_hypotheses]:
         # ICP can slide along a corridor-like overlap: keep whichever of raw and refined verifies better
         refined = verify(source, target, icp(src_pts, tree, tgt_pts, pose))
         for v in (raw, refined):
-            if best is None or v.score > best.score:
+            if best is None or _rank(v, settings) > _rank(best, settings):
                 best = v
     if best is None:
         return None
@@ -293,6 +299,23 @@ def estimate_pose(source: Grid, target: Grid, settings: MergingSettings) -> Plac
     best = polish(source, target, best, src_pts, tree, tgt_pts)
     amb = ambiguity(source, target, spectra, best, yaws, settings)
     return replace(best, ambiguity=amb)
+
+
+def _rank(p: Placement, settings: MergingSettings, raw: bool = False) -> tuple[bool, float]:
+    """What orders hypotheses: first whether it could be accepted at all, then the score.
+
+    The score (walls on walls minus disagreements) grows with agreement but falls with every wall one cell
+    beside the other map's, so over a large true overlap of two slightly different maps it can be near 0
+    while a sliver of a few walls at the maps' edges scores well above (office3 seed 11's loop-closed maps:
+    the true overlap, 8 928 cells, scores -1, a 151-cell sliver 8.5 m off 139), and the sliver, refused
+    for its overlap, would hide the placement that passes. A raw guess is asked for the overlap and ω
+    (its walls may meet the other's only after ICP); a refined one for every test but the look-alike one.
+    """
+    if raw:
+        could = p.overlap_cells >= settings.min_overlap_cells and p.acceptance >= settings.min_acceptance
+    else:
+        could = not shortfalls(p, settings, ambiguity=False)
+    return (could, p.score)
 
 
 def polish(
