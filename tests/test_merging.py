@@ -317,6 +317,48 @@ def test_frame_estimation_recovers_rotation_and_translation(yaw_deg: float) -> N
     assert fr["b"].pose[:2] == pytest.approx(truth["b"][:2], abs=0.1)
 
 
+def walls_one_cell_off(g: Grid, seed: int) -> Grid:
+    """``g`` with every wall cell moved one cell in a random direction (a map drawn with 0.05 m noise)."""
+    rng = np.random.default_rng(seed)
+    cells = g.cells.copy()
+    ii, jj = np.nonzero(cells == OCCUPIED)
+    cells[ii, jj] = FREE
+    ii = np.clip(ii + rng.integers(-1, 2, len(ii)), 0, cells.shape[0] - 1)
+    jj = np.clip(jj + rng.integers(-1, 2, len(jj)), 0, cells.shape[1] - 1)
+    cells[ii, jj] = OCCUPIED
+    return Grid(cells, g.resolution, g.origin)
+
+
+def test_frame_estimation_prefers_a_passing_overlap_to_a_sliver_that_scores_higher() -> None:
+    # walls one cell beside the other map's cost the true overlap (13 680 cells) about what they earn,
+    # and a sliver at the maps' edges (635 cells, ω 0.61) outscored it: ranked by score alone, only the
+    # sliver was refined and the robot was refused, 13 m off
+    plan = office_plan()
+    truth = {"a": (0.0, 0.0, 0.0), "b": (8.5, 6.3, math.radians(90.0))}
+    a = robot_map(plan, truth["a"], 0.4, 0.4, 9.5, 11.6)
+    b = walls_one_cell_off(robot_map(plan, truth["b"], 5.0, 4.0, 15.6, 11.6), seed=0)
+    fr = resolve_frames({"a": a, "b": b}, {}, MergingSettings())
+    assert fr["b"].source == "estimated", fr["b"].reason
+    err_m, err_deg = frame_errors(fr, truth, "a")["b"]
+    assert err_m < 0.1 and err_deg < 2.0
+
+
+def test_estimated_frames_anchor_the_largest_map_among_the_known_poses() -> None:
+    # which robot fixes the world must not depend on its name: the largest map, as without known poses
+    plan = office_plan()
+    truth = {"a": (8.5, 6.3, math.radians(90.0)), "b": (1.0, 1.0, 0.0)}
+    grids = {
+        "a": robot_map(plan, truth["a"], 5.0, 4.0, 15.6, 11.6),
+        "b": robot_map(plan, truth["b"], 0.4, 0.4, 12.0, 11.6),
+    }
+    assert grids["b"].known_cells > grids["a"].known_cells
+    fr = resolve_frames(grids, truth, MergingSettings(frames="estimated"))
+    assert fr["b"] == Frame(truth["b"], "known", 1.0)
+    assert fr["a"].source == "estimated"
+    err_m, err_deg = frame_errors(fr, truth, "b")["a"]
+    assert err_m < 0.1 and err_deg < 2.0
+
+
 def test_frame_estimation_reports_a_robot_it_cannot_place() -> None:
     plan = office_plan()
     a = robot_map(plan, (0.0, 0.0, 0.0), 0.4, 0.4, 7.0, 11.6)
