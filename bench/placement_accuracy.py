@@ -12,6 +12,7 @@ world both are in) or "unplaced"; per session and method: placed within 0.1 m / 
     python3 bench/placement_accuracy.py --plan                      # and where each map fits the plan
     python3 bench/placement_accuracy.py --fit-confidence            # refit merging/confidence.py's model
     python3 bench/placement_accuracy.py --office3 14 15 --reliability   # check it on other sessions
+    python3 bench/placement_accuracy.py --office3 14 15 --compare-confidence FIT/confidence-samples.json
 
 ``--fit-confidence`` fits the placement confidence's logistic model (:mod:`msotool.merging.confidence`)
 on every placed robot of the sessions and methods given (label: within 0.1 m / 2°) and prints the
@@ -43,7 +44,7 @@ from msotool import config, pipeline
 from msotool.io.mapfile import load_map
 from msotool.io.recordings import open_session
 from msotool.merging import frame_errors, place_grid, resolve_frames, uipm
-from msotool.merging.confidence import FEATURES, fit
+from msotool.merging.confidence import FEATURES, calibrated, fit
 from msotool.merging.frames import local_search, occupied_points, polish, verify
 from msotool.model import Frame, Grid, Pose2D
 from msotool.se2 import between
@@ -55,7 +56,7 @@ WRONG_M, WRONG_DEG = 0.2, 2.0
 
 def session_grids(folder: Path, cache: Path) -> tuple[dict[str, Grid], dict[str, Pose2D]]:
     """The robots' acquired maps (cached) and the true start poses."""
-    settings = config.load()
+    settings = config.for_run([str(folder)])  # as `msotool run` would: the folder's msotool.yaml too
     session = open_session([str(folder)], settings)
     assert session.initial_poses, f"{folder}: no initial_poses.yaml"
     f = cache / f"{folder.name}.npz"
@@ -80,11 +81,16 @@ def session_grids(folder: Path, cache: Path) -> tuple[dict[str, Grid], dict[str,
 def place(
     method: str,
     grids: dict[str, Grid],
+    folder: Path,
     found: dict[str, tuple[float, ...]] | None = None,
     min_confidence: float | None = None,
 ) -> tuple[dict[str, Frame], float]:
-    """Frames by one method (no pose known), and the seconds it took; ``found``: placement features."""
-    m = config.load().merging
+    """Frames by one method (no pose known), and the seconds it took; ``found``: placement features.
+
+    No pose known: ``msotool run FOLDER --set merging.frames=estimated`` on a folder without
+    ``initial_poses.yaml`` places the same way (with it, the anchor is the largest map too, and only the
+    world moves: onto the anchor's known start)."""
+    m = config.for_run([str(folder)]).merging
     if min_confidence is not None:
         m = replace(m, min_confidence=min_confidence)
     t = time.perf_counter()
@@ -146,6 +152,29 @@ def print_reliability(samples: list[tuple[tuple[float, ...], bool, float]]) -> N
         print(f"Brier score {brier:.3f} over {len(samples)} placed robots")
 
 
+def print_comparison(samples: list[tuple[tuple[float, ...], bool, float]], fit_file: Path) -> None:
+    """Brier scores on ``samples`` (sessions left out of a fit) of: the confidence the placement reported
+    (:data:`~msotool.merging.confidence.COEFFICIENTS`), the model refitted on ``fit_file``'s samples (the
+    ``confidence-samples.json`` of a run on the fit sessions), and that file's base rate as a constant."""
+    dump = json.loads(fit_file.read_text())
+    x = np.array([d["features"] for d in dump], dtype=np.float64)
+    y = np.array([d["good"] for d in dump], dtype=np.float64)
+    coef, base = fit(x, y), float(y.mean())
+    rows = {
+        "reported (COEFFICIENTS)": [c for _, _, c in samples],
+        f"refitted on {fit_file.name} ({len(y)} robots)": [calibrated(f, coef) for f, _, _ in samples],
+        f"base rate {base:.2f}": [base] * len(samples),
+    }
+    print()
+    print(f"Brier score over {len(samples)} placed robots (lower is better)")
+    print("| confidence | Brier |")
+    print("|---|---|")
+    for name, p in rows.items():
+        brier = sum((c - g) ** 2 for c, (_, g, _) in zip(p, samples, strict=True)) / max(len(samples), 1)
+        print(f"| {name} | {brier:.3f} |")
+    print("refitted: COEFFICIENTS = (" + ", ".join(f"{c:.4g}" for c in coef) + ")")
+
+
 def print_thresholds(outcomes: list[tuple[float, bool, bool]]) -> None:
     """Per threshold on the reported confidence: the placed robots it would keep and drop, by outcome.
 
@@ -185,6 +214,14 @@ def main() -> None:
     ap.add_argument("--fit-confidence", action="store_true", help="fit and print the confidence model")
     ap.add_argument("--reliability", action="store_true", help="reported confidence against outcome")
     ap.add_argument("--min-confidence", type=float, help="merging.min_confidence (default: the setting's)")
+    ap.add_argument(
+        "--compare-confidence",
+        type=Path,
+        metavar="FIT_SAMPLES",
+        help="Brier scores here of "
+        "the reported confidence, a refit on FIT_SAMPLES (a fit run's confidence-samples.json) "
+        "and its base rate",
+    )
     ap.add_argument("--thresholds", action="store_true", help="what each min confidence would keep")
     args = ap.parse_args()
     sessions = list(args.sessions)
@@ -211,7 +248,7 @@ def main() -> None:
             ]
         for method in args.methods:
             found: dict[str, tuple[float, ...]] = {}
-            frames, dt = place(method, grids, found, args.min_confidence)
+            frames, dt = place(method, grids, s, found, args.min_confidence)
             anchor = anchor_of(frames)
             errs = frame_errors(frames, truth, anchor) if anchor else {}
             c: Counter[str] = Counter()
@@ -254,6 +291,8 @@ def main() -> None:
         print_fit(samples)
     if args.reliability:
         print_reliability(samples)
+    if args.compare_confidence:
+        print_comparison(samples, args.compare_confidence)
     if args.thresholds:
         print_thresholds(outcomes)
     if args.robots or args.plan:
