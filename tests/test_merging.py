@@ -359,6 +359,24 @@ def test_estimated_frames_anchor_the_largest_map_among_the_known_poses() -> None
     assert err_m < 0.1 and err_deg < 2.0
 
 
+def test_estimated_frames_do_not_depend_on_where_the_known_anchor_puts_the_world() -> None:
+    # placed against the anchor's map at the identity, then moved onto its known pose: the same
+    # placement as with no pose known (msotool run on a session with initial_poses.yaml and the bench)
+    plan = office_plan()
+    truth = {"a": (8.5, 6.3, math.radians(90.0)), "b": (1.0, 1.0, 0.0)}
+    grids = {
+        "a": robot_map(plan, truth["a"], 5.0, 4.0, 15.6, 11.6),
+        "b": robot_map(plan, truth["b"], 0.4, 0.4, 12.0, 11.6),
+    }
+    world = (3.0, -2.0, 2.9)
+    est = MergingSettings(frames="estimated")
+    unknown = resolve_frames(grids, {}, est)
+    known = resolve_frames(grids, {"b": world}, est)
+    assert unknown["b"].pose == (0.0, 0.0, 0.0) and known["b"] == Frame(world, "known", 1.0)
+    assert known["a"].pose == pytest.approx(compose(world, unknown["a"].pose), abs=1e-9)
+    assert known["a"].confidence == unknown["a"].confidence
+
+
 def test_frame_estimation_reports_a_robot_it_cannot_place() -> None:
     plan = office_plan()
     a = robot_map(plan, (0.0, 0.0, 0.0), 0.4, 0.4, 7.0, 11.6)

@@ -35,7 +35,7 @@ from scipy.spatial import cKDTree
 
 from ..config import MergingSettings
 from ..model import Frame, Grid, Pose2D
-from ..se2 import between, wrap1
+from ..se2 import between, compose, wrap1
 from .baselines import max_merge
 from .evidence import FREE_MAX, OCCUPIED_MIN
 from .geometry import (
@@ -98,10 +98,19 @@ def resolve_frames(
     from .crosscheck import cross_check  # here, not at the top: it builds on this module
 
     anchor = next(r for r in sorted(frames) if frames[r].placed)
+    # a lone anchor is estimated against at the identity and the result moved onto its known pose after:
+    # the maps are matched on the same lattice, known pose or not (placed onto the anchor's map turned by
+    # its known heading, resampled, the robots landed up to 0.01 m / 0.2° elsewhere)
+    given_anchor = frames[anchor]
+    world = given_anchor.pose if len(frames) == 1 else (0.0, 0.0, 0.0)
+    frames[anchor] = replace(given_anchor, pose=(0.0, 0.0, 0.0)) if len(frames) == 1 else given_anchor
     if settings.placement == "joint":
-        return cross_check(grids, _joint_frames(grids, frames, todo, settings), anchor, settings, found)
-    frames.update(_sequential_frames(grids, frames, todo, settings))
-    return cross_check(grids, {r: frames[r] for r in names}, anchor, settings, found)
+        out = cross_check(grids, _joint_frames(grids, frames, todo, settings), anchor, settings, found)
+    else:
+        frames.update(_sequential_frames(grids, frames, todo, settings))
+        out = cross_check(grids, {r: frames[r] for r in names}, anchor, settings, found)
+    moved = {r: replace(f, pose=compose(world, f.pose)) if f.placed else f for r, f in out.items()}
+    return {**moved, anchor: given_anchor}
 
 
 def _starting_frames(
