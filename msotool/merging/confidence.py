@@ -19,14 +19,18 @@ import numpy as np
 from .frames import Placement
 
 FEATURES = ("acceptance", "wall_fit", "ambiguity", "moved_m", "moved_deg", "log10_overlap")
-# intercept, then one per feature: fitted by `fit` (ridge 1.0 on the standardised features) on the 42
-# robots placed by the sequential and joint searches in the office3, office5 and building7 samples and
-# office3 seeds 11-13 and office5 seeds 21-23 (31 of them within 0.1 m / 2° of their start relative to the
-# anchor's): `python3 bench/placement_accuracy.py sample_logs/office3 sample_logs/office5
-# sample_logs/building7 --office3 11 12 13 --office5 21 22 23 --methods sequential joint
-# --fit-confidence`. The look-alike ratio was 0 for every robot the check kept, so its weight is 0; the
-# wall fit's weight is negative because it moves with ω (their own weights are not meaningful apart).
-COEFFICIENTS = (0.8746, 2.525, -11.12, 0.0, -9.664, -4.747, 2.173)
+# intercept, then one per feature: fitted by `fit` (ridge 1.0 on the standardised features) on the 25
+# robots the sequential search places on loop-closed maps in the office3, office5 and building7 samples
+# and office3 seeds 11-13 and office5 seeds 21-23 (19 of them within 0.1 m / 2° of their start relative
+# to the anchor's): `python3 bench/placement_accuracy.py sample_logs/office3 sample_logs/office5
+# sample_logs/building7 --office3 11 12 13 --office5 21 22 23 --methods sequential --fit-confidence`.
+# On the 22 robots of office3 seeds 14-18 and office5 seeds 24-26, left out of the fit (`--office3 14 15
+# 16 17 18 --office5 24 25 26 --methods sequential --compare-confidence FIT/confidence-samples.json`),
+# its Brier score is 0.183, against 0.199 for the fit's base rate as a constant and 0.242 for the
+# coefficients fitted on the maps from before loop closure. Few robots, few of them off: the weights
+# are not meaningful one by one (ω and the wall fit move together, and how far the check moved a
+# placement gets a positive weight), only the probability they give together is checked.
+COEFFICIENTS = (-14.15, 8.415, 19.62, -11.99, 47.88, -5.861, -2.7)
 
 
 def features(p: Placement, ambiguity: float, moved_m: float, moved_deg: float) -> tuple[float, ...]:
