@@ -34,3 +34,17 @@ def test_the_stored_model_has_one_coefficient_per_feature_and_an_intercept() -> 
     assert len(COEFFICIENTS) == len(FEATURES) + 1
     q = calibrated((0.95, 0.8, 0.1, 0.02, 0.2, 3.5))
     assert 0.0 < q < 1.0
+
+
+def test_a_feature_that_varies_on_one_robot_only_gets_no_weight() -> None:
+    # the one robot with a non-zero second feature is also the one bad robot: a weight fitted there is
+    # that robot, and would doubt any later placement with that feature non-zero
+    rng = np.random.default_rng(0)
+    x = np.column_stack([rng.normal(size=30), np.zeros(30)])
+    y = (x[:, 0] + 0.3 * rng.normal(size=30) > 0).astype(np.float64)
+    x[0, 1], y[0] = 0.2, 0.0
+    coef = fit(x, y)
+    assert coef[2] == 0.0
+    assert coef == (*fit(x[:, :1], y), 0.0)
+    x[1, 1], x[2, 1] = 0.3, 0.1  # on three robots it is fitted
+    assert fit(x, y)[2] != 0.0

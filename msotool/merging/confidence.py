@@ -24,13 +24,14 @@ FEATURES = ("acceptance", "wall_fit", "ambiguity", "moved_m", "moved_deg", "log1
 # and office3 seeds 11-13 and office5 seeds 21-23 (19 of them within 0.1 m / 2° of their start relative
 # to the anchor's): `python3 bench/placement_accuracy.py sample_logs/office3 sample_logs/office5
 # sample_logs/building7 --office3 11 12 13 --office5 21 22 23 --methods sequential --fit-confidence`.
-# On the 22 robots of office3 seeds 14-18 and office5 seeds 24-26, left out of the fit (`--office3 14 15
-# 16 17 18 --office5 24 25 26 --methods sequential --compare-confidence FIT/confidence-samples.json`),
-# its Brier score is 0.183, against 0.199 for the fit's base rate as a constant and 0.242 for the
-# coefficients fitted on the maps from before loop closure. Few robots, few of them off: the weights
-# are not meaningful one by one (ω and the wall fit move together, and how far the check moved a
-# placement gets a positive weight), only the probability they give together is checked.
-COEFFICIENTS = (-14.15, 8.415, 19.62, -11.99, 47.88, -5.861, -2.7)
+# The look-alike ratio was non-zero for one of them only, so its weight is 0 (see `fit`). On the 22
+# robots of office3 seeds 14-18 and office5 seeds 24-26, left out of the fit (`--office3 14 15 16 17 18
+# --office5 24 25 26 --methods sequential --compare-confidence FIT/confidence-samples.json`), its Brier
+# score is 0.173, against 0.199 for the fit's base rate as a constant and 0.242 for the coefficients
+# fitted on the maps from before loop closure. Few robots, few of them off: the weights are not
+# meaningful one by one (ω and the wall fit move together, and how far the check moved a placement gets
+# a positive weight), only the probability they give together is checked.
+COEFFICIENTS = (-8.628, 2.084, 22.85, 0.0, 47.72, -5.475, -3.326)
 
 
 def features(p: Placement, ambiguity: float, moved_m: float, moved_deg: float) -> tuple[float, ...]:
@@ -51,12 +52,30 @@ def calibrated(x: tuple[float, ...], coefficients: tuple[float, ...] = COEFFICIE
     return 1.0 / (1.0 + math.exp(-max(min(z, 50.0), -50.0)))
 
 
+_MIN_VARIED = 3
+
+
+def _varied(column: np.ndarray) -> int:
+    """How many values of ``column`` differ from its commonest one."""
+    _, counts = np.unique(np.round(column, 9), return_counts=True)
+    return int(len(column) - counts.max())
+
+
 def fit(x: np.ndarray, y: np.ndarray, ridge: float = 1.0, iterations: int = 50) -> tuple[float, ...]:
     """Logistic-regression coefficients (intercept first) by Newton's method, ridge on standardised x.
 
     Few samples (tens of robots) and nearly separable classes: without the ridge the weights run off to
     infinity and every confidence becomes 0 or 1.
     """
+    # a feature that departs from its commonest value on fewer than _MIN_VARIED robots gets weight 0: a
+    # weight fitted on one robot is that robot (the look-alike ratio was non-zero for one robot kept by
+    # the check, building7's tb3_0 one room over, and its weight, -12, then took a perfect placement
+    # with a look-alike ratio of 0.42 to a confidence of 0.09)
+    used = np.array([_varied(x[:, i]) >= _MIN_VARIED for i in range(x.shape[1])])
+    if not used.all():
+        sub = fit(x[:, used], y, ridge, iterations)
+        weights = iter(sub[1:])
+        return (sub[0], *(next(weights) if u else 0.0 for u in used))
     mu, sd = x.mean(axis=0), x.std(axis=0) + 1e-9
     z = np.column_stack([np.ones(len(x)), (x - mu) / sd])
     w = np.zeros(z.shape[1])
