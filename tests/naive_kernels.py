@@ -116,3 +116,43 @@ def beam_normals(xy: np.ndarray, ok: np.ndarray, ranges: np.ndarray) -> np.ndarr
     nx, ny = np.where(flip, -nx, nx), np.where(flip, -ny, ny)
     out[good, 0], out[good, 1] = nx[good], ny[good]
     return out
+
+
+def icp_iterations(
+    scan_xy: np.ndarray,
+    init: np.ndarray,
+    mxy: np.ndarray,
+    mnor: np.ndarray,
+    bounds: tuple[float, float],
+    iterations: int,
+    converged: float,
+    huber_m: float,
+    min_inliers: int,
+) -> tuple[bool, np.ndarray, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """laser_odometry.icp's Gauss-Newton loop as it was in Python, a cKDTree associating and the
+    compiled normal equations (held to numpy's above in tests/test_kernels.py) solving."""
+    from scipy.spatial import cKDTree
+
+    from msotool import se2
+    from msotool.acquisition import kernels
+
+    tree = cKDTree(mxy)
+    x = np.array(init, dtype=np.float64)
+    max_d = bounds[0]
+    r, w, pk, hess = np.empty(0), np.empty(0), np.empty((0, 2)), np.zeros((3, 3))
+    inl = 0
+    for it in range(iterations):
+        p = se2.transform_points(x, scan_xy)
+        d, j = tree.query(p, distance_upper_bound=max_d)
+        ok = np.isfinite(d)
+        inl = int(ok.sum())
+        if inl < min_inliers:
+            return False, x, inl, r, w, pk, hess
+        r, w, pk, hess, grad = kernels.point_to_line(p, j, ok, mxy, mnor, x, huber_m)
+        step = -np.linalg.solve(hess + 1e-9 * np.eye(3), grad)
+        x += step
+        if np.abs(step).max() < converged:
+            break
+        if it == 3:
+            max_d = max(0.5 * max_d, bounds[1])
+    return True, x, inl, r, w, pk, hess

@@ -12,9 +12,25 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
-    from ._compiled import beam_normals, grid_index, nearest, point_to_line, search_bounds, search_refine
+    from ._compiled import (
+        beam_normals,
+        grid_index,
+        icp_iterations,
+        nearest,
+        point_to_line,
+        search_bounds,
+        search_refine,
+    )
 
-__all__ = ["beam_normals", "grid_index", "nearest", "point_to_line", "search_bounds", "search_refine"]
+__all__ = [
+    "beam_normals",
+    "grid_index",
+    "icp_iterations",
+    "nearest",
+    "point_to_line",
+    "search_bounds",
+    "search_refine",
+]
 
 COMPILED = f"{__package__}._compiled"  # the module the kernels live in, for a process to load ahead
 

@@ -158,21 +158,13 @@ def icp(
     fail = Match(x, np.eye(3) * settings.failure_std_m**2, False, 0, False)
     if len(scan) < settings.min_inliers or len(mxy) < settings.min_inliers:
         return fail
-    max_d = settings.max_correspondence_m
-    for it in range(ICP_ITERATIONS):
-        p = se2.transform_points(x, scan.xy)
-        d, j = tree.query(p, distance_upper_bound=max_d)
-        ok = np.isfinite(d)
-        if int(ok.sum()) < settings.min_inliers:
-            return fail
-        r, w, pk, hess, grad = kernels.point_to_line(p, j, ok, mxy, mnor, x, HUBER_M)
-        step = -np.linalg.solve(hess + 1e-9 * np.eye(3), grad)
-        x += step
-        if np.abs(step).max() < CONVERGED:
-            break
-        if it == 3:
-            max_d = max(0.5 * max_d, 2 * local_map.resolution_m)
-    inl = int(ok.sum())
+    # the iterations compiled: from the fifth on, the correspondence bound halves towards two cells
+    bounds = (settings.max_correspondence_m, 2 * local_map.resolution_m)
+    found, x, inl, r, w, pk, hess = kernels.icp_iterations(
+        scan.xy, x, mxy, tree.index, mnor, bounds, ICP_ITERATIONS, CONVERGED, HUBER_M, settings.min_inliers
+    )
+    if not found:
+        return Match(x, fail.cov, False, 0, False)
     if inl < settings.min_inlier_ratio * len(scan):
         return Match(x, fail.cov, False, inl, False)
     return _covariance(x, init, hess, r, w, pk, settings)

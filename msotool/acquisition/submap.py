@@ -61,12 +61,16 @@ class PointIndex:
         self.cell_m = float(cell_m)
         self._order, self._start, self._lo, self._nx, self._ny = kernels.grid_index(self.xy, self.cell_m)
 
+    @property
+    def index(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int, float]:
+        """The bucket grid as the kernels take it: (order, starts, lower-left corner, columns, rows, side)."""
+        return (self._order, self._start, self._lo, self._nx, self._ny, self.cell_m)
+
     def query(self, points: np.ndarray, distance_upper_bound: float) -> tuple[np.ndarray, np.ndarray]:
         """(distances, indices) of each point's nearest indexed point closer than the bound (inf and
         ``len(xy)`` where none is)."""
         q = np.ascontiguousarray(points, dtype=np.float64)
-        idx = (self._order, self._start, self._lo, self._nx, self._ny, self.cell_m)
-        return kernels.nearest(self.xy, *idx, q, float(distance_upper_bound))
+        return kernels.nearest(self.xy, *self.index, q, float(distance_upper_bound))
 
 
 @dataclass(frozen=True)
