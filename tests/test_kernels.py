@@ -148,7 +148,7 @@ def test_icp_iterations_are_the_python_loop(captured: dict[str, list]) -> None:
     """The compiled ICP loop moves, associates and solves as the Python loop did, bit for bit."""
     sm = config.AcquisitionSettings().scanmatch
     args = (laser_odometry.ICP_ITERATIONS, laser_odometry.CONVERGED, laser_odometry.HUBER_M, sm.min_inliers)
-    failed = 0
+    failed: Counter[tuple[bool, float]] = Counter()
     for mxy, mnor, scan_xy, init in captured["icp"]:
         for start in (init, init + np.array([0.12, -0.08, 0.05])):  # and from farther, fewer matched
             for bounds in ((sm.max_correspondence_m, 0.1), (0.04, 0.02)):
@@ -158,8 +158,9 @@ def test_icp_iterations_are_the_python_loop(captured: dict[str, list]) -> None:
                 assert got[0] == ref[0] and got[2] == ref[2]
                 for a, b in zip(got[1:], ref[1:], strict=True):
                     assert not isinstance(a, np.ndarray) or same_bits(a, b)
-                failed += not got[0]
-    assert 0 < failed < 3 * len(captured["icp"])  # the tight bound leaves some with too few matches
+                failed[start is init, bounds[0]] += not got[0]
+    # both ends: converged, and too few matched (the first scans' local maps are small)
+    assert 0 < failed[True, sm.max_correspondence_m] < len(captured["icp"]) == failed[True, 0.04]
 
 
 def test_percentile95_is_numpys() -> None:
