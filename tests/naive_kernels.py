@@ -156,3 +156,21 @@ def icp_iterations(
         if it == 3:
             max_d = max(0.5 * max_d, bounds[1])
     return True, x, inl, r, w, pk, hess
+
+
+def field_score(field: LikelihoodField, points_xy: np.ndarray, pose: np.ndarray) -> float:
+    """laser_odometry.field_score as numpy computed it: the field interpolated bilinearly at the points."""
+    from msotool import se2
+
+    if not len(points_xy):
+        return 0.0
+    xy = se2.transform_points(pose, points_xy)
+    u = (xy[:, 0] - field.origin_xy[0]) / field.resolution_m - 0.5
+    v = (xy[:, 1] - field.origin_xy[1]) / field.resolution_m - 0.5
+    h, w = field.values.shape
+    c0, r0 = np.clip(np.floor(u), 0, w - 2).astype(np.int64), np.clip(np.floor(v), 0, h - 2).astype(np.int64)
+    fu, fv = np.clip(u - c0, 0.0, 1.0), np.clip(v - r0, 0.0, 1.0)
+    f = field.values
+    top = f[r0, c0] * (1 - fu) + f[r0, c0 + 1] * fu
+    bottom = f[r0 + 1, c0] * (1 - fu) + f[r0 + 1, c0 + 1] * fu
+    return float(np.mean(top * (1 - fv) + bottom * fv))

@@ -163,6 +163,19 @@ def test_icp_iterations_are_the_python_loop(captured: dict[str, list]) -> None:
     assert 0 < failed[True, sm.max_correspondence_m] < len(captured["icp"]) == failed[True, 0.04]
 
 
+def test_field_score_is_numpys(captured: dict[str, list]) -> None:
+    """On the searches' fields and points, at the searched pose and off it (and off the field)."""
+    rng = np.random.default_rng(5)
+    for field, points, guess, _ in captured["search"]:
+        for pose in (guess, guess + rng.normal(0, [0.3, 0.3, 0.2]), guess + np.array([40.0, 0.0, 1.0])):
+            got = laser_odometry.field_score(field, points, pose)
+            assert np.float64(got).tobytes() == np.float64(naive.field_score(field, points, pose)).tobytes()
+    field = captured["search"][0][0]
+    for n in (1, 7, 8, 127, 128, 129, 1000, 3000):  # every branch of numpy's pairwise sum
+        pts = rng.normal(0, 2, (n, 2))
+        assert laser_odometry.field_score(field, pts, guess) == naive.field_score(field, pts, guess)
+
+
 def test_percentile95_is_numpys() -> None:
     rng = np.random.default_rng(3)
     for n in range(1, 400):

@@ -118,6 +118,89 @@ def _pairwise_sum32(a: np.ndarray, lo: int, n: int) -> np.float32:
 
 
 @njit(cache=True)
+def _block_sum64(a: np.ndarray, lo: int, n: int) -> float:
+    """numpy's sum of at most 128 float64 ``a[lo : lo + n]``: in order below 8, else eight accumulators."""
+    if n < 8:
+        res = -0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def _pairwise_sum64(a: np.ndarray) -> float:
+    """numpy's pairwise sum of a float64 array (see :func:`_stack_sum32`: the same order, in float64)."""
+    n = a.shape[0]
+    if n <= _PW_BLOCK:
+        return _block_sum64(a, 0, n)
+    los, ns, stage = np.empty(64, np.int64), np.empty(64, np.int64), np.zeros(64, np.int64)
+    vals = np.empty(64)
+    top, nv = 0, 0
+    los[0], ns[0] = 0, n
+    while top >= 0:
+        m = ns[top]
+        if m <= _PW_BLOCK:
+            vals[nv] = _block_sum64(a, los[top], m)
+            nv += 1
+            top -= 1
+        elif stage[top] < 2:
+            half = m // 2
+            half -= half % 8
+            first = stage[top] == 0
+            stage[top] += 1
+            los[top + 1] = los[top] if first else los[top] + half
+            ns[top + 1] = half if first else m - half
+            stage[top + 1] = 0
+            top += 1
+        else:
+            vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
+            nv -= 1
+            top -= 1
+    return vals[0]
+
+
+@njit(cache=True)
+def field_score(
+    values: np.ndarray, origin_x: float, origin_y: float, res: float, xy: np.ndarray, pose: np.ndarray
+) -> float:
+    """The mean of the field ``values`` interpolated bilinearly at the points ``xy`` [N >= 1, 2] moved to
+    ``pose``, as laser_odometry.field_score computes it in numpy (its reference)."""
+    h, w = values.shape
+    n = xy.shape[0]
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    out = np.empty(n)
+    for i in range(n):
+        u = (c * xy[i, 0] - s * xy[i, 1] + pose[0] - origin_x) / res - 0.5
+        v = (s * xy[i, 0] + c * xy[i, 1] + pose[1] - origin_y) / res - 0.5
+        c0 = int(min(max(np.floor(u), 0.0), w - 2.0))
+        r0 = int(min(max(np.floor(v), 0.0), h - 2.0))
+        fu = min(max(u - c0, 0.0), 1.0)
+        fv = min(max(v - r0, 0.0), 1.0)
+        top = np.float64(values[r0, c0]) * (1 - fu) + np.float64(values[r0, c0 + 1]) * fu
+        bottom = np.float64(values[r0 + 1, c0]) * (1 - fu) + np.float64(values[r0 + 1, c0 + 1]) * fu
+        out[i] = top * (1 - fv) + bottom * fv
+    return _pairwise_sum64(out) / n
+
+
+@njit(cache=True)
 def _mean_at(vals: np.ndarray, row: np.ndarray, col: np.ndarray, dy: int, dx: int, buf: np.ndarray) -> float:
     """``vals[clip(row + dy), clip(col + dx)].sum() / n`` in float32, as numpy computes it."""
     h, w = vals.shape
@@ -457,6 +540,7 @@ def _warm() -> None:
     vals = np.ones((8, 8), np.float32)
     cells = np.zeros((1, len(xy)), np.int64)
     coarse = np.array([-4, 0], np.int64)
+    field_score(vals, 0.0, 0.0, 0.5, xy, np.zeros(3))
     bound = search_bounds(vals, cells, cells, coarse, np.ones(1), np.ones(2))
     search_refine(vals, cells, cells, coarse, np.ones(1), np.ones(8), bound, np.arange(4), 4)
 

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from ._compiled import (
         beam_normals,
+        field_score,
         grid_index,
         icp_iterations,
         nearest,
@@ -24,6 +25,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "beam_normals",
+    "field_score",
     "grid_index",
     "icp_iterations",
     "nearest",

@@ -424,16 +424,9 @@ def field_score(field: LikelihoodField, points_xy: np.ndarray, pose: np.ndarray)
     to judge a refinement of millimetres)."""
     if not len(points_xy):
         return 0.0
-    xy = se2.transform_points(pose, points_xy)
-    u = (xy[:, 0] - field.origin_xy[0]) / field.resolution_m - 0.5
-    v = (xy[:, 1] - field.origin_xy[1]) / field.resolution_m - 0.5
-    h, w = field.values.shape
-    c0, r0 = np.clip(np.floor(u), 0, w - 2).astype(np.int64), np.clip(np.floor(v), 0, h - 2).astype(np.int64)
-    fu, fv = np.clip(u - c0, 0.0, 1.0), np.clip(v - r0, 0.0, 1.0)
-    f = field.values
-    top = f[r0, c0] * (1 - fu) + f[r0, c0 + 1] * fu
-    bottom = f[r0 + 1, c0] * (1 - fu) + f[r0 + 1, c0 + 1] * fu
-    return float(np.mean(top * (1 - fv) + bottom * fv))
+    ox, oy = field.origin_xy
+    pts = np.ascontiguousarray(points_xy, dtype=np.float64)
+    return float(kernels.field_score(field.values, ox, oy, field.resolution_m, pts, np.asarray(pose, np.float64)))
 
 
 def _moved(last: np.ndarray | None, pose: np.ndarray, settings: ScanMatchSettings) -> bool:
