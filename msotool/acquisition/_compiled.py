@@ -428,7 +428,14 @@ def _nearest_one(
 
 @njit(cache=True)
 def _bucket(
-    xy: np.ndarray, order: np.ndarray, start: np.ndarray, cell: int, px: float, py: float, best: float, bi: int
+    xy: np.ndarray,
+    order: np.ndarray,
+    start: np.ndarray,
+    cell: int,
+    px: float,
+    py: float,
+    best: float,
+    bi: int,
 ) -> tuple[float, int]:
     """The best (squared distance, index) so far, updated with bucket ``cell``'s points."""
     m = xy.shape[0]

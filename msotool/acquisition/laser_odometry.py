@@ -426,7 +426,9 @@ def field_score(field: LikelihoodField, points_xy: np.ndarray, pose: np.ndarray)
         return 0.0
     ox, oy = field.origin_xy
     pts = np.ascontiguousarray(points_xy, dtype=np.float64)
-    return float(kernels.field_score(field.values, ox, oy, field.resolution_m, pts, np.asarray(pose, np.float64)))
+    return float(
+        kernels.field_score(field.values, ox, oy, field.resolution_m, pts, np.asarray(pose, np.float64))
+    )
 
 
 def _moved(last: np.ndarray | None, pose: np.ndarray, settings: ScanMatchSettings) -> bool:
