@@ -159,6 +159,11 @@ def test_icp_iterations_are_the_python_loop(captured: dict[str, list]) -> None:
                 for a, b in zip(got[1:], ref[1:], strict=True):
                     assert not isinstance(a, np.ndarray) or same_bits(a, b)
                 failed[start is init, bounds[0]] += not got[0]
+                if got[0]:  # and the covariance's sums over the matches
+                    x, r, w, pk = got[1], got[3], got[4], got[5]
+                    ref_sums = (np.mean(np.sum((pk - x[:2]) ** 2, axis=1)), np.sum(w * r * r), np.sum(w))
+                    sums = kernels.residual_moments(pk, x, r, w)
+                    assert np.array(sums).tobytes() == np.array(ref_sums).tobytes()
     # both ends: converged, and too few matched (the first scans' local maps are small)
     assert 0 < failed[True, sm.max_correspondence_m] < len(captured["icp"]) == failed[True, 0.04]
 

@@ -197,7 +197,22 @@ def field_score(
         top = np.float64(values[r0, c0]) * (1 - fu) + np.float64(values[r0, c0 + 1]) * fu
         bottom = np.float64(values[r0 + 1, c0]) * (1 - fu) + np.float64(values[r0 + 1, c0 + 1]) * fu
         out[i] = top * (1 - fv) + bottom * fv
-    return _pairwise_sum64(out) / n
+    return (0.0 + _pairwise_sum64(out)) / n  # numpy's sum starts from its identity
+
+
+@njit(cache=True)
+def residual_moments(
+    pk: np.ndarray, x: np.ndarray, r: np.ndarray, w: np.ndarray
+) -> tuple[float, float, float]:
+    """ICP's covariance sums over its matched points ``pk`` [N >= 1, 2], as numpy computes them: (the
+    mean squared distance of the points from the pose ``x``, Σ w r², Σ w)."""
+    n = r.shape[0]
+    d2, wrr = np.empty(n), np.empty(n)
+    for i in range(n):
+        dx, dy = pk[i, 0] - x[0], pk[i, 1] - x[1]
+        d2[i] = dx * dx + dy * dy
+        wrr[i] = w[i] * r[i] * r[i]
+    return (0.0 + _pairwise_sum64(d2)) / n, 0.0 + _pairwise_sum64(wrr), 0.0 + _pairwise_sum64(w)
 
 
 @njit(cache=True)
@@ -544,6 +559,7 @@ def _warm() -> None:
     _, j = nearest(xy, *index, 0.5, xy, 0.3)
     point_to_line(xy, j, ok, xy, xy, np.zeros(3), 0.05)
     icp_iterations(xy, np.zeros(3), xy, (*index, 0.5), xy, (0.3, 0.1), 12, 1e-5, 0.05, 3)
+    residual_moments(xy, np.zeros(3), xy[:, 0].copy(), xy[:, 1].copy())
     vals = np.ones((8, 8), np.float32)
     cells = np.zeros((1, len(xy)), np.int64)
     coarse = np.array([-4, 0], np.int64)

@@ -19,6 +19,7 @@ if TYPE_CHECKING:
         icp_iterations,
         nearest,
         point_to_line,
+        residual_moments,
         search_bounds,
         search_refine,
     )
@@ -30,6 +31,7 @@ __all__ = [
     "icp_iterations",
     "nearest",
     "point_to_line",
+    "residual_moments",
     "search_bounds",
     "search_refine",
 ]

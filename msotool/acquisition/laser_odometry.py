@@ -179,16 +179,16 @@ def _covariance(
     pts: np.ndarray,
     settings: ScanMatchSettings,
 ) -> Match:
+    # the points' mean squared range, Σ w r² and Σ w, compiled (numpy's sums, the same bits)
+    range2, wrr, sw = kernels.residual_moments(pts, x, r, w)
     # rotation in metres at the points' RMS distance, so eigenvalues compare across directions
-    lever = max(float(np.sqrt(np.mean(np.sum((pts - x[:2]) ** 2, axis=1)))), 0.1)
+    lever = max(float(np.sqrt(range2)), 0.1)
     scale = np.array([1.0, 1.0, 1.0 / lever])
     ev, vec = np.linalg.eigh(hess * np.outer(scale, scale))
     ev = np.maximum(ev, 1e-12)
-    sigma2 = max(float(np.sum(w * r * r) / max(np.sum(w), 1e-12)), settings.match_noise_m**2)
+    sigma2 = max(wrr / max(sw, 1e-12), settings.match_noise_m**2)
     var = settings.covariance_scale * sigma2 / ev
-    keep = (ev / max(float(np.sum(w)), 1e-12) >= settings.degenerate_ratio) & (
-        np.sqrt(var) <= settings.degenerate_std_m
-    )
+    keep = (ev / max(sw, 1e-12) >= settings.degenerate_ratio) & (np.sqrt(var) <= settings.degenerate_std_m)
     degenerate = bool((~keep).any())
     if degenerate:  # solution remapping: what the scene cannot tell comes from the guess
         dlt = (x - init) / scale

@@ -98,19 +98,26 @@ class LocalMap:
         self._scans: deque[ScanPoints] = deque(maxlen=max_scans)
         self._field: LikelihoodField | None = None
         self._tree: tuple[PointIndex, np.ndarray, np.ndarray] | None = None
+        self._points: tuple[np.ndarray, np.ndarray] | None = None
+        self._len = 0
 
     def __len__(self) -> int:
-        return sum(len(s) for s in self._scans)
+        return self._len
 
     def add(self, points_world: ScanPoints) -> None:
         self._scans.append(points_world)
+        self._len = sum(len(s) for s in self._scans)
         self._field = None
         self._tree = None
+        self._points = None
 
     def points(self) -> tuple[np.ndarray, np.ndarray]:
-        xy = np.concatenate([s.xy for s in self._scans])
-        normals = np.concatenate([s.normals for s in self._scans])
-        return xy, normals
+        """The scans' points and normals, concatenated (once for the field and the tree)."""
+        if self._points is None:
+            xy = np.concatenate([s.xy for s in self._scans])
+            normals = np.concatenate([s.normals for s in self._scans])
+            self._points = (xy, normals)
+        return self._points
 
     def field(self) -> LikelihoodField:
         if self._field is None:
@@ -127,8 +134,9 @@ class LocalMap:
 
 
 def _likelihood_field(xy: np.ndarray, res: float, sigma_m: float) -> LikelihoodField:
-    lo = xy.min(axis=0) - FIELD_MARGIN_M
-    hi = xy.max(axis=0) + FIELD_MARGIN_M
+    # per column: numpy's reduction along axis 0 of an [N, 2] array is 8 × slower (the same values)
+    lo = np.array([xy[:, 0].min(), xy[:, 1].min()]) - FIELD_MARGIN_M
+    hi = np.array([xy[:, 0].max(), xy[:, 1].max()]) + FIELD_MARGIN_M
     origin = (math.floor(lo[0] / res) * res, math.floor(lo[1] / res) * res)
     w = math.ceil((hi[0] - origin[0]) / res) + 1
     h = math.ceil((hi[1] - origin[1]) / res) + 1
