@@ -5,7 +5,8 @@
 The kernels run on the inputs laser odometry gives them on a real recording (the first ``--scans``
 scans of sample_logs/office3's tb3_1): each correlative search, each scan's beam normals, each ICP
 association (index built once per local map, queried as ICP's iterations do) and each set of normal
-equations. Per call, the best of ``--repeats`` passes of CPU time (a shared machine's wall time measures
+equations, each ICP's whole loop (as the Python loop did it) and the likelihood field's score at a
+pose. Per call, the best of ``--repeats`` passes of CPU time (a shared machine's wall time measures
 the neighbours). Then the occupancy grid update (scans per second) and one MLIF pass (all layers) over a
 ``--world`` × ``--world``-cell world merged from three robots.
 """
@@ -119,6 +120,16 @@ def kernel_rows(cases: dict[str, list], scans: object, repeats: int) -> list[tup
             w = np.minimum(1.0, laser_odometry.HUBER_M / np.maximum(np.abs(r), 1e-12))
             _ = (jac * w[:, None]).T @ jac, (jac * w[:, None]).T @ r
 
+    sm = config.AcquisitionSettings().scanmatch
+    loop = (
+        (sm.max_correspondence_m, 0.1),
+        laser_odometry.ICP_ITERATIONS,
+        laser_odometry.CONVERGED,
+        laser_odometry.HUBER_M,
+        sm.min_inliers,
+    )
+    loops = [(xy, x, mxy, mnor, PointIndex(mxy, 0.1).index) for mxy, mnor, xy, x in cases["icp"]]
+    scored = [(f, p, g) for f, p, g, _ in cases["search"]]
     rows = [
         (
             "correlative search",
@@ -143,6 +154,24 @@ def kernel_rows(cases: dict[str, list], scans: object, repeats: int) -> list[tup
                 len(matched),
                 repeats,
             ),
+        ),
+        (
+            "ICP iterations (whole loop; numpy: cKDTree)",
+            per_call(
+                lambda: [naive.icp_iterations(xy, x, m, n, *loop) for xy, x, m, n, _ in loops],
+                len(loops),
+                repeats,
+            ),
+            per_call(
+                lambda: [kernels.icp_iterations(xy, x, m, i, n, *loop) for xy, x, m, n, i in loops],
+                len(loops),
+                repeats,
+            ),
+        ),
+        (
+            "field score (bilinear, one pose)",
+            per_call(lambda: [naive.field_score(*a) for a in scored], len(scored), repeats),
+            per_call(lambda: [laser_odometry.field_score(*a) for a in scored], len(scored), repeats),
         ),
     ]
     return rows

@@ -105,8 +105,10 @@ class LocalMap:
         return self._len
 
     def add(self, points_world: ScanPoints) -> None:
+        if len(self._scans) == self._scans.maxlen:  # the oldest scan leaves
+            self._len -= len(self._scans[0])
         self._scans.append(points_world)
-        self._len = sum(len(s) for s in self._scans)
+        self._len += len(points_world)
         self._field = None
         self._tree = None
         self._points = None
