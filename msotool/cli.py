@@ -252,12 +252,13 @@ def run(
     """Build the global map of a session's recordings and write maps, trajectories and reports to OUT."""
     from dataclasses import replace
 
-    from . import config, pipeline, timing
+    from . import config, timing
     from .io.mapfile import load_map
     from .io.outdir import check_out
     from .io.recordings import open_session, resolve_paths
     from .io.sidecars import load_dropouts, load_initial_poses
     from .report import report_dict
+    from .workers import start_workers
 
     clock = timing.Stopwatch(timing.STARTED)  # laps from msotool's import on: they add up to the wall time
     clock.lap("import")
@@ -277,7 +278,12 @@ def run(
         given["reference"] = load_map(reference, settings.limits.max_cells, said)
         given["reference_warnings"] = tuple(f"reference: {Path(reference).name}: {w}" for w in said)
     poses = load_initial_poses(initial_poses) if initial_poses else None
-    pipeline.start_workers(workers)  # its imports overlap reading
+    # the workers' fork server now, once the command is known to go ahead: its imports (acquisition, the
+    # kernels, ~3 s) overlap this process's import of the pipeline (~2 s) and reading
+    start_workers(workers)
+    from . import pipeline
+
+    clock.lap("import")  # the pipeline's import too (the checks above take milliseconds)
     with _stage_status(ctx, "reading recordings") as status:
         session = replace(open_session(list(paths), settings), **given)
         clock.lap("read")

@@ -11,8 +11,6 @@ import ctypes
 import dataclasses
 import hashlib
 import json
-import multiprocessing
-import os
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping
@@ -26,7 +24,7 @@ import numpy as np
 import yaml
 
 from . import config
-from .acquisition import Acquired, acquire, kernels
+from .acquisition import Acquired, acquire
 from .config import Settings
 from .errors import InputError, OutputError, UsageError
 from .io.recordings import reread_scans
@@ -47,6 +45,7 @@ from .model import (
 )
 from .timing import Stopwatch
 from .transmission import Replay, replay
+from .workers import default_workers, one_thread, workers_context
 
 Progress = Callable[[str], None]
 
@@ -280,36 +279,6 @@ def tick_times_s(session: Session, settings: Settings) -> np.ndarray:
     return np.arange(0.0, duration_s + 1e-9, period) if period > 0 else np.array([duration_s])
 
 
-def default_workers(robots: int) -> int:
-    """Acquisition processes by default: one per robot, at most one per core this process may use."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    return max(1, min(robots, cores))
-
-
-def _one_thread() -> None:
-    """Worker start: one OpenCV thread each, so that N workers use N cores, not N × cores."""
-    import cv2
-
-    cv2.setNumThreads(1)
-
-
-def _workers_context() -> multiprocessing.context.BaseContext:
-    ctx = multiprocessing.get_context("forkserver")
-    # the workers' code, the compiled kernels included (this process loads them only if it acquires too)
-    ctx.set_forkserver_preload(["msotool.acquisition", kernels.COMPILED])
-    return ctx
-
-
-def start_workers(workers: int | None = None) -> None:
-    """Start the acquisition workers' fork server now, so that it imports acquisition (~0.5 s) on
-    another core while this process reads the recordings; nothing with one worker or one core."""
-    if (workers is None or workers > 1) and default_workers(2) > 1:
-        from multiprocessing import forkserver
-
-        _workers_context()
-        forkserver.ensure_running()
-
-
 def _scan_count(log: RobotLog) -> int:
     return len(log.scans) if log.scans is not None else 0
 
@@ -365,7 +334,7 @@ def acquire_all(
         queue = None
         if n > 1:
             pool = stack.enter_context(
-                ProcessPoolExecutor(n, mp_context=_workers_context(), initializer=_one_thread)
+                ProcessPoolExecutor(n, mp_context=workers_context(), initializer=one_thread)
             )
 
             def submit(log: RobotLog) -> Future[Acquired]:

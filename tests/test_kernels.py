@@ -201,3 +201,10 @@ def test_numba_is_loaded_only_where_a_kernel_is_used() -> None:
     root = Path(__file__).resolve().parents[1]
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, check=True)
     assert out.stdout.split() == ["False", "True"]
+
+
+def test_the_workers_preload_the_kernels() -> None:
+    """The fork server (msotool.workers, which imports nothing of msotool's) names the kernels' module."""
+    from msotool import workers
+
+    assert kernels.COMPILED in workers.PRELOAD

@@ -1,0 +1,44 @@
+"""The acquisition workers' processes: how many, and their fork server, startable before the pipeline is
+imported (this module imports nothing of msotool's), so that the server's imports overlap the main
+process's own (the pipeline, ~2 s) as well as reading the recordings."""
+
+from __future__ import annotations
+
+import multiprocessing
+import multiprocessing.context
+import os
+
+# what every worker needs loaded: the acquisition stage and its compiled kernels (acquisition.kernels
+# names the latter; a worker forked from the server inherits both)
+PRELOAD = ["msotool.acquisition", "msotool.acquisition._compiled"]
+
+
+def default_workers(robots: int) -> int:
+    """Acquisition processes by default: one per robot, at most one per core this process may use."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, min(robots, cores))
+
+
+def one_thread() -> None:
+    """Worker start: one OpenCV thread each, so that N workers use N cores, not N × cores."""
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def workers_context() -> multiprocessing.context.BaseContext:
+    ctx = multiprocessing.get_context("forkserver")
+    # the workers' code, the compiled kernels included (this process loads them only if it acquires too)
+    ctx.set_forkserver_preload(PRELOAD)
+    return ctx
+
+
+def start_workers(workers: int | None = None) -> None:
+    """Start the acquisition workers' fork server now, so that it imports acquisition and the kernels
+    (~3 s) on another core while this process imports the pipeline and reads the recordings; nothing
+    with one worker or one core."""
+    if (workers is None or workers > 1) and default_workers(2) > 1:
+        from multiprocessing import forkserver
+
+        workers_context()
+        forkserver.ensure_running()
