@@ -386,81 +386,31 @@ def nearest(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Each query's nearest point closer than ``max_d`` (strictly): (distances, inf where none; indices,
     M where none), as scipy's ``cKDTree.query(queries, distance_upper_bound=max_d)`` answers."""
+    m = xy.shape[0]
     dist = np.full(queries.shape[0], np.inf)
-    idx = np.full(queries.shape[0], xy.shape[0], np.int64)
+    idx = np.full(queries.shape[0], m, np.int64)
+    bound = max_d * max_d
     for q in range(queries.shape[0]):
         px, py = queries[q, 0], queries[q, 1]
-        if np.isfinite(px) and np.isfinite(py):
-            best, bi = _nearest_one(xy, order, start, lo, nx, ny, cell_m, px, py, max_d)
-            if bi < xy.shape[0]:
-                dist[q], idx[q] = np.sqrt(best), bi
+        if not (np.isfinite(px) and np.isfinite(py)):
+            continue
+        c0 = max(int(np.floor((px - max_d - lo[0]) / cell_m)), 0)
+        c1 = min(int(np.floor((px + max_d - lo[0]) / cell_m)), nx - 1)
+        r0 = max(int(np.floor((py - max_d - lo[1]) / cell_m)), 0)
+        r1 = min(int(np.floor((py + max_d - lo[1]) / cell_m)), ny - 1)
+        best, bi = bound, m
+        for r in range(r0, r1 + 1):
+            for c in range(c0, c1 + 1):
+                cell = r * nx + c
+                for k in range(start[cell], start[cell + 1]):
+                    i = order[k]
+                    dx, dy = px - xy[i, 0], py - xy[i, 1]
+                    d2 = dx * dx + dy * dy
+                    if d2 < best or (d2 == best and bi < m and i < bi):
+                        best, bi = d2, i
+        if bi < m:
+            dist[q], idx[q] = np.sqrt(best), bi
     return dist, idx
-
-
-@njit(cache=True)
-def _nearest_one(
-    xy: np.ndarray,
-    order: np.ndarray,
-    start: np.ndarray,
-    lo: np.ndarray,
-    nx: int,
-    ny: int,
-    cell_m: float,
-    px: float,
-    py: float,
-    max_d: float,
-) -> tuple[float, int]:
-    """(squared distance, index) of the point nearest (px, py) closer than ``max_d`` (the lower index on
-    a tie), or (max_d², M). The buckets within ``max_d`` are visited in rings around the query's own,
-    and the search stops once a ring is farther than the best point found: the same answer as visiting
-    them all."""
-    m = xy.shape[0]
-    c0 = max(int(np.floor((px - max_d - lo[0]) / cell_m)), 0)
-    c1 = min(int(np.floor((px + max_d - lo[0]) / cell_m)), nx - 1)
-    r0 = max(int(np.floor((py - max_d - lo[1]) / cell_m)), 0)
-    r1 = min(int(np.floor((py + max_d - lo[1]) / cell_m)), ny - 1)
-    if c0 > c1 or r0 > r1:
-        return max_d * max_d, m
-    qc = min(max(int(np.floor((px - lo[0]) / cell_m)), c0 - 1), c1 + 1)
-    qr = min(max(int(np.floor((py - lo[1]) / cell_m)), r0 - 1), r1 + 1)
-    rings = max(qc - c0, c1 - qc, qr - r0, r1 - qr)
-    best, bi = max_d * max_d, m
-    for k in range(rings + 1):
-        # every point not visited yet lies in a bucket k or more from the query's: farther than k - 1
-        # buckets' width (less a margin for the rounding of the bucket arithmetic) than the best found
-        if bi < m and (k - 1) * cell_m * (1.0 - 1e-9) >= np.sqrt(best):
-            break
-        for r in range(max(qr - k, r0), min(qr + k, r1) + 1):
-            edge = r == qr - k or r == qr + k
-            step = 1 if edge else 2 * k
-            c = qc - k
-            while c <= qc + k:
-                if c0 <= c <= c1:
-                    best, bi = _bucket(xy, order, start, r * nx + c, px, py, best, bi)
-                c += step
-    return best, bi
-
-
-@njit(cache=True)
-def _bucket(
-    xy: np.ndarray,
-    order: np.ndarray,
-    start: np.ndarray,
-    cell: int,
-    px: float,
-    py: float,
-    best: float,
-    bi: int,
-) -> tuple[float, int]:
-    """The best (squared distance, index) so far, updated with bucket ``cell``'s points."""
-    m = xy.shape[0]
-    for k in range(start[cell], start[cell + 1]):
-        i = order[k]
-        dx, dy = px - xy[i, 0], py - xy[i, 1]
-        d2 = dx * dx + dy * dy
-        if d2 < best or (d2 == best and bi < m and i < bi):
-            best, bi = d2, i
-    return best, bi
 
 
 @njit(cache=True)
