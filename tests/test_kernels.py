@@ -144,6 +144,43 @@ def test_normal_equations_match_numpys(captured: dict[str, list]) -> None:
         )
 
 
+def test_icp_iterations_are_the_python_loop(captured: dict[str, list]) -> None:
+    """The compiled ICP loop moves, associates and solves as the Python loop did, bit for bit."""
+    sm = config.AcquisitionSettings().scanmatch
+    args = (laser_odometry.ICP_ITERATIONS, laser_odometry.CONVERGED, laser_odometry.HUBER_M, sm.min_inliers)
+    failed: Counter[tuple[bool, float]] = Counter()
+    for mxy, mnor, scan_xy, init in captured["icp"]:
+        for start in (init, init + np.array([0.12, -0.08, 0.05])):  # and from farther, fewer matched
+            for bounds in ((sm.max_correspondence_m, 0.1), (0.04, 0.02)):
+                ref = naive.icp_iterations(scan_xy, start, mxy, mnor, bounds, *args)
+                index = PointIndex(mxy, 0.1).index
+                got = kernels.icp_iterations(scan_xy, start.copy(), mxy, index, mnor, bounds, *args)
+                assert got[0] == ref[0] and got[2] == ref[2]
+                for a, b in zip(got[1:], ref[1:], strict=True):
+                    assert not isinstance(a, np.ndarray) or same_bits(a, b)
+                failed[start is init, bounds[0]] += not got[0]
+                if got[0]:  # and the covariance's sums over the matches
+                    x, r, w, pk = got[1], got[3], got[4], got[5]
+                    ref_sums = (np.mean(np.sum((pk - x[:2]) ** 2, axis=1)), np.sum(w * r * r), np.sum(w))
+                    sums = kernels.residual_moments(pk, x, r, w)
+                    assert np.array(sums).tobytes() == np.array(ref_sums).tobytes()
+    # both ends: converged, and too few matched (the first scans' local maps are small)
+    assert 0 < failed[True, sm.max_correspondence_m] < len(captured["icp"]) == failed[True, 0.04]
+
+
+def test_field_score_is_numpys(captured: dict[str, list]) -> None:
+    """On the searches' fields and points, at the searched pose and off it (and off the field)."""
+    rng = np.random.default_rng(5)
+    for field, points, guess, _ in captured["search"]:
+        for pose in (guess, guess + rng.normal(0, [0.3, 0.3, 0.2]), guess + np.array([40.0, 0.0, 1.0])):
+            got = laser_odometry.field_score(field, points, pose)
+            assert np.float64(got).tobytes() == np.float64(naive.field_score(field, points, pose)).tobytes()
+    field = captured["search"][0][0]
+    for n in (1, 7, 8, 127, 128, 129, 1000, 3000):  # every branch of numpy's pairwise sum
+        pts = rng.normal(0, 2, (n, 2))
+        assert laser_odometry.field_score(field, pts, guess) == naive.field_score(field, pts, guess)
+
+
 def test_percentile95_is_numpys() -> None:
     rng = np.random.default_rng(3)
     for n in range(1, 400):
@@ -164,3 +201,10 @@ def test_numba_is_loaded_only_where_a_kernel_is_used() -> None:
     root = Path(__file__).resolve().parents[1]
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, check=True)
     assert out.stdout.split() == ["False", "True"]
+
+
+def test_the_workers_preload_the_kernels() -> None:
+    """The fork server (msotool.workers, which imports nothing of msotool's) names the kernels' module."""
+    from msotool import workers
+
+    assert kernels.COMPILED in workers.PRELOAD

@@ -118,6 +118,104 @@ def _pairwise_sum32(a: np.ndarray, lo: int, n: int) -> np.float32:
 
 
 @njit(cache=True)
+def _block_sum64(a: np.ndarray, lo: int, n: int) -> float:
+    """numpy's sum of at most 128 float64 ``a[lo : lo + n]``: in order below 8, else eight accumulators."""
+    if n < 8:
+        res = -0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def _pairwise_sum64(a: np.ndarray) -> float:
+    """numpy's pairwise sum of a float64 array (see :func:`_stack_sum32`: the same order, in float64)."""
+    n = a.shape[0]
+    if n <= _PW_BLOCK:
+        return _block_sum64(a, 0, n)
+    los, ns, stage = np.empty(64, np.int64), np.empty(64, np.int64), np.zeros(64, np.int64)
+    vals = np.empty(64)
+    top, nv = 0, 0
+    los[0], ns[0] = 0, n
+    while top >= 0:
+        m = ns[top]
+        if m <= _PW_BLOCK:
+            vals[nv] = _block_sum64(a, los[top], m)
+            nv += 1
+            top -= 1
+        elif stage[top] < 2:
+            half = m // 2
+            half -= half % 8
+            first = stage[top] == 0
+            stage[top] += 1
+            los[top + 1] = los[top] if first else los[top] + half
+            ns[top + 1] = half if first else m - half
+            stage[top + 1] = 0
+            top += 1
+        else:
+            vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
+            nv -= 1
+            top -= 1
+    return vals[0]
+
+
+@njit(cache=True)
+def field_score(
+    values: np.ndarray, origin_x: float, origin_y: float, res: float, xy: np.ndarray, pose: np.ndarray
+) -> float:
+    """The mean of the field ``values`` interpolated bilinearly at the points ``xy`` [N >= 1, 2] moved to
+    ``pose``, as laser_odometry.field_score computes it in numpy (its reference)."""
+    h, w = values.shape
+    n = xy.shape[0]
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    out = np.empty(n)
+    for i in range(n):
+        u = (c * xy[i, 0] - s * xy[i, 1] + pose[0] - origin_x) / res - 0.5
+        v = (s * xy[i, 0] + c * xy[i, 1] + pose[1] - origin_y) / res - 0.5
+        c0 = int(min(max(np.floor(u), 0.0), w - 2.0))
+        r0 = int(min(max(np.floor(v), 0.0), h - 2.0))
+        fu = min(max(u - c0, 0.0), 1.0)
+        fv = min(max(v - r0, 0.0), 1.0)
+        top = np.float64(values[r0, c0]) * (1 - fu) + np.float64(values[r0, c0 + 1]) * fu
+        bottom = np.float64(values[r0 + 1, c0]) * (1 - fu) + np.float64(values[r0 + 1, c0 + 1]) * fu
+        out[i] = top * (1 - fv) + bottom * fv
+    return (0.0 + _pairwise_sum64(out)) / n  # numpy's sum starts from its identity
+
+
+@njit(cache=True)
+def residual_moments(
+    pk: np.ndarray, x: np.ndarray, r: np.ndarray, w: np.ndarray
+) -> tuple[float, float, float]:
+    """ICP's covariance sums over its matched points ``pk`` [N >= 1, 2], as numpy computes them: (the
+    mean squared distance of the points from the pose ``x``, Σ w r², Σ w)."""
+    n = r.shape[0]
+    d2, wrr = np.empty(n), np.empty(n)
+    for i in range(n):
+        dx, dy = pk[i, 0] - x[0], pk[i, 1] - x[1]
+        d2[i] = dx * dx + dy * dy
+        wrr[i] = w[i] * r[i] * r[i]
+    return (0.0 + _pairwise_sum64(d2)) / n, 0.0 + _pairwise_sum64(wrr), 0.0 + _pairwise_sum64(w)
+
+
+@njit(cache=True)
 def _mean_at(vals: np.ndarray, row: np.ndarray, col: np.ndarray, dy: int, dx: int, buf: np.ndarray) -> float:
     """``vals[clip(row + dy), clip(col + dx)].sum() / n`` in float32, as numpy computes it."""
     h, w = vals.shape
@@ -353,6 +451,53 @@ def point_to_line(
     return r, w, pk, hess, grad
 
 
+@njit(cache=True)
+def icp_iterations(
+    scan_xy: np.ndarray,
+    init: np.ndarray,
+    xy: np.ndarray,
+    index: tuple[np.ndarray, np.ndarray, np.ndarray, int, int, float],
+    mnor: np.ndarray,
+    bounds: tuple[float, float],
+    iterations: int,
+    converged: float,
+    huber_m: float,
+    min_inliers: int,
+) -> tuple[bool, np.ndarray, int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Point-to-line ICP's Gauss-Newton iterations from ``init``: each moves the scan's points, matches
+    them to the map points ``xy`` (the bucket grid ``index``) closer than the bound, and solves the normal
+    equations; ``bounds`` = (the first bound, the floor it is halved towards after the fourth). (whether
+    every iteration found ``min_inliers``, the pose, the last iteration's matches and what
+    :func:`point_to_line` returned of them but the gradient). laser_odometry.icp's loop, in the same
+    floating-point order (its reference: tests/naive_kernels.py)."""
+    order, start, lo, nx, ny, cell_m = index
+    x = init.copy()
+    n = scan_xy.shape[0]
+    p = np.empty((n, 2))
+    nil = np.empty(0)
+    max_d = bounds[0]
+    r, w, pk, hess = nil, nil, np.empty((0, 2)), np.zeros((3, 3))
+    inl = 0
+    for it in range(iterations):
+        c, s = np.cos(x[2]), np.sin(x[2])
+        for i in range(n):
+            p[i, 0] = c * scan_xy[i, 0] - s * scan_xy[i, 1] + x[0]
+            p[i, 1] = s * scan_xy[i, 0] + c * scan_xy[i, 1] + x[1]
+        d, j = nearest(xy, order, start, lo, nx, ny, cell_m, p, max_d)
+        ok = np.isfinite(d)
+        inl = int(ok.sum())
+        if inl < min_inliers:
+            return False, x, inl, r, w, pk, hess
+        r, w, pk, hess, grad = point_to_line(p, j, ok, xy, mnor, x, huber_m)
+        step = -np.linalg.solve(hess + 1e-9 * np.eye(3), grad)
+        x += step
+        if np.abs(step).max() < converged:
+            break
+        if it == 3:
+            max_d = max(0.5 * max_d, bounds[1])
+    return True, x, inl, r, w, pk, hess
+
+
 def _warm() -> None:
     """Load every kernel's compiled code now (from the cache; compiled on a machine's first run): the
     acquisition workers are forked from a process that imported this module, so they inherit it rather
@@ -363,9 +508,12 @@ def _warm() -> None:
     index = grid_index(xy, 0.5)
     _, j = nearest(xy, *index, 0.5, xy, 0.3)
     point_to_line(xy, j, ok, xy, xy, np.zeros(3), 0.05)
+    icp_iterations(xy, np.zeros(3), xy, (*index, 0.5), xy, (0.3, 0.1), 12, 1e-5, 0.05, 3)
+    residual_moments(xy, np.zeros(3), xy[:, 0].copy(), xy[:, 1].copy())
     vals = np.ones((8, 8), np.float32)
     cells = np.zeros((1, len(xy)), np.int64)
     coarse = np.array([-4, 0], np.int64)
+    field_score(vals, 0.0, 0.0, 0.5, xy, np.zeros(3))
     bound = search_bounds(vals, cells, cells, coarse, np.ones(1), np.ones(2))
     search_refine(vals, cells, cells, coarse, np.ones(1), np.ones(8), bound, np.arange(4), 4)
 

@@ -158,21 +158,13 @@ def icp(
     fail = Match(x, np.eye(3) * settings.failure_std_m**2, False, 0, False)
     if len(scan) < settings.min_inliers or len(mxy) < settings.min_inliers:
         return fail
-    max_d = settings.max_correspondence_m
-    for it in range(ICP_ITERATIONS):
-        p = se2.transform_points(x, scan.xy)
-        d, j = tree.query(p, distance_upper_bound=max_d)
-        ok = np.isfinite(d)
-        if int(ok.sum()) < settings.min_inliers:
-            return fail
-        r, w, pk, hess, grad = kernels.point_to_line(p, j, ok, mxy, mnor, x, HUBER_M)
-        step = -np.linalg.solve(hess + 1e-9 * np.eye(3), grad)
-        x += step
-        if np.abs(step).max() < CONVERGED:
-            break
-        if it == 3:
-            max_d = max(0.5 * max_d, 2 * local_map.resolution_m)
-    inl = int(ok.sum())
+    # the iterations compiled: from the fifth on, the correspondence bound halves towards two cells
+    bounds = (settings.max_correspondence_m, 2 * local_map.resolution_m)
+    found, x, inl, r, w, pk, hess = kernels.icp_iterations(
+        scan.xy, x, mxy, tree.index, mnor, bounds, ICP_ITERATIONS, CONVERGED, HUBER_M, settings.min_inliers
+    )
+    if not found:
+        return Match(x, fail.cov, False, 0, False)
     if inl < settings.min_inlier_ratio * len(scan):
         return Match(x, fail.cov, False, inl, False)
     return _covariance(x, init, hess, r, w, pk, settings)
@@ -187,16 +179,16 @@ def _covariance(
     pts: np.ndarray,
     settings: ScanMatchSettings,
 ) -> Match:
+    # the points' mean squared range, Σ w r² and Σ w, compiled (numpy's sums, the same bits)
+    range2, wrr, sw = kernels.residual_moments(pts, x, r, w)
     # rotation in metres at the points' RMS distance, so eigenvalues compare across directions
-    lever = max(float(np.sqrt(np.mean(np.sum((pts - x[:2]) ** 2, axis=1)))), 0.1)
+    lever = max(float(np.sqrt(range2)), 0.1)
     scale = np.array([1.0, 1.0, 1.0 / lever])
     ev, vec = np.linalg.eigh(hess * np.outer(scale, scale))
     ev = np.maximum(ev, 1e-12)
-    sigma2 = max(float(np.sum(w * r * r) / max(np.sum(w), 1e-12)), settings.match_noise_m**2)
+    sigma2 = max(wrr / max(sw, 1e-12), settings.match_noise_m**2)
     var = settings.covariance_scale * sigma2 / ev
-    keep = (ev / max(float(np.sum(w)), 1e-12) >= settings.degenerate_ratio) & (
-        np.sqrt(var) <= settings.degenerate_std_m
-    )
+    keep = (ev / max(sw, 1e-12) >= settings.degenerate_ratio) & (np.sqrt(var) <= settings.degenerate_std_m)
     degenerate = bool((~keep).any())
     if degenerate:  # solution remapping: what the scene cannot tell comes from the guess
         dlt = (x - init) / scale
@@ -432,16 +424,11 @@ def field_score(field: LikelihoodField, points_xy: np.ndarray, pose: np.ndarray)
     to judge a refinement of millimetres)."""
     if not len(points_xy):
         return 0.0
-    xy = se2.transform_points(pose, points_xy)
-    u = (xy[:, 0] - field.origin_xy[0]) / field.resolution_m - 0.5
-    v = (xy[:, 1] - field.origin_xy[1]) / field.resolution_m - 0.5
-    h, w = field.values.shape
-    c0, r0 = np.clip(np.floor(u), 0, w - 2).astype(np.int64), np.clip(np.floor(v), 0, h - 2).astype(np.int64)
-    fu, fv = np.clip(u - c0, 0.0, 1.0), np.clip(v - r0, 0.0, 1.0)
-    f = field.values
-    top = f[r0, c0] * (1 - fu) + f[r0, c0 + 1] * fu
-    bottom = f[r0 + 1, c0] * (1 - fu) + f[r0 + 1, c0 + 1] * fu
-    return float(np.mean(top * (1 - fv) + bottom * fv))
+    ox, oy = field.origin_xy
+    pts = np.ascontiguousarray(points_xy, dtype=np.float64)
+    return float(
+        kernels.field_score(field.values, ox, oy, field.resolution_m, pts, np.asarray(pose, np.float64))
+    )
 
 
 def _moved(last: np.ndarray | None, pose: np.ndarray, settings: ScanMatchSettings) -> bool:
