@@ -66,8 +66,12 @@ def test_rep117_beams() -> None:
     (with no_return_clear_m None); NaN, -inf and out-of-range beams change nothing."""
     st = MappingSettings(no_return_clear_m=None)
     m = LogOddsMap(0.05, st)
-    angles = np.array([0.0, math.pi / 2, math.pi, -math.pi / 2, math.pi / 4, -math.pi / 4])
-    ranges = np.array([2.0, np.inf, np.nan, -np.inf, 0.05, 9.0])  # min 0.1, max 4
+    # each case a fan of 5 beams 1° apart (a polygon vertex is no farther than its neighbours' returns)
+    centres = np.array([-math.pi / 2, -math.pi / 4, 0.0, math.pi / 4, math.pi / 2, math.pi])
+    kinds = np.array([-np.inf, 9.0, 2.0, 0.05, np.inf, np.nan])  # min 0.1, max 4
+    fan = np.radians(np.arange(-2, 3))
+    angles = (centres[:, None] + fan[None, :]).ravel()
+    ranges = np.repeat(kinds, len(fan))
     m.integrate((0.0, 0.0, 0.0), ranges, angles, 0.1, 4.0)
     assert _cell(m, 2.01, 0.01) == pytest.approx(st.logodds_hit)
     assert _cell(m, 1.0, 0.01) == pytest.approx(st.logodds_miss)
@@ -83,6 +87,20 @@ def test_rep117_beams() -> None:
     r, c = g.world_to_cell(np.array([2.01]), np.array([0.01]))
     assert g.cells[r[0], c[0]] == 100
     assert (g.cells == -1).sum() > (g.cells >= 0).sum()
+
+
+def test_wall_seen_at_a_grazing_angle_keeps_its_cells() -> None:
+    """A wall along y = 1.02 m seen from beside it, at ranges up to 12 m: between sparse far returns the
+    scan's polygon must not clear the wall's cells (its edges joined the returns, on the wall)."""
+    m = LogOddsMap(0.05, MappingSettings())
+    angles = np.radians(np.arange(5.0, 90.0, 0.5))
+    for x0 in np.arange(0.0, 1.0, 0.1):  # a robot driving along the wall, ten scans
+        m.integrate((float(x0), 0.0, 0.0), 1.02 / np.sin(angles), angles, 0.1, 15.0)
+    x = np.arange(2.0, 10.0, 0.05) + 0.025
+    wall = np.array([_cell(m, float(xi), 1.04) for xi in x])
+    assert np.all(wall >= 0.0), f"{int((wall < 0).sum())} of {len(x)} wall cells cleared"
+    assert (wall > 0).mean() > 0.5  # and the wall is there (hit cells)
+    assert _cell(m, 3.0, 0.5) < 0.0  # the space before it is free
 
 
 def test_log_odds_clamped_and_repeated_scans_converge() -> None:

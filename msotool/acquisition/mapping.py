@@ -7,7 +7,8 @@ over misses, and the log-odds added in place by ``cv2.add`` under that mask. Bea
 information (NaN, -inf, outside [range_min, range_max]) put their vertex at the sensor, so the polygon
 leaves their wedge untouched; +inf beams (no return) are free up to ``no_return_clear_m`` and hit
 nothing: a real lidar also returns nothing from glass, black or far surfaces, so a no-return is evidence
-of free space only near the sensor (nav2's obstacle layer ignores them by default).
+of free space only near the sensor (nav2's obstacle layer ignores them by default). No vertex lies
+farther than its neighbours' returns, so the polygon's edges never run along a wall seen at a grazing angle.
 """
 
 from __future__ import annotations
@@ -28,6 +29,19 @@ _SHIFT = 4  # cv2.fillPoly fractional bits: vertices in 1/16 cell
 # cell into free space: a third of office3's wall cells were such cells.
 HIT_DEPTH_CELLS = 0.5
 FREE_SHORTFALL_CELLS = 1.0  # free space ends this far before a return (noise clears no wall)
+
+
+def neighbours_reach(length_cells: np.ndarray) -> np.ndarray:
+    """Per beam [N, beams], the least free length of it and its two neighbours (beams of length 0 carry
+    no information and are passed over). A scan's polygon joins neighbouring end points: along a wall
+    seen at a grazing angle those lie on the wall, sparse at range, and the edge between them cleared the
+    wall's cells (nearly every scan, while only one in several hits each cell); no farther than its
+    neighbours, a vertex stays off the wall by the distance between their returns."""
+    far = np.where(length_cells > 0, length_cells, np.inf)
+    near = far.copy()
+    near[:, 1:] = np.minimum(near[:, 1:], far[:, :-1])
+    near[:, :-1] = np.minimum(near[:, :-1], far[:, 1:])
+    return np.where(np.isfinite(near), near, length_cells)
 
 
 def beam_endpoints(
@@ -156,9 +170,11 @@ class LogOddsMap:
         cu += (su - u0)[:, None]  # relative to each scan's box corner
         cv += (sv - v0)[:, None]
         # the polygon's edges join neighbouring end points, i.e. they run along the walls: pulled back
-        # short of each return, they do not clear the wall cells between sparse far returns.
+        # short of each return and no farther than the neighbours' returns, they do not clear the wall
+        # cells between sparse far returns.
         # fillPoly samples pixel centres at integer coordinates: shift by half a cell.
         back = np.minimum(self.free_shortfall_cells, lc) * hit
+        back = np.maximum(back, lc - neighbours_reach(lc))
         n, beams = lc.shape
         pts = np.empty((n, beams + 1, 2), dtype=np.int32)
         pts[:, 0, 0] = (su - u0 - 0.5) * 16.0
