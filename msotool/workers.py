@@ -8,9 +8,10 @@ import multiprocessing
 import multiprocessing.context
 import os
 
-# what every worker needs loaded: the acquisition stage and its compiled kernels (acquisition.kernels
-# names the latter; a worker forked from the server inherits both)
-PRELOAD = ["msotool.acquisition", "msotool.acquisition._compiled"]
+# what every worker needs loaded: the acquisition stage, its compiled kernels (acquisition.kernels names
+# them) and loop closure's GTSAM (imported where a graph is built); a worker forked from the server
+# inherits them all
+PRELOAD = ["msotool.acquisition", "msotool.acquisition._compiled", "gtsam"]
 
 
 def default_workers(robots: int) -> int:

@@ -189,22 +189,26 @@ def test_percentile95_is_numpys() -> None:
         assert np.float64(correlative.percentile95(v)).tobytes() == np.float64(np.percentile(v, 95)).tobytes()
 
 
-def test_numba_is_loaded_only_where_a_kernel_is_used() -> None:
-    """The main process of a run with workers imports the pipeline but never calls a kernel."""
+def test_numba_and_gtsam_are_loaded_only_where_used() -> None:
+    """The main process of a run with workers imports the pipeline but never calls a kernel nor builds a
+    pose graph."""
     code = (
-        "import sys, msotool.pipeline\n"
-        "print('numba' in sys.modules)\n"
-        "from msotool.acquisition import kernels\n"
+        "import sys, numpy as np, msotool.pipeline\n"
+        "print('numba' in sys.modules, 'gtsam' in sys.modules)\n"
+        "from msotool.acquisition import kernels, pose_graph\n"
         "kernels.beam_normals\n"
-        "print('numba' in sys.modules)\n"
+        "pose_graph.solve(np.zeros((1, 3)), [], [])\n"
+        "print('numba' in sys.modules, 'gtsam' in sys.modules)\n"
     )
     root = Path(__file__).resolve().parents[1]
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root, check=True)
-    assert out.stdout.split() == ["False", "True"]
+    assert out.stdout.split() == ["False", "False", "True", "True"]
 
 
 def test_the_workers_preload_the_kernels() -> None:
-    """The fork server (msotool.workers, which imports nothing of msotool's) names the kernels' module."""
+    """The fork server (msotool.workers, which imports nothing of msotool's) names the kernels' module,
+    and GTSAM, which the pose graph imports only when it builds one."""
     from msotool import workers
 
     assert kernels.COMPILED in workers.PRELOAD
+    assert "gtsam" in workers.PRELOAD

@@ -7,9 +7,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import gtsam
 import numpy as np
+
+if TYPE_CHECKING:
+    import gtsam
+# gtsam (0.2 s to import) is imported where a graph is built: a run's main process, whose acquisition runs
+# in worker processes, never needs it
 
 CHI2_3DOF_99 = 11.34  # a loop edge left with a larger whitened residual disagrees with the rest
 Z_99 = 2.3263  # the standard normal's 99 % quantile
@@ -33,10 +38,14 @@ class Solution:
 
 
 def _pose(p: np.ndarray) -> gtsam.Pose2:
+    import gtsam
+
     return gtsam.Pose2(float(p[0]), float(p[1]), float(p[2]))
 
 
 def _graph(initial: np.ndarray, odometry: list[Edge], loops: list[Edge]) -> gtsam.NonlinearFactorGraph:
+    import gtsam
+
     graph = gtsam.NonlinearFactorGraph()
     anchor = gtsam.noiseModel.Diagonal.Sigmas(np.full(3, 1e-6))  # the first node is the map frame's origin
     graph.add(gtsam.PriorFactorPose2(0, _pose(initial[0]), anchor))
@@ -46,6 +55,8 @@ def _graph(initial: np.ndarray, odometry: list[Edge], loops: list[Edge]) -> gtsa
 
 
 def _optimize(initial: np.ndarray, odometry: list[Edge], loops: list[Edge]) -> np.ndarray:
+    import gtsam
+
     values = gtsam.Values()
     for i, p in enumerate(initial):
         values.insert(i, _pose(p))
