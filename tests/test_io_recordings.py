@@ -626,3 +626,56 @@ def test_odometry_straight_from_cdr_is_rosbags_own_decoding() -> None:
     no_nul = bytearray(raw)
     no_nul[16 + int.from_bytes(raw[12:16], "little") - 1] = ord("x")
     assert fast.decode(bytes(no_nul)) is None
+
+
+def _scan_fields(m: object) -> tuple[object, ...]:
+    h = m.header  # type: ignore[attr-defined]
+    floats = tuple(getattr(m, f) for f in ("angle_min", "angle_max", "angle_increment", "time_increment"))
+    floats += tuple(getattr(m, f) for f in ("scan_time", "range_min", "range_max"))
+    arrays = tuple((a.dtype.str, a.tobytes()) for a in (m.ranges, m.intensities))  # type: ignore[attr-defined]
+    return (h.stamp.sec, h.stamp.nanosec, h.frame_id, *floats, *arrays)
+
+
+def test_laserscan_straight_from_cdr_is_rosbags_own_decoding() -> None:
+    """Every LaserScan of office3 and of odd shapes (frame ids of every length mod 4, no intensities, no
+    beams, NaN and inf) decodes as rosbags decodes it; what is not a plain little-endian LaserScan is left
+    to rosbags (None)."""
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from msotool.io.cdr_laserscan import TYPE, LaserScanDecoder
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    fast = LaserScanDecoder(ts)
+    raws = []
+    root = Path(__file__).resolve().parents[1] / "sample_logs" / "office3"
+    with open(root / "tb3_0.mcap", "rb") as fh:
+        for schema, _channel, message in make_reader(fh).iter_messages():
+            if schema is not None and schema.name == TYPE:
+                raws.append(bytes(message.data))
+    assert len(raws) > 500
+    scan, header, time_ = (
+        ts.types[TYPE],
+        ts.types["std_msgs/msg/Header"],
+        ts.types["builtin_interfaces/msg/Time"],
+    )
+    for frame, beams, with_intensities in [
+        ("", 3, True),
+        ("l", 0, False),
+        ("las", 5, False),
+        ("αβγ", 7, True),
+    ]:
+        ranges = np.array([1.0, np.nan, np.inf, -np.inf, 0.5, 2.0, 3.0][:beams], dtype=np.float32)
+        intens = np.arange(beams if with_intensities else 0, dtype=np.float32)
+        h = header(stamp=time_(sec=-3, nanosec=999_999_999), frame_id=frame)
+        msg = scan(h, -1.5, 1.5, 0.01, 1e-4, 0.1, 0.12, 3.5, ranges, intens)
+        raws.append(ts.serialize_cdr(msg, TYPE))
+    for raw in raws:
+        assert _scan_fields(fast.decode(raw)) == _scan_fields(ts.deserialize_cdr(raw, TYPE))
+    raw = raws[0]
+    assert fast.decode(raw[:-4]) is None  # cut off
+    assert fast.decode(raw + b"\0" * 4) is None  # longer than the scan
+    assert fast.decode(raw[:1] + b"\0" + raw[2:]) is None  # big-endian
+    no_nul = bytearray(raw)
+    no_nul[16 + int.from_bytes(raw[12:16], "little") - 1] = ord("x")
+    assert fast.decode(bytes(no_nul)) is None

@@ -31,7 +31,7 @@ from ..model import (
     Session,
     Transform2D,
 )
-from . import cdr_odometry, convert
+from . import cdr_laserscan, cdr_odometry, convert
 from . import topics as tp
 from .mcap_recover import StreamState, is_mcap, stream_messages
 from .rosbag1_recover import BagFormatError, ScanState, bound_chunks, scan_bag
@@ -322,7 +322,8 @@ class _Decoder:
         self.store = get_typestore(Stores.EMPTY)
         self.fallback = _typestore("ros1" if ros1 else "ros2")
         self.registered: dict[str, Any] = {}
-        self.fast: cdr_odometry.OdometryDecoder | None = None  # Odometry of the standard definition
+        # Odometry and LaserScan of the standard definitions, decoded straight from their CDR bytes
+        self.fast: dict[str, Any] = {}
 
     def register(self, msgtype: str, msgdef: str) -> None:
         if msgtype in self.registered:
@@ -341,14 +342,13 @@ class _Decoder:
             except Exception:
                 store = self.fallback
         self.registered[msgtype] = store
-        if not self.ros1 and msgtype == cdr_odometry.TYPE and _same_definition(store, self.fallback, msgtype):
-            self.fast = cdr_odometry.OdometryDecoder(self.fallback)
+        fast = _FAST_DECODERS.get(msgtype)
+        if not self.ros1 and fast is not None and _same_definition(store, self.fallback, msgtype):
+            self.fast[msgtype] = fast(self.fallback)
 
     def decode(self, raw: Any, msgtype: str) -> Any:
-        if self.fast is not None and msgtype == cdr_odometry.TYPE:
-            msg = self.fast.decode(raw)
-            if msg is not None:
-                return msg
+        if (fast := self.fast.get(msgtype)) is not None and (msg := fast.decode(raw)) is not None:
+            return msg
         store = self.registered.get(msgtype, self.fallback)
         try:
             return store.deserialize_ros1(raw, msgtype) if self.ros1 else store.deserialize_cdr(raw, msgtype)
@@ -358,6 +358,12 @@ class _Decoder:
             # the file's own definition is unusable (e.g. refers to a type it does not define)
             self.registered[msgtype] = self.fallback
             return self.decode(raw, msgtype)
+
+
+_FAST_DECODERS: dict[str, Any] = {
+    cdr_odometry.TYPE: cdr_odometry.OdometryDecoder,
+    cdr_laserscan.TYPE: cdr_laserscan.LaserScanDecoder,
+}
 
 
 def _same_definition(store: Any, other: Any, msgtype: str) -> bool:
