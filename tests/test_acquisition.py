@@ -103,6 +103,18 @@ def test_wall_seen_at_a_grazing_angle_keeps_its_cells() -> None:
     assert _cell(m, 3.0, 0.5) < 0.0  # the space before it is free
 
 
+def test_a_no_return_beside_a_return_holds_nothing_back() -> None:
+    """A vertex is held to its neighbours' returns only: a no-return beside it (free for 3 m, on no
+    surface) leaves the return's free space to it whole."""
+    m = LogOddsMap(0.05, MappingSettings(no_return_clear_m=3.0))
+    angles = np.radians(np.arange(-10.0, 10.5, 0.5))
+    ranges = np.where(angles < 0.0, 5.0, np.inf)  # returns at 5 m up to 0°, no-returns beyond
+    m.integrate((0.0, 0.0, 0.0), ranges, angles, 0.1, 8.0)
+    last = float(angles[angles < 0.0].max())  # the return beside the first no-return
+    for r in (3.5, 4.5):
+        assert _cell(m, r * math.cos(last) + 0.01, r * math.sin(last) + 0.02) < 0.0, r
+
+
 def test_log_odds_clamped_and_repeated_scans_converge() -> None:
     st = MappingSettings()
     m = LogOddsMap(0.05, st)

@@ -31,17 +31,17 @@ HIT_DEPTH_CELLS = 0.5
 FREE_SHORTFALL_CELLS = 1.0  # free space ends this far before a return (noise clears no wall)
 
 
-def neighbours_reach(length_cells: np.ndarray) -> np.ndarray:
-    """Per beam [N, beams], the least free length of it and its two neighbours (beams of length 0 carry
-    no information and are passed over). A scan's polygon joins neighbouring end points: along a wall
-    seen at a grazing angle those lie on the wall, sparse at range, and the edge between them cleared the
-    wall's cells (nearly every scan, while only one in several hits each cell); no farther than its
-    neighbours, a vertex stays off the wall by the distance between their returns."""
-    far = np.where(length_cells > 0, length_cells, np.inf)
-    near = far.copy()
-    near[:, 1:] = np.minimum(near[:, 1:], far[:, :-1])
-    near[:, :-1] = np.minimum(near[:, :-1], far[:, 1:])
-    return np.where(np.isfinite(near), near, length_cells)
+def neighbours_reach(length_cells: np.ndarray, hit: np.ndarray) -> np.ndarray:
+    """Per beam [N, beams], the least of its own free length and its two neighbours' returns (``hit``;
+    a no-return or an invalid beam ends on no surface). A scan's polygon joins neighbouring end points:
+    along a wall seen at a grazing angle those lie on the wall, sparse at range, and the edge between them
+    cleared the wall's cells (nearly every scan, while only one in several hits each cell); no farther
+    than its neighbours' returns, a vertex stays off the wall by the distance between them."""
+    ret = np.where(hit, length_cells, np.inf)
+    near = length_cells.copy()
+    near[:, 1:] = np.minimum(near[:, 1:], ret[:, :-1])
+    near[:, :-1] = np.minimum(near[:, :-1], ret[:, 1:])
+    return near
 
 
 def beam_endpoints(
@@ -174,7 +174,7 @@ class LogOddsMap:
         # cells between sparse far returns.
         # fillPoly samples pixel centres at integer coordinates: shift by half a cell.
         back = np.minimum(self.free_shortfall_cells, lc) * hit
-        back = np.maximum(back, lc - neighbours_reach(lc))
+        back = np.maximum(back, lc - neighbours_reach(lc, hit))
         n, beams = lc.shape
         pts = np.empty((n, beams + 1, 2), dtype=np.int32)
         pts[:, 0, 0] = (su - u0 - 0.5) * 16.0
