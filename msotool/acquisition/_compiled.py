@@ -10,6 +10,8 @@ compiled code next to this file, so only the first run on a machine pays the com
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numba import njit
 
@@ -17,10 +19,11 @@ _PW_BLOCK = 128  # numpy's pairwise summation block (PW_BLOCKSIZE)
 
 
 @njit(cache=True)
-def _block_sum32(a: np.ndarray, lo: int, n: int) -> np.float32:
-    """numpy's sum of at most 128 float32 ``a[lo : lo + n]``: in order below 8, else eight accumulators."""
+def _block_sum(a: np.ndarray, lo: int, n: int, zero: Any) -> Any:
+    """numpy's sum of at most 128 ``a[lo : lo + n]`` (float32 or float64; ``zero`` its -0.0 in ``a``'s
+    type): in order below 8, else eight accumulators."""
     if n < 8:
-        res = np.float32(-0.0)
+        res = zero
         for i in range(lo, lo + n):
             res += a[i]
         return res
@@ -45,19 +48,24 @@ def _block_sum32(a: np.ndarray, lo: int, n: int) -> np.float32:
 
 
 @njit(cache=True)
-def _stack_sum32(a: np.ndarray, lo: int, n: int) -> np.float32:
-    """:func:`_pairwise_sum32` of any length, with an explicit stack (numba's cache cannot hold a
-    recursive function)."""
+def _block_sum32(a: np.ndarray, lo: int, n: int) -> np.float32:
+    return _block_sum(a, lo, n, np.float32(-0.0))
+
+
+@njit(cache=True)
+def _stack_sum(a: np.ndarray, lo: int, n: int, zero: Any) -> Any:
+    """numpy's pairwise sum of ``a[lo : lo + n]`` of any length (see :func:`_pairwise_sum32`), with an
+    explicit stack (numba's cache cannot hold a recursive function)."""
     if n <= _PW_BLOCK:
-        return _block_sum32(a, lo, n)
+        return _block_sum(a, lo, n, zero)
     los, ns, stage = np.empty(64, np.int64), np.empty(64, np.int64), np.zeros(64, np.int64)
-    vals = np.empty(64, np.float32)
+    vals = np.empty_like(a[:64])
     top, nv = 0, 0
     los[0], ns[0] = lo, n
     while top >= 0:
         m = ns[top]
         if m <= _PW_BLOCK:
-            vals[nv] = _block_sum32(a, los[top], m)
+            vals[nv] = _block_sum(a, los[top], m, zero)
             nv += 1
             top -= 1
         elif stage[top] < 2:
@@ -114,67 +122,13 @@ def _pairwise_sum32(a: np.ndarray, lo: int, n: int) -> np.float32:
     240, 464, 912) so that the scan-sized sums allocate nothing."""
     if n <= 912:
         return _sum912(a, lo, n)
-    return _stack_sum32(a, lo, n)
-
-
-@njit(cache=True)
-def _block_sum64(a: np.ndarray, lo: int, n: int) -> float:
-    """numpy's sum of at most 128 float64 ``a[lo : lo + n]``: in order below 8, else eight accumulators."""
-    if n < 8:
-        res = -0.0
-        for i in range(lo, lo + n):
-            res += a[i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    i = 8
-    while i < n - (n % 8):
-        r0 += a[lo + i]
-        r1 += a[lo + i + 1]
-        r2 += a[lo + i + 2]
-        r3 += a[lo + i + 3]
-        r4 += a[lo + i + 4]
-        r5 += a[lo + i + 5]
-        r6 += a[lo + i + 6]
-        r7 += a[lo + i + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
+    return _stack_sum(a, lo, n, np.float32(-0.0))
 
 
 @njit(cache=True)
 def _pairwise_sum64(a: np.ndarray) -> float:
-    """numpy's pairwise sum of a float64 array (see :func:`_stack_sum32`: the same order, in float64)."""
-    n = a.shape[0]
-    if n <= _PW_BLOCK:
-        return _block_sum64(a, 0, n)
-    los, ns, stage = np.empty(64, np.int64), np.empty(64, np.int64), np.zeros(64, np.int64)
-    vals = np.empty(64)
-    top, nv = 0, 0
-    los[0], ns[0] = 0, n
-    while top >= 0:
-        m = ns[top]
-        if m <= _PW_BLOCK:
-            vals[nv] = _block_sum64(a, los[top], m)
-            nv += 1
-            top -= 1
-        elif stage[top] < 2:
-            half = m // 2
-            half -= half % 8
-            first = stage[top] == 0
-            stage[top] += 1
-            los[top + 1] = los[top] if first else los[top] + half
-            ns[top + 1] = half if first else m - half
-            stage[top + 1] = 0
-            top += 1
-        else:
-            vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
-            nv -= 1
-            top -= 1
-    return vals[0]
+    """numpy's pairwise sum of a float64 array (the same order as :func:`_pairwise_sum32`, in float64)."""
+    return _stack_sum(a, 0, a.shape[0], -0.0)
 
 
 @njit(cache=True)
