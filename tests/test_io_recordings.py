@@ -7,6 +7,7 @@ import math
 import pickle
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -597,35 +598,47 @@ def _odometry_fields(msg: Any) -> tuple[Any, ...]:
     )
 
 
+def _office3_raw(keep: Callable[[str | None, str], bool]) -> list[bytes]:
+    """The CDR bytes of office3's tb3_0 messages that ``keep(schema name, topic)`` takes."""
+    from mcap.reader import make_reader
+
+    raws = []
+    root = Path(__file__).resolve().parents[1] / "sample_logs" / "office3"
+    with open(root / "tb3_0.mcap", "rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages():
+            if keep(schema.name if schema is not None else None, channel.topic):
+                raws.append(bytes(message.data))
+    return raws
+
+
+def _assert_malformed_left_to_rosbags(fast: Any, raw: bytes, word: int) -> None:
+    """A fast decoder returns None (rosbags decides) for ``raw`` cut off or longer by ``word`` bytes,
+    big-endian, or with its frame id's NUL overwritten."""
+    assert fast.decode(raw[:-word]) is None  # cut off
+    assert fast.decode(raw + b"\0" * word) is None  # longer than the message
+    assert fast.decode(raw[:1] + b"\0" + raw[2:]) is None  # big-endian
+    no_nul = bytearray(raw)
+    no_nul[16 + int.from_bytes(raw[12:16], "little") - 1] = ord("x")
+    assert fast.decode(bytes(no_nul)) is None
+
+
 def test_odometry_straight_from_cdr_is_rosbags_own_decoding() -> None:
     """Every Odometry of office3 and odd frame ids (alignment) decode as rosbags decodes them; what is
     not a plain little-endian Odometry is left to rosbags (None)."""
-    from mcap.reader import make_reader
     from rosbags.typesys import Stores, get_typestore
 
     from msotool.io.cdr_odometry import TYPE, OdometryDecoder
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
     fast = OdometryDecoder(ts)
-    raws = []
-    root = Path(__file__).resolve().parents[1] / "sample_logs" / "office3"
-    with open(root / "tb3_0.mcap", "rb") as fh:
-        for _schema, channel, message in make_reader(fh).iter_messages():
-            if channel.topic.endswith(("/odom", "/ground_truth")):
-                raws.append(bytes(message.data))
+    raws = _office3_raw(lambda _schema, topic: topic.endswith(("/odom", "/ground_truth")))
     for frame, child in [("", "b"), ("o", ""), ("odom", "base_link"), ("αβ", "x" * 7)]:
         msg = odom_msg(123_456_789, 1.5, -2.0, 0.3, 0.2, -0.1, frame=frame, child=child)
         raws.append(ts.serialize_cdr(msg, TYPE))
     assert len(raws) > 3000
     for raw in raws:
         assert _odometry_fields(fast.decode(raw)) == _odometry_fields(ts.deserialize_cdr(raw, TYPE))
-    raw = raws[0]
-    assert fast.decode(raw[:-8]) is None  # cut off
-    assert fast.decode(raw + b"\0" * 8) is None  # longer than an Odometry
-    assert fast.decode(raw[:1] + b"\0" + raw[2:]) is None  # big-endian
-    no_nul = bytearray(raw)
-    no_nul[16 + int.from_bytes(raw[12:16], "little") - 1] = ord("x")
-    assert fast.decode(bytes(no_nul)) is None
+    _assert_malformed_left_to_rosbags(fast, raws[0], 8)
 
 
 def _scan_fields(m: object) -> tuple[object, ...]:
@@ -640,19 +653,13 @@ def test_laserscan_straight_from_cdr_is_rosbags_own_decoding() -> None:
     """Every LaserScan of office3 and of odd shapes (frame ids of every length mod 4, no intensities, no
     beams, NaN and inf) decodes as rosbags decodes it; what is not a plain little-endian LaserScan is left
     to rosbags (None)."""
-    from mcap.reader import make_reader
     from rosbags.typesys import Stores, get_typestore
 
     from msotool.io.cdr_laserscan import TYPE, LaserScanDecoder
 
     ts = get_typestore(Stores.ROS2_HUMBLE)
     fast = LaserScanDecoder(ts)
-    raws = []
-    root = Path(__file__).resolve().parents[1] / "sample_logs" / "office3"
-    with open(root / "tb3_0.mcap", "rb") as fh:
-        for schema, _channel, message in make_reader(fh).iter_messages():
-            if schema is not None and schema.name == TYPE:
-                raws.append(bytes(message.data))
+    raws = _office3_raw(lambda schema, _topic: schema == TYPE)
     assert len(raws) > 500
     scan, header, time_ = (
         ts.types[TYPE],
@@ -672,10 +679,4 @@ def test_laserscan_straight_from_cdr_is_rosbags_own_decoding() -> None:
         raws.append(ts.serialize_cdr(msg, TYPE))
     for raw in raws:
         assert _scan_fields(fast.decode(raw)) == _scan_fields(ts.deserialize_cdr(raw, TYPE))
-    raw = raws[0]
-    assert fast.decode(raw[:-4]) is None  # cut off
-    assert fast.decode(raw + b"\0" * 4) is None  # longer than the scan
-    assert fast.decode(raw[:1] + b"\0" + raw[2:]) is None  # big-endian
-    no_nul = bytearray(raw)
-    no_nul[16 + int.from_bytes(raw[12:16], "little") - 1] = ord("x")
-    assert fast.decode(bytes(no_nul)) is None
+    _assert_malformed_left_to_rosbags(fast, raws[0], 4)
