@@ -14,10 +14,14 @@ import os
 PRELOAD = ["msotool.acquisition", "msotool.acquisition._compiled", "gtsam"]
 
 
+def usable_cores() -> int:
+    """The cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def default_workers(robots: int) -> int:
     """Acquisition processes by default: one per robot, at most one per core this process may use."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    return max(1, min(robots, cores))
+    return max(1, min(robots, usable_cores()))
 
 
 def one_thread() -> None:

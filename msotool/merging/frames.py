@@ -102,8 +102,10 @@ def resolve_frames(
     # the maps are matched on the same lattice, known pose or not (placed onto the anchor's map turned by
     # its known heading, resampled, the robots landed up to 0.01 m / 0.2° elsewhere)
     given_anchor = frames[anchor]
-    world = given_anchor.pose if len(frames) == 1 else (0.0, 0.0, 0.0)
-    frames[anchor] = replace(given_anchor, pose=(0.0, 0.0, 0.0)) if len(frames) == 1 else given_anchor
+    world: Pose2D = (0.0, 0.0, 0.0)
+    if len(frames) == 1:
+        world = given_anchor.pose
+        frames[anchor] = replace(given_anchor, pose=(0.0, 0.0, 0.0))
     if settings.placement == "joint":
         out = cross_check(grids, _joint_frames(grids, frames, todo, settings), anchor, settings, found)
     else:

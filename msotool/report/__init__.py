@@ -54,10 +54,9 @@ class FiguresApart:
     @staticmethod
     def available() -> bool:
         """Whether a fork server can be had here (POSIX) and a second core to draw on."""
-        import os
+        from ..workers import usable_cores
 
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-        return cores > 1 and "forkserver" in multiprocessing.get_all_start_methods()
+        return usable_cores() > 1 and "forkserver" in multiprocessing.get_all_start_methods()
 
 
 def write_outputs(
