@@ -85,6 +85,8 @@ class Scans:
     range_min: float
     range_max: float
     frame_id: str = ""
+    # time between beams (LaserScan.time_increment; 0.0: unknown, or taken at once), the sweep's shape
+    time_increment_s: float = 0.0
     # each scan's place among its topic's usable messages, as read (None: not read from a recording)
     arrival: np.ndarray | None = None
 

@@ -63,6 +63,7 @@ def scan_msg(
     angle_increment: float | None = None,
     beams_declared: int | None = None,
     frame: str = "laser",
+    time_increment: float = 0.0,
 ) -> Any:
     """A LaserScan whose angles describe ``beams_declared`` beams (default: len(ranges))."""
     ts = _ts(ros1)
@@ -73,7 +74,7 @@ def scan_msg(
         angle_min=angle_min,
         angle_max=angle_min + inc * (n - 1),
         angle_increment=inc,
-        time_increment=0.0,
+        time_increment=time_increment,
         scan_time=0.1,
         range_min=0.1,
         range_max=10.0,

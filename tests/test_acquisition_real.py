@@ -11,7 +11,7 @@ import yaml
 from skimage.transform import hough_line
 
 from msotool.acquisition import Acquired, acquire
-from msotool.config import AcquisitionSettings
+from msotool.config import AcquisitionSettings, ScanMatchSettings
 from msotool.metrics.trajectory import ate_m
 from msotool.model import Grid, Trajectory
 
@@ -68,8 +68,11 @@ def test_turtlebot4_fused_path_and_straight_walls() -> None:
     assert len(a.windows) >= 40
     # the rplidar is mounted a quarter turn round: matched and mapped in the base frame regardless
     assert "no static transform" not in " ".join(a.warnings)
-    # its driver stamps a scan ~0.1 s after the odometry saw the robot there (at the scan's end)
-    assert any(w.startswith("scan stamps 1") and "ms late" in w for w in a.warnings)
+    # its driver stamps a scan at the sweep's end, ~0.1 s after the odometry saw the robot mid-sweep
+    late = [int(w.split()[2]) for w in a.warnings if w.startswith("scan stamps ") and "ms late" in w]
+    assert len(late) == 1 and 60 <= late[0] <= 140
+    # its RPLIDAR driver publishes the beams in the reverse of the order they were taken in
+    assert "laser odometry: the beams were taken in the reverse order of time_increment's" in a.warnings
     # the laser's track is right at a second's resolution: its excess path is per-scan jitter
     every = np.arange(0, len(a.laser), 8)
     at_scans = np.searchsorted(a.odom.stamps, a.laser.stamps[every])
@@ -81,19 +84,18 @@ def _path(traj: Trajectory, idx: np.ndarray) -> float:
     return float(np.hypot(np.diff(traj.x[idx]), np.diff(traj.y[idx])).sum())
 
 
-@pytest.mark.xfail(
-    reason="laser path 9.21 m vs wheels 8.35 m (+10.3 %, limit 10 %): the matches jitter 11-12 mm per scan "
-    "(their covariance says 10 mm, so the noise is honest) and the jitter adds up in the path; a robot "
-    "standing still is held (0.78 -> 0.22 m of path), and at a second's resolution the track is within "
-    "0.4 % of the wheels",
-    strict=False,
-)
 def test_turtlebot4_laser_path() -> None:
+    # the rplidar turns its head in 0.13 s, the robot up to 1 rad/s: taken at once, the scans are warped by
+    # up to 8° and the matches jitter by 11-12 mm per scan (laser path +10.3 %, EKF +8.7 %); deskewed
+    # by the wheels' motion over each sweep, +2.9 % and +2.6 %
     _need(TB4)
     a = _acquire_only_robot(TB4)
     assert a.odom is not None and a.laser is not None
     wheel = a.odom.path_length_m()
-    assert abs(a.laser.path_length_m() - wheel) <= 0.10 * wheel
+    assert abs(a.laser.path_length_m() - wheel) <= 0.05 * wheel
+    skewed = _acquire_only_robot(TB4, AcquisitionSettings(scanmatch=ScanMatchSettings(deskew="off")))
+    assert skewed.laser is not None
+    assert skewed.laser.path_length_m() - wheel > 2 * (a.laser.path_length_m() - wheel)
 
 
 def test_ros1_demo_maps_from_laser_odometry_alone() -> None:

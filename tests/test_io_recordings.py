@@ -37,7 +37,7 @@ from msotool.errors import InputError
 from msotool.io import inspect_paths, open_session
 from msotool.io.mapfile import save_map
 from msotool.io.sidecars import save_dropouts, save_initial_poses
-from msotool.model import Grid, LinkOutage, NetworkEvents, PackedGrid
+from msotool.model import Grid, LinkOutage, NetworkEvents, PackedGrid, Scans
 
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 REAL = SHARED / "data" / "real"
@@ -431,6 +431,8 @@ def test_real_turtlebot4_rosbag2_v4(turtlebot4: Path) -> None:
     assert mount.parent == "base_link" and mount.yaw == pytest.approx(math.pi / 2)
     assert log.odom is not None and abs(log.odom.x[0]) > 1.0  # odometry does not start at the origin
     assert log.scans.range_max == pytest.approx(12.0)
+    # the rplidar's sweep: 720 beams in 0.134 s
+    assert log.scans.time_increment_s * 720 == pytest.approx(0.134, abs=0.002)
 
 
 def test_real_demo_bag_with_bad_index(demo_bag: Path) -> None:
@@ -441,6 +443,53 @@ def test_real_demo_bag_with_bad_index(demo_bag: Path) -> None:
     assert np.all(np.diff(log.scans.stamps) > 0)
     assert "recovered 360 messages" in session.recordings[0].warnings[0]
     assert log.scans.angle_increment * 680 == pytest.approx(math.radians(239.0), abs=0.01)
+    assert log.scans.time_increment_s * 681 == pytest.approx(0.0665, abs=0.001)  # a Hokuyo URG's sweep
+
+
+@pytest.mark.parametrize(
+    ("increments", "expected"),
+    [
+        ([1e-4, 1e-4, 2e-4, math.nan, 1e-4], 1e-4),  # the median of the finite ones
+        ([-2e-4] * 5, -2e-4),  # taken last to first, as declared
+        ([0.05] * 5, 0.0),  # 90 beams over 4.5 s: no sweep, a bad field
+        ([math.inf, math.nan] * 2, 0.0),
+    ],
+)
+def test_scan_time_increment_is_read_robustly(
+    tmp_path: Path, increments: list[float], expected: float
+) -> None:
+    recs = [
+        Rec(
+            "/scan",
+            SCAN_T,
+            T0_NS + i * 100_000_000,
+            scan_msg(T0_NS + i * 100_000_000, ranges_for(i, 90), time_increment=dt),
+        )
+        for i, dt in enumerate(increments)
+    ]
+    path = write(tmp_path / "one.mcap", "mcap", recs)
+    scans = open_session([str(path)]).robots["one"].scans
+    assert scans is not None and scans.time_increment_s == pytest.approx(expected)
+
+
+def test_scan_time_increment_survives_the_writer(tmp_path: Path) -> None:
+    from msotool.io.writer import Laser, RobotRecording, write_robot_mcap
+
+    stamps = 1.0 + 0.1 * np.arange(5)
+    scans = Scans(
+        stamps,
+        (stamps * 1e9).astype(np.int64),
+        np.full((5, 90), 2.0, np.float32),
+        -1.5,
+        0.03,
+        0.1,
+        10.0,
+        "laser",
+        time_increment_s=-1.5e-4,
+    )
+    write_robot_mcap(tmp_path / "r.mcap", RobotRecording("r", (Laser("scan", scans),)))
+    back = open_session([str(tmp_path / "r.mcap")]).robots["r"].scans
+    assert back is not None and back.time_increment_s == pytest.approx(-1.5e-4)
 
 
 def test_bad_sidecar_in_session_folder_exits_3_naming_it(tmp_path: Path) -> None:

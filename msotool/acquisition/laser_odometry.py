@@ -23,7 +23,7 @@ from scipy.ndimage import maximum_filter1d
 from .. import se2
 from ..config import ScanMatchSettings
 from ..model import Pose2D, Scans
-from . import kernels
+from . import deskew, kernels
 from .correlative import BLOCK, Correlation, SearchWindow, search, yaw_step
 from .submap import LikelihoodField, LocalMap, ScanPoints, scan_points
 
@@ -448,9 +448,11 @@ def laser_odometry(
     resolution_m: float,
     seed_motion: np.ndarray | None,
     warnings: Counter[str],
+    deskewing: deskew.Deskewing | None = None,
 ) -> LaserOdometry:
     """Register the scans ``order`` (indices, time order); ``seed_motion`` [len(order), 3]: the wheel
-    odometry's base pose at each scan (any frame), or None (the laser's own steady motion)."""
+    odometry's base pose at each scan (any frame), or None (the laser's own steady motion); the scans
+    deskewed as ``deskewing`` says (per scan of ``order``), or taken at once."""
     n = len(order)
     stamps = scans.stamps[order].astype(np.float64)
     rmax = min(scans.range_max, settings.match_range_max_m)
@@ -464,7 +466,8 @@ def laser_odometry(
     keyframe, anchor_index = np.zeros(n, dtype=np.int64), 0
     off = np.asarray(offset, dtype=np.float64)
     for j, si in enumerate(order):
-        pts = scan_points(scans.ranges[si], scans.angles, scans.range_min, rmax, off, settings.voxel_m)
+        sweep = None if deskewing is None else deskewing.sweep(j)
+        pts = scan_points(scans.ranges[si], scans.angles, scans.range_min, rmax, off, settings.voxel_m, sweep)
         wheels = seed_motion[j] if seed_motion is not None else None
         keyframe[j], anchor = anchor_index, tracker.anchor
         m = register_scan(tracker, pts, wheels, float(stamps[j]), settings, warnings)
@@ -473,3 +476,70 @@ def laser_odometry(
         poses[j], cov[j], ok[j], degenerate[j] = tracker.pose, m.cov, m.ok or j == 0, m.degenerate
     relative = se2.between(poses[keyframe], poses)
     return LaserOdometry(stamps, keyframe, relative, cov, ok, poses, degenerate)
+
+
+def sweep_direction(
+    scans: Scans,
+    order: np.ndarray,
+    offset: Pose2D,
+    settings: ScanMatchSettings,
+    resolution_m: float,
+    seed_motion: np.ndarray,
+    velocity: np.ndarray,
+) -> int:
+    """The order in time of the scans' beams, relative to ``time_increment``'s sign (+1 as recorded, -1
+    reversed), from the fastest-turning pairs of consecutive scans (``velocity`` [len(order), 3]: over
+    each sweep): each pair is matched deskewed both ways, and the way that fits better wins where the
+    pairs agree beyond chance; 0 where they do not."""
+    turns = deskew.sweep_turns(velocity, abs(scans.time_increment_s) * scans.ranges.shape[1])
+    turning = np.flatnonzero(turns[1:] >= deskew.MIN_SWEEP_TURN_RAD) + 1
+    pairs = np.sort(turning[np.argsort(-turns[turning], kind="stable")[: deskew.DIRECTION_PAIRS]])
+    scores = np.zeros((len(pairs), 2))
+    for k, j in enumerate(pairs):
+        for d, direction in enumerate((1, -1)):
+            times = deskew.beam_times(scans.ranges.shape[1], scans.time_increment_s, direction)
+            scores[k, d] = _pair_score(
+                scans,
+                order[j - 1 : j + 1],
+                velocity[j - 1 : j + 1],
+                times,
+                offset,
+                seed_motion[j - 1 : j + 1],
+                settings,
+                resolution_m,
+            )
+    return deskew.direction_vote(scores[:, 0], scores[:, 1])
+
+
+def _pair_score(
+    scans: Scans,
+    pair: np.ndarray,
+    velocity: np.ndarray,
+    times: np.ndarray,
+    offset: Pose2D,
+    wheels: np.ndarray,
+    settings: ScanMatchSettings,
+    resolution_m: float,
+) -> float:
+    """How well the second scan of a pair fits the first (the likelihood field's score at its match),
+    both deskewed with the beams' ``times``."""
+    rmax = min(scans.range_max, settings.match_range_max_m)
+    off = np.asarray(offset, dtype=np.float64)
+    a, b = (
+        scan_points(
+            scans.ranges[i],
+            scans.angles,
+            scans.range_min,
+            rmax,
+            off,
+            settings.voxel_m,
+            deskew.Sweep(times, v),
+        )
+        for i, v in zip(pair, velocity, strict=True)
+    )
+    local_map = LocalMap(resolution_m, 1, settings.field_sigma_m)
+    local_map.add(a)
+    motion = se2.between(wheels[0], wheels[1])
+    hyp = Hypothesis(motion, SearchWindow(*_window(motion, settings)))
+    m, _ = _match(local_map, b, [hyp], settings, Counter())
+    return field_score(local_map.field(), b.xy, m.pose)

@@ -17,8 +17,9 @@ from ..config import AcquisitionSettings
 from ..errors import InputError
 from ..model import Grid, Odometry, Pose2D, RecordedMap, RobotLog, Scans, Trajectory, Window, wrap_angle
 from ..se2 import between, compose
+from .deskew import Deskewing, beam_times, sweep_velocities
 from .ekf import LaserMatches, Wheels, run_ekf, sane_variances
-from .laser_odometry import laser_odometry, plausible_increments
+from .laser_odometry import LaserOdometry, laser_odometry, plausible_increments, sweep_direction
 from .loop_closure import ScanCloud, close_loops
 from .mapping import LogOddsMap, crop_grid
 from .mount import BASE_FRAMES, sensor_offset
@@ -235,21 +236,63 @@ def matched_laser(
     mount = _mount_offset(log, kept.scans, warnings)
     stamps = kept.stamps()
     seed = se2.interpolate(stamps, wheels.stamps, wheels.poses) if wheels is not None else None
-    odometry = laser_odometry(
-        kept.scans, kept.order, mount, settings.scanmatch, settings.resolution_m, seed, warnings
-    )
+    sm, res = settings.scanmatch, settings.resolution_m
+    first: Counter[str] = Counter()
+    odometry = laser_odometry(kept.scans, kept.order, mount, sm, res, seed, first)
+    delay_s = _scan_delay_s(wheels, stamps, odometry)
+    deskewing = None
+    if wheels is not None and seed is not None:
+        deskewing = _deskewing(kept, mount, wheels, stamps + delay_s, seed, settings, warnings)
+    if deskewing is not None:  # matched again, each sweep moved to one pose by the wheels' motion over it
+        odometry = laser_odometry(kept.scans, kept.order, mount, sm, res, seed, warnings, deskewing)
+        delay_s = _scan_delay_s(wheels, stamps, odometry)
+    else:
+        warnings.update(first)
+    if delay_s != 0.0:
+        late = "late" if delay_s < 0 else "early"
+        warnings[f"scan stamps {abs(delay_s) * 1e3:.0f} ms {late} against the odometry's: shifted"] += 1
+        stamps = stamps + delay_s
     usable = odometry.ok & ~odometry.degenerate
-    delay_s = 0.0  # what the scan stamps are late by, against the odometry's
-    if wheels is not None:
-        delay_s = scan_time_offset_s(
-            wheels.stamps, wheels.poses, stamps, odometry.keyframe, odometry.relative, usable
-        )
-        if delay_s != 0.0:
-            late = "late" if delay_s < 0 else "early"
-            warnings[f"scan stamps {abs(delay_s) * 1e3:.0f} ms {late} against the odometry's: shifted"] += 1
-            stamps = stamps + delay_s
     matches = LaserMatches(stamps, odometry.keyframe, odometry.relative, odometry.cov, odometry.ok)
     return LaserTrack(matches, odometry.poses, mount, delay_s, usable)
+
+
+def _scan_delay_s(wheels: WheelOdometry | None, stamps: np.ndarray, odometry: LaserOdometry) -> float:
+    """What the scan stamps are late by against the odometry's (0.0 without wheels)."""
+    if wheels is None:
+        return 0.0
+    usable = odometry.ok & ~odometry.degenerate
+    return scan_time_offset_s(
+        wheels.stamps, wheels.poses, stamps, odometry.keyframe, odometry.relative, usable
+    )
+
+
+def _deskewing(
+    kept: KeptScans,
+    mount: Pose2D,
+    wheels: WheelOdometry,
+    middles_s: np.ndarray,
+    seed: np.ndarray,
+    settings: AcquisitionSettings,
+    warnings: Counter[str],
+) -> Deskewing | None:
+    """How to deskew the scans (their sweeps centred on ``middles_s``, on the wheels' clock); None where the
+    recording does not time its beams or the settings say not to."""
+    scans, mode = kept.scans, settings.scanmatch.deskew
+    if scans is None or scans.time_increment_s == 0.0 or mode == "off":
+        return None
+    beams = scans.ranges.shape[1]
+    velocities = sweep_velocities(middles_s, abs(scans.time_increment_s) * beams, wheels.stamps, wheels.poses)
+    direction = {"as_recorded": 1, "reversed": -1}.get(mode)
+    if direction is None:
+        sm, res = settings.scanmatch, settings.resolution_m
+        direction = sweep_direction(scans, kept.order, mount, sm, res, seed, velocities)
+        if direction == 0:
+            warnings["laser odometry: the beams' order in time could not be told: scans not deskewed"] += 1
+            return None
+        if direction < 0:
+            warnings["laser odometry: the beams were taken in the reverse order of time_increment's"] += 1
+    return Deskewing(beam_times(beams, scans.time_increment_s, direction), velocities)
 
 
 def _mount_offset(log: RobotLog, scans: Scans, warnings: Counter[str]) -> Pose2D:

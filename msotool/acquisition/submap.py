@@ -18,6 +18,7 @@ import numpy as np
 
 from .. import se2
 from . import kernels
+from .deskew import Sweep, deskew
 
 FIELD_MARGIN_M = 2.0  # the field extends this far beyond the points (a scan seen from a little farther)
 BLOCK = 4  # fine cells per coarse cell of the branch-and-bound search, along each axis
@@ -160,15 +161,19 @@ def scan_points(
     range_max_m: float,
     offset: np.ndarray,
     voxel_m: float,
+    sweep: Sweep | None = None,
 ) -> ScanPoints:
     """A scan's returns (no-returns and out-of-range beams left out) in the base frame, one per voxel,
-    with normals fitted over neighbouring beams (NaN where they do not lie on a line)."""
+    with normals fitted over neighbouring beams (NaN where they do not lie on a line); with ``sweep``,
+    moved to the base's pose at the middle of the sweep."""
     r = np.asarray(ranges_m, dtype=np.float64)
     with np.errstate(invalid="ignore"):
         ok = np.isfinite(r) & (r >= range_min_m) & (r <= range_max_m)
     r = np.where(ok, r, 0.0)  # no-returns and NaN beams take no part (and spread no NaN or inf)
     a = angles_rad + offset[2]
     xy = np.column_stack([offset[0] + r * np.cos(a), offset[1] + r * np.sin(a)])
+    if sweep is not None:
+        xy = deskew(xy, sweep.beam_times_s, sweep.velocity)
     normals = _beam_normals(xy, ok, r)
     xy, normals = xy[ok], normals[ok]
     if len(xy) == 0:

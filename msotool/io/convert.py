@@ -171,6 +171,7 @@ class _Width:
     arrival: list[int] = field(default_factory=list)  # the scans' places in the topic's stream
     ranges: Rows | None = None
     frame_id: str = ""
+    time_increments: list[float] = field(default_factory=list)  # as recorded (order does not matter)
 
     def in_arrival_order(self) -> None:
         """Put the scans back in the order they came (after scans of other beam counts joined)."""
@@ -213,6 +214,7 @@ class ScanAcc(Accumulator):
         self._arrived += 1
         group.log_ns.append(int(log_ns))
         group.geom.append((amin, inc, float(msg.range_min), float(msg.range_max)))
+        group.time_increments.append(float(msg.time_increment))
         assert group.ranges is not None
         group.ranges.append(ranges)
 
@@ -303,7 +305,22 @@ class ScanAcc(Accumulator):
             range_min=float(rmin),
             range_max=float(rmax),
             frame_id=group.frame_id,
+            time_increment_s=sweep_time_increment(group.time_increments, ranges.shape[1]),
         )
+
+
+MAX_SWEEP_S = 1.0  # a rotating lidar's sweep: longer than this is not a sweep but a bad field
+
+
+def sweep_time_increment(recorded: list[float], beams: int) -> float:
+    """The topic's time between beams (s; negative: the beams were taken last to first): the median of the
+    scans' ``time_increment``, 0.0 where it is unknown or not believable (a sweep over a second)."""
+    values = np.asarray(recorded, dtype=np.float64)
+    values = values[np.isfinite(values)]
+    if not values.size:
+        return 0.0
+    dt = float(np.median(values))
+    return dt if abs(dt) * beams <= MAX_SWEEP_S else 0.0
 
 
 class ScanReplay(ScanAcc):

@@ -180,7 +180,7 @@ def _scan_items(m: Messages, r: RobotResult) -> Iterator[Item]:
     frame = _ns(r.name, scans.frame_id or "laser")
     frame = frame if frame in frames else base_frame(r)  # no mount transform: the laser is at the base
     scan_time = float(np.median(np.diff(scans.stamps))) if len(scans) > 1 else 0.0
-    geometry = (scans.angle_min, scans.angle_increment, scans.range_min, scans.range_max, scan_time)
+    geometry = (scans.angle_min, scans.angle_increment, scans.range_min, scans.range_max, scan_time, 0.0)
     # read again from the recording, one at a time (stamps ascend, so their messages come in this order)
     forward = _Forward(scans.rows) if scans.ranges is None and scans.rows is not None else None
     last = -math.inf

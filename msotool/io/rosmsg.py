@@ -27,8 +27,8 @@ _POSE_COV = np.diag([1e-3, 1e-3, BIG, BIG, BIG, 1e-3]).ravel()
 _TWIST_COV = np.diag([1e-4, BIG, BIG, BIG, BIG, 1e-3]).ravel()
 _ZERO_COV = np.zeros(36)
 
-# (angle_min rad, angle_increment rad, range_min m, range_max m, scan_time s) of a LaserScan
-ScanGeometry = tuple[float, float, float, float, float]
+# (angle_min rad, angle_increment rad, range_min m, range_max m, scan_time s, time_increment s) of a LaserScan
+ScanGeometry = tuple[float, float, float, float, float, float]
 
 
 class Messages:
@@ -121,13 +121,13 @@ class Messages:
 
     def scan(self, ns: int, frame: str, ranges: np.ndarray, geometry: ScanGeometry) -> Any:
         """sensor_msgs/LaserScan of one scan's ranges (no intensities)."""
-        angle_min, increment, range_min, range_max, scan_time = geometry
+        angle_min, increment, range_min, range_max, scan_time, time_increment = geometry
         return self.types[SCAN](
             header=self.header(ns, frame),
             angle_min=float(angle_min),
             angle_max=float(angle_min + increment * (len(ranges) - 1)),
             angle_increment=float(increment),
-            time_increment=0.0,
+            time_increment=float(time_increment),
             scan_time=float(scan_time),
             range_min=float(range_min),
             range_max=float(range_max),

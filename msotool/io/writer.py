@@ -110,7 +110,7 @@ def _ns(stamps: np.ndarray) -> np.ndarray:
 
 def _geometry(s: Scans) -> ScanGeometry:
     period = float(np.median(np.diff(s.stamps))) if len(s) > 1 else 0.0  # scan_time: the usual period
-    return (s.angle_min, s.angle_increment, s.range_min, s.range_max, period)
+    return (s.angle_min, s.angle_increment, s.range_min, s.range_max, period, s.time_increment_s)
 
 
 def recording_messages(rec: RobotRecording) -> Iterator[tuple[str, int, Any]]:

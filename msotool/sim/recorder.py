@@ -45,7 +45,7 @@ def _messages(sess: SimSession, r: SimRobot, m: Messages) -> Iterator[tuple[str,
     """(topic, log_ns, message) in log-time order; ties keep the order of robot_topics."""
     n = r.name
     lid = sess.lidar
-    geometry = (lid.angle_min, lid.angle_increment, lid.range_min_m, lid.range_max_m, 1.0 / lid.rate_hz)
+    geometry = (lid.angle_min, lid.angle_increment, lid.range_min_m, lid.range_max_m, 1.0 / lid.rate_hz, 0.0)
 
     def ns_of(t_s: float) -> int:
         return sess.t0_ns + round(t_s * 1e9)

@@ -1,0 +1,96 @@
+"""Motion compensation of a rotating lidar's sweep (deskewing).
+
+A spinning lidar takes its beams one after another over a sweep (0.1-0.2 s for an RPLIDAR or an LDS-01),
+so a robot turning at 1 rad/s warps a scan by up to 8° between its first and last beam. Each beam's point
+is moved to where the sensor was at the middle of the sweep, with the wheels' motion over it (constant
+velocity across one sweep). The beams' order in time is not reliable: REP 117's LaserScan takes them from
+``angle_min`` up, but some drivers publish them reversed (the TurtleBot4 bag's RPLIDAR driver does, with a
+positive ``time_increment``), so the direction is taken from the data where the settings leave it to
+``auto``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import se2
+
+MIN_SWEEP_TURN_RAD = math.radians(1.0)  # a sweep turning less than this says nothing about the direction
+DIRECTION_PAIRS = 30  # scan pairs compared, the fastest-turning ones
+DIRECTION_SIGNIFICANCE = (
+    0.01  # a direction is taken where chance would split the pairs so unevenly less often
+)
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """How one scan's beams were taken: each beam's time from the sweep's middle, and the base's velocity
+    over the sweep (vx, vy m/s, w rad/s, in its own frame)."""
+
+    beam_times_s: np.ndarray  # [B]
+    velocity: np.ndarray  # [3]
+
+
+def beam_times(beams: int, time_increment_s: float, direction: int) -> np.ndarray:
+    """Each beam's time (s) from the middle of the sweep, ``direction`` +1 if the beams were taken from
+    ``angle_min`` up (REP 117), -1 if from the last down."""
+    return direction * time_increment_s * (np.arange(beams, dtype=np.float64) - 0.5 * (beams - 1))
+
+
+def deskew(xy: np.ndarray, times_s: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """Points [B, 2] (base frame, one per beam) moved to the base's pose at the sweep's middle, the base
+    moving at ``velocity`` (vx, vy m/s, w rad/s in its own frame): each point goes through the motion
+    from the middle to its own beam's time."""
+    th = velocity[2] * times_s
+    c, s = np.cos(th), np.sin(th)
+    x, y = xy[:, 0], xy[:, 1]
+    return np.column_stack([c * x - s * y + velocity[0] * times_s, s * x + c * y + velocity[1] * times_s])
+
+
+@dataclass(frozen=True)
+class Deskewing:
+    """How a topic's scans are deskewed: each beam's time from its sweep's middle, and the base's velocity
+    over each scan's sweep [N, 3]."""
+
+    beam_times_s: np.ndarray  # [B]
+    velocities: np.ndarray  # [N, 3]
+
+    def sweep(self, i: int) -> Sweep:
+        return Sweep(self.beam_times_s, self.velocities[i])
+
+
+def sweep_velocities(
+    middles_s: np.ndarray, sweep_s: float, wheel_stamps: np.ndarray, wheel_poses: np.ndarray
+) -> np.ndarray:
+    """The base's velocity [N, 3] (own frame) over each sweep, centred on ``middles_s`` (the scans' times on
+    the wheels' clock): the wheels' motion over the sweep's span (at least 20 ms, against the encoders'
+    ticks)."""
+    half = 0.5 * max(sweep_s, 0.02)
+    before = se2.interpolate(middles_s - half, wheel_stamps, wheel_poses)
+    after = se2.interpolate(middles_s + half, wheel_stamps, wheel_poses)
+    return se2.between(before, after) / (2.0 * half)
+
+
+def sweep_turns(velocities: np.ndarray, sweep_s: float) -> np.ndarray:
+    """How far (rad) the base turns over each scan's sweep."""
+    return np.abs(velocities[:, 2]) * sweep_s
+
+
+def direction_vote(forward: np.ndarray, reverse: np.ndarray) -> int:
+    """+1 or -1 where the scan pairs agree on which direction fits them better (the match scores of each
+    pair deskewed both ways) beyond chance (a two-sided sign test), 0 where they do not."""
+    decided = forward != reverse
+    n = int(decided.sum())
+    wins = int((forward[decided] > reverse[decided]).sum())
+    if n == 0 or sign_test_p(wins, n) >= DIRECTION_SIGNIFICANCE:
+        return 0
+    return 1 if 2 * wins > n else -1
+
+
+def sign_test_p(wins: int, n: int) -> float:
+    """Two-sided p-value of ``wins`` of ``n`` under a fair coin."""
+    k = min(wins, n - wins)
+    return min(1.0, 2.0 * sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n)
