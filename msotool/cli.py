@@ -172,6 +172,11 @@ def evaluate(ctx: click.Context, map_yaml: str, reference: str, align: bool, as_
 @click.option(
     "--odometry-faults/--no-odometry-faults", "faults", default=None, help="Wheel stalls, yaw glitches."
 )
+@click.option(
+    "--sweep/--no-sweep",
+    default=False,
+    help="Beams taken one after another as the lidar's head turns, the robot moving (default: at once).",
+)
 @click.option("--force", is_flag=True, help="Write into an existing, non-empty folder.")
 @click.pass_context
 @handle_errors
@@ -187,6 +192,7 @@ def simulate(
     scan_rate_hz: float | None,
     log_every_m: float | None,
     faults: bool | None,
+    sweep: bool,
     force: bool,
 ) -> None:
     """Simulate a multi-robot session (office3, office5, building7, office, building, rooms, campus)."""
@@ -212,6 +218,7 @@ def simulate(
             scan_rate_hz=scan_rate_hz,
             log_every_m=log_every_m,
             faults=faults,
+            sweep=sweep,
         )
         status(f"writing {fmt}")
         paths = write_session(sess, out_dir, fmt=fmt, force=force)

@@ -56,8 +56,10 @@ class ScanMatchSettings:
     refine_tolerance: float = 0.02  # ICP's pose is taken if the likelihood field scores it this close to
     # the correlative match's (as a share of it); lower, it slid into another minimum
     # a rotating lidar's sweep moved to one pose by the wheels' motion (where the recording gives the time
-    # between beams): auto tells the beams' order in time from the data; as_recorded / reversed set it
-    deskew: Literal["auto", "as_recorded", "reversed", "off"] = "auto"
+    # between beams) ...
+    deskew: bool = True
+    # ... its beams taken in this order: told from the data (auto), as time_increment's sign says, or reversed
+    beam_order: Literal["auto", "as_recorded", "reversed"] = "auto"
 
 
 @dataclass(frozen=True)

@@ -93,7 +93,7 @@ def test_turtlebot4_laser_path() -> None:
     assert a.odom is not None and a.laser is not None
     wheel = a.odom.path_length_m()
     assert abs(a.laser.path_length_m() - wheel) <= 0.05 * wheel
-    skewed = _acquire_only_robot(TB4, AcquisitionSettings(scanmatch=ScanMatchSettings(deskew="off")))
+    skewed = _acquire_only_robot(TB4, AcquisitionSettings(scanmatch=ScanMatchSettings(deskew=False)))
     assert skewed.laser is not None
     assert skewed.laser.path_length_m() - wheel > 2 * (a.laser.path_length_m() - wheel)
 

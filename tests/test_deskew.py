@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 from msotool import se2
-from msotool.acquisition.deskew import Sweep, beam_times, direction_vote, sign_test_p, sweep_velocities
+from msotool.acquisition.deskew import (
+    Deskewing,
+    Sweep,
+    beam_times,
+    direction_vote,
+    sign_test_p,
+    sweep_velocities,
+)
 from msotool.acquisition.laser_odometry import sweep_direction
 from msotool.acquisition.submap import scan_points
 from msotool.config import AcquisitionSettings
@@ -129,3 +136,17 @@ def test_the_vote_needs_more_than_chance() -> None:
     split = np.arange(30) % 2 == 0
     assert direction_vote(split.astype(float), (~split).astype(float)) == 0
     assert direction_vote(better, better) == 0  # ties tell nothing
+
+
+def test_the_map_sees_a_deskewed_sweep_from_its_middle() -> None:
+    v, w = 0.2, 1.0
+    ranges = _scan(1.0, v, w, direction=-1)
+    ranges[::7] = np.inf  # no-returns turn with the base, and keep their range
+    deskewing = Deskewing(beam_times(BEAMS, DT, -1), np.array([[v, 0.0, w]]))
+    mount = np.array([0.0, 0.0, 0.0])
+    r, a = deskewing.polar(0, ranges[None, :], ANGLES, mount)
+    ok = np.isfinite(r[0])
+    xy = np.column_stack([r[0] * np.cos(a[0]), r[0] * np.sin(a[0])])[ok]
+    assert _off_the_walls(xy, _pose(1.0, v, w)) < 0.002
+    assert np.all(np.isinf(r[0, ::7]))
+    np.testing.assert_allclose(a[0, ::7], ANGLES[::7] + w * beam_times(BEAMS, DT, -1)[::7])

@@ -344,3 +344,50 @@ def test_recorded_maps_fit_the_floor_plan(short_office: SimSession) -> None:
 def test_robots_stay_clear_of_walls(short_office: SimSession) -> None:
     for r in short_office.robots.values():
         assert np.all(short_office.world.clearance_m(r.gt[:, :2]) >= RADIUS_M)
+
+
+def _beam_range(s: SimSession, x: float, y: float, yaw: float, angle: float) -> float:
+    """The floor plan's range along one beam of a lidar whose base is at (x, y, yaw)."""
+    sx, sy = x + s.lidar.offset_x_m * math.cos(yaw), y + s.lidar.offset_x_m * math.sin(yaw)
+    ref = s.reference
+    return float(
+        _expected_ranges(ref.cells, ref.resolution, ref.origin[:2], sx, sy, np.array([yaw + angle]), 3.5)[0]
+    )
+
+
+def test_a_sweeping_lidar_takes_its_beams_along_the_path(tmp_path: Path) -> None:
+    """With ``sweep`` an LDS-01 takes its 360 beams over the 0.2 s of a turn of its head, from the scan's
+    stamp on: each beam agrees with the floor plan seen from where the robot was at that beam's time, and a
+    turning robot's scan does not agree with it seen from the stamp's pose alone."""
+    s = simulate("office3", duration_s=20.0, seed=11, sweep=True)
+    assert s.lidar.sweep_s == pytest.approx(0.2)
+    angles, dt = s.lidar.angles, s.lidar.time_increment_s
+    rng = np.random.default_rng(0)
+    along = at_stamp = total = 0
+    for r in s.robots.values():
+        unwrapped = np.column_stack([r.gt[:, 0], r.gt[:, 1], np.unwrap(r.gt[:, 2])])
+
+        def pose(t: float, truth: np.ndarray = unwrapped, stamps: np.ndarray = r.gt_t) -> list[float]:
+            return [float(np.interp(t, stamps, truth[:, k])) for k in range(3)]
+
+        turning = np.flatnonzero(np.abs(np.interp(r.scan_t, r.gt_t, r.gt[:, 4])) > 1.0)
+        for j in rng.choice(turning, size=min(8, len(turning)), replace=False):
+            for b in rng.choice(angles.size, size=60, replace=False):
+                got = float(r.scans[j, b])
+                expected = _beam_range(s, *pose(r.scan_t[j] + b * dt), angles[b])
+                if np.isnan(got) or not 0.15 < expected < 3.4:
+                    continue
+                total += 1
+                along += int(abs(got - expected) < 0.08)
+                at_stamp += int(abs(got - _beam_range(s, *pose(r.scan_t[j]), angles[b])) < 0.08)
+    assert total > 300
+    assert along / total > 0.9, (along / total, at_stamp / total, total)
+    assert at_stamp / total < 0.6  # 0.98 against 0.42 at seed 11
+    write_session(s, tmp_path)
+    from msotool.io.recordings import open_session
+
+    scans = open_session([str(tmp_path)]).robots["tb3_0"].scans
+    assert scans is not None and scans.time_increment_s == pytest.approx(0.2 / 360)
+    assert yaml.safe_load((tmp_path / "simulation.yaml").read_text())["lidar"]["sweep_s"] == pytest.approx(
+        0.2
+    )

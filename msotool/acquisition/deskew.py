@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import se2
 
-MIN_SWEEP_TURN_RAD = math.radians(1.0)  # a sweep turning less than this says nothing about the direction
+MIN_SWEEP_TURN_RAD = math.radians(0.5)  # a change of warp less than this says nothing about the direction
 DIRECTION_PAIRS = 30  # scan pairs compared, the fastest-turning ones
 DIRECTION_SIGNIFICANCE = (
     0.01  # a direction is taken where chance would split the pairs so unevenly less often
@@ -61,6 +61,29 @@ class Deskewing:
     def sweep(self, i: int) -> Sweep:
         return Sweep(self.beam_times_s, self.velocities[i])
 
+    def polar(
+        self, first: int, ranges: np.ndarray, angles: np.ndarray, mount: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Scans ``first``, ``first`` + 1, ... (ranges [n, B] at ``angles`` [B], in the frame of a lidar at
+        ``mount`` on the base) as seen from the lidar's pose at their sweeps' middles: (ranges, angles)
+        [n, B] each. A beam without a return keeps its range and turns with the base."""
+        r = np.asarray(ranges, dtype=np.float64)
+        v = self.velocities[first : first + len(r)]
+        tau = self.beam_times_s[None, :]
+        finite = np.isfinite(r)
+        rr = np.where(finite, r, 0.0)
+        c, s = math.cos(mount[2]), math.sin(mount[2])
+        ex, ey = rr * np.cos(angles), rr * np.sin(angles)  # the returns in the lidar's frame, then the base's
+        bx, by = mount[0] + c * ex - s * ey, mount[1] + s * ex + c * ey
+        th = v[:, 2:3] * tau
+        ct, st = np.cos(th), np.sin(th)
+        mx = ct * bx - st * by + v[:, 0:1] * tau - mount[0]
+        my = st * bx + ct * by + v[:, 1:2] * tau - mount[1]
+        lx, ly = c * mx + s * my, -s * mx + c * my  # back in the lidar's frame at the sweep's middle
+        seen = angles[None, :] + se2.wrap(np.arctan2(ly, lx) - angles[None, :])
+        out_r = np.where(finite, np.hypot(lx, ly), r).astype(np.asarray(ranges).dtype)
+        return out_r, np.where(finite, seen, angles[None, :] + th)
+
 
 def sweep_velocities(
     middles_s: np.ndarray, sweep_s: float, wheel_stamps: np.ndarray, wheel_poses: np.ndarray
@@ -74,9 +97,11 @@ def sweep_velocities(
     return se2.between(before, after) / (2.0 * half)
 
 
-def sweep_turns(velocities: np.ndarray, sweep_s: float) -> np.ndarray:
-    """How far (rad) the base turns over each scan's sweep."""
-    return np.abs(velocities[:, 2]) * sweep_s
+def warp_changes(velocities: np.ndarray, sweep_s: float) -> np.ndarray:
+    """How much (rad) the warp of each scan's sweep differs from the previous scan's [N-1]: the change in the
+    turn over a sweep. Two scans warped alike (a robot spinning at a steady rate) fit each other either
+    way, turned as a whole; only a change in the turn rate tells the directions apart."""
+    return np.abs(np.diff(velocities[:, 2])) * sweep_s
 
 
 def direction_vote(forward: np.ndarray, reverse: np.ndarray) -> int:

@@ -491,9 +491,9 @@ def sweep_direction(
     reversed), from the fastest-turning pairs of consecutive scans (``velocity`` [len(order), 3]: over
     each sweep): each pair is matched deskewed both ways, and the way that fits better wins where the
     pairs agree beyond chance; 0 where they do not."""
-    turns = deskew.sweep_turns(velocity, abs(scans.time_increment_s) * scans.ranges.shape[1])
-    turning = np.flatnonzero(turns[1:] >= deskew.MIN_SWEEP_TURN_RAD) + 1
-    pairs = np.sort(turning[np.argsort(-turns[turning], kind="stable")[: deskew.DIRECTION_PAIRS]])
+    turns = deskew.warp_changes(velocity, abs(scans.time_increment_s) * scans.ranges.shape[1])
+    turning = np.flatnonzero(turns >= deskew.MIN_SWEEP_TURN_RAD) + 1
+    pairs = np.sort(turning[np.argsort(-turns[turning - 1], kind="stable")[: deskew.DIRECTION_PAIRS]])
     scores = np.zeros((len(pairs), 2))
     for k, j in enumerate(pairs):
         for d, direction in enumerate((1, -1)):

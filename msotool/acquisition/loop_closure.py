@@ -24,6 +24,7 @@ from .. import se2
 from ..config import LoopClosureSettings, ScanMatchSettings
 from ..model import Scans
 from .correlative import SearchWindow, search
+from .deskew import Deskewing
 from .laser_odometry import Match, field_score, icp
 from .pose_graph import CHI2_3DOF_99, Edge, agree, solve
 from .submap import LocalMap, ScanPoints, one_per_voxel, scan_points
@@ -56,6 +57,7 @@ class ScanCloud:
     order: np.ndarray  # indices into ``scans`` of the scans matched, in time order
     mount: np.ndarray  # [3] the lidar on the base
     settings: ScanMatchSettings
+    deskewing: Deskewing | None = None  # the sweeps deskewed as laser odometry did, per scan of ``order``
     cache: OrderedDict[int, ScanPoints] = field(default_factory=OrderedDict)
 
     def points(self, j: int) -> ScanPoints:
@@ -65,7 +67,9 @@ class ScanCloud:
         s, sm = self.scans, self.settings
         rmax = min(s.range_max, sm.match_range_max_m)
         i = int(self.order[j])
-        pts = self.cache[j] = scan_points(s.ranges[i], s.angles, s.range_min, rmax, self.mount, sm.voxel_m)
+        sweep = None if self.deskewing is None else self.deskewing.sweep(j)
+        pts = scan_points(s.ranges[i], s.angles, s.range_min, rmax, self.mount, sm.voxel_m, sweep)
+        self.cache[j] = pts
         if len(self.cache) > CLOUD_CACHE:
             self.cache.popitem(last=False)
         return pts

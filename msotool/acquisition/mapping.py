@@ -126,8 +126,9 @@ class LogOddsMap:
         range_min_m: float,
         range_max_m: float,
     ) -> None:
-        """Fold scans [N, beams] taken at ``sensor_poses`` [N, 3] into the grid, in order. The geometry of
-        all of them is computed at once; each scan then costs one polygon fill and two in-place adds."""
+        """Fold scans [N, beams] taken at ``sensor_poses`` [N, 3] into the grid, in order; ``angles_rad``
+        [beams], or each scan's own [N, beams] (deskewed). The geometry of all of them is computed at
+        once; each scan then costs one polygon fill and two in-place adds."""
         if len(sensor_poses) == 0:
             return
         length, hit = beam_endpoints(ranges_m, range_min_m, range_max_m, self.settings.no_return_clear_m)
@@ -143,7 +144,7 @@ class LogOddsMap:
         visibility polygon in 1/16 cells of the box int32 [N, beams + 1, 2] and its beams' hit cells in
         the box (hu, hv) [N, beams]."""
         res = self.resolution_m
-        a = angles_rad[None, :] + sensor_poses[:, 2:3]
+        a = (angles_rad if angles_rad.ndim == 2 else angles_rad[None, :]) + sensor_poses[:, 2:3]
         ca, sa = np.cos(a), np.sin(a)
         lc = length / res  # end points in cells from the sensor
         cu = ca * lc

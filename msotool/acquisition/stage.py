@@ -77,6 +77,7 @@ class LaserTrack:
     mount: Pose2D  # the lidar's pose on the base
     scan_delay_s: float  # added to the scan stamps to put them on the odometry's clock
     usable: np.ndarray | None  # bool [M]: matches to calibrate the wheels against (None: recorded, none)
+    deskewing: Deskewing | None = None  # how the scans were deskewed (per kept scan), if they were
 
 
 @dataclass(frozen=True)
@@ -254,7 +255,7 @@ def matched_laser(
         stamps = stamps + delay_s
     usable = odometry.ok & ~odometry.degenerate
     matches = LaserMatches(stamps, odometry.keyframe, odometry.relative, odometry.cov, odometry.ok)
-    return LaserTrack(matches, odometry.poses, mount, delay_s, usable)
+    return LaserTrack(matches, odometry.poses, mount, delay_s, usable, deskewing)
 
 
 def _scan_delay_s(wheels: WheelOdometry | None, stamps: np.ndarray, odometry: LaserOdometry) -> float:
@@ -278,15 +279,14 @@ def _deskewing(
 ) -> Deskewing | None:
     """How to deskew the scans (their sweeps centred on ``middles_s``, on the wheels' clock); None where the
     recording does not time its beams or the settings say not to."""
-    scans, mode = kept.scans, settings.scanmatch.deskew
-    if scans is None or scans.time_increment_s == 0.0 or mode == "off":
+    scans, sm = kept.scans, settings.scanmatch
+    if scans is None or scans.time_increment_s == 0.0 or not sm.deskew:
         return None
     beams = scans.ranges.shape[1]
     velocities = sweep_velocities(middles_s, abs(scans.time_increment_s) * beams, wheels.stamps, wheels.poses)
-    direction = {"as_recorded": 1, "reversed": -1}.get(mode)
+    direction = {"as_recorded": 1, "reversed": -1}.get(sm.beam_order)
     if direction is None:
-        sm, res = settings.scanmatch, settings.resolution_m
-        direction = sweep_direction(scans, kept.order, mount, sm, res, seed, velocities)
+        direction = sweep_direction(scans, kept.order, mount, sm, settings.resolution_m, seed, velocities)
         if direction == 0:
             warnings["laser odometry: the beams' order in time could not be told: scans not deskewed"] += 1
             return None
@@ -378,7 +378,8 @@ def closed_loops(
     assert kept.scans is not None
     stamps = kept.stamps() + track.scan_delay_s
     at_scans = se2.interpolate(stamps, fused.stamps, fused.poses)
-    cloud = ScanCloud(kept.scans, kept.order, np.asarray(track.mount, dtype=np.float64), settings.scanmatch)
+    mount = np.asarray(track.mount, dtype=np.float64)
+    cloud = ScanCloud(kept.scans, kept.order, mount, settings.scanmatch, track.deskewing)
     correction = close_loops(stamps, at_scans, cloud, settings.loop_closure, settings.resolution_m)
     if correction.loops:
         warnings["loop closure: loops closed"] += correction.loops
@@ -437,8 +438,10 @@ def scan_map(
         nonlocal done
         for start in range(done, upto, MAP_BATCH):
             end = min(start + MAP_BATCH, upto)
-            ranges = scans.ranges[kept.order[start:end]]
-            grid.integrate_batch(sensor[start:end], ranges, scans.angles, scans.range_min, scans.range_max)
+            ranges, angles = scans.ranges[kept.order[start:end]], scans.angles
+            if track is not None and track.deskewing is not None:
+                ranges, angles = track.deskewing.polar(start, ranges, angles, np.asarray(track.mount))
+            grid.integrate_batch(sensor[start:end], ranges, angles, scans.range_min, scans.range_max)
         done = max(done, upto)
 
     windows = []

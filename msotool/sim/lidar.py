@@ -33,11 +33,17 @@ class LidarSpec:
     step_m: float = 0.001  # range quantisation (mm for LDS-01 and Hokuyo, cm for the SICK's 80 m mode)
     reliable_m: float = math.inf  # beyond it dark targets fade: the return probability falls to 0 at max
     map_range_m: float = 3.5  # how far the simulator's own maps (exploration, /map) use a beam
+    spin_hz: float | None = None  # the head's (or mirror's) turns per second; None: one turn per scan
+    sweep_s: float = 0.0  # how long a scan's beams take, first to last (0: all at once, see ``sweeping``)
 
     @property
     def angle_increment(self) -> float:
         full = self.fov_rad >= 2.0 * math.pi - 1e-9
         return self.fov_rad / (self.beams if full else self.beams - 1)
+
+    @property
+    def time_increment_s(self) -> float:
+        return self.sweep_s / self.beams
 
     @property
     def angles(self) -> np.ndarray:
@@ -58,6 +64,7 @@ SICK_LMS = LidarSpec(
     offset_x_m=0.1,
     offset_z_m=0.3,
     name="sick",
+    spin_hz=75.0,
     angle_min=-math.pi / 2,
     fov_rad=math.pi,
     step_m=0.01,
@@ -74,6 +81,7 @@ HOKUYO_UTM = LidarSpec(
     offset_x_m=0.05,
     offset_z_m=0.25,
     name="hokuyo",
+    spin_hz=40.0,
     angle_min=-math.radians(135.0),
     fov_rad=math.radians(270.0),
     step_m=0.001,
@@ -83,14 +91,24 @@ LIDARS: dict[str, LidarSpec] = {"lds01": LDS01, "sick": SICK_LMS, "hokuyo": HOKU
 RATE_RANGE_HZ = (1.0, 40.0)
 
 
-def lidar_spec(name: str, rate_hz: float | None = None) -> LidarSpec:
-    """The named model, at ``rate_hz`` if given (the caller checks names and rates)."""
+def lidar_spec(name: str, rate_hz: float | None = None, sweep: bool = False) -> LidarSpec:
+    """The named model, at ``rate_hz`` if given (the caller checks names and rates); with ``sweep``, its beams
+    taken one after another as its head turns (see :func:`sweeping`)."""
     spec = LIDARS[name]
-    return spec if rate_hz is None or rate_hz == spec.rate_hz else replace(spec, rate_hz=float(rate_hz))
+    if rate_hz is not None and rate_hz != spec.rate_hz:
+        spec = replace(spec, rate_hz=float(rate_hz))
+    return sweeping(spec) if sweep else spec
+
+
+def sweeping(spec: LidarSpec) -> LidarSpec:
+    """The model taking its beams over the part of a turn of its head that its field of view spans: an
+    LDS-01 at 5 Hz takes 0.2 s for a scan, a SICK LMS 7 ms, a Hokuyo UTM 19 ms."""
+    spin = spec.spin_hz if spec.spin_hz is not None else spec.rate_hz
+    return replace(spec, sweep_s=min(spec.fov_rad / (2.0 * math.pi), 1.0) / spin)
 
 
 def _slabs(
-    ox: float, oy: float, ux: np.ndarray, uy: np.ndarray, boxes: np.ndarray
+    ox: float | np.ndarray, oy: float | np.ndarray, ux: np.ndarray, uy: np.ndarray, boxes: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Entry distance [B, K] of each beam into each box (inf: missed) and whether it enters by an x face."""
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -121,13 +139,13 @@ def cast_rays(
     discs_r_m: np.ndarray,
     range_max_m: float,
 ) -> np.ndarray:
-    """True distance (m) along each unit direction [B, 2] from ``origin_xy`` to the first box or disc; inf if
-    none within ``range_max_m``. Boxes [K, 4] are axis-aligned (x0, y0, x1, y1); discs [D, 2] have radii
-    [D]."""
-    ox, oy = float(origin_xy[0]), float(origin_xy[1])
+    """True distance (m) along each unit direction [B, 2] from ``origin_xy`` (one [2], or each beam's own
+    [B, 2]: a sweep taken while moving) to the first box or disc; inf if none within ``range_max_m``.
+    Boxes [K, 4] are axis-aligned (x0, y0, x1, y1); discs [D, 2] have radii [D]."""
+    ox, oy, reach = _origins(origin_xy, range_max_m)
     out = np.full(directions.shape[0], np.inf)
     # only boxes within range can be hit: cheap culling keeps the [beams x boxes] arrays small
-    near = _near(boxes, ox, oy, range_max_m)
+    near = _near(boxes, float(np.mean(ox)), float(np.mean(oy)), reach)
     ux = directions[:, 0:1]
     uy = directions[:, 1:2]
     if near.shape[0]:
@@ -147,14 +165,25 @@ def cast_rays(
     return out
 
 
+def _origins(origin_xy: np.ndarray, range_m: float) -> tuple[float | np.ndarray, float | np.ndarray, float]:
+    """(x, y) of one origin as floats, or of each beam's as columns [B, 1]; and the reach from their mean
+    that holds every beam's range."""
+    o = np.asarray(origin_xy, dtype=np.float64)
+    if o.ndim == 1:
+        return float(o[0]), float(o[1]), range_m
+    spread = float(np.hypot(*(o - o.mean(axis=0)).T).max()) if len(o) else 0.0
+    return o[:, 0:1], o[:, 1:2], range_m + spread
+
+
 def cast_glass(
     origin_xy: np.ndarray, directions: np.ndarray, glass: np.ndarray, range_max_m: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """(distance to the first glass pane along each beam, whether the pane returns the beam): a pane
-    reflects a lidar beam back only near normal incidence; otherwise the beam passes (or goes nowhere)."""
-    ox, oy = float(origin_xy[0]), float(origin_xy[1])
+    reflects a lidar beam back only near normal incidence; otherwise the beam passes (or goes nowhere).
+    ``origin_xy`` as :func:`cast_rays`'s."""
+    ox, oy, reach = _origins(origin_xy, range_max_m)
     b = directions.shape[0]
-    near = _near(glass, ox, oy, range_max_m)
+    near = _near(glass, float(np.mean(ox)), float(np.mean(oy)), reach)
     if near.shape[0] == 0:
         return np.full(b, np.inf), np.zeros(b, dtype=bool)
     ux, uy = directions[:, 0:1], directions[:, 1:2]

@@ -45,7 +45,14 @@ def _messages(sess: SimSession, r: SimRobot, m: Messages) -> Iterator[tuple[str,
     """(topic, log_ns, message) in log-time order; ties keep the order of robot_topics."""
     n = r.name
     lid = sess.lidar
-    geometry = (lid.angle_min, lid.angle_increment, lid.range_min_m, lid.range_max_m, 1.0 / lid.rate_hz, 0.0)
+    geometry = (
+        lid.angle_min,
+        lid.angle_increment,
+        lid.range_min_m,
+        lid.range_max_m,
+        1.0 / lid.rate_hz,
+        lid.time_increment_s,
+    )
 
     def ns_of(t_s: float) -> int:
         return sess.t0_ns + round(t_s * 1e9)
@@ -188,6 +195,7 @@ def lidar_doc(sess: SimSession) -> dict[str, Any]:
         "range_max_m": lid.range_max_m,
         "reliable_range_m": lid.reliable_m if math.isfinite(lid.reliable_m) else lid.range_max_m,
         "rate_hz": lid.rate_hz,
+        "sweep_s": round(lid.sweep_s, 6),  # 0: the beams taken at once
         "log_every_m": sess.log_every_m,
     }
 

@@ -7,6 +7,7 @@ Times inside the session are seconds from its start ``t0_ns`` (the first message
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +30,7 @@ ROBOT_DISC_M = 0.09  # what other robots' lidars see of a robot
 REPLAN_S = 2.0
 ACC_MPS2 = 0.5  # acceleration limits
 ALPHA_RPS2 = 3.75
+TRAIL_STEPS = 24  # 1.2 s of true poses: the longest sweep (an LDS-01 at 1 Hz) and a step to spare
 
 
 @dataclass(frozen=True)
@@ -131,6 +133,8 @@ class _Robot:
     scans: list[np.ndarray] = field(default_factory=list)
     maps: list[tuple[float, Grid]] = field(default_factory=list)
     last_slam: tuple[float, float, float, float] = (np.inf, np.inf, 0.0, -np.inf)  # x, y, yaw, t
+    # the last steps' true poses (t, x, y, yaw): where a sweeping lidar's beams were taken
+    trail: deque[tuple[float, float, float, float]] = field(default_factory=lambda: deque(maxlen=TRAIL_STEPS))
 
 
 @dataclass(frozen=True)
@@ -239,6 +243,7 @@ def simulate(
     scan_rate_hz: float | None = None,
     log_every_m: float | None = None,
     faults: bool | None = None,
+    sweep: bool = False,
 ) -> SimSession:
     """Simulate SCENARIO (a preset like ``office3``, or a world name) and return every robot's streams.
 
@@ -246,12 +251,14 @@ def simulate(
     robot's frame plus a small, slowly varying error, as a SLAM node would publish) or ``"odom"`` (the
     drifting wheel odometry). ``lidar`` (``LIDARS``), ``scan_rate_hz`` (1-40) and ``faults`` (wheel stalls
     and yaw glitches) override the preset's; ``log_every_m`` keeps a scan and its odometry only after that
-    much travel by odometry, as CARMEN loggers do."""
+    much travel by odometry, as CARMEN loggers do; with ``sweep`` the lidar takes its beams one after
+    another as its head turns (:func:`lidar.sweeping`), from the scan's stamp on (REP 117), while the
+    robot moves."""
     pre, world, n, dur = check_options(
         scenario, robots, duration_s, map_poses, lidar, scan_rate_hz, log_every_m
     )
     seed = pre.seed if seed is None else seed
-    spec = lidar_spec(lidar or pre.lidar, scan_rate_hz)
+    spec = lidar_spec(lidar or pre.lidar, scan_rate_hz, sweep)
     faulty = pre.faults if faults is None else faults
     names = [f"tb3_{i}" for i in range(n)]
     net = plan_network(names, dur)
@@ -344,6 +351,7 @@ def _run(c: _Ctx, states: list[_Robot], dur: float) -> None:
             # record the state at t (velocities: those of the last step)
             s.rows_t.append(t)
             s.rows_o.append((*s.odom, *s.meas))
+            s.trail.append((t, x, y, yaw))
             if k % GT_EVERY == 0 or not s.rows_gt or t >= s.end_s:
                 s.rows_gt.append(t)
                 s.rows_g.append((x, y, yaw, s.v, s.w))
@@ -369,7 +377,7 @@ def _run(c: _Ctx, states: list[_Robot], dur: float) -> None:
 
 
 def _ranges(
-    c: _Ctx, s: _Robot, sxy: np.ndarray, yaw: float, present: list[_Robot], people: np.ndarray
+    c: _Ctx, s: _Robot, sxy: np.ndarray, yaw: float | np.ndarray, present: list[_Robot], people: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """(measured ranges, ranges for the robot's exploration map): glass that gives no return hides nothing
     from the lidar, but exploration treats it as the wall it is (a stand-in for bumpers and sonars)."""
@@ -399,8 +407,16 @@ def _scan(
     lidar = c.lidar
     sx = x + lidar.offset_x_m * math.cos(yaw)
     sy = y + lidar.offset_x_m * math.sin(yaw)
-    meas, plan_r = _ranges(c, s, np.array([sx, sy]), yaw, present, people)
-    s.scan_t.append(t)
+    stamp = t
+    if lidar.sweep_s > 0.0:
+        stamp = round(t - lidar.sweep_s, 6)
+        if stamp < s.start_s:
+            return
+        origins, yaws = _sweep_origins(lidar, s.trail, t, pose)
+        meas, plan_r = _ranges(c, s, origins, yaws, present, people)
+    else:
+        meas, plan_r = _ranges(c, s, np.array([sx, sy]), yaw, present, people)
+    s.scan_t.append(stamp)
     s.scans.append(meas)
     mr = lidar.map_range_m
     # exploration decisions use the robot's map built from its true poses (a stand-in for a
@@ -422,6 +438,25 @@ def _scan(
     if moved or turned or t - s.last_slam[3] >= 1.0:
         s.slam.integrate(mx, my, myaw, c.angles, meas, mr)
         s.last_slam = (x, y, yaw, t)
+
+
+def _sweep_origins(
+    lidar: LidarSpec,
+    trail: deque[tuple[float, float, float, float]],
+    t: float,
+    pose: tuple[float, float, float],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Where the lidar was [B, 2] and where it faced [B] at each beam of the sweep that ends at ``t`` (the
+    base at ``pose`` then): on the base's true path (``trail``, the last steps' (t, x, y, yaw)), between
+    its steps (the world's people and robots are where they are at ``t``: a sweep is too short to tell)."""
+    rows = np.array([*trail, (t, *pose)])
+    rows = rows[np.r_[np.diff(rows[:, 0]) > 0, True]]  # the current pose may repeat the last step's
+    times = t - lidar.sweep_s + np.arange(lidar.beams) * lidar.time_increment_s
+    x = np.interp(times, rows[:, 0], rows[:, 1])
+    y = np.interp(times, rows[:, 0], rows[:, 2])
+    yaws = np.interp(times, rows[:, 0], np.unwrap(rows[:, 3]))
+    origins = np.column_stack([x + lidar.offset_x_m * np.cos(yaws), y + lidar.offset_x_m * np.sin(yaws)])
+    return origins, yaws
 
 
 def _plan(s: _Robot, t: float, x: float, y: float, active: list[_Robot], record_map: bool) -> None:
