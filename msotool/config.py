@@ -46,6 +46,8 @@ class ScanMatchSettings:
     local_map_scans: int = 30  # the local map holds the points of this many scans ...
     voxel_m: float = 0.1  # ... one per voxel of this side
     field_sigma_m: float = 0.1  # width of the likelihood field's peaks
+    carve_margin_m: float | None = 0.15  # a local-map point a newer beam passed this far beyond is removed
+    # (plus a beam spacing, more at grazing incidence): moving objects leave no trail (None: never)
     search_linear_m: float = 0.3  # half-width of the correlative search around the predicted pose ...
     search_angular_rad: float = 0.1
     search_motion_fraction: float = 0.3  # ... plus this share of the predicted motion

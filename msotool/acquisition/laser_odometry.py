@@ -457,7 +457,9 @@ def laser_odometry(
     start = Anchor(
         np.zeros(3), None if seed_motion is None else seed_motion[0], float(stamps[0]) if n else 0.0
     )
-    local_map = LocalMap(resolution_m, settings.local_map_scans, settings.field_sigma_m)
+    local_map = LocalMap(
+        resolution_m, settings.local_map_scans, settings.field_sigma_m, settings.carve_margin_m
+    )
     tracker = Tracker(local_map, start, np.zeros(3), np.zeros(3))
     poses, cov = np.zeros((n, 3)), np.zeros((n, 3, 3))
     ok, degenerate = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)

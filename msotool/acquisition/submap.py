@@ -74,11 +74,26 @@ class PointIndex:
 
 
 @dataclass(frozen=True)
+class Beams:
+    """A scan's beams as seen from its sensor: what free space it saw (for carving the local map)."""
+
+    origin: np.ndarray  # [3] the sensor's pose in the frame of the scan's points
+    angle_min: float
+    angle_increment: float
+    ranges: np.ndarray  # float64 [beams], NaN where the beam returned nothing usable
+
+    def moved(self, pose: np.ndarray) -> Beams:
+        return Beams(se2.compose(pose, self.origin), self.angle_min, self.angle_increment, self.ranges)
+
+
+@dataclass(frozen=True)
 class ScanPoints:
-    """One scan's returns in the base frame, with unit surface normals (NaN where none could be fit)."""
+    """One scan's returns in the base frame, with unit surface normals (NaN where none could be fit),
+    and its beams where it carves free space."""
 
     xy: np.ndarray  # [N, 2]
     normals: np.ndarray  # [N, 2]
+    beams: Beams | None = None
 
     def __len__(self) -> int:
         return int(self.xy.shape[0])
@@ -86,15 +101,24 @@ class ScanPoints:
     def moved(self, pose: np.ndarray) -> ScanPoints:
         c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
         rot = np.array([[c, -s], [s, c]])
-        return ScanPoints(se2.transform_points(pose, self.xy), self.normals @ rot.T)
+        beams = None if self.beams is None else self.beams.moved(pose)
+        return ScanPoints(se2.transform_points(pose, self.xy), self.normals @ rot.T, beams)
+
+    def kept(self, keep: np.ndarray) -> ScanPoints:
+        return ScanPoints(self.xy[keep], self.normals[keep], self.beams)
 
 
 class LocalMap:
-    """The points of the last ``max_scans`` scans added, in the odometry frame."""
+    """The points of the last ``max_scans`` scans added, in the odometry frame; with ``carve_margin_m``,
+    each scan added removes the points its beams passed clearly through (see :func:`carved`)."""
 
-    def __init__(self, resolution_m: float, max_scans: int, field_sigma_m: float) -> None:
+    def __init__(
+        self, resolution_m: float, max_scans: int, field_sigma_m: float, carve_margin_m: float | None = None
+    ) -> None:
         self.resolution_m = resolution_m
         self.field_sigma_m = field_sigma_m
+        self.carve_margin_m = carve_margin_m
+        self.carved = 0  # points removed so far
         self._scans: deque[ScanPoints] = deque(maxlen=max_scans)
         self._field: LikelihoodField | None = None
         self._tree: tuple[PointIndex, np.ndarray, np.ndarray] | None = None
@@ -107,11 +131,24 @@ class LocalMap:
     def add(self, points_world: ScanPoints) -> None:
         if len(self._scans) == self._scans.maxlen:  # the oldest scan leaves
             self._len -= len(self._scans[0])
+        if self.carve_margin_m is not None and points_world.beams is not None:
+            self._carve(points_world.beams, self.carve_margin_m)
         self._scans.append(points_world)
         self._len += len(points_world)
         self._field = None
         self._tree = None
         self._points = None
+
+    def _carve(self, beams: Beams, margin_m: float) -> None:
+        """Remove the points the beams passed clearly through: a moving object (a person, another robot)
+        leaves no trail of its past positions for the next scans to lock onto."""
+        for i, s in enumerate(self._scans):
+            gone = carved(s.xy, s.normals, beams, margin_m)
+            n = int(gone.sum())
+            if n:
+                self._scans[i] = s.kept(~gone)
+                self._len -= n
+                self.carved += n
 
     def points(self) -> tuple[np.ndarray, np.ndarray]:
         """The scans' points and normals, concatenated (once for the field and the tree)."""
@@ -153,6 +190,42 @@ def _likelihood_field(xy: np.ndarray, res: float, sigma_m: float) -> LikelihoodF
     return LikelihoodField(values, origin, res)
 
 
+GRAZING_COS = 0.2  # a beam meets a surface no more obliquely than this in the carving margin (78°)
+
+
+def carved(xy: np.ndarray, normals: np.ndarray, beams: Beams, margin_m: float) -> np.ndarray:
+    """bool [N]: which points the beams passed clearly through (free-space carving).
+
+    A point is carved where both beams bracketing its bearing returned farther than the point by more than
+    a margin: ``margin_m`` (the pose's and the voxel's error) plus a beam spacing at the point's range,
+    divided by the cosine of the beam's incidence on the point's surface (a wall seen at a grazing angle
+    moves far along the beam for a small error of the pose). Points outside the field of view, or whose
+    beams returned nothing usable (glass, a black surface, out of range), are kept.
+    """
+    n = len(beams.ranges)
+    gone = np.zeros(len(xy), dtype=bool)
+    if not len(xy) or n < 2:
+        return gone
+    o = beams.origin
+    dx, dy = xy[:, 0] - o[0], xy[:, 1] - o[1]
+    rho = np.hypot(dx, dy)
+    inc = abs(beams.angle_increment)
+    turn = math.copysign(1.0, beams.angle_increment)  # beams ordered clockwise count the other way
+    u = (turn * (np.arctan2(dy, dx) - o[2] - beams.angle_min)) % (2 * math.pi) / max(inc, 1e-12)
+    k0 = np.floor(u).astype(np.int64)
+    full = n * inc >= 2 * math.pi - 0.5 * inc  # a 360° scan: the last beam brackets with the first
+    k1 = (k0 + 1) % n if full else k0 + 1
+    inside = (k0 < n) & (k1 < n) & (rho > 1e-6)
+    k0, k1 = np.where(inside, k0, 0), np.where(inside, k1, 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.abs(normals[:, 0] * dx + normals[:, 1] * dy) / rho
+        cos = np.where(np.isfinite(cos), cos, 1.0)  # no surface fitted (an object's edge, a leg): as seen
+        margin = (margin_m + rho * inc) / np.maximum(cos, GRAZING_COS)
+        beyond = np.minimum(beams.ranges[k0], beams.ranges[k1])  # NaN where either beam is
+        gone = inside & (beyond > rho + margin)
+    return gone
+
+
 def scan_points(
     ranges_m: np.ndarray,
     angles_rad: np.ndarray,
@@ -170,13 +243,15 @@ def scan_points(
     a = angles_rad + offset[2]
     xy = np.column_stack([offset[0] + r * np.cos(a), offset[1] + r * np.sin(a)])
     normals = _beam_normals(xy, ok, r)
+    beams = Beams(np.asarray(offset, dtype=np.float64), float(angles_rad[0]) if len(angles_rad) else 0.0,
+                  float(angles_rad[1] - angles_rad[0]) if len(angles_rad) > 1 else 0.0, np.where(ok, r, np.nan))
     xy, normals = xy[ok], normals[ok]
     if len(xy) == 0:
-        return ScanPoints(xy, normals)
+        return ScanPoints(xy, normals, beams)
     # one point per voxel: near walls are sampled densely by the beams, far ones sparsely; without
     # thinning the near ones would dominate every match
     first = one_per_voxel(xy, voxel_m)
-    return ScanPoints(xy[first], normals[first])
+    return ScanPoints(xy[first], normals[first], beams)
 
 
 def one_per_voxel(xy: np.ndarray, voxel_m: float) -> np.ndarray:
