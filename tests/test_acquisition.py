@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from acquisition_helpers import MOUNT, drive, raycast, synthetic_robot, wheel_odometry
+from acquisition_helpers import MOUNT, ROOM, drive, raycast, synthetic_robot, wheel_odometry
 
 from msotool.acquisition import Acquired, acquire, monotonic_indices
 from msotool.acquisition.correlative import BLOCK, PRIOR_WIDTH, SearchWindow, search, yaw_step
@@ -39,7 +39,7 @@ from msotool.acquisition.laser_odometry import (
 )
 from msotool.acquisition.mapping import LogOddsMap, crop_grid
 from msotool.acquisition.mount import sensor_offset
-from msotool.acquisition.submap import LocalMap, ScanPoints, scan_points
+from msotool.acquisition.submap import LocalMap, ScanPoints, carved, scan_points
 from msotool.acquisition.wheels import (
     NOISE_FLOOR,
     calibrate_odometry,
@@ -227,6 +227,60 @@ def test_local_map_keeps_the_last_scans_and_its_field_peaks_on_them() -> None:
     assert on.min() > 0.8  # every map point is on a peak
     off = field.values[field.cells(np.array([[6.0, 5.0], [4.0, 3.0]]))]  # the open room
     assert off.max() < 0.05
+
+
+def _box(x: float, y: float, half: float = 0.15) -> np.ndarray:
+    """A square object (another robot, a person) centred at (x, y), as four segments."""
+    a, b, c, d = (x - half, y - half), (x + half, y - half), (x + half, y + half), (x - half, y + half)
+    return np.array([[*a, *b], [*b, *c], [*c, *d], [*d, *a]], dtype=np.float64)
+
+
+def _on(xy: np.ndarray, segments: np.ndarray, tol: float = 0.03) -> np.ndarray:
+    """bool [N]: which points lie within ``tol`` of one of the segments."""
+    p1, e = segments[:, :2], segments[:, 2:] - segments[:, :2]
+    t = np.clip(((xy[:, None, :] - p1) * e).sum(-1) / (e * e).sum(-1), 0.0, 1.0)
+    return (np.linalg.norm(xy[:, None, :] - (p1 + t[..., None] * e), axis=-1) < tol).any(axis=1)
+
+
+def test_free_space_carving_removes_a_moving_objects_trail_and_keeps_the_walls() -> None:
+    """Another robot crosses 1.5 m in front of a robot driving through the room: without carving, its
+    past positions stay in the local map as a trail of points (what the next scans lock onto); with
+    carving, a newer beam that passed through where it was removes them, and every wall point stays."""
+    poses = [np.array([4.5 + 0.1 * k, 4.5, 0.0]) for k in range(20)]
+    boxes = [_box(6.5 + 0.1 * k, 3.0 + 0.15 * k) for k in range(20)]  # the other robot, 0.9 m/s
+
+    def local_map(margin: float | None) -> LocalMap:
+        lm = LocalMap(0.05, 30, 0.1, margin)
+        for p, box in zip(poses, boxes, strict=True):
+            lm.add(_points(p, np.vstack([ROOM, box])).moved(p))
+        return lm
+
+    kept, carving = local_map(None), local_map(ST.carve_margin_m)
+    # where it was more than 0.6 m ago (nearer, its new place hides the wall behind its old one from the
+    # beams, so the margin keeps those points: a short trail, not a long one)
+    trail = np.vstack(boxes[:-4])
+    assert _on(kept.points()[0], trail).sum() > 50  # the old code's local map holds the trail
+    xy = carving.points()[0]
+    assert _on(xy, trail).sum() == 0
+    assert _on(xy, np.vstack(boxes[-1:])).sum() > 5  # where it is now stays: it is there
+    walls = _on(kept.points()[0], ROOM)
+    assert _on(xy, ROOM).sum() == walls.sum() and carving.carved == len(kept) - len(carving)
+
+
+def test_carving_keeps_a_wall_seen_at_a_grazing_angle_from_a_slightly_wrong_pose() -> None:
+    """A corridor wall seen nearly along the beams, from a pose 3 cm and 0.5° off the one its points
+    were placed from (a match's error): the beams return beyond the points along the wall, but within
+    the grazing margin, so no wall point is carved; what stood in the corridor's middle is."""
+    corridor = np.vstack([CORRIDOR, [[6.0, -1.0, 6.0, 1.0]]])  # it ends 6 m ahead
+    a = np.zeros(3)
+    wall = _points(a, corridor).moved(a)
+    b = np.array([0.5, 0.03, 0.009])
+    beams = _points(b, corridor).moved(b + np.array([0.0, 0.03, 0.0])).beams
+    assert beams is not None
+    assert not carved(wall.xy, wall.normals, beams, ST.carve_margin_m).any()
+    ghost = np.array([[2.0, 0.0], [3.0, 0.1], [3.0, -0.2]])  # a person's legs, seen before
+    normals = np.array([[-1.0, 0.0], [-1.0, 0.0], [np.nan, np.nan]])
+    assert carved(ghost, normals, beams, ST.carve_margin_m).all()
 
 
 def test_icp_recovers_a_known_motion_with_the_mount_offset() -> None:

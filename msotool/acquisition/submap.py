@@ -190,7 +190,7 @@ def _likelihood_field(xy: np.ndarray, res: float, sigma_m: float) -> LikelihoodF
     return LikelihoodField(values, origin, res)
 
 
-GRAZING_COS = 0.2  # a beam meets a surface no more obliquely than this in the carving margin (78°)
+GRAZING_COS = 0.2  # a beam meeting a surface more obliquely than this (78°) carves none of it
 
 
 def carved(xy: np.ndarray, normals: np.ndarray, beams: Beams, margin_m: float) -> np.ndarray:
@@ -199,8 +199,10 @@ def carved(xy: np.ndarray, normals: np.ndarray, beams: Beams, margin_m: float) -
     A point is carved where both beams bracketing its bearing returned farther than the point by more than
     a margin: ``margin_m`` (the pose's and the voxel's error) plus a beam spacing at the point's range,
     divided by the cosine of the beam's incidence on the point's surface (a wall seen at a grazing angle
-    moves far along the beam for a small error of the pose). Points outside the field of view, or whose
-    beams returned nothing usable (glass, a black surface, out of range), are kept.
+    moves far along the beam for a small error of the pose; a point without a normal is taken as seen at
+    the most grazing angle carved). Points outside the field of view, on a surface
+    the beam runs nearly along (a wall seen edge-on), or whose beams returned nothing usable (glass, a
+    black surface, out of range) are kept.
     """
     n = len(beams.ranges)
     gone = np.zeros(len(xy), dtype=bool)
@@ -219,10 +221,11 @@ def carved(xy: np.ndarray, normals: np.ndarray, beams: Beams, margin_m: float) -
     k0, k1 = np.where(inside, k0, 0), np.where(inside, k1, 0)
     with np.errstate(invalid="ignore", divide="ignore"):
         cos = np.abs(normals[:, 0] * dx + normals[:, 1] * dy) / rho
-        cos = np.where(np.isfinite(cos), cos, 1.0)  # no surface fitted (an object's edge, a leg): as seen
+        # no surface fitted (an object's edge, a wall seen obliquely): the widest margin
+        cos = np.where(np.isfinite(cos), cos, GRAZING_COS)
         margin = (margin_m + rho * inc) / np.maximum(cos, GRAZING_COS)
         beyond = np.minimum(beams.ranges[k0], beams.ranges[k1])  # NaN where either beam is
-        gone = inside & (beyond > rho + margin)
+        gone = inside & (cos >= GRAZING_COS) & (beyond > rho + margin)
     return gone
 
 
