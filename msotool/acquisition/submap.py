@@ -129,10 +129,10 @@ class LocalMap:
         return self._len
 
     def add(self, points_world: ScanPoints) -> None:
-        if len(self._scans) == self._scans.maxlen:  # the oldest scan leaves
-            self._len -= len(self._scans[0])
         if self.carve_margin_m is not None and points_world.beams is not None:
             self._carve(points_world.beams, self.carve_margin_m)
+        if len(self._scans) == self._scans.maxlen:  # the oldest scan leaves
+            self._len -= len(self._scans[0])
         self._scans.append(points_world)
         self._len += len(points_world)
         self._field = None
@@ -142,13 +142,20 @@ class LocalMap:
     def _carve(self, beams: Beams, margin_m: float) -> None:
         """Remove the points the beams passed clearly through: a moving object (a person, another robot)
         leaves no trail of its past positions for the next scans to lock onto."""
-        for i, s in enumerate(self._scans):
-            gone = carved(s.xy, s.normals, beams, margin_m)
-            n = int(gone.sum())
-            if n:
-                self._scans[i] = s.kept(~gone)
-                self._len -= n
-                self.carved += n
+        if not self._scans:
+            return
+        xy, normals = self.points()  # concatenated already for the last match's field and tree
+        gone = carved(xy, normals, beams, margin_m)
+        if not gone.any():
+            return
+        ends = np.cumsum([len(s) for s in self._scans])
+        for i, part in enumerate(np.split(gone, ends[:-1])):
+            if part.any():
+                self._scans[i] = self._scans[i].kept(~part)
+        n = int(gone.sum())
+        self._len -= n
+        self.carved += n
+        self._points = None
 
     def points(self) -> tuple[np.ndarray, np.ndarray]:
         """The scans' points and normals, concatenated (once for the field and the tree)."""
