@@ -68,8 +68,10 @@ def test_turtlebot4_fused_path_and_straight_walls() -> None:
     assert len(a.windows) >= 40
     # the rplidar is mounted a quarter turn round: matched and mapped in the base frame regardless
     assert "no static transform" not in " ".join(a.warnings)
-    # its driver stamps a scan ~0.1 s after the odometry saw the robot there (at the scan's end)
-    assert any(w.startswith("scan stamps 1") and "ms late" in w for w in a.warnings)
+    # its driver stamps a scan ~0.1 s after the odometry saw the robot there (at the scan's end); the
+    # estimate moves by a 10 ms step with the matches (100 ms before the local map was carved, 90 after)
+    late = [int(w.split()[2]) for w in a.warnings if w.startswith("scan stamps ") and "ms late" in w]
+    assert len(late) == 1 and 80 <= late[0] <= 150
     # the laser's track is right at a second's resolution: its excess path is per-scan jitter
     every = np.arange(0, len(a.laser), 8)
     at_scans = np.searchsorted(a.odom.stamps, a.laser.stamps[every])

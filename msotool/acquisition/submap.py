@@ -253,8 +253,9 @@ def scan_points(
     a = angles_rad + offset[2]
     xy = np.column_stack([offset[0] + r * np.cos(a), offset[1] + r * np.sin(a)])
     normals = _beam_normals(xy, ok, r)
-    beams = Beams(np.asarray(offset, dtype=np.float64), float(angles_rad[0]) if len(angles_rad) else 0.0,
-                  float(angles_rad[1] - angles_rad[0]) if len(angles_rad) > 1 else 0.0, np.where(ok, r, np.nan))
+    step = float(angles_rad[1] - angles_rad[0]) if len(angles_rad) > 1 else 0.0
+    first_angle = float(angles_rad[0]) if len(angles_rad) else 0.0
+    beams = Beams(np.asarray(offset, dtype=np.float64), first_angle, step, np.where(ok, r, np.nan))
     xy, normals = xy[ok], normals[ok]
     if len(xy) == 0:
         return ScanPoints(xy, normals, beams)
