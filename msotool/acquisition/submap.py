@@ -199,18 +199,23 @@ def _likelihood_field(xy: np.ndarray, res: float, sigma_m: float) -> LikelihoodF
 
 
 GRAZING_COS = 0.2  # a beam meeting a surface more obliquely than this (78°) carves none of it
+# a point is carved only where the beams this far either side of its bracketing pair saw past it too: a
+# scan matched a fraction of a degree off would otherwise carve the edges of door frames and corners, the
+# points that hold the yaw (on the MIT CSAIL split, one robot's map turned 0.7° more and the merged map's
+# StS fell 0.686 -> 0.595 with the bracketing pair alone; with one beam either side, 0.636)
+CARVE_SPREAD = 1
 
 
 def carved(xy: np.ndarray, normals: np.ndarray, beams: Beams, margin_m: float) -> np.ndarray:
     """bool [N]: which points the beams passed clearly through (free-space carving).
 
-    A point is carved where both beams bracketing its bearing returned farther than the point by more than
-    a margin: ``margin_m`` (the pose's and the voxel's error) plus a beam spacing at the point's range,
-    divided by the cosine of the beam's incidence on the point's surface (a wall seen at a grazing angle
-    moves far along the beam for a small error of the pose; a point without a normal is taken as seen at
-    the most grazing angle carved). Points outside the field of view, on a surface
-    the beam runs nearly along (a wall seen edge-on), or whose beams returned nothing usable (glass, a
-    black surface, out of range) are kept.
+    A point is carved where both beams bracketing its bearing (and ``CARVE_SPREAD`` beams beside them)
+    returned farther than the point by more than a margin: ``margin_m`` (the pose's and the voxel's error)
+    plus a beam spacing at the point's range, divided by the cosine of the beam's incidence on the point's
+    surface (a wall seen at a grazing angle moves far along the beam for a small error of the pose; a
+    point without a normal is taken as seen at the most grazing angle carved). Points outside the field of
+    view, on a surface the beam runs nearly along (a wall seen edge-on), or whose beams returned nothing
+    usable (glass, a black surface, out of range) are kept.
     """
     n = len(beams.ranges)
     gone = np.zeros(len(xy), dtype=bool)
@@ -233,6 +238,10 @@ def carved(xy: np.ndarray, normals: np.ndarray, beams: Beams, margin_m: float) -
         cos = np.where(np.isfinite(cos), cos, GRAZING_COS)
         margin = (margin_m + rho * inc) / np.maximum(cos, GRAZING_COS)
         beyond = np.minimum(beams.ranges[k0], beams.ranges[k1])  # NaN where either beam is
+        for d in range(1, CARVE_SPREAD + 1):  # and the beams beside them: the match's yaw is not exact
+            a0 = (k0 - d) % n if full else np.clip(k0 - d, 0, n - 1)
+            a1 = (k1 + d) % n if full else np.clip(k1 + d, 0, n - 1)
+            beyond = np.minimum(beyond, np.minimum(beams.ranges[a0], beams.ranges[a1]))
         gone = inside & (cos >= GRAZING_COS) & (beyond > rho + margin)
     return gone
 
