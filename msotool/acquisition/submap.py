@@ -199,17 +199,19 @@ def _likelihood_field(xy: np.ndarray, res: float, sigma_m: float) -> LikelihoodF
 
 
 GRAZING_COS = 0.2  # a beam meeting a surface more obliquely than this (78°) carves none of it
-# a point is carved only where the beams this far either side of its bracketing pair saw past it too: a
-# scan matched a fraction of a degree off would otherwise carve the edges of door frames and corners, the
-# points that hold the yaw (on the MIT CSAIL split, one robot's map turned 0.7° more and the merged map's
-# StS fell 0.686 -> 0.595 with the bracketing pair alone; with one beam either side, 0.636)
-CARVE_SPREAD = 1
+# a point is carved only where the beams within this angle either side of its bracketing pair saw past it
+# too: a scan matched a fraction of a degree off would otherwise carve the edges of door frames and
+# corners, the points that hold the yaw (on the MIT CSAIL split, whose SICK beams are 0.5° apart, one
+# robot's map turned 0.7° more and the merged map's StS fell 0.686 -> 0.595 with the pair alone; 0.636 with
+# the beam beside each). An angle, not a beam count: an LDS-01's beams are 1° apart, and one beam beside
+# each would widen the tolerance to 2°, which keeps a moving robot's trail (building7's tb3_1, 0.55 m)
+CARVE_YAW_RAD = math.radians(0.5)
 
 
 def carved(xy: np.ndarray, normals: np.ndarray, beams: Beams, margin_m: float) -> np.ndarray:
     """bool [N]: which points the beams passed clearly through (free-space carving).
 
-    A point is carved where both beams bracketing its bearing (and ``CARVE_SPREAD`` beams beside them)
+    A point is carved where both beams bracketing its bearing (and those within ``CARVE_YAW_RAD`` beside them)
     returned farther than the point by more than a margin: ``margin_m`` (the pose's and the voxel's error)
     plus a beam spacing at the point's range, divided by the cosine of the beam's incidence on the point's
     surface (a wall seen at a grazing angle moves far along the beam for a small error of the pose; a
@@ -238,7 +240,9 @@ def carved(xy: np.ndarray, normals: np.ndarray, beams: Beams, margin_m: float) -
         cos = np.where(np.isfinite(cos), cos, GRAZING_COS)
         margin = (margin_m + rho * inc) / np.maximum(cos, GRAZING_COS)
         beyond = np.minimum(beams.ranges[k0], beams.ranges[k1])  # NaN where either beam is
-        for d in range(1, CARVE_SPREAD + 1):  # and the beams beside them: the match's yaw is not exact
+        for d in range(
+            1, int(CARVE_YAW_RAD / inc + 1e-6) + 1
+        ):  # and beside them: the match's yaw is not exact
             a0 = (k0 - d) % n if full else np.clip(k0 - d, 0, n - 1)
             a1 = (k1 + d) % n if full else np.clip(k1 + d, 0, n - 1)
             beyond = np.minimum(beyond, np.minimum(beams.ranges[a0], beams.ranges[a1]))
