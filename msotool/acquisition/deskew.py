@@ -18,11 +18,10 @@ import numpy as np
 
 from .. import se2
 
-MIN_SWEEP_TURN_RAD = math.radians(0.5)  # a change of warp less than this says nothing about the direction
-DIRECTION_PAIRS = 30  # scan pairs compared, the fastest-turning ones
-DIRECTION_SIGNIFICANCE = (
-    0.01  # a direction is taken where chance would split the pairs so unevenly less often
-)
+MIN_WARP_CHANGE_RAD = math.radians(0.5)  # a change of warp less than this says nothing about the direction
+DIRECTION_PAIRS = 30  # scan pairs compared, those whose warp changes most
+# a direction is taken where chance would split the pairs so unevenly less often than this
+DIRECTION_SIGNIFICANCE = 0.01
 
 
 @dataclass(frozen=True)

@@ -490,12 +490,13 @@ def sweep_direction(
     velocity: np.ndarray,
 ) -> int:
     """The order in time of the scans' beams, relative to ``time_increment``'s sign (+1 as recorded, -1
-    reversed), from the fastest-turning pairs of consecutive scans (``velocity`` [len(order), 3]: over
-    each sweep): each pair is matched deskewed both ways, and the way that fits better wins where the
-    pairs agree beyond chance; 0 where they do not."""
-    turns = deskew.warp_changes(velocity, abs(scans.time_increment_s) * scans.ranges.shape[1])
-    turning = np.flatnonzero(turns >= deskew.MIN_SWEEP_TURN_RAD) + 1
-    pairs = np.sort(turning[np.argsort(-turns[turning - 1], kind="stable")[: deskew.DIRECTION_PAIRS]])
+    reversed), from the pairs of consecutive scans whose turn rate changes most (``velocity``
+    [len(order), 3]: over each sweep; see :func:`deskew.warp_changes`): each pair is matched deskewed
+    both ways, and the way that fits better wins where the pairs agree beyond chance; 0 where they do
+    not."""
+    change = deskew.warp_changes(velocity, abs(scans.time_increment_s) * scans.ranges.shape[1])
+    telling = np.flatnonzero(change >= deskew.MIN_WARP_CHANGE_RAD) + 1  # the second scan of each pair
+    pairs = np.sort(telling[np.argsort(-change[telling - 1], kind="stable")[: deskew.DIRECTION_PAIRS]])
     scores = np.zeros((len(pairs), 2))
     for k, j in enumerate(pairs):
         for d, direction in enumerate((1, -1)):
