@@ -197,7 +197,8 @@ def print_thresholds(outcomes: list[tuple[float, bool, bool]]) -> None:
 def simulate(world: str, seed: int, tmp: Path) -> Path:
     d = tmp / f"{world}-seed{seed}"
     if not (d / "simulation.yaml").exists():  # written last: a folder without it was cut short
-        cmd = [sys.executable, "-m", "msotool", "simulate", world, "--seed", str(seed), "-o", str(d), "--force"]
+        cmd = [sys.executable, "-m", "msotool", "simulate", world, "--seed", str(seed), "-o", str(d)]
+        cmd.append("--force")
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     return d
 
