@@ -40,13 +40,14 @@ def beam_times(beams: int, time_increment_s: float, direction: int) -> np.ndarra
 
 
 def deskew(xy: np.ndarray, times_s: np.ndarray, velocity: np.ndarray) -> np.ndarray:
-    """Points [B, 2] (base frame, one per beam) moved to the base's pose at the sweep's middle, the base
-    moving at ``velocity`` (vx, vy m/s, w rad/s in its own frame): each point goes through the motion
-    from the middle to its own beam's time."""
-    th = velocity[2] * times_s
+    """Points [..., B, 2] (base frame, one per beam) moved to the base's pose at the sweep's middle, the
+    base moving at ``velocity`` [..., 3] (vx, vy m/s, w rad/s in its own frame; one per scan): each point
+    goes through the motion from the middle to its own beam's time."""
+    v = np.asarray(velocity)[..., None, :]
+    th = v[..., 2] * times_s
     c, s = np.cos(th), np.sin(th)
-    x, y = xy[:, 0], xy[:, 1]
-    return np.column_stack([c * x - s * y + velocity[0] * times_s, s * x + c * y + velocity[1] * times_s])
+    x, y = xy[..., 0], xy[..., 1]
+    return np.stack([c * x - s * y + v[..., 0] * times_s, s * x + c * y + v[..., 1] * times_s], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -68,20 +69,17 @@ class Deskewing:
         [n, B] each. A beam without a return keeps its range and turns with the base."""
         r = np.asarray(ranges, dtype=np.float64)
         v = self.velocities[first : first + len(r)]
-        tau = self.beam_times_s[None, :]
         finite = np.isfinite(r)
         rr = np.where(finite, r, 0.0)
         c, s = math.cos(mount[2]), math.sin(mount[2])
         ex, ey = rr * np.cos(angles), rr * np.sin(angles)  # the returns in the lidar's frame, then the base's
-        bx, by = mount[0] + c * ex - s * ey, mount[1] + s * ex + c * ey
-        th = v[:, 2:3] * tau
-        ct, st = np.cos(th), np.sin(th)
-        mx = ct * bx - st * by + v[:, 0:1] * tau - mount[0]
-        my = st * bx + ct * by + v[:, 1:2] * tau - mount[1]
+        base = np.stack([mount[0] + c * ex - s * ey, mount[1] + s * ex + c * ey], axis=-1)
+        moved = deskew(base, self.beam_times_s, v)
+        mx, my = moved[..., 0] - mount[0], moved[..., 1] - mount[1]
         lx, ly = c * mx + s * my, -s * mx + c * my  # back in the lidar's frame at the sweep's middle
         seen = angles[None, :] + se2.wrap(np.arctan2(ly, lx) - angles[None, :])
         out_r = np.where(finite, np.hypot(lx, ly), r).astype(np.asarray(ranges).dtype)
-        return out_r, np.where(finite, seen, angles[None, :] + th)
+        return out_r, np.where(finite, seen, angles[None, :] + v[:, 2:3] * self.beam_times_s[None, :])
 
 
 def sweep_velocities(

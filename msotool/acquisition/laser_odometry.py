@@ -498,9 +498,9 @@ def sweep_direction(
     telling = np.flatnonzero(change >= deskew.MIN_WARP_CHANGE_RAD) + 1  # the second scan of each pair
     pairs = np.sort(telling[np.argsort(-change[telling - 1], kind="stable")[: deskew.DIRECTION_PAIRS]])
     scores = np.zeros((len(pairs), 2))
+    both = [deskew.beam_times(scans.ranges.shape[1], scans.time_increment_s, d) for d in (1, -1)]
     for k, j in enumerate(pairs):
-        for d, direction in enumerate((1, -1)):
-            times = deskew.beam_times(scans.ranges.shape[1], scans.time_increment_s, direction)
+        for d, times in enumerate(both):
             scores[k, d] = _pair_score(
                 scans,
                 order[j - 1 : j + 1],

@@ -240,9 +240,8 @@ def carved(xy: np.ndarray, normals: np.ndarray, beams: Beams, margin_m: float) -
         cos = np.where(np.isfinite(cos), cos, GRAZING_COS)
         margin = (margin_m + rho * inc) / np.maximum(cos, GRAZING_COS)
         beyond = np.minimum(beams.ranges[k0], beams.ranges[k1])  # NaN where either beam is
-        for d in range(
-            1, int(CARVE_YAW_RAD / inc + 1e-6) + 1
-        ):  # and beside them: the match's yaw is not exact
+        beside = int(CARVE_YAW_RAD / inc + 1e-6)  # and those beside them: the match's yaw is not exact
+        for d in range(1, beside + 1):
             a0 = (k0 - d) % n if full else np.clip(k0 - d, 0, n - 1)
             a1 = (k1 + d) % n if full else np.clip(k1 + d, 0, n - 1)
             beyond = np.minimum(beyond, np.minimum(beams.ranges[a0], beams.ranges[a1]))

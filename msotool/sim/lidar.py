@@ -142,10 +142,10 @@ def cast_rays(
     """True distance (m) along each unit direction [B, 2] from ``origin_xy`` (one [2], or each beam's own
     [B, 2]: a sweep taken while moving) to the first box or disc; inf if none within ``range_max_m``.
     Boxes [K, 4] are axis-aligned (x0, y0, x1, y1); discs [D, 2] have radii [D]."""
-    ox, oy, reach = _origins(origin_xy, range_max_m)
+    ox, oy, centre, reach = _origins(origin_xy, range_max_m)
     out = np.full(directions.shape[0], np.inf)
     # only boxes within range can be hit: cheap culling keeps the [beams x boxes] arrays small
-    near = _near(boxes, float(np.mean(ox)), float(np.mean(oy)), reach)
+    near = _near(boxes, *centre, reach)
     ux = directions[:, 0:1]
     uy = directions[:, 1:2]
     if near.shape[0]:
@@ -165,14 +165,17 @@ def cast_rays(
     return out
 
 
-def _origins(origin_xy: np.ndarray, range_m: float) -> tuple[float | np.ndarray, float | np.ndarray, float]:
-    """(x, y) of one origin as floats, or of each beam's as columns [B, 1]; and the reach from their mean
-    that holds every beam's range."""
+def _origins(
+    origin_xy: np.ndarray, range_m: float
+) -> tuple[float | np.ndarray, float | np.ndarray, tuple[float, float], float]:
+    """(x, y) of one origin as floats, or of each beam's as columns [B, 1]; their centre, and the reach from
+    it that holds every beam's range (for culling)."""
     o = np.asarray(origin_xy, dtype=np.float64)
     if o.ndim == 1:
-        return float(o[0]), float(o[1]), range_m
-    spread = float(np.hypot(*(o - o.mean(axis=0)).T).max()) if len(o) else 0.0
-    return o[:, 0:1], o[:, 1:2], range_m + spread
+        return float(o[0]), float(o[1]), (float(o[0]), float(o[1])), range_m
+    mid = o.mean(axis=0) if len(o) else np.zeros(2)
+    spread = float(np.hypot(*(o - mid).T).max()) if len(o) else 0.0
+    return o[:, 0:1], o[:, 1:2], (float(mid[0]), float(mid[1])), range_m + spread
 
 
 def cast_glass(
@@ -181,9 +184,9 @@ def cast_glass(
     """(distance to the first glass pane along each beam, whether the pane returns the beam): a pane
     reflects a lidar beam back only near normal incidence; otherwise the beam passes (or goes nowhere).
     ``origin_xy`` as :func:`cast_rays`'s."""
-    ox, oy, reach = _origins(origin_xy, range_max_m)
+    ox, oy, centre, reach = _origins(origin_xy, range_max_m)
     b = directions.shape[0]
-    near = _near(glass, float(np.mean(ox)), float(np.mean(oy)), reach)
+    near = _near(glass, *centre, reach)
     if near.shape[0] == 0:
         return np.full(b, np.inf), np.zeros(b, dtype=bool)
     ux, uy = directions[:, 0:1], directions[:, 1:2]
