@@ -82,9 +82,11 @@ class Beams:
     angle_min: float
     angle_increment: float
     ranges: np.ndarray  # float64 [beams], NaN where the beam returned nothing usable
+    beside: int = 0  # the beams either side of a bracketing pair that must see past a point too
 
     def moved(self, pose: np.ndarray) -> Beams:
-        return Beams(se2.compose(pose, self.origin), self.angle_min, self.angle_increment, self.ranges)
+        origin = se2.compose(pose, self.origin)
+        return Beams(origin, self.angle_min, self.angle_increment, self.ranges, self.beside)
 
 
 @dataclass(frozen=True)
@@ -211,7 +213,7 @@ CARVE_YAW_RAD = math.radians(0.5)
 def carved(xy: np.ndarray, normals: np.ndarray, beams: Beams, margin_m: float) -> np.ndarray:
     """bool [N]: which points the beams passed clearly through (free-space carving).
 
-    A point is carved where both beams bracketing its bearing (and those within ``CARVE_YAW_RAD`` beside them)
+    A point is carved where both beams bracketing its bearing (and ``beams.beside`` beside them each)
     returned farther than the point by more than a margin: ``margin_m`` (the pose's and the voxel's error)
     plus a beam spacing at the point's range, divided by the cosine of the beam's incidence on the point's
     surface (a wall seen at a grazing angle moves far along the beam for a small error of the pose; a
@@ -240,8 +242,7 @@ def carved(xy: np.ndarray, normals: np.ndarray, beams: Beams, margin_m: float) -
         cos = np.where(np.isfinite(cos), cos, GRAZING_COS)
         margin = (margin_m + rho * inc) / np.maximum(cos, GRAZING_COS)
         beyond = np.minimum(beams.ranges[k0], beams.ranges[k1])  # NaN where either beam is
-        beside = int(CARVE_YAW_RAD / inc + 1e-6)  # and those beside them: the match's yaw is not exact
-        for d in range(1, beside + 1):
+        for d in range(1, beams.beside + 1):  # and those beside them: the match's yaw is not exact
             a0 = (k0 - d) % n if full else np.clip(k0 - d, 0, n - 1)
             a1 = (k1 + d) % n if full else np.clip(k1 + d, 0, n - 1)
             beyond = np.minimum(beyond, np.minimum(beams.ranges[a0], beams.ranges[a1]))
@@ -275,7 +276,11 @@ def scan_points(
     if sweep is not None and len(angles_rad) > 1:  # the beams turned with the base over the sweep
         times, w = sweep.beam_times_s, float(sweep.velocity[2])
         first_angle, step = first_angle + w * float(times[0]), step + w * float(times[1] - times[0])
-    beams = Beams(np.asarray(offset, dtype=np.float64), first_angle, step, np.where(ok, r, np.nan))
+    # the beams beside, from the sensor's own spacing (a deskewed sweep's varies with the turn by a few %)
+    beside = (
+        int(CARVE_YAW_RAD / abs(float(angles_rad[1] - angles_rad[0])) + 1e-6) if len(angles_rad) > 1 else 0
+    )
+    beams = Beams(np.asarray(offset, dtype=np.float64), first_angle, step, np.where(ok, r, np.nan), beside)
     xy, normals = xy[ok], normals[ok]
     if len(xy) == 0:
         return ScanPoints(xy, normals, beams)
