@@ -22,6 +22,7 @@ from msotool.acquisition.ekf import (
     LaserMatches,
     Relative,
     Wheels,
+    laser_jumps,
     run_ekf,
     sane_variances,
 )
@@ -794,6 +795,54 @@ def test_ekf_follows_the_laser_through_a_wheel_slip() -> None:
     res = run_ekf(EkfSettings(), Counter(), _wheels(t, wheel, 0.01), _steps(ms, truth))
     at = np.isin(res.stamps, ms)
     assert np.abs(res.poses[at, 0] - truth[:, 0]).max() < 0.01  # wheels alone: 0.2 m off
+
+
+def test_ekf_drops_a_laser_step_that_jumps_where_the_wheels_roll_smoothly() -> None:
+    """A match locks onto a passing robot for one scan: the laser jumps 0.3 m back and carries on from
+    there; the drift-free wheels roll on at 0.2 m/s. Within the 10-sigma gate of wheels this noisy, the
+    jump is taken unless the step is judged against both sensors' own motion."""
+    t = np.arange(0.0, 10.0, 0.05)
+    truth_t = _straight(t)
+    ms = t[::4] + 0.01
+    laser = _steps(ms, _straight(ms))
+    laser.relative[25, 0] = -0.3
+    wheels = _wheels(t, truth_t, 0.2)
+    w: Counter[str] = Counter()
+    res = run_ekf(EkfSettings(), w, wheels, laser)
+    assert w["ekf: laser step jumped where the wheels ran smoothly, dropped"] == 1 and res.gated == 1
+    assert res.poses[-1, 0] == pytest.approx(truth_t[-1, 0], abs=0.01)
+    inside = np.ones(len(ms), dtype=bool)
+    at_scans = _interp3(ms, t, truth_t)
+    assert np.flatnonzero(laser_jumps(laser, at_scans, inside, 20)).tolist() == [25]
+    assert not laser_jumps(laser, at_scans, np.zeros(len(ms), dtype=bool), 20).any()  # no wheels there
+    # a scan-to-map match that jumps off and, six scans on, back: its steps between are right, so both
+    # jumps are kept (dropping the first alone would keep the way back, 0.34 m, for good)
+    laser.relative[31, 0] = 0.04 + 0.34
+    assert not laser_jumps(laser, at_scans, inside, 20).any()
+    assert np.flatnonzero(laser_jumps(laser, at_scans, inside, 5)).tolist() == [25, 31]  # too far apart
+    back = run_ekf(EkfSettings(), Counter(), wheels, laser)
+    assert back.gated == 0 and back.poses[-1, 0] == pytest.approx(truth_t[-1, 0], abs=0.01)
+
+
+def test_ekf_keeps_the_laser_where_the_wheels_stall_and_catch_up_or_slip() -> None:
+    """Bursty odometry (the MIT CSAIL log's): the wheels report nothing for three scans, then the whole
+    motion at once, while the laser glides at 1 m/s. Then a slip: the robot stands still for five scans
+    while the wheels roll on. Both times the jumps are the wheels' or the laser disagrees steadily, and
+    the EKF keeps every laser step."""
+    t = np.arange(0.0, 10.0, 0.05)
+    true_x = t - np.clip(t - 6.0, 0.0, 1.0)
+    wheel_x = np.where((t >= 2.0) & (t < 2.6), 2.0, t)  # stalled, then caught up
+    ms = t[::4] + 0.01
+    truth = np.column_stack([np.interp(ms, t, true_x), np.zeros_like(ms), np.zeros_like(ms)])
+    wheels = _wheels(t, np.column_stack([wheel_x, np.zeros_like(t), np.zeros_like(t)]), 0.5)
+    laser = _steps(ms, truth)
+    assert not laser_jumps(
+        laser, _interp3(ms, wheels.stamps, wheels.poses), np.ones(len(ms), dtype=bool), 20
+    ).any()
+    res = run_ekf(EkfSettings(), Counter(), wheels, laser)
+    at = np.isin(res.stamps, ms)
+    assert res.gated == 0
+    assert np.abs(res.poses[at, 0] - truth[:, 0]).max() < 0.01
 
 
 def test_ekf_follows_the_laser_where_the_wheels_drift() -> None:

@@ -11,10 +11,13 @@ The EKF never follows a laser that disagrees with everything else (:class:`Consi
 the Mahalanobis gate is dropped, and so is every match while the laser has disagreed with the wheels over
 the last window of scans more than their covariances allow. A laser that keeps disagreeing with itself
 consistent across several scans (the wheels slipping on a smooth floor) is taken with the prior widened.
+And a single laser step that jumps where the wheels roll smoothly on is dropped (:func:`laser_jumps`): of
+two sensors that disagree, the one whose own motion jumps is the wrong one.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import Counter, deque
 from dataclasses import dataclass, field
@@ -26,6 +29,8 @@ from ..config import EkfSettings
 
 SANE_VAR_MAX = 1e6
 GLITCH_STD = (1.0, 1.0, math.pi)  # m, m, rad: the prior's widening over an implausible wheel increment
+JUMP_MIN_M = 0.05  # a laser step's jump smaller than a map cell bends no map
+JUMP_TYPICAL = 10.0  # a jump disagrees with the wheels this many times more than the median step does
 
 
 class Layout:
@@ -176,6 +181,66 @@ class Consistency:
 SLIP_SCANS = 3  # matches in a row beyond the gate, consistent among themselves: the wheels slipped
 
 
+def _step_jerk(steps: np.ndarray, dt: np.ndarray) -> np.ndarray:
+    """How far each planar step [N, 2] departs from the mean of its neighbours' at the same speed, [N]
+    (NaN at the ends and beside a missing step): the part of a step its own sensor's motion does not
+    explain."""
+    v = steps / dt[:, None]
+    around = np.full_like(v, np.nan)
+    around[1:-1] = 0.5 * (v[:-2] + v[2:])
+    return np.asarray(np.hypot(*(v - around).T) * dt)
+
+
+def laser_jumps(
+    laser: LaserMatches, wheels_at_scans: np.ndarray, inside: np.ndarray, horizon: int
+) -> np.ndarray:
+    """Scans whose laser step (from the scan before) is the odd one out in translation, bool [M]: it
+    disagrees with the wheels' step over the same interval by far more than is usual for this robot
+    (:data:`JUMP_TYPICAL` times the median, at least :data:`JUMP_MIN_M`), the wheels ran smoothly across
+    it, and the laser did not (its step departs from its neighbours' by most of the disagreement).
+
+    A match that locks onto a passing robot for one scan jumps where the wheels roll on; a bursty
+    odometry (the MIT CSAIL log's stalls and catch-ups) jumps where the laser glides, and keeps its laser.
+    Yaw is not judged: there the wheels are at their worst, and a laser snapping back onto the walls (a
+    yaw jump the wheels do not show) is right on real logs. ``inside``: the scans within the wheels' span.
+    """
+    m = len(laser.stamps)
+    jumps = np.zeros(m, dtype=bool)
+    idx = np.arange(1, m)
+    step_ok = laser.relative_ok[1:] & (laser.keyframe[1:] == idx - 1) & inside[1:] & inside[:-1]
+    if m < 3 or not step_ok.any():
+        return jumps
+    dt = np.maximum(np.diff(laser.stamps), 1e-6)
+    lsteps = np.where(step_ok[:, None], laser.relative[1:, :2], np.nan)
+    wsteps = se2.between(wheels_at_scans[:-1], wheels_at_scans[1:])
+    e = se2.between(wsteps, np.column_stack([lsteps, laser.relative[1:, 2]]))
+    d = np.hypot(e[:, 0], e[:, 1])
+    big = d > max(JUMP_MIN_M, JUMP_TYPICAL * float(np.nanmedian(d)))
+    with np.errstate(invalid="ignore"):
+        jumps[1:] = big & (_step_jerk(wsteps[:, :2], dt) < 0.25 * d) & (_step_jerk(lsteps, dt) > 0.5 * d)
+    heading = wheels_at_scans[1:, 2]
+    away = (
+        np.column_stack([np.cos(heading), np.sin(heading)]) * e[:, :1]
+        + np.column_stack([-np.sin(heading), np.cos(heading)]) * e[:, 1:2]
+    )
+    jumps[1:] &= ~_undone(jumps[1:], away, horizon)
+    return jumps
+
+
+def _undone(jumps: np.ndarray, away: np.ndarray, horizon: int) -> np.ndarray:
+    """The jumps another jump within ``horizon`` steps undoes, or that undo one (bool [N]; ``away``: each
+    step's disagreement in the world frame, [N, 2]). A scan-to-map match errs in position against its
+    map, not in motion: where it jumps off and back, its steps between are still right, and dropping
+    one jump of the pair (or both, where the return also takes back the drift before) would keep the
+    excursion or the drift."""
+    out = np.zeros(len(jumps), dtype=bool)
+    at = np.flatnonzero(jumps)
+    for a, b in itertools.pairwise(at):
+        if b - a <= horizon and float(away[a] @ away[b]) < 0.0:
+            out[a] = out[b] = True
+    return out
+
+
 def _wheel_increment(wheels: Wheels, odom_at: np.ndarray, i: int, t: np.ndarray) -> tuple[np.ndarray, bool]:
     """The wheels' increment over event interval i-1 → i, and whether it is one a robot can make."""
     inc = se2.between(odom_at[i - 1], odom_at[i])
@@ -222,6 +287,11 @@ def run_ekf(
         slot[np.searchsorted(t, laser.stamps)] = np.arange(len(laser.stamps))
         # the scans later ones are measured against (a scan whose match failed is not one)
         anchor = np.append(laser.keyframe[1:] == np.arange(len(laser.stamps) - 1), True)
+    jumps = np.zeros(len(slot), dtype=bool)
+    if odom_at is not None and wheels is not None and laser is not None and len(laser.stamps):
+        inside = (laser.stamps >= wheels.stamps[0]) & (laser.stamps <= wheels.stamps[-1])
+        at_scans = odom_at[np.searchsorted(t, laser.stamps)]
+        jumps = laser_jumps(laser, at_scans, inside, settings.consistency_scans)
     clone_of = -1
     f = Filter()
     judge = Consistency(settings.gate_chi2, settings.consistency_scans, settings.consistency_chi2)
@@ -233,22 +303,32 @@ def run_ekf(
         j = int(slot[i])
         m = _laser_step(laser, j, clone_of) if laser is not None and j > 0 else None
         if m is not None:
-            y, _, S = f.innovation(m)
-            verdict = judge.judge(float(y @ np.linalg.solve(S, y))) if odom_at is not None else "take"
-            if verdict == "slip":
-                warnings["ekf: laser kept disagreeing with the wheels: they slipped, prior widened"] += 1
-                f.widen(np.abs(y))
-            if verdict == "drop":
-                gated += 1
-                warnings["ekf: laser match inconsistent with the wheels, dropped"] += 1
-            else:
-                f.update(m)
-                accepted += 1
+            taken = _correct(f, m, judge if odom_at is not None else None, bool(jumps[j]), warnings)
+            accepted += taken
+            gated += not taken
         if j >= 0 and anchor[j]:
             f.clone()
             clone_of = j
         out[i] = f.x[STATE.pose]
     return EkfResult(t, out, accepted, gated)
+
+
+def _correct(f: Filter, m: Relative, judge: Consistency | None, jumped: bool, warnings: Counter[str]) -> bool:
+    """Update with one laser match unless the consistency rules drop it (no judge: no wheels to judge
+    it against); whether it was taken."""
+    y, _, S = f.innovation(m)
+    verdict = judge.judge(float(y @ np.linalg.solve(S, y))) if judge is not None else "take"
+    if verdict == "drop":
+        warnings["ekf: laser match inconsistent with the wheels, dropped"] += 1
+        return False
+    if jumped:  # within the gate, but the odd one out of the two sensors' own motion
+        warnings["ekf: laser step jumped where the wheels ran smoothly, dropped"] += 1
+        return False
+    if verdict == "slip":
+        warnings["ekf: laser kept disagreeing with the wheels: they slipped, prior widened"] += 1
+        f.widen(np.abs(y))
+    f.update(m)
+    return True
 
 
 def _predict(
