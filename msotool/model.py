@@ -215,13 +215,15 @@ class RecordedMap:
 
 @dataclass(frozen=True)
 class Transform2D:
-    """A planar transform parent -> child, e.g. from /tf_static."""
+    """A planar transform parent -> child, e.g. from /tf_static. ``flipped``: the child is upside down (its
+    z axis points down), so its angle ``a`` lies at ``yaw - a`` in the parent's plane, not ``yaw + a``."""
 
     parent: str
     child: str
     x: float
     y: float
     yaw: float
+    flipped: bool = False
 
 
 @dataclass(frozen=True)

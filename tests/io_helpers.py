@@ -116,22 +116,43 @@ def odom_msg(
     return t[ODOM_T](header=_header(ts, stamp_ns, frame, ros1), child_frame_id=child, pose=pose, twist=twist)
 
 
+def transform_msg(
+    stamp_ns: int, parent: str, child: str, xyz: tuple[float, float, float], quat: tuple[float, ...], ros1: bool
+) -> Any:
+    """A geometry_msgs/TransformStamped; ``quat`` is (x, y, z, w)."""
+    ts = _ts(ros1)
+    t = ts.types
+    x, y, z = xyz
+    qx, qy, qz, qw = quat
+    return t["geometry_msgs/msg/TransformStamped"](
+        header=_header(ts, stamp_ns, parent, ros1),
+        child_frame_id=child,
+        transform=t["geometry_msgs/msg/Transform"](
+            translation=t["geometry_msgs/msg/Vector3"](x=x, y=y, z=z),
+            rotation=t["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+        ),
+    )
+
+
+def yaw_quat(yaw: float) -> tuple[float, float, float, float]:
+    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+
+
+def tf_msg(
+    stamp_ns: int, transforms: list[tuple[str, str, float, float, float]], *, ros1: bool = False, z: float = 0.0
+) -> Any:
+    """A tf2_msgs/TFMessage of planar transforms (parent, child, x, y, yaw) at height ``z``."""
+    items = [
+        transform_msg(stamp_ns, parent, child, (x, y, z), yaw_quat(yaw), ros1)
+        for parent, child, x, y, yaw in transforms
+    ]
+    return _ts(ros1).types[TF_T](transforms=items)
+
+
 def tf_static_msg(
     stamp_ns: int, transforms: list[tuple[str, str, float, float, float]], *, ros1: bool = False
 ) -> Any:
-    ts = _ts(ros1)
-    t = ts.types
-    items = [
-        t["geometry_msgs/msg/TransformStamped"](
-            header=_header(ts, stamp_ns, parent, ros1),
-            child_frame_id=child,
-            transform=t["geometry_msgs/msg/Transform"](
-                translation=t["geometry_msgs/msg/Vector3"](x=x, y=y, z=0.1), rotation=_quat(ts, yaw)
-            ),
-        )
-        for parent, child, x, y, yaw in transforms
-    ]
-    return t[TF_T](transforms=items)
+    return tf_msg(stamp_ns, transforms, ros1=ros1, z=0.1)
 
 
 def grid_msg(

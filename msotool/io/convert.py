@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from .. import se2
 from ..model import Odometry, PackedGrid, RecordedMap, Scans, Transform2D
-from .topics import GRID, ODOM, SCAN
+from .topics import GRID, GROUND_TRUTH_NAMES, LASER_ODOM_NAMES, ODOM, SCAN, TF, is_static_tf
 
 # Covariance entries kept from the 6x6 ROS row-major matrices, over (x, y, yaw) and (vx, wz).
 _POSE_IDX = np.array([0, 1, 5, 6, 7, 11, 30, 31, 35])
@@ -27,9 +27,72 @@ FAR_STAMP_S = 3600.0  # see far_from_others
 MAPS_KEPT_CELLS = 8  # a recorded map topic keeps at most this many max_cells' worth of distinct maps
 
 
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]  # (x, y, z, w), as geometry_msgs/Quaternion
+Rigid = tuple[Vec3, Quat]  # a 3-D transform: translation, rotation
+MAX_TILT_DEG = 5.0  # a lidar's plane this far from level (up or down) does not scan a plane of the floor's
+
+
 def yaw_of(q: Any) -> float:
-    """Yaw (rad) of a geometry_msgs/Quaternion."""
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    """Yaw (rad) of a geometry_msgs/Quaternion: the heading of the rotated x axis, also when upside down."""
+    return quat_yaw((q.x, q.y, q.z, q.w))
+
+
+def quat_yaw(q: Quat) -> float:
+    x, y, z, w = q
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def quat_of(q: Any) -> Quat:
+    """A geometry_msgs/Quaternion as a unit (x, y, z, w); NaN where it has no length."""
+    x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not n > 0.0:
+        return (math.nan, math.nan, math.nan, math.nan)
+    return (x / n, y / n, z / n, w / n)
+
+
+def quat_mul(a: Quat, b: Quat) -> Quat:
+    """The rotation ``a`` then ``b`` in ``a``'s frame (Hamilton product a·b)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    )
+
+
+def rotate(q: Quat, v: Vec3) -> Vec3:
+    """``v`` rotated by the unit quaternion ``q``."""
+    x, y, z, _w = quat_mul(quat_mul(q, (v[0], v[1], v[2], 0.0)), (-q[0], -q[1], -q[2], q[3]))
+    return (x, y, z)
+
+
+def compose_rigid(a: Rigid, b: Rigid) -> Rigid:
+    """a ∘ b: ``b`` (given in ``a``'s child frame) in ``a``'s parent frame."""
+    (ta, qa), (tb, qb) = a, b
+    tr = rotate(qa, tb)
+    return (ta[0] + tr[0], ta[1] + tr[1], ta[2] + tr[2]), quat_mul(qa, qb)
+
+
+def up_axis_z(q: Quat) -> float:
+    """The z component of the rotated z axis: 1 level, -1 upside down, 0 on its side."""
+    x, y, _z, _w = q
+    return 1.0 - 2.0 * (x * x + y * y)
+
+
+def planar(parent: str, child: str, rigid: Rigid) -> Transform2D:
+    """A 3-D transform projected to the plane: (x, y, the heading of the child's x axis), flipped where the
+    child's z axis points down (its angles then turn the other way in the parent's plane)."""
+    (tx, ty, _tz), q = rigid
+    return Transform2D(parent, child, tx, ty, quat_yaw(q), flipped=up_axis_z(q) < 0.0)
+
+
+def tilt_deg(rigid: Rigid) -> float:
+    """How far (deg) the child's xy plane is from the parent's, level or upside down alike."""
+    return math.degrees(math.acos(min(1.0, abs(up_axis_z(rigid[1])))))
 
 
 def stamp_s(header: Any) -> float:
@@ -382,6 +445,14 @@ class OdomAcc(Accumulator):
         self.rows.append(row)
         self.log_ns.append(int(log_ns))
 
+    def add_pose(self, log_ns: int, stamp: float, x: float, y: float, yaw: float) -> None:
+        """A pose without twist or covariances (a transform's): zero velocities, zero (unknown) covariances."""
+        self._seen(log_ns)
+        row = np.zeros(_ODOM_COLS, dtype=np.float64)
+        row[:4] = stamp, x, y, yaw
+        self.rows.append(row)
+        self.log_ns.append(int(log_ns))
+
     def result(self) -> Odometry | None:
         rows = self.rows.array()
         log_ns = np.asarray(self.log_ns, dtype=np.int64)
@@ -481,27 +552,93 @@ class MapAcc(Accumulator):
         return tuple(self.maps[i] for i in idx)
 
 
+def _frames(tr: Any) -> tuple[str, str]:
+    """A geometry_msgs/TransformStamped's (parent, child) frames, without a leading slash."""
+    return str(tr.header.frame_id).lstrip("/"), str(tr.child_frame_id).lstrip("/")
+
+
 class TfStaticAcc(Accumulator):
-    """tf2_msgs/TFMessage on /tf_static → planar transforms, the last one per (parent, child)."""
+    """tf2_msgs/TFMessage on /tf_static → the last transform per (parent, child): in 3-D (``rigid``, to
+    compose a mount's chain) and projected to the plane (``transforms``)."""
 
     def __init__(self, topic: str) -> None:
         super().__init__(topic)
         self.transforms: dict[tuple[str, str], Transform2D] = {}
+        self.rigid: dict[tuple[str, str], Rigid] = {}
 
     def add(self, log_ns: int, msg: Any) -> None:
         self._seen(log_ns)
         for tr in msg.transforms:
-            parent = str(tr.header.frame_id).lstrip("/")
-            child = str(tr.child_frame_id).lstrip("/")
-            t = tr.transform
-            vals = (float(t.translation.x), float(t.translation.y), yaw_of(t.rotation))
-            if not all(math.isfinite(v) for v in vals):
+            parent, child = _frames(tr)
+            t = tr.transform.translation
+            rigid = ((float(t.x), float(t.y), float(t.z)), quat_of(tr.transform.rotation))
+            if not all(math.isfinite(v) for v in rigid[0] + rigid[1]):
                 self.warnings["nonfinite_dropped"] += 1
                 continue
-            self.transforms[(parent, child)] = Transform2D(parent, child, *vals)
+            self.rigid[(parent, child)] = rigid
+            self.transforms[(parent, child)] = planar(parent, child, rigid)
+
+
+ODOM_CHILD_FRAMES = ("base_footprint", "base_link")  # a wheel odometry's child frame, the planar one first
+MAX_TF_PAIRS = 16  # odom → base pairs kept per /tf topic (a robot each); more are a strange tree, ignored
+
+
+def odom_like(parent: str, child: str) -> bool:
+    """Whether a transform is a wheel odometry's: a base frame's parent named like ``odom`` (not like a
+    ground truth's or a laser odometry's), with or without a robot prefix."""
+    if child.rsplit("/", 1)[-1] not in ODOM_CHILD_FRAMES:
+        return False
+    leaf = parent.rsplit("/", 1)[-1].lower()
+    return "odom" in leaf and not any(n in leaf for n in GROUND_TRUTH_NAMES + LASER_ODOM_NAMES)
+
+
+def frame_prefix(frame: str) -> str | None:
+    """``tb3_0/base_link`` → ``tb3_0``; ``base_link`` → None."""
+    return frame.split("/", 1)[0] if "/" in frame else None
+
+
+class TfAcc(Accumulator):
+    """tf2_msgs/TFMessage on /tf → the wheel odometry of each odom → base pair it holds (an
+    :class:`OdomAcc` each, fed the transforms' planar poses); every other transform is skipped unread."""
+
+    def __init__(self, topic: str) -> None:
+        super().__init__(topic)
+        self.pairs: dict[tuple[str, str], OdomAcc] = {}
+
+    def add(self, log_ns: int, msg: Any) -> None:
+        self._seen(log_ns)
+        for tr in msg.transforms:
+            parent, child = _frames(tr)
+            acc = self.pairs.get((parent, child))
+            if acc is None:
+                if not odom_like(parent, child):
+                    continue
+                if len(self.pairs) >= MAX_TF_PAIRS:
+                    self.warnings["odom_pairs_ignored"] += 1
+                    continue
+                acc = self.pairs[(parent, child)] = OdomAcc(self.topic)
+                acc.frame_id, acc.child_frame_id = parent, child
+            t = tr.transform
+            acc.add_pose(log_ns, acc._stamp(tr, log_ns), t.translation.x, t.translation.y, yaw_of(t.rotation))
+
+    def pair_for(self, ns: str | None, own: bool) -> OdomAcc | None:
+        """The odom → base pair of a robot of namespace ``ns``: one prefixed with ``ns``, else an unprefixed
+        one if the topic is the robot's own (``own``), else the only pair of a topic of no robot's (``ns``
+        None). Of several, the one with the most transforms (base_footprint before base_link)."""
+        by_prefix = [a for a in self.pairs.values() if ns is not None and frame_prefix(a.child_frame_id) == ns]
+        bare = [a for a in self.pairs.values() if frame_prefix(a.child_frame_id) is None]
+        pool = by_prefix or (bare if own or ns is None else [])
+        if not pool and ns is None and len(self.pairs) == 1:
+            pool = list(self.pairs.values())
+        if not pool:
+            return None
+        rank = {leaf: i for i, leaf in enumerate(ODOM_CHILD_FRAMES)}
+        return min(pool, key=lambda a: (-a.count, rank[a.child_frame_id.rsplit("/", 1)[-1]], a.frame_id))
 
 
 def make_accumulator(topic: str, kind: str, max_cells: int = MAX_CELLS) -> Accumulator:
+    if kind == TF and not is_static_tf(topic):
+        return TfAcc(topic)
     if kind == SCAN:
         return ScanAcc(topic)
     if kind == ODOM:
@@ -511,27 +648,32 @@ def make_accumulator(topic: str, kind: str, max_cells: int = MAX_CELLS) -> Accum
     return TfStaticAcc(topic)
 
 
-def compose(a: Transform2D, b: Transform2D) -> Transform2D:
-    """a ∘ b: the transform a.parent → b.child."""
-    x, y, yaw = se2.compose((a.x, a.y, a.yaw), (b.x, b.y, b.yaw))
-    return Transform2D(a.parent, b.child, x, y, yaw)
+@dataclass(frozen=True)
+class Mount:
+    """A sensor's place on the base: its planar transform, and how far its plane is tilted from level."""
+
+    transform: Transform2D
+    tilt_deg: float
+
+
+def _is_base(frame: str, base_frames: tuple[str, ...]) -> bool:
+    return frame in base_frames or frame.split("/")[-1] in base_frames
 
 
 def sensor_mount(
-    transforms: list[Transform2D], sensor_frame: str, base_frames: tuple[str, ...]
-) -> Transform2D | None:
-    """The planar transform base → sensor, composed along the static tf chain; None if not connected."""
-    parent_of = {t.child: t for t in transforms}
-    chain: Transform2D | None = None
+    rigid: Mapping[tuple[str, str], Rigid], sensor_frame: str, base_frames: tuple[str, ...]
+) -> Mount | None:
+    """The transform base → sensor, composed in 3-D along the static tf chain and then projected to the
+    plane (a plate turned over and a lidar under it: flipped); None if the chain reaches no base frame."""
+    parent_of = {child: (parent, r) for (parent, child), r in rigid.items()}
+    chain: Rigid | None = None
     frame = sensor_frame
     seen: set[str] = set()
-    while frame in parent_of and frame not in seen:
-        if frame.split("/")[-1] in base_frames or frame in base_frames:
-            break
+    while frame in parent_of and frame not in seen and not _is_base(frame, base_frames):
         seen.add(frame)
-        t = parent_of[frame]
-        chain = t if chain is None else compose(t, chain)
-        frame = t.parent
-    if chain is None or not (frame in base_frames or frame.split("/")[-1] in base_frames):
+        parent, r = parent_of[frame]
+        chain = r if chain is None else compose_rigid(r, chain)
+        frame = parent
+    if chain is None or not _is_base(frame, base_frames):
         return None
-    return chain
+    return Mount(planar(frame, sensor_frame, chain), tilt_deg(chain))

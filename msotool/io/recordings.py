@@ -635,19 +635,43 @@ def _overrides(settings: Settings | None) -> dict[str, dict[str, str | None]]:
     return {name: {r: getattr(rs.topics, r) for r in tp.ROLES} for name, rs in settings.robots.items()}
 
 
-def _static_tf_for(robot: str, robots: list[str], accs: list[convert.Accumulator]) -> list[Transform2D]:
-    """Static transforms of one robot: its own namespace's, and global ones not prefixed for another robot."""
+def _static_tf_for(
+    robot: str, robots: list[str], accs: list[convert.Accumulator]
+) -> dict[tuple[str, str], tuple[Transform2D, convert.Rigid]]:
+    """Static transforms of one robot (planar and 3-D): its own namespace's, and global ones not prefixed
+    for another robot."""
     others = [r for r in robots if r != robot]
-    out: dict[tuple[str, str], Transform2D] = {}
+    out: dict[tuple[str, str], tuple[Transform2D, convert.Rigid]] = {}
     for acc in accs:
         if not isinstance(acc, convert.TfStaticAcc):
             continue
         for key, t in acc.transforms.items():
-            prefix = t.child.split("/")[0] if "/" in t.child else None
+            prefix = convert.frame_prefix(t.child)
             if prefix is not None and prefix in others:
                 continue
-            out[key] = t
-    return list(out.values())
+            out[key] = (t, acc.rigid[key])
+    return out
+
+
+def _with_mount(
+    static: dict[tuple[str, str], tuple[Transform2D, convert.Rigid]],
+    scans: Scans | None,
+    odom: Odometry | None,
+    warnings: Counter[str],
+) -> list[Transform2D]:
+    """The static transforms, the scans' base → sensor chain composed into one first (a mount tilted off
+    level counted: its scans are not of one plane)."""
+    planar = [t for t, _r in static.values()]
+    if scans is None or not scans.frame_id:
+        return planar
+    bases = tuple(b for b in ((odom.child_frame_id if odom else ""),) if b) + BASE_FRAMES
+    mount = convert.sensor_mount({k: r for k, (_t, r) in static.items()}, scans.frame_id, bases)
+    if mount is None:
+        return planar
+    if mount.tilt_deg > convert.MAX_TILT_DEG:
+        tilt = f"{mount.tilt_deg:.0f}"
+        warnings[f"scan_mount_{mount.transform.child}_tilted_{tilt}°_from_level:_scans_not_planar"] += 1
+    return [mount.transform] + [t for t in planar if t.child != mount.transform.child]
 
 
 @dataclass
@@ -679,18 +703,13 @@ def _parts(target: Target, got: Collected, settings: Settings | None) -> list[_P
     parts = []
     cache: dict[str, Any] = {}  # result() once per topic, even if two robots were given the same topic
     for name in names:
-        topics = found.robots[name]
+        topics = _tf_wheels(found.robots[name], found.tf.get(name, []), got, len(names) == 1)
         warnings: Counter[str] = Counter()
-        results, spans = _role_results(topics, got, cache, warnings)
+        results, spans = _role_results(topics, got, cache, warnings, len(names) == 1)
         tf_accs = [got.accs[t] for t in found.static_tf.get(name, []) if t in got.accs]
-        static = _static_tf_for(name, names, tf_accs)
         scans = results.get("scan")
         odom = results.get("odom")
-        if scans is not None and scans.frame_id:
-            bases = tuple(b for b in ((odom.child_frame_id if odom else ""),) if b) + BASE_FRAMES
-            mount = convert.sensor_mount(static, scans.frame_id, bases)
-            if mount is not None:
-                static = [mount] + [t for t in static if t.child != mount.child]
+        static = _with_mount(_static_tf_for(name, names, tf_accs), scans, odom, warnings)
         parts.append(
             _Part(
                 name=name,
@@ -751,8 +770,43 @@ def _changed(origin: ScanOrigin) -> InputError:
     return InputError("the recording changed during the run: its scans are not those read", origin.files[0])
 
 
+def _tf_pair(acc: convert.TfAcc, topic: str, topics: RobotTopics, alone: bool) -> convert.OdomAcc | None:
+    """The odom → base pair of a /tf topic that is this robot's wheel odometry (``alone``: the robot is
+    the recording's only one, so un-prefixed frames of a shared /tf are its)."""
+    ns = tp.namespace_of(topics)
+    own = alone or (ns is not None and tp.split_namespace(topic)[0] == ns)
+    return acc.pair_for(ns, own)
+
+
+def _tf_wheels(topics: RobotTopics, candidates: list[str], got: Collected, alone: bool) -> RobotTopics:
+    """A robot without an Odometry topic takes its wheels from the first of its /tf topics that holds its
+    odom → base transforms (an Odometry topic, or the settings' choice, always wins)."""
+    if topics.odom:
+        return topics
+    for topic in candidates:
+        acc = got.accs.get(topic)
+        if isinstance(acc, convert.TfAcc) and _tf_pair(acc, topic, topics, alone) is not None:
+            return replace(topics, odom=topic)
+    return topics
+
+
+def _topic_acc(
+    role: str, topic: str, topics: RobotTopics, got: Collected, alone: bool, warnings: Counter[str]
+) -> tuple[convert.Accumulator | None, str]:
+    """The accumulator of a role's topic and the key its result is cached under (a /tf topic's: its
+    chosen odom → base pair's)."""
+    acc = got.accs.get(topic)
+    if not isinstance(acc, convert.TfAcc):
+        return acc, topic
+    pair = _tf_pair(acc, topic, topics, alone)
+    if pair is None:
+        warnings[f"{role}_topic_{topic}_has_no_odom_to_base_transform"] += 1
+        return None, topic
+    return pair, f"{topic} {pair.frame_id} -> {pair.child_frame_id}"
+
+
 def _role_results(
-    topics: RobotTopics, got: Collected, cache: dict[str, Any], warnings: Counter[str]
+    topics: RobotTopics, got: Collected, cache: dict[str, Any], warnings: Counter[str], alone: bool
 ) -> tuple[dict[str, Any], list[int]]:
     """Each role's decoded arrays (None for a topic with none), the first and last log times of each, and
     the reader's counts of dropped messages into ``warnings`` (a topic's own warnings on its first use)."""
@@ -763,16 +817,16 @@ def _role_results(
             warnings[f"{role}_undecodable_dropped"] += got.undecodable[topic]
         if got.bad_time.get(topic):
             warnings[f"{role}_log_time_absurd_dropped"] += got.bad_time[topic]
-        acc = got.accs.get(topic)
+        acc, key = _topic_acc(role, topic, topics, got, alone, warnings)
         if acc is None:
             results[role] = None
             if got.undecodable.get(topic):  # every message of the topic: say so, not just a count
                 warnings[f"{role}_topic_{topic}_has_no_decodable_message"] += 1
             continue
-        first_use = topic not in cache
+        first_use = key not in cache
         if first_use:
-            cache[topic] = acc.result()  # type: ignore[attr-defined]
-        results[role] = cache[topic]
+            cache[key] = acc.result()  # type: ignore[attr-defined]
+        results[role] = cache[key]
         if acc.first_ns is not None and acc.last_ns is not None:
             spans += [acc.first_ns, acc.last_ns]
         for kind, n in acc.warnings.items() if first_use else ():
@@ -1054,6 +1108,7 @@ def inspect_session(session: Session) -> dict[str, Any]:
         for r in session.recordings
     ]
     robots: dict[str, Any] = {}
+    types = {t[0]: t[1] for r in session.recordings for t in r.topics}
     for name, log in session.robots.items():
         series: dict[str, Any] = {
             "scan": log.scans,
@@ -1086,10 +1141,19 @@ def inspect_session(session: Session) -> dict[str, Any]:
             "gaps": gaps,
             "warnings": dict(sorted(log.warnings.items())),
             "tf_static": sorted(
-                f"{t.parent} -> {t.child}" for t in log.static_tf
+                f"{t.parent} -> {t.child}" + (" (upside down)" if t.flipped else "") for t in log.static_tf
             ),  # the tf tree's fixed part
+            "sources": _sources(log, types),
         }
     return {"recordings": recordings, "robots": robots}
+
+
+def _sources(log: RobotLog, types: dict[str, str]) -> dict[str, str]:
+    """Where each role's data comes from, where that is more than its topic: wheels read off a /tf."""
+    odom, topic = log.odom, log.topics.odom
+    if odom is None or topic is None or not tp.is_dynamic_tf(topic, types.get(topic, "")):
+        return {}
+    return {"odom": f"{topic}: {odom.frame_id} -> {odom.child_frame_id}"}
 
 
 def inspect_paths(paths: list[str]) -> dict[str, Any]:

@@ -58,10 +58,12 @@ def _prefer(candidates: list[str], best_leaf: str) -> str:
 
 @dataclass
 class Discovery:
-    """The robots found in one recording: robot → topics; plus the static-tf topics each robot may use."""
+    """The robots found in one recording: robot → topics; plus the static-tf topics each robot may use, and
+    the /tf topics (its own namespace's first) that may hold the wheel odometry of a robot without one."""
 
     robots: dict[str, RobotTopics]
     static_tf: dict[str, list[str]] = field(default_factory=dict)
+    tf: dict[str, list[str]] = field(default_factory=dict)
 
 
 Overrides = Mapping[str, Mapping[str, str | None]]
@@ -84,7 +86,25 @@ def discover(
     _apply_overrides(robots, tf_by_ns, topics, stem, overrides or {}, path)
     robots = _drop_claimed(robots, overrides or {})
     static_tf = {robot: tf_by_ns.get(robot, []) + tf_by_ns.get(None, []) for robot in robots}
-    return Discovery(robots=robots, static_tf=static_tf)
+    tf = {robot: _dynamic_tf(topics, namespace_of(t)) for robot, t in robots.items() if not t.odom}
+    return Discovery(robots=robots, static_tf=static_tf, tf=tf)
+
+
+def namespace_of(topics: RobotTopics) -> str | None:
+    """The namespace of a robot's topics (its first role's that has one), None for un-namespaced topics."""
+    return next((ns for _role, t in roles_of(topics) if (ns := split_namespace(t)[0]) is not None), None)
+
+
+def is_dynamic_tf(topic: str, msgtype: str) -> bool:
+    return normalize_type(msgtype) == TF and not is_static_tf(topic)
+
+
+def _dynamic_tf(topics: Mapping[str, str], ns: str | None) -> list[str]:
+    """The /tf topics a robot of namespace ``ns`` may take its wheels from: its own (``/ns/tf``), then /tf."""
+    found = [t for t, typ in topics.items() if is_dynamic_tf(t, typ)]
+    own = [t for t in found if ns is not None and split_namespace(t)[0] == ns]
+    bare = [t for t in found if split_namespace(t)[0] is None]
+    return sorted(own) + sorted(bare)
 
 
 def _group(
@@ -124,8 +144,10 @@ def _choose(roles: Mapping[str, list[str]]) -> RobotTopics:
 
 
 def _check_override(robot: str, role: str, topic: str, topics: Mapping[str, str], path: str | None) -> None:
-    """A topic the settings give a role must have that role's message type."""
+    """A topic the settings give a role must have that role's message type (the wheels may be a /tf's)."""
     want = {"scan": SCAN, "map": GRID}.get(role, ODOM)
+    if role == "odom" and is_dynamic_tf(topic, topics[topic]):
+        return
     if normalize_type(topics[topic]) != want:
         raise InputError(
             f"robots.{robot}.topics.{role}: topic {topic} has type {topics[topic]}, expected {want}", path
@@ -175,11 +197,11 @@ def _drop_claimed(robots: dict[str, RobotTopics], overrides: Overrides) -> dict[
 
 
 def wanted_topics(topics: Mapping[str, str]) -> list[str]:
-    """The topics worth decoding: every LaserScan, Odometry and OccupancyGrid topic, and static tf."""
+    """The topics worth decoding: every LaserScan, Odometry, OccupancyGrid and TFMessage topic (of /tf
+    only the odom → base transforms are kept)."""
     out = []
     for topic, msgtype in topics.items():
-        kind = normalize_type(msgtype)
-        if kind in (SCAN, ODOM, GRID) or (kind == TF and is_static_tf(topic)):
+        if normalize_type(msgtype) in (SCAN, ODOM, GRID, TF):
             out.append(topic)
     return out
 
