@@ -136,3 +136,8 @@ __all__ = [
     "wrap",
     "wrap1",
 ]
+
+
+def mirror(a: Pose2D) -> Pose2D:
+    """The pose seen in a frame turned upside down (its y axis and its turns reversed): (x, -y, -yaw)."""
+    return (float(a[0]), -float(a[1]), wrap1(-float(a[2])))

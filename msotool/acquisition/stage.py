@@ -22,7 +22,7 @@ from .ekf import LaserMatches, Wheels, run_ekf, sane_variances
 from .laser_odometry import LaserOdometry, laser_odometry, plausible_increments, sweep_direction
 from .loop_closure import ScanCloud, close_loops
 from .mapping import LogOddsMap, crop_grid
-from .mount import BASE_FRAMES, sensor_offset
+from .mount import BASE_FRAMES, sensor_placement, upright
 from .wheels import SLIP_LEVER_M, calibrate_odometry, measured_noise, scan_time_offset_s, twist_noise
 from .window import make_window, window_side_m
 
@@ -58,10 +58,11 @@ class WheelOdometry:
 
 @dataclass(frozen=True)
 class KeptScans:
-    """The laser scans kept (in time order), or none."""
+    """The laser scans kept (in time order; an upside-down lidar's turned upright), or none."""
 
     scans: Scans | None
     order: np.ndarray  # int indices into ``scans``
+    mount: Pose2D = AT_BASE  # the lidar's pose on the base
 
     def stamps(self) -> np.ndarray:
         assert self.scans is not None
@@ -175,7 +176,11 @@ def kept_scans(log: RobotLog, settings: AcquisitionSettings, warnings: Counter[s
         raise InputError(f"robot {log.name}: acquisition.map_source is 'scans' but it has no laser scans")
     if scans is None:
         return KeptScans(None, np.zeros(0, np.int64))
-    return KeptScans(scans, monotonic_indices(scans.stamps, "scan", warnings))
+    mount, flipped = _mount_offset(log, scans, warnings)
+    if flipped:  # the one place the mount's flip is applied: from here on the lidar is upright
+        warnings["the lidar is mounted upside down: its scans mirrored"] += 1
+        scans = upright(scans)
+    return KeptScans(scans, monotonic_indices(scans.stamps, "scan", warnings), mount)
 
 
 def laser_track(
@@ -221,8 +226,7 @@ def recorded_laser(
     cov[:, [0, 1, 2], [0, 1, 2]] = inc_var
     stamps = laser_odom.stamps[idx].astype(np.float64)
     matches = LaserMatches(stamps, previous, between(chain[previous], chain), cov, np.ones(n, dtype=bool))
-    mount = _mount_offset(log, kept.scans, warnings) if kept.scans is not None else AT_BASE
-    return LaserTrack(matches, chain, mount, 0.0, None)
+    return LaserTrack(matches, chain, kept.mount, 0.0, None)
 
 
 def matched_laser(
@@ -234,7 +238,7 @@ def matched_laser(
 ) -> LaserTrack:
     """The scans registered scan-to-submap (seeded by the wheels), their stamps put on the wheels' clock."""
     assert kept.scans is not None
-    mount = _mount_offset(log, kept.scans, warnings)
+    mount = kept.mount
     stamps = kept.stamps()
     seed = se2.interpolate(stamps, wheels.stamps, wheels.poses) if wheels is not None else None
     sm, res = settings.scanmatch, settings.resolution_m
@@ -295,16 +299,17 @@ def _deskewing(
     return Deskewing(beam_times(beams, scans.time_increment_s, direction), velocities)
 
 
-def _mount_offset(log: RobotLog, scans: Scans, warnings: Counter[str]) -> Pose2D:
+def _mount_offset(log: RobotLog, scans: Scans, warnings: Counter[str]) -> tuple[Pose2D, bool]:
+    """The lidar's pose on the base, and whether it is upside down."""
     frame = scans.frame_id.strip().lstrip("/")
     base = log.odom.child_frame_id if log.odom is not None and log.odom.child_frame_id else None
     if not frame or frame.split("/")[-1] in BASE_FRAMES or (base and frame == base.strip().lstrip("/")):
-        return AT_BASE
-    offset = sensor_offset(log.static_tf, frame, base)
-    if offset is None:
+        return AT_BASE, False
+    placed = sensor_placement(log.static_tf, frame, base)
+    if placed is None:
         warnings[f"no static transform from the base frame to {frame}: scans taken at the base"] += 1
-        return AT_BASE
-    return offset
+        return AT_BASE, False
+    return placed
 
 
 # --- fusion ----------------------------------------------------------------------------------------
