@@ -117,7 +117,12 @@ def odom_msg(
 
 
 def transform_msg(
-    stamp_ns: int, parent: str, child: str, xyz: tuple[float, float, float], quat: tuple[float, ...], ros1: bool
+    stamp_ns: int,
+    parent: str,
+    child: str,
+    xyz: tuple[float, float, float],
+    quat: tuple[float, ...],
+    ros1: bool,
 ) -> Any:
     """A geometry_msgs/TransformStamped; ``quat`` is (x, y, z, w)."""
     ts = _ts(ros1)
@@ -139,7 +144,11 @@ def yaw_quat(yaw: float) -> tuple[float, float, float, float]:
 
 
 def tf_msg(
-    stamp_ns: int, transforms: list[tuple[str, str, float, float, float]], *, ros1: bool = False, z: float = 0.0
+    stamp_ns: int,
+    transforms: list[tuple[str, str, float, float, float]],
+    *,
+    ros1: bool = False,
+    z: float = 0.0,
 ) -> Any:
     """A tf2_msgs/TFMessage of planar transforms (parent, child, x, y, yaw) at height ``z``."""
     items = [

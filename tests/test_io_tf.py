@@ -1,4 +1,4 @@
-"""Real recordings whose wheels are only in /tf, and lidars mounted upside down or tilted (README.md, Inputs)."""
+"""Recordings whose wheels are only in /tf, and lidars mounted upside down or tilted (README.md, Inputs)."""
 
 from __future__ import annotations
 
@@ -136,7 +136,12 @@ def _mounted(tmp_path: Path, name: str, chain: list[tuple[str, str, tuple, tuple
     for i in range(5):
         t = T0_NS + 1_000_000 + i * 100_000_000
         recs.append(
-            Rec("/scan", "sensor_msgs/msg/LaserScan", t, scan_msg(t, ranges, angle_min=ANGLE_MIN, frame="laser"))
+            Rec(
+                "/scan",
+                "sensor_msgs/msg/LaserScan",
+                t,
+                scan_msg(t, ranges, angle_min=ANGLE_MIN, frame="laser"),
+            )
         )
     return write(tmp_path / f"{name}.mcap", "mcap", recs)
 
@@ -203,4 +208,3 @@ def test_real_turtlebot4_wheels_from_tf_match_its_odometry() -> None:
     at = np.interp(log.odom.stamps, odom.stamps, odom.x)
     inside = (log.odom.stamps > odom.stamps[0]) & (log.odom.stamps < odom.stamps[-1])
     assert float(np.max(np.abs(at - log.odom.x)[inside])) < 0.05
-

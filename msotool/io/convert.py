@@ -446,7 +446,7 @@ class OdomAcc(Accumulator):
         self.log_ns.append(int(log_ns))
 
     def add_pose(self, log_ns: int, stamp: float, x: float, y: float, yaw: float) -> None:
-        """A pose without twist or covariances (a transform's): zero velocities, zero (unknown) covariances."""
+        """A pose without twist or covariances (a transform's): zero velocities and (unknown) covariances."""
         self._seen(log_ns)
         row = np.zeros(_ODOM_COLS, dtype=np.float64)
         row[:4] = stamp, x, y, yaw
@@ -625,7 +625,9 @@ class TfAcc(Accumulator):
         """The odom → base pair of a robot of namespace ``ns``: one prefixed with ``ns``, else an unprefixed
         one if the topic is the robot's own (``own``), else the only pair of a topic of no robot's (``ns``
         None). Of several, the one with the most transforms (base_footprint before base_link)."""
-        by_prefix = [a for a in self.pairs.values() if ns is not None and frame_prefix(a.child_frame_id) == ns]
+        by_prefix = [
+            a for a in self.pairs.values() if ns is not None and frame_prefix(a.child_frame_id) == ns
+        ]
         bare = [a for a in self.pairs.values() if frame_prefix(a.child_frame_id) is None]
         pool = by_prefix or (bare if own or ns is None else [])
         if not pool and ns is None and len(self.pairs) == 1:

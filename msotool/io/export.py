@@ -205,7 +205,9 @@ def _static_tf(m: Messages, result: RunResult, stamp_s: float) -> Item:
         if r.frame.placed:
             transforms.append(m.transform(k, WORLD_FRAME, f"{name}/map", *r.frame.pose))
         for t in r.static_tf:
-            transforms.append(m.transform(k, _ns(name, t.parent), _ns(name, t.child), t.x, t.y, t.yaw))
+            transforms.append(
+                m.transform(k, _ns(name, t.parent), _ns(name, t.child), t.x, t.y, t.yaw, flipped=t.flipped)
+            )
     return k, "/tf_static", TF, partial(m.types[TF], transforms=transforms), True
 
 

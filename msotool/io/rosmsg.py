@@ -60,10 +60,13 @@ class Messages:
             return self.types["std_msgs/msg/Header"](seq=self.seq, stamp=self.stamp(ns), frame_id=frame)
         return self.types["std_msgs/msg/Header"](stamp=self.stamp(ns), frame_id=frame)
 
-    def quaternion(self, yaw: float) -> Any:
-        """The rotation by ``yaw`` about z."""
+    def quaternion(self, yaw: float, flipped: bool = False) -> Any:
+        """The rotation by ``yaw`` about z (``flipped``: then a half turn about the new x, upside down)."""
         half = float(yaw) / 2.0
-        return self.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
+        c, s = math.cos(half), math.sin(half)
+        if flipped:
+            return self.types["geometry_msgs/msg/Quaternion"](x=c, y=s, z=0.0, w=0.0)
+        return self.types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=s, w=c)
 
     def pose(self, x: float, y: float, yaw: float, z: float = 0.0) -> Any:
         return self.types["geometry_msgs/msg/Pose"](
@@ -103,13 +106,21 @@ class Messages:
         )
 
     def transform(
-        self, ns: int, parent: str, child: str, x: float, y: float, yaw: float, z: float = 0.0
+        self,
+        ns: int,
+        parent: str,
+        child: str,
+        x: float,
+        y: float,
+        yaw: float,
+        z: float = 0.0,
+        flipped: bool = False,
     ) -> Any:
-        """geometry_msgs/TransformStamped parent -> child."""
+        """geometry_msgs/TransformStamped parent -> child (``flipped``: the child upside down)."""
         T = self.types
         tr = T["geometry_msgs/msg/Transform"](
             translation=T["geometry_msgs/msg/Vector3"](x=float(x), y=float(y), z=float(z)),
-            rotation=self.quaternion(yaw),
+            rotation=self.quaternion(yaw, flipped),
         )
         return T["geometry_msgs/msg/TransformStamped"](
             header=self.header(ns, parent), child_frame_id=child, transform=tr
