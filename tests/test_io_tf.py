@@ -23,6 +23,7 @@ from io_helpers import (
 from msotool.acquisition.stage import kept_scans, laser_track
 from msotool.config import AcquisitionSettings, RobotSettings, Settings, TopicOverrides
 from msotool.io import inspect_paths, open_session
+from msotool.io.recordings import read_recording, resolve_paths
 from msotool.se2 import compose
 
 TF_PERIOD_NS = 30_000_000
@@ -84,6 +85,12 @@ def test_an_odometry_topic_wins_over_tf_and_the_settings_may_choose_tf(tmp_path:
     assert log.topics.odom == "/odom" and log.odom is not None and len(log.odom) == 50
     assert log.odom.x[1] == pytest.approx(0.1)  # /odom's poses, not the transforms'
     assert inspect_paths([str(path)])["robots"]["r"]["sources"] == {}
+    # with wheels on /odom, /tf is not even decoded (a 20 Hz /tf costs as much to read as the odometry)
+    (target,) = resolve_paths([str(path)])
+    assert (
+        "/tf" not in read_recording(target).accs
+        and "/tf" in read_recording(target, also=frozenset({"/tf"})).accs
+    )
     chosen = Settings(robots={"r": RobotSettings(topics=TopicOverrides(odom="/tf"))})
     log = open_session([str(path)], chosen).robots["r"]
     assert log.topics.odom == "/tf" and log.odom is not None and len(log.odom) == 40

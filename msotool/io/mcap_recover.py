@@ -44,6 +44,7 @@ class StreamState:
     damaged_bytes: int = 0  # bytes skipped looking for the next chunk where the framing was broken
     truncated_at: int | None = None  # where the last, incomplete record starts
     orphans: int = 0  # messages of a channel no readable record defines (its chunk was damaged)
+    summary: bool = False  # the summary section was read: ``channels`` holds every channel from the start
 
 
 def is_mcap(path: str | Path) -> bool:
@@ -173,6 +174,7 @@ def _summary(mm: mmap.mmap, state: StreamState) -> None:
                     state.schemas[rec.id] = rec
     except Exception:  # a damaged summary: the data section's own definitions are used
         return
+    state.summary = True
 
 
 def stream_messages(path: str | Path, state: StreamState) -> Iterator[tuple[Channel, Schema | None, Message]]:

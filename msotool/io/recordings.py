@@ -11,8 +11,9 @@ from __future__ import annotations
 import itertools
 import re
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +72,11 @@ class Collected:
     max_cells: int = convert.MAX_CELLS  # limits.max_cells: the largest OccupancyGrid message kept
     topic_stats: dict[str, list[int]] = field(default_factory=dict)  # topic -> [count, first ns, last ns]
     mcap_files: tuple[Path, ...] = ()  # the MCAP files read with the stream reader, in order
+    also: frozenset[str] = frozenset()  # topics the settings give a role: decoded whatever their type
+
+    def wanted(self, types: dict[str, str], complete: bool = True) -> set[str]:
+        """The topics of ``types`` to decode (``complete``: ``types`` is every topic of the recording)."""
+        return set(tp.wanted_topics(types, complete, self.also))
 
     def add(self, topic: str, log_ns: int, msg: Any) -> None:
         if not _sane_log_ns(log_ns):
@@ -270,7 +276,7 @@ def _read_anyreader(target: Target, out: Collected) -> None:
                 bound_chunks(sub)
         for conn in reader.connections:
             out.types.setdefault(conn.topic, conn.msgtype)
-        wanted = set(tp.wanted_topics(out.types))
+        wanted = out.wanted(out.types)
         conns = [c for c in reader.connections if c.topic in wanted]
         sane = _reader_span(reader, out)
         if not conns:
@@ -406,7 +412,9 @@ def _mcap_messages(
         if cid not in wanted_cache:
             msgtype = _ros2_type(schema.name) if schema is not None else ""
             out.types.setdefault(channel.topic, msgtype)
-            wanted_cache[cid] = bool(msgtype) and channel.topic in tp.wanted_topics({channel.topic: msgtype})
+            wanted_cache[cid] = bool(msgtype) and channel.topic in _mcap_wanted(
+                out, state, channel.topic, msgtype
+            )
             if wanted_cache[cid] and schema is not None:
                 ros1 = channel.message_encoding == "ros1"
                 dec = decoders.setdefault(ros1, _Decoder(ros1))
@@ -425,6 +433,18 @@ def _mcap_messages(
         yield channel.topic, int(message.log_time), msg
 
 
+def _mcap_wanted(out: Collected, state: StreamState, topic: str, msgtype: str) -> set[str]:
+    """What to decode of an MCAP, judged on every channel its summary lists (the stream's channels so far
+    where it has none: then it cannot be told whether a robot lacks wheels, and every /tf is decoded)."""
+    if not state.summary:
+        return out.wanted({topic: msgtype}, complete=False)
+    types = {topic: msgtype}
+    for ch in state.channels.values():
+        schema = state.schemas.get(ch.schema_id)
+        types.setdefault(ch.topic, _ros2_type(schema.name) if schema is not None else "")
+    return out.wanted(types)
+
+
 def _read_bag_scan(path: Path, out: Collected) -> ScanState:
     """Read a ROS 1 bag by scanning its records (no index needed)."""
     state = ScanState()
@@ -436,7 +456,7 @@ def _read_bag_scan(path: Path, out: Collected) -> ScanState:
         if conn.conn_id not in known:
             msgtype = _ros2_type(conn.msgtype)
             out.types.setdefault(conn.topic, msgtype)
-            ok = conn.topic in tp.wanted_topics({conn.topic: msgtype})
+            ok = conn.topic in out.wanted({conn.topic: msgtype}, complete=False)
             known[conn.conn_id] = msgtype if ok else None
             if ok:
                 dec.register(msgtype, conn.msgdef)
@@ -488,20 +508,24 @@ class NothingReadable(InputError):
     """A recording that holds no readable message at all (left out of a session with other recordings)."""
 
 
-def read_recording(target: Target, max_cells: int = convert.MAX_CELLS) -> Collected:
+def read_recording(
+    target: Target, max_cells: int = convert.MAX_CELLS, also: frozenset[str] = frozenset()
+) -> Collected:
     """Read one recording into per-topic arrays, recovering what a damaged file still holds.
 
-    ``max_cells`` (``limits.max_cells``) bounds each OccupancyGrid message kept.
+    ``max_cells`` (``limits.max_cells``) bounds each OccupancyGrid message kept; ``also``: topics the
+    settings give a role, decoded whatever discovery would decode.
     """
     _check_file(target)
     path = target.path
+    blank = partial(Collected, max_cells=max_cells, also=also)
     if target.bare:
-        return _read_bare(path, list(target.bare), max_cells)
+        return _read_bare(path, list(target.bare), blank)
     if target.format == "mcap":
-        return _read_mcaps(path, [path], max_cells)
+        return _read_mcaps(path, [path], blank)
     if target.format == "rosbag2" and (mcaps := _rosbag2_mcap_files(path)):
-        return _read_mcaps(path, mcaps, max_cells)
-    out = Collected(max_cells=max_cells)
+        return _read_mcaps(path, mcaps, blank)
+    out = blank()
     try:
         _read_anyreader(target, out)
         return out
@@ -511,12 +535,12 @@ def read_recording(target: Target, max_cells: int = convert.MAX_CELLS) -> Collec
         first_error = exc
     if target.format != "rosbag1":
         raise InputError(f"cannot read recording ({_reason(first_error)})", str(path))
-    return _recover_rosbag1(path, first_error, max_cells)
+    return _recover_rosbag1(path, first_error, blank)
 
 
-def _recover_rosbag1(path: Path, first_error: Exception, max_cells: int) -> Collected:
+def _recover_rosbag1(path: Path, first_error: Exception, blank: Callable[..., Collected]) -> Collected:
     """A ROS 1 bag whose indexed read failed, read again by scanning its records and chunks."""
-    out = Collected(max_cells=max_cells)
+    out = blank()
     try:
         state = _read_bag_scan(path, out)
     except BagFormatError as exc:
@@ -535,12 +559,12 @@ def _recover_rosbag1(path: Path, first_error: Exception, max_cells: int) -> Coll
     return out
 
 
-def _read_bare(path: Path, files: list[Path], max_cells: int) -> Collected:
+def _read_bare(path: Path, files: list[Path], blank: Callable[..., Collected]) -> Collected:
     """A rosbag2 recording without metadata.yaml, read from its storage files (as ``ros2 bag reindex``)."""
     if files[0].suffix.lower() == ".mcap":
-        out = _read_mcaps(path, files, max_cells)
+        out = _read_mcaps(path, files, blank)
     else:
-        out = Collected(max_cells=max_cells)
+        out = blank()
         for f in files:
             _read_sqlite(f, out)
     what = "file" if len(files) == 1 else f"{len(files)} files"
@@ -575,7 +599,7 @@ def _read_sqlite_tables(con: Any, out: Collected) -> None:
             dec.register(mtype, text if enc == "ros2msg" else "")
     for name, mtype in topics.values():
         out.types.setdefault(name, mtype)
-    wanted = set(tp.wanted_topics(dict(topics.values())))
+    wanted = out.wanted(dict(topics.values()))
     for tid, log_ns, raw in con.execute("SELECT topic_id, timestamp, data FROM messages ORDER BY timestamp"):
         out.messages += 1
         name, mtype = topics.get(tid, ("", ""))
@@ -590,9 +614,9 @@ def _read_sqlite_tables(con: Any, out: Collected) -> None:
         out.add(name, int(log_ns), msg)
 
 
-def _read_mcaps(path: Path, files: list[Path], max_cells: int) -> Collected:
+def _read_mcaps(path: Path, files: list[Path], blank: Callable[..., Collected]) -> Collected:
     """Every MCAP file of a recording, CRC-checked chunk by chunk; damage is skipped and counted."""
-    out = Collected(max_cells=max_cells, mcap_files=tuple(files))
+    out = blank(mcap_files=tuple(files))
     damage = []
     for file in files:
         if not file.is_file():
@@ -973,7 +997,8 @@ def _max_cells(settings: Settings | None) -> int:
 
 
 def _read_one(target: Target, settings: Settings | None) -> _Read:
-    got = read_recording(target, _max_cells(settings))
+    named = {t for roles in _overrides(settings).values() for t in roles.values() if t}
+    got = read_recording(target, _max_cells(settings), frozenset(named))
     parts = _parts(target, got, settings)
     if not any(p.scans is not None or p.odom is not None or p.laser_odom is not None for p in parts):
         lines = "; ".join(_recording_warnings(got, parts))

@@ -196,14 +196,36 @@ def _drop_claimed(robots: dict[str, RobotTopics], overrides: Overrides) -> dict[
     return kept_robots
 
 
-def wanted_topics(topics: Mapping[str, str]) -> list[str]:
-    """The topics worth decoding: every LaserScan, Odometry, OccupancyGrid and TFMessage topic (of /tf
-    only the odom → base transforms are kept)."""
-    out = []
+def wanted_topics(topics: Mapping[str, str], complete: bool = True, also: Iterable[str] = ()) -> list[str]:
+    """The topics worth decoding: every LaserScan, Odometry and OccupancyGrid topic, static tf, and the
+    dynamic /tf topics only where a robot may take its wheels from one (of those, only the odom → base
+    transforms are kept): where a namespace has a LaserScan and no wheel Odometry topic, or where the
+    settings name the topic (``also``). ``complete``: ``topics`` is every topic of the recording; where it
+    cannot be (an MCAP without its summary), every /tf is decoded."""
+    tf_wheels = not complete or _wheels_missing(topics)
+    extra = set(also)
+
+    def wanted(topic: str, kind: str) -> bool:
+        return (
+            kind in (SCAN, ODOM, GRID)
+            or topic in extra
+            or (kind == TF and (is_static_tf(topic) or tf_wheels))
+        )
+
+    return [topic for topic, msgtype in topics.items() if wanted(topic, normalize_type(msgtype))]
+
+
+def _wheels_missing(topics: Mapping[str, str]) -> bool:
+    """Whether some namespace has a LaserScan topic and no wheel Odometry topic."""
+    scans, wheels = set(), set()
     for topic, msgtype in topics.items():
-        if normalize_type(msgtype) in (SCAN, ODOM, GRID, TF):
-            out.append(topic)
-    return out
+        ns, leaf = split_namespace(topic)
+        kind = normalize_type(msgtype)
+        if kind == SCAN:
+            scans.add(ns)
+        elif kind == ODOM and _odom_kind(leaf) == "odom":
+            wheels.add(ns)
+    return bool(scans - wheels)
 
 
 def roles_of(topics: RobotTopics) -> Iterable[tuple[str, str]]:
