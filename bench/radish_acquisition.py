@@ -51,6 +51,7 @@ WARN = {  # warning text -> short column name
     "laser odometry: implausible wheel motion": "implaus",
     "ekf: laser match inconsistent with the wheels": "gated",
     "ekf: laser kept disagreeing with the wheels": "slipped",
+    "ekf: laser step jumped": "jumped",
     "scan stamps": "shifted",
 }
 

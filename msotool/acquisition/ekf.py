@@ -30,6 +30,7 @@ from ..config import EkfSettings
 SANE_VAR_MAX = 1e6
 GLITCH_STD = (1.0, 1.0, math.pi)  # m, m, rad: the prior's widening over an implausible wheel increment
 JUMP_MIN_M = 0.05  # a laser step's jump smaller than a map cell bends no map
+SPIKE = 0.5  # a step departs from both neighbours by this share of its disagreement: a spike
 JUMP_TYPICAL = 10.0  # a jump disagrees with the wheels this many times more than the median step does
 
 
@@ -181,14 +182,15 @@ class Consistency:
 SLIP_SCANS = 3  # matches in a row beyond the gate, consistent among themselves: the wheels slipped
 
 
-def _step_jerk(steps: np.ndarray, dt: np.ndarray) -> np.ndarray:
-    """How far each planar step [N, 2] departs from the mean of its neighbours' at the same speed, [N]
-    (NaN at the ends and beside a missing step): the part of a step its own sensor's motion does not
-    explain."""
+def _departures(steps: np.ndarray, dt: np.ndarray) -> np.ndarray:
+    """How far each planar step [N, 2] departs from each neighbour's at the same speed, [N, 2] (before,
+    after; NaN at the ends and beside a missing step)."""
     v = steps / dt[:, None]
-    around = np.full_like(v, np.nan)
-    around[1:-1] = 0.5 * (v[:-2] + v[2:])
-    return np.asarray(np.hypot(*(v - around).T) * dt)
+    change = np.hypot(*(v[1:] - v[:-1]).T)
+    out = np.full((len(v), 2), np.nan)
+    out[1:, 0] = change * dt[1:]
+    out[:-1, 1] = change * dt[:-1]
+    return out
 
 
 def laser_jumps(
@@ -197,7 +199,9 @@ def laser_jumps(
     """Scans whose laser step (from the scan before) is the odd one out in translation, bool [M]: it
     disagrees with the wheels' step over the same interval by far more than is usual for this robot
     (:data:`JUMP_TYPICAL` times the median, at least :data:`JUMP_MIN_M`), the wheels ran smoothly across
-    it, and the laser did not (its step departs from its neighbours' by most of the disagreement).
+    it (their step departs from neither neighbour's by :data:`SPIKE` of the disagreement), and the laser
+    spiked (its step departs from both by that much: where a wheel slip sets in, the laser's step is
+    its next one's, and where the wheels stall and catch up, theirs jump).
 
     A match that locks onto a passing robot for one scan jumps where the wheels roll on; a bursty
     odometry (the MIT CSAIL log's stalls and catch-ups) jumps where the laser glides, and keeps its laser.
@@ -217,7 +221,9 @@ def laser_jumps(
     d = np.hypot(e[:, 0], e[:, 1])
     big = d > max(JUMP_MIN_M, JUMP_TYPICAL * float(np.nanmedian(d)))
     with np.errstate(invalid="ignore"):
-        jumps[1:] = big & (_step_jerk(wsteps[:, :2], dt) < 0.25 * d) & (_step_jerk(lsteps, dt) > 0.5 * d)
+        smooth = _departures(wsteps[:, :2], dt).max(axis=1) < SPIKE * d
+        spike = _departures(lsteps, dt).min(axis=1) > SPIKE * d
+        jumps[1:] = big & smooth & spike
     heading = wheels_at_scans[1:, 2]
     away = (
         np.column_stack([np.cos(heading), np.sin(heading)]) * e[:, :1]
