@@ -273,7 +273,7 @@ def run(
     from .io.outdir import check_out
     from .io.recordings import open_session, resolve_paths
     from .io.sidecars import load_dropouts, load_initial_poses
-    from .report import report_dict
+    from .report import FiguresApart, report_dict
     from .workers import start_workers
 
     clock = timing.Stopwatch(timing.STARTED)  # laps from msotool's import on: they add up to the wall time
@@ -304,7 +304,15 @@ def run(
         session = replace(open_session(list(paths), settings), **given)
         clock.lap("read")
         result = pipeline.run(
-            session, settings, poses, progress=status, workers=workers, clock=clock, release_recordings=True
+            session,
+            settings,
+            poses,
+            progress=status,
+            workers=workers,
+            clock=clock,
+            release_recordings=True,
+            # the figures' process started (and matplotlib imported) on the core acquisition leaves idle
+            on_idle_core=None if no_report else FiguresApart.start,
         )
         status("writing outputs")
         # figures drawn in a process of their own while this one writes session.mcap and the maps

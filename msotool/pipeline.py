@@ -45,7 +45,7 @@ from .model import (
 )
 from .timing import Stopwatch
 from .transmission import Replay, replay
-from .workers import default_workers, one_thread, workers_context
+from .workers import default_workers, one_thread, usable_cores, workers_context
 
 Progress = Callable[[str], None]
 
@@ -219,6 +219,7 @@ def run(
     workers: int | None = None,
     clock: Stopwatch | None = None,
     release_recordings: bool = False,
+    on_idle_core: Callable[[], None] | None = None,
 ) -> RunResult:
     """Run the method of ``settings.method`` on a session.
 
@@ -226,7 +227,8 @@ def run(
     without one, the timings start with a ``read`` lap of ``read_s``. ``workers``: acquisition
     processes (:func:`acquire_all`). ``release_recordings``: drop each robot's recording from
     ``session`` as soon as it is acquired (:func:`release`; the session cannot be run again), so that
-    memory does not grow with the recordings' length; the outputs are the same.
+    memory does not grow with the recordings' length; the outputs are the same. ``on_idle_core``:
+    called once acquisition leaves a core idle (:func:`acquire_all`), e.g. to start the report's work.
     """
     say = progress or (lambda _stage: None)
     if clock is None:
@@ -236,7 +238,7 @@ def run(
         raise InputError("no robot found in the recordings", ",".join(r.path for r in session.recordings))
     warnings = _input_warnings(session, settings, initial_poses)
     kept = {n: keep(log, session.start_ns) for n, log in session.robots.items()}
-    acquired = acquire_all(session, settings, warnings, say, workers, release_recordings)
+    acquired = acquire_all(session, settings, warnings, say, workers, release_recordings, on_idle_core)
     clock.lap("acquisition")
     say("merging: frames")
     estimate = estimate_frames(session, settings, acquired, initial_poses, warnings)
@@ -315,10 +317,13 @@ def acquire_all(
     say: Progress | None = None,
     workers: int | None = None,
     release_recordings: bool = False,
+    on_idle: Callable[[], None] | None = None,
 ) -> dict[str, Acquired]:
     """The acquisition stage for every robot (by name), in ``workers`` processes (None:
     :func:`default_workers`); their warnings prefixed with the robot's. ``release_recordings``:
-    :func:`release` each robot's recording once a worker has it, or once acquired here.
+    :func:`release` each robot's recording once a worker has it, or once acquired here. ``on_idle``:
+    called once, when a core has no acquisition left to run (a worker with no robot to take, or at once
+    where this process acquires alone and has a core beside it).
 
     Robots are independent until transmission and acquisition is deterministic, so any number of
     workers gives the serial result bit for bit (progress and warnings in the same order too).
@@ -340,8 +345,10 @@ def acquire_all(
             def submit(log: RobotLog) -> Future[Acquired]:
                 return pool.submit(acquire, log, settings.acquisition, ticks, t0_s)
 
-            queue = _Queue(n, session, submit)
+            queue = _Queue(n, session, submit, on_idle)
             queue.start(release_recordings)
+        elif on_idle is not None and usable_cores() > 1:
+            on_idle()
         for name in names:
             if say is not None:
                 say(f"acquisition: {name}")
@@ -363,9 +370,13 @@ class _Queue:
     robot's recording, pickled, here."""
 
     def __init__(
-        self, workers: int, session: Session, submit: Callable[[RobotLog], Future[Acquired]]
+        self,
+        workers: int,
+        session: Session,
+        submit: Callable[[RobotLog], Future[Acquired]],
+        on_idle: Callable[[], None] | None = None,
     ) -> None:
-        self.workers, self.session, self.submit = workers, session, submit
+        self.workers, self.session, self.submit, self.on_idle = workers, session, submit, on_idle
         self.waiting = sorted(session.robots, key=lambda name: (-_scan_count(session.robots[name]), name))
         self.futures: dict[str, Future[Acquired]] = {}
         self.release = False
@@ -374,6 +385,14 @@ class _Queue:
         self.release = release_recordings
         while self.waiting and len(self.futures) < self.workers:
             self._submit()
+        self._idle()
+
+    def _idle(self) -> None:
+        """Call ``on_idle`` (once) when no robot waits and a worker has nothing to do."""
+        running = sum(not f.done() for f in self.futures.values())
+        if self.on_idle is not None and not self.waiting and running < self.workers:
+            self.on_idle, idle = None, self.on_idle
+            idle()
 
     def _submit(self) -> None:
         name = self.waiting.pop(0)
@@ -392,6 +411,7 @@ class _Queue:
                 wait(running, return_when=FIRST_COMPLETED)
             while self.waiting and sum(not f.done() for f in self.futures.values()) < self.workers:
                 self._submit()
+            self._idle()
         return self.futures[name].result()
 
 

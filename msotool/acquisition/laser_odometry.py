@@ -60,6 +60,9 @@ class LaserOdometry:
     ok: np.ndarray  # bool [N]
     poses: np.ndarray  # [N, 3]
     degenerate: np.ndarray  # bool [N]
+    # the first ``keep_points`` scans' points as matched (by index into the scans registered), for loop
+    # closure's matches, which would otherwise compute the same points again
+    points: dict[int, ScanPoints] = field(default_factory=dict, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -449,10 +452,12 @@ def laser_odometry(
     seed_motion: np.ndarray | None,
     warnings: Counter[str],
     deskewing: deskew.Deskewing | None = None,
+    keep_points: int = 0,
 ) -> LaserOdometry:
     """Register the scans ``order`` (indices, time order); ``seed_motion`` [len(order), 3]: the wheel
     odometry's base pose at each scan (any frame), or None (the laser's own steady motion); the scans
-    deskewed as ``deskewing`` says (per scan of ``order``), or taken at once."""
+    deskewed as ``deskewing`` says (per scan of ``order``), or taken at once. The first ``keep_points``
+    scans' points come back with the result (their memory is bounded by it)."""
     n = len(order)
     stamps = scans.stamps[order].astype(np.float64)
     rmax = min(scans.range_max, settings.match_range_max_m)
@@ -467,9 +472,12 @@ def laser_odometry(
     ok, degenerate = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     keyframe, anchor_index = np.zeros(n, dtype=np.int64), 0
     off = np.asarray(offset, dtype=np.float64)
+    kept: dict[int, ScanPoints] = {}
     for j, si in enumerate(order):
         sweep = None if deskewing is None else deskewing.sweep(j)
         pts = scan_points(scans.ranges[si], scans.angles, scans.range_min, rmax, off, settings.voxel_m, sweep)
+        if j < keep_points:
+            kept[j] = pts  # nothing changes a scan's points once made (moving them makes new ones)
         wheels = seed_motion[j] if seed_motion is not None else None
         keyframe[j], anchor = anchor_index, tracker.anchor
         m = register_scan(tracker, pts, wheels, float(stamps[j]), settings, warnings)
@@ -477,7 +485,7 @@ def laser_odometry(
             anchor_index = j
         poses[j], cov[j], ok[j], degenerate[j] = tracker.pose, m.cov, m.ok or j == 0, m.degenerate
     relative = se2.between(poses[keyframe], poses)
-    return LaserOdometry(stamps, keyframe, relative, cov, ok, poses, degenerate)
+    return LaserOdometry(stamps, keyframe, relative, cov, ok, poses, degenerate, kept)
 
 
 def sweep_direction(

@@ -7,7 +7,7 @@ counter, in the order the phases run.
 
 from __future__ import annotations
 
-from collections import Counter
+from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,9 +20,10 @@ from ..se2 import between, compose
 from .deskew import Deskewing, beam_times, sweep_velocities
 from .ekf import LaserMatches, Wheels, run_ekf, sane_variances
 from .laser_odometry import LaserOdometry, laser_odometry, plausible_increments, sweep_direction
-from .loop_closure import ScanCloud, close_loops
+from .loop_closure import CLOUD_CACHE, ScanCloud, close_loops
 from .mapping import LogOddsMap, crop_grid
 from .mount import BASE_FRAMES, sensor_offset
+from .submap import ScanPoints
 from .wheels import SLIP_LEVER_M, calibrate_odometry, measured_noise, scan_time_offset_s, twist_noise
 from .window import make_window, window_side_m
 
@@ -78,6 +79,8 @@ class LaserTrack:
     scan_delay_s: float  # added to the scan stamps to put them on the odometry's clock
     usable: np.ndarray | None  # bool [M]: matches to calibrate the wheels against (None: recorded, none)
     deskewing: Deskewing | None = None  # how the scans were deskewed (per kept scan), if they were
+    # the first kept scans' points as matched (by index into the kept scans), for loop closure
+    points: dict[int, ScanPoints] = field(default_factory=dict, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -239,13 +242,15 @@ def matched_laser(
     seed = se2.interpolate(stamps, wheels.stamps, wheels.poses) if wheels is not None else None
     sm, res = settings.scanmatch, settings.resolution_m
     first: Counter[str] = Counter()
-    odometry = laser_odometry(kept.scans, kept.order, mount, sm, res, seed, first)
+    # loop closure matches the same points again: the first CLOUD_CACHE come along (its cache's bound)
+    keep = CLOUD_CACHE if settings.loop_closure.enabled else 0
+    odometry = laser_odometry(kept.scans, kept.order, mount, sm, res, seed, first, keep_points=keep)
     delay_s = _scan_delay_s(wheels, stamps, odometry)
     deskewing = None
     if wheels is not None and seed is not None:
         deskewing = _deskewing(kept, mount, wheels, stamps + delay_s, seed, settings, warnings)
     if deskewing is not None:  # matched again, each sweep moved to one pose by the wheels' motion over it
-        odometry = laser_odometry(kept.scans, kept.order, mount, sm, res, seed, warnings, deskewing)
+        odometry = laser_odometry(kept.scans, kept.order, mount, sm, res, seed, warnings, deskewing, keep)
         delay_s = _scan_delay_s(wheels, stamps, odometry)
     else:
         warnings.update(first)
@@ -255,7 +260,7 @@ def matched_laser(
         stamps = stamps + delay_s
     usable = odometry.ok & ~odometry.degenerate
     matches = LaserMatches(stamps, odometry.keyframe, odometry.relative, odometry.cov, odometry.ok)
-    return LaserTrack(matches, odometry.poses, mount, delay_s, usable, deskewing)
+    return LaserTrack(matches, odometry.poses, mount, delay_s, usable, deskewing, odometry.points)
 
 
 def _scan_delay_s(wheels: WheelOdometry | None, stamps: np.ndarray, odometry: LaserOdometry) -> float:
@@ -379,7 +384,9 @@ def closed_loops(
     stamps = kept.stamps() + track.scan_delay_s
     at_scans = se2.interpolate(stamps, fused.stamps, fused.poses)
     mount = np.asarray(track.mount, dtype=np.float64)
-    cloud = ScanCloud(kept.scans, kept.order, mount, settings.scanmatch, track.deskewing)
+    # seeded with laser odometry's points of the same scans (the same sweeps): not computed again
+    cache = OrderedDict(sorted(track.points.items()))
+    cloud = ScanCloud(kept.scans, kept.order, mount, settings.scanmatch, track.deskewing, cache)
     correction = close_loops(stamps, at_scans, cloud, settings.loop_closure, settings.resolution_m)
     if correction.loops:
         warnings["loop closure: loops closed"] += correction.loops

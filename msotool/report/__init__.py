@@ -7,6 +7,7 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import replace
 from pathlib import Path
+from typing import ClassVar
 
 from ..io.atomic import write_bytes, write_text
 from ..model import RunResult
@@ -24,6 +25,11 @@ def draw_figures(result: RunResult, out_dir: Path) -> dict[str, bytes]:
     return pngs
 
 
+def _load_figures() -> None:
+    """Import what drawing needs (matplotlib and the figures' code: about a second of CPU)."""
+    from . import figures  # noqa: F401
+
+
 class FiguresApart:
     """The figures drawn in a process of their own while this one writes the rest (two cores, one run).
 
@@ -33,10 +39,26 @@ class FiguresApart:
     figures are drawn here instead; an error while drawing is raised here as it would be.
     """
 
+    _ready: ClassVar[ProcessPoolExecutor | None] = None  # a drawing process started ahead (:meth:`start`)
+
     def __init__(self, result: RunResult, out_dir: Path) -> None:
         self._result, self._out_dir = result, Path(out_dir)
-        self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("forkserver"))
-        self._future: Future[dict[str, bytes]] = self._pool.submit(draw_figures, result, self._out_dir)
+        self._pool = FiguresApart._ready or _drawing_pool()
+        FiguresApart._ready = None
+        try:
+            self._future: Future[dict[str, bytes]] = self._pool.submit(draw_figures, result, self._out_dir)
+        except BrokenProcessPool:  # the process started ahead died: a new one
+            self._pool = _drawing_pool()
+            self._future = self._pool.submit(draw_figures, result, self._out_dir)
+
+    @classmethod
+    def start(cls) -> None:
+        """Start the drawing process now, importing matplotlib, for the next run's figures: called where
+        a core is idle (an acquisition worker with no robot left), it takes that import off the run's
+        critical path. Nothing where :meth:`available` says no, or if one is started already."""
+        if cls._ready is None and cls.available():
+            cls._ready = _drawing_pool()
+            cls._ready.submit(_load_figures)
 
     def wait(self) -> dict[str, bytes]:
         """The figures by name, once written."""
@@ -57,6 +79,10 @@ class FiguresApart:
         from ..workers import usable_cores
 
         return usable_cores() > 1 and "forkserver" in multiprocessing.get_all_start_methods()
+
+
+def _drawing_pool() -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("forkserver"))
 
 
 def write_outputs(
