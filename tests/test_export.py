@@ -88,3 +88,28 @@ def test_robot_maps_and_paths_are_in_the_world_with_rosbags(mcap_path: Path, res
 
 def test_export_is_deterministic(result) -> None:  # type: ignore[no-untyped-def]
     assert session_mcap_bytes(result) == session_mcap_bytes(result)
+
+
+@pytest.mark.parametrize("ros1", [False, True])
+@pytest.mark.parametrize("shuffled", [False, True])
+def test_paths_sharing_their_poses_serialize_as_each_made_whole(ros1: bool, shuffled: bool) -> None:
+    """The path messages made from shared pose messages are, byte for byte, the ones made whole each time
+    (ROS 1's counting headers and unsorted stamps take the whole path each time)."""
+    from msotool.io.export import PATH, _path_upto, _PathsUpTo
+    from msotool.io.rosmsg import Messages
+    from msotool.model import Trajectory
+
+    rng = np.random.default_rng(3)
+    stamps = np.cumsum(rng.uniform(0.01, 0.3, 400))
+    if shuffled:
+        stamps[[10, 11]] = stamps[[11, 10]]
+    traj = Trajectory(stamps, rng.normal(size=400), rng.normal(size=400), rng.uniform(-4, 4, 400))
+    pose = (1.5, -2.0, 2.8)
+    cuts = [float(stamps[0]) - 1.0, *np.arange(5.0, float(stamps[-1]), 7.3), float(stamps[-1])]
+    whole, shared = Messages(ros1), Messages(ros1)
+    upto = _PathsUpTo(shared, traj, pose, "world")
+    for t in cuts:
+        a = whole.serialize(_path_upto(whole, traj, pose, t, "world"), PATH)
+        b = shared.serialize(upto(t), PATH)
+        assert a == b
+    assert bool(upto.made) == (not ros1 and not shuffled)  # the shared poses used where they can be

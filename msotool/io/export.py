@@ -112,10 +112,8 @@ def _robot_blocks(m: Messages, r: RobotResult, end_s: float) -> list[Iterable[It
     if len(r.ekf):
         cuts = [*np.arange(float(r.ekf.stamps[0]) + PATH_EVERY_S, float(r.ekf.stamps[-1]), PATH_EVERY_S)]
         paths = [*cuts, float(r.ekf.stamps[-1])]
-        items = (
-            (ns_of_s(t_s), f"/{r.name}/path", PATH, partial(_path_upto, m, r.ekf, pose, t_s, frame_id), False)
-            for t_s in paths
-        )
+        upto = _PathsUpTo(m, r.ekf, pose, frame_id)
+        items = ((ns_of_s(t_s), f"/{r.name}/path", PATH, partial(upto, t_s), False) for t_s in paths)
         blocks.append(_in_time_order(np.asarray(paths), items))
     if r.scan_log is not None:
         blocks.append(_in_time_order(r.scan_log.stamps, _scan_items(m, r)))
@@ -146,6 +144,42 @@ def _path_upto(m: Messages, ekf: Trajectory, pose: Pose2D, t_s: float, frame_id:
     upto = ekf.stamps <= t_s + 1e-9
     part = Trajectory(ekf.stamps[upto], ekf.x[upto], ekf.y[upto], ekf.yaw[upto])
     return path_message(m, part, pose, t_s, frame_id)
+
+
+class _PathsUpTo:
+    """A robot's path messages (:func:`_path_upto`), asked for in time order: each holds every pose so
+    far, so the poses' messages are made once and shared by the later paths (made anew for each path,
+    they cost the square of the session's length). The same messages: each pose's values are computed
+    element by element, over the whole trajectory as over its first part."""
+
+    def __init__(self, m: Messages, ekf: Trajectory, pose: Pose2D, frame_id: str) -> None:
+        self.m, self.ekf, self.pose, self.frame_id = m, ekf, pose, frame_id
+        # stamps ascending: the poses up to a time are a prefix (anything else: each path made whole)
+        self.prefix = ekf.stamps.size < 2 or bool(np.all(np.diff(ekf.stamps) >= 0))
+        self.made: list[Any] = []
+        self.xyyaw: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def __call__(self, t_s: float) -> Any:
+        m, ekf = self.m, self.ekf
+        if not self.prefix or m.ros1:  # ROS 1 headers count up: each message's own
+            return _path_upto(m, ekf, self.pose, t_s, self.frame_id)
+        k = int(np.count_nonzero(ekf.stamps <= t_s + 1e-9))
+        if len(self.made) < k:
+            if self.xyyaw is None:
+                c, s = math.cos(self.pose[2]), math.sin(self.pose[2])
+                x = self.pose[0] + c * ekf.x - s * ekf.y
+                y = self.pose[1] + s * ekf.x + c * ekf.y
+                self.xyyaw = (x, y, ekf.yaw + self.pose[2])  # yaw not wrapped, as path_message's
+            x, y, yaw = self.xyyaw
+            pose_stamped = m.types["geometry_msgs/msg/PoseStamped"]
+            self.made += [
+                pose_stamped(
+                    header=m.header(ns_of_s(float(ekf.stamps[i])), self.frame_id),
+                    pose=m.pose(x[i], y[i], yaw[i]),
+                )
+                for i in range(len(self.made), k)
+            ]
+        return m.types[PATH](header=m.header(ns_of_s(t_s), self.frame_id), poses=self.made[:k])
 
 
 class _Forward:
