@@ -18,18 +18,15 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
-from typing import cast
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 import yaml
 
 from . import config
-from .acquisition import Acquired, acquire
 from .config import Settings
 from .errors import InputError, OutputError, UsageError
 from .io.recordings import reread_scans
-from .merging import EvidenceMap, apply_mlif, kipm, map_growth, resolve_frames, uipm
-from .metrics import compute_run_metrics, robot_metrics
 from .model import (
     Frame,
     Grid,
@@ -45,9 +42,21 @@ from .model import (
 )
 from .timing import Stopwatch
 from .transmission import Replay, replay
-from .workers import default_workers, one_thread, usable_cores, workers_context
+from .workers import acquire_robot, default_workers, one_thread, usable_cores, workers_context
+
+if TYPE_CHECKING:
+    from .acquisition import Acquired
+    from .merging import EvidenceMap
 
 Progress = Callable[[str], None]
+
+
+def import_later_stages() -> None:
+    """Import acquisition's results' code, merging, metrics and the report's numbers: what comes after
+    reading, which needs scipy's image and spatial modules (~0.7 s). Imported where first used, or ahead
+    by :func:`acquire_all` while the workers acquire (this process would only wait), not before reading."""
+    from . import acquisition, merging, metrics  # noqa: F401
+    from .report import jsonreport  # noqa: F401
 
 
 def robot_order(names: list[str], settings: Settings) -> list[str]:
@@ -201,6 +210,8 @@ def _input_warnings(
 
 def _growth(settings: Settings, rep: Replay, estimate: FrameEstimate) -> tuple[tuple[float, PackedGrid], ...]:
     """The global map's known cells over time, from the windows as they were delivered."""
+    from .merging import map_growth
+
     return map_growth(
         rep.delivered,
         settings.acquisition.resolution_m,
@@ -268,6 +279,8 @@ def run(
         start_s=session.start_ns * 1e-9,
         growth=_growth(settings, rep, estimate),
     )
+    from .metrics import compute_run_metrics, robot_metrics
+
     metrics = compute_run_metrics(result, paths_world, settings.metrics)
     per_robot = {n: robot_metrics(r, settings.metrics) for n, r in sorted(robots.items())}
     clock.lap("metrics")
@@ -343,10 +356,11 @@ def acquire_all(
             )
 
             def submit(log: RobotLog) -> Future[Acquired]:
-                return pool.submit(acquire, log, settings.acquisition, ticks, t0_s)
+                return pool.submit(acquire_robot, log, settings.acquisition, ticks, t0_s)
 
             queue = _Queue(n, session, submit, on_idle)
             queue.start(release_recordings)
+            import_later_stages()  # while the workers acquire
         elif on_idle is not None and usable_cores() > 1:
             on_idle()
         for name in names:
@@ -355,7 +369,7 @@ def acquire_all(
             if queue is not None:
                 acquired[name] = queue.result(name)
             else:
-                acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, t0_s)
+                acquired[name] = acquire_robot(session.robots[name], settings.acquisition, ticks, t0_s)
                 if release_recordings:
                     release(session, name)
             if release_recordings:
@@ -423,6 +437,8 @@ def estimate_frames(
     warnings: Counter[str],
 ) -> FrameEstimate:
     """Each robot's frame in the world: known poses, estimated from the maps, or unplaced (warned)."""
+    from .merging import resolve_frames, uipm
+
     grids = {n: a.grid for n, a in acquired.items()}
     known = known_poses(session, settings, initial_poses)
     if settings.merging.frames == "known":
@@ -455,6 +471,8 @@ def transmit(
         n: ((log.start_ns - session.start_ns) * 1e-9, (log.end_ns - session.start_ns) * 1e-9)
         for n, log in session.robots.items()
     }
+    from .merging import EvidenceMap
+
     resolution = settings.acquisition.resolution_m
     return replay(
         {n: a.windows for n, a in acquired.items() if n in placed},
@@ -476,6 +494,8 @@ def merge(
     paths_world: Mapping[str, np.ndarray],
 ) -> tuple[Grid, tuple[LayerChange, ...]]:
     """The global map by the settings' method, and (mso) what each MLIF layer changed."""
+    from .merging import apply_mlif, kipm
+
     if settings.method == "mso":
         evidence = _evidence(settings, acquired, estimate, rep)
         grid, layers = apply_mlif(evidence, paths_world, settings.merging.layers)
@@ -494,6 +514,8 @@ def _evidence(
     A lone robot is its own master and sends nothing: its windows are only the crops it would have
     sent, and a long-range lidar sees far beyond them.
     """
+    from .merging import EvidenceMap
+
     if len(acquired) == 1 and len(estimate.placed) == 1:
         ((name, a),) = acquired.items()
         evidence = EvidenceMap(settings.acquisition.resolution_m, dict(estimate.placed))

@@ -7,6 +7,14 @@ from __future__ import annotations
 import multiprocessing
 import multiprocessing.context
 import os
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from .acquisition import Acquired
+    from .config import AcquisitionSettings
+    from .model import RobotLog
 
 # what every worker needs loaded: the acquisition stage, its compiled kernels (acquisition.kernels names
 # them) and loop closure's GTSAM (imported where a graph is built); a worker forked from the server
@@ -29,6 +37,14 @@ def one_thread() -> None:
     import cv2
 
     cv2.setNumThreads(1)
+
+
+def acquire_robot(log: RobotLog, settings: AcquisitionSettings, ticks: np.ndarray, t0_s: float) -> Acquired:
+    """:func:`msotool.acquisition.acquire`, imported on the call: the main process of a run with workers
+    never needs the acquisition code before their results come back (a worker has it preloaded)."""
+    from .acquisition import acquire
+
+    return acquire(log, settings, ticks, t0_s)
 
 
 def workers_context() -> multiprocessing.context.BaseContext:

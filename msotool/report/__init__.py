@@ -7,12 +7,19 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import replace
 from pathlib import Path
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from ..io.atomic import write_bytes, write_text
 from ..model import RunResult
 from ..timing import Stopwatch
-from .jsonreport import dumps, report_dict
+
+
+def report_dict(result: RunResult) -> dict[str, Any]:
+    """The report of a run as JSON data (:func:`jsonreport.report_dict`; imported on first use: it
+    needs the metrics, and so scipy's image modules, which a run needs only after acquisition)."""
+    from .jsonreport import report_dict as made
+
+    return made(result)
 
 
 def draw_figures(result: RunResult, out_dir: Path) -> dict[str, bytes]:
@@ -121,6 +128,8 @@ def write_outputs(
             clock.lap("figures")
     if clock is not None:
         result = replace(result, timings_s=clock.timings())
+    from .jsonreport import dumps
+
     report = report_dict(result)
     write_text(out_dir / "report.json", dumps(report))
     if figures:
