@@ -54,7 +54,7 @@ Progress = Callable[[str], None]
 def import_later_stages() -> None:
     """Import acquisition's results' code, merging, metrics and the report's numbers: what comes after
     reading, which needs scipy's image and spatial modules (~0.7 s). Imported where first used, or ahead
-    by :func:`acquire_all` while the workers acquire (this process would only wait), not before reading."""
+    by :func:`acquire_all` once a worker has no robot left (this process would only wait)."""
     from . import acquisition, merging, metrics  # noqa: F401
     from .report import jsonreport  # noqa: F401
 
@@ -358,9 +358,8 @@ def acquire_all(
             def submit(log: RobotLog) -> Future[Acquired]:
                 return pool.submit(acquire_robot, log, settings.acquisition, ticks, t0_s)
 
-            queue = _Queue(n, session, submit, on_idle)
+            queue = _Queue(n, session, submit, partial(_when_idle, on_idle))
             queue.start(release_recordings)
-            import_later_stages()  # while the workers acquire
         elif on_idle is not None and usable_cores() > 1:
             on_idle()
         for name in names:
@@ -376,6 +375,14 @@ def acquire_all(
                 trim_heap()  # the recording's memory, and first what reading freed
             warnings.update({f"{name}: {k}": v for k, v in acquired[name].warnings.items()})
     return acquired
+
+
+def _when_idle(on_idle: Callable[[], None] | None) -> None:
+    """A core has no acquisition left to run: the caller's work there first (another process's), then
+    this process's imports of the later stages (with both cores busy they would slow a worker down)."""
+    if on_idle is not None:
+        on_idle()
+    import_later_stages()
 
 
 class _Queue:
