@@ -219,6 +219,29 @@ def test_figures_drawn_apart_are_the_serial_ones_byte_for_byte(tmp_path: Path) -
         assert t["writing"] > result.timings_s.get("writing", 0.0) and t["figures"] > 0
 
 
+def test_figures_drawn_by_processes_started_ahead_are_the_serial_ones(tmp_path: Path) -> None:
+    """The drawing processes started during acquisition (matplotlib imported ahead) draw the same files,
+    and a run uses them up (the next run's are its own)."""
+    from msotool import pipeline
+    from msotool.report import FiguresApart
+
+    if not FiguresApart.available():
+        pytest.skip("figures are drawn apart only with two cores and a fork server")
+    result = make_run_result()
+    serial = _all_files(pipeline.write_run(result, tmp_path / "serial", apart=False) and tmp_path / "serial")
+    FiguresApart.start()
+    started = list(FiguresApart._ready)
+    assert len(started) == 2
+    FiguresApart.start()  # once: the same processes
+    assert FiguresApart._ready == started
+    pipeline.write_run(result, tmp_path / "ahead", apart=True)
+    assert FiguresApart._ready == []
+    ahead = _all_files(tmp_path / "ahead")
+    assert sorted(serial) == sorted(ahead)
+    for name in sorted(set(serial) - {"report.json", "report.html"}):
+        assert serial[name] == ahead[name], name
+
+
 def test_a_failing_figure_is_raised_from_the_drawing_process(tmp_path: Path) -> None:
     """An error while drawing apart comes back as itself, and the half-written output goes."""
     from msotool import pipeline

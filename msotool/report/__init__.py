@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import multiprocessing
+from collections.abc import Sequence
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import replace
@@ -22,11 +23,17 @@ def report_dict(result: RunResult) -> dict[str, Any]:
     return made(result)
 
 
-def draw_figures(result: RunResult, out_dir: Path) -> dict[str, bytes]:
-    """Draw every figure of a run and write it to ``out_dir/figures/<name>.png``; returns them by name."""
+# the figures in two groups of about the same drawing time (office3: 46 / 54 %), one per drawing process
+GROUPS = (("maps", "timeline"), ("trajectories", "robots", "coverage", "layers"))
+PAGE_ORDER = ("global", "reference", "compare", "trajectories", "robots", "coverage", "timeline", "layers")
+
+
+def draw_figures(result: RunResult, out_dir: Path, only: Sequence[str] | None = None) -> dict[str, bytes]:
+    """Draw every figure of a run (``only``: those of these groups, see ``figures.FIGURES``) and write
+    it to ``out_dir/figures/<name>.png``; returns them by name."""
     from .figures import all_figures  # matplotlib: imported only when figures are drawn
 
-    pngs = all_figures(result, float(result.settings.metrics.tegm_fraction))
+    pngs = all_figures(result, float(result.settings.metrics.tegm_fraction), only=only)
     for name, png in pngs.items():
         write_bytes(Path(out_dir) / "figures" / f"{name}.png", png)
     return pngs
@@ -38,47 +45,58 @@ def _load_figures() -> None:
 
 
 class FiguresApart:
-    """The figures drawn in a process of their own while this one writes the rest (two cores, one run).
+    """The figures drawn in processes of their own while this one writes the rest (two cores, one run):
+    two, each drawing one of the GROUPS, so that the three processes share both cores once
+    acquisition is over.
 
-    The process comes from the fork server (the acquisition workers' when they ran: no fork of this
-    process's threads); it gets the result pickled (about a megabyte). Drawing is deterministic, so its
-    PNGs are the ones :func:`draw_figures` would make here, byte for byte. If the process dies, the
+    The processes come from the fork server (the acquisition workers' when they ran: no fork of this
+    process's threads); each gets the result pickled (about a megabyte). Drawing is deterministic, so
+    their PNGs are the ones :func:`draw_figures` would make here, byte for byte. If a process dies, its
     figures are drawn here instead; an error while drawing is raised here as it would be.
     """
 
-    _ready: ClassVar[ProcessPoolExecutor | None] = None  # a drawing process started ahead (:meth:`start`)
+    _ready: ClassVar[list[ProcessPoolExecutor]] = []  # drawing processes started ahead (:meth:`start`)
 
     def __init__(self, result: RunResult, out_dir: Path) -> None:
         self._result, self._out_dir = result, Path(out_dir)
-        self._pool = FiguresApart._ready or _drawing_pool()
-        FiguresApart._ready = None
-        try:
-            self._future: Future[dict[str, bytes]] = self._pool.submit(draw_figures, result, self._out_dir)
-        except BrokenProcessPool:  # the process started ahead died: a new one
-            self._pool = _drawing_pool()
-            self._future = self._pool.submit(draw_figures, result, self._out_dir)
+        self._pools = FiguresApart._ready or [_drawing_pool() for _ in GROUPS]
+        FiguresApart._ready = []
+        self._futures: list[Future[dict[str, bytes]]] = []
+        for i, group in enumerate(GROUPS):
+            try:
+                future = self._pools[i].submit(draw_figures, result, self._out_dir, group)
+            except BrokenProcessPool:  # the process started ahead died: a new one
+                self._pools[i] = _drawing_pool()
+                future = self._pools[i].submit(draw_figures, result, self._out_dir, group)
+            self._futures.append(future)
 
     @classmethod
     def start(cls) -> None:
-        """Start the drawing process now, importing matplotlib, for the next run's figures: called where
-        a core is idle (an acquisition worker with no robot left), it takes that import off the run's
-        critical path. Nothing where :meth:`available` says no, or if one is started already."""
-        if cls._ready is None and cls.available():
-            cls._ready = _drawing_pool()
-            cls._ready.submit(_load_figures)
+        """Start the drawing processes now, importing matplotlib, for the next run's figures: called
+        where a core is idle (an acquisition worker with no robot left), it takes that import off the
+        run's critical path. Nothing where :meth:`available` says no, or if they are started already."""
+        if not cls._ready and cls.available():
+            cls._ready = [_drawing_pool() for _ in GROUPS]
+            for pool in cls._ready:
+                pool.submit(_load_figures)
 
     def wait(self) -> dict[str, bytes]:
-        """The figures by name, once written."""
+        """The figures by name (in the page's order), once written."""
+        pngs: dict[str, bytes] = {}
         try:
-            return self._future.result()
-        except BrokenProcessPool:
-            return draw_figures(self._result, self._out_dir)
+            for future, group in zip(self._futures, GROUPS, strict=True):
+                try:
+                    pngs |= future.result()
+                except BrokenProcessPool:
+                    pngs |= draw_figures(self._result, self._out_dir, group)
         finally:
-            self._pool.shutdown(wait=True)
+            self.close()
+        return {n: pngs[n] for n in PAGE_ORDER if n in pngs}
 
     def close(self) -> None:
-        """Wait for the process to end, whatever it did (the folder it writes into is about to go)."""
-        self._pool.shutdown(wait=True, cancel_futures=True)
+        """Wait for the processes to end, whatever they did (the folder they write into is about to go)."""
+        for pool in self._pools:
+            pool.shutdown(wait=True, cancel_futures=True)
 
     @staticmethod
     def available() -> bool:

@@ -6,7 +6,7 @@ Maps are drawn as nav2 shows them: free white, occupied black, unknown grey, in 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -609,18 +609,33 @@ def fig_layers(result: RunResult) -> bytes | None:
     return _png(fig)
 
 
-def all_figures(result: RunResult, tegm_fraction: float = 0.99, tolerance_cells: int = 1) -> dict[str, bytes]:
-    """name (without .png) → PNG bytes, in the order the page shows them."""
+# what all_figures draws, in the page's order: "maps" is global, reference and compare (one shared view)
+FIGURES = ("maps", "trajectories", "robots", "coverage", "timeline", "layers")
+
+
+def all_figures(
+    result: RunResult,
+    tegm_fraction: float = 0.99,
+    tolerance_cells: int = 1,
+    only: Collection[str] | None = None,
+) -> dict[str, bytes]:
+    """name (without .png) → PNG bytes, in the order the page shows them; ``only``: of these FIGURES
+    (each drawn as it is among all, so the same bytes)."""
+    want = set(FIGURES if only is None else only)
+    out: dict[str, bytes] = {}
     # the default style plus ours, whatever the user's matplotlibrc says: same inputs, same bytes
     with matplotlib.style.context(["default", _RC]):
-        out = map_figures(result, tolerance_cells)
-        out |= {
-            "trajectories": fig_trajectories(result),
-            "robots": fig_robot_maps(result),
-            "coverage": fig_coverage(result, tegm_fraction),
-            "timeline": fig_timeline(result),
-        }
-        layers = fig_layers(result)
+        if "maps" in want:
+            out |= map_figures(result, tolerance_cells)
+        if "trajectories" in want:
+            out["trajectories"] = fig_trajectories(result)
+        if "robots" in want:
+            out["robots"] = fig_robot_maps(result)
+        if "coverage" in want:
+            out["coverage"] = fig_coverage(result, tegm_fraction)
+        if "timeline" in want:
+            out["timeline"] = fig_timeline(result)
+        layers = fig_layers(result) if "layers" in want else None
         if layers is not None:
             out["layers"] = layers
     return out
