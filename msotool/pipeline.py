@@ -410,9 +410,9 @@ class _Queue:
 
     def _idle(self) -> None:
         """Call ``on_idle`` (once) when no robot waits and a worker has nothing to do."""
-        running = sum(not f.done() for f in self.futures.values())
-        if self.on_idle is not None and not self.waiting and running < self.workers:
-            self.on_idle, idle = None, self.on_idle
+        idle, running = self.on_idle, sum(not f.done() for f in self.futures.values())
+        if idle is not None and not self.waiting and running < self.workers:
+            self.on_idle = None
             idle()
 
     def _submit(self) -> None:
