@@ -18,18 +18,15 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
-from typing import cast
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 import yaml
 
 from . import config
-from .acquisition import Acquired, acquire
 from .config import Settings
 from .errors import InputError, OutputError, UsageError
 from .io.recordings import reread_scans
-from .merging import EvidenceMap, apply_mlif, kipm, map_growth, resolve_frames, uipm
-from .metrics import compute_run_metrics, robot_metrics
 from .model import (
     Frame,
     Grid,
@@ -45,9 +42,21 @@ from .model import (
 )
 from .timing import Stopwatch
 from .transmission import Replay, replay
-from .workers import default_workers, one_thread, workers_context
+from .workers import acquire_robot, default_workers, one_thread, usable_cores, workers_context
+
+if TYPE_CHECKING:
+    from .acquisition import Acquired
+    from .merging import EvidenceMap
 
 Progress = Callable[[str], None]
+
+
+def import_later_stages() -> None:
+    """Import acquisition's results' code, merging, metrics and the report's numbers: what comes after
+    reading, which needs scipy's image and spatial modules (~0.7 s). Imported where first used, or ahead
+    by :func:`acquire_all` once a worker has no robot left (this process would only wait)."""
+    from . import acquisition, merging, metrics  # noqa: F401
+    from .report import jsonreport  # noqa: F401
 
 
 def robot_order(names: list[str], settings: Settings) -> list[str]:
@@ -201,6 +210,8 @@ def _input_warnings(
 
 def _growth(settings: Settings, rep: Replay, estimate: FrameEstimate) -> tuple[tuple[float, PackedGrid], ...]:
     """The global map's known cells over time, from the windows as they were delivered."""
+    from .merging import map_growth
+
     return map_growth(
         rep.delivered,
         settings.acquisition.resolution_m,
@@ -219,6 +230,7 @@ def run(
     workers: int | None = None,
     clock: Stopwatch | None = None,
     release_recordings: bool = False,
+    on_idle_core: Callable[[], None] | None = None,
 ) -> RunResult:
     """Run the method of ``settings.method`` on a session.
 
@@ -226,7 +238,8 @@ def run(
     without one, the timings start with a ``read`` lap of ``read_s``. ``workers``: acquisition
     processes (:func:`acquire_all`). ``release_recordings``: drop each robot's recording from
     ``session`` as soon as it is acquired (:func:`release`; the session cannot be run again), so that
-    memory does not grow with the recordings' length; the outputs are the same.
+    memory does not grow with the recordings' length; the outputs are the same. ``on_idle_core``:
+    called once acquisition leaves a core idle (:func:`acquire_all`), e.g. to start the report's work.
     """
     say = progress or (lambda _stage: None)
     if clock is None:
@@ -236,7 +249,7 @@ def run(
         raise InputError("no robot found in the recordings", ",".join(r.path for r in session.recordings))
     warnings = _input_warnings(session, settings, initial_poses)
     kept = {n: keep(log, session.start_ns) for n, log in session.robots.items()}
-    acquired = acquire_all(session, settings, warnings, say, workers, release_recordings)
+    acquired = acquire_all(session, settings, warnings, say, workers, release_recordings, on_idle_core)
     clock.lap("acquisition")
     say("merging: frames")
     estimate = estimate_frames(session, settings, acquired, initial_poses, warnings)
@@ -266,6 +279,8 @@ def run(
         start_s=session.start_ns * 1e-9,
         growth=_growth(settings, rep, estimate),
     )
+    from .metrics import compute_run_metrics, robot_metrics
+
     metrics = compute_run_metrics(result, paths_world, settings.metrics)
     per_robot = {n: robot_metrics(r, settings.metrics) for n, r in sorted(robots.items())}
     clock.lap("metrics")
@@ -315,10 +330,13 @@ def acquire_all(
     say: Progress | None = None,
     workers: int | None = None,
     release_recordings: bool = False,
+    on_idle: Callable[[], None] | None = None,
 ) -> dict[str, Acquired]:
     """The acquisition stage for every robot (by name), in ``workers`` processes (None:
     :func:`default_workers`); their warnings prefixed with the robot's. ``release_recordings``:
-    :func:`release` each robot's recording once a worker has it, or once acquired here.
+    :func:`release` each robot's recording once a worker has it, or once acquired here. ``on_idle``:
+    called once, when a core has no acquisition left to run (a worker with no robot to take, or at once
+    where this process acquires alone and has a core beside it).
 
     Robots are independent until transmission and acquisition is deterministic, so any number of
     workers gives the serial result bit for bit (progress and warnings in the same order too).
@@ -338,17 +356,19 @@ def acquire_all(
             )
 
             def submit(log: RobotLog) -> Future[Acquired]:
-                return pool.submit(acquire, log, settings.acquisition, ticks, t0_s)
+                return pool.submit(acquire_robot, log, settings.acquisition, ticks, t0_s)
 
-            queue = _Queue(n, session, submit)
+            queue = _Queue(n, session, submit, partial(_when_idle, on_idle))
             queue.start(release_recordings)
+        elif on_idle is not None and usable_cores() > 1:
+            on_idle()
         for name in names:
             if say is not None:
                 say(f"acquisition: {name}")
             if queue is not None:
                 acquired[name] = queue.result(name)
             else:
-                acquired[name] = acquire(session.robots[name], settings.acquisition, ticks, t0_s)
+                acquired[name] = acquire_robot(session.robots[name], settings.acquisition, ticks, t0_s)
                 if release_recordings:
                     release(session, name)
             if release_recordings:
@@ -357,15 +377,27 @@ def acquire_all(
     return acquired
 
 
+def _when_idle(on_idle: Callable[[], None] | None) -> None:
+    """A core has no acquisition left to run: the caller's work there first (another process's), then
+    this process's imports of the later stages (with both cores busy they would slow a worker down)."""
+    if on_idle is not None:
+        on_idle()
+    import_later_stages()
+
+
 class _Queue:
     """The robots' acquisitions on a pool, one call per worker at a time, the longest recordings first
     (no worker is left alone with a long one at the end). A call waiting for a worker would hold its
     robot's recording, pickled, here."""
 
     def __init__(
-        self, workers: int, session: Session, submit: Callable[[RobotLog], Future[Acquired]]
+        self,
+        workers: int,
+        session: Session,
+        submit: Callable[[RobotLog], Future[Acquired]],
+        on_idle: Callable[[], None] | None = None,
     ) -> None:
-        self.workers, self.session, self.submit = workers, session, submit
+        self.workers, self.session, self.submit, self.on_idle = workers, session, submit, on_idle
         self.waiting = sorted(session.robots, key=lambda name: (-_scan_count(session.robots[name]), name))
         self.futures: dict[str, Future[Acquired]] = {}
         self.release = False
@@ -374,6 +406,14 @@ class _Queue:
         self.release = release_recordings
         while self.waiting and len(self.futures) < self.workers:
             self._submit()
+        self._idle()
+
+    def _idle(self) -> None:
+        """Call ``on_idle`` (once) when no robot waits and a worker has nothing to do."""
+        idle, running = self.on_idle, sum(not f.done() for f in self.futures.values())
+        if idle is not None and not self.waiting and running < self.workers:
+            self.on_idle = None
+            idle()
 
     def _submit(self) -> None:
         name = self.waiting.pop(0)
@@ -392,6 +432,7 @@ class _Queue:
                 wait(running, return_when=FIRST_COMPLETED)
             while self.waiting and sum(not f.done() for f in self.futures.values()) < self.workers:
                 self._submit()
+            self._idle()
         return self.futures[name].result()
 
 
@@ -403,6 +444,8 @@ def estimate_frames(
     warnings: Counter[str],
 ) -> FrameEstimate:
     """Each robot's frame in the world: known poses, estimated from the maps, or unplaced (warned)."""
+    from .merging import resolve_frames, uipm
+
     grids = {n: a.grid for n, a in acquired.items()}
     known = known_poses(session, settings, initial_poses)
     if settings.merging.frames == "known":
@@ -435,6 +478,8 @@ def transmit(
         n: ((log.start_ns - session.start_ns) * 1e-9, (log.end_ns - session.start_ns) * 1e-9)
         for n, log in session.robots.items()
     }
+    from .merging import EvidenceMap
+
     resolution = settings.acquisition.resolution_m
     return replay(
         {n: a.windows for n, a in acquired.items() if n in placed},
@@ -456,6 +501,8 @@ def merge(
     paths_world: Mapping[str, np.ndarray],
 ) -> tuple[Grid, tuple[LayerChange, ...]]:
     """The global map by the settings' method, and (mso) what each MLIF layer changed."""
+    from .merging import apply_mlif, kipm
+
     if settings.method == "mso":
         evidence = _evidence(settings, acquired, estimate, rep)
         grid, layers = apply_mlif(evidence, paths_world, settings.merging.layers)
@@ -474,6 +521,8 @@ def _evidence(
     A lone robot is its own master and sends nothing: its windows are only the crops it would have
     sent, and a long-range lidar sees far beyond them.
     """
+    from .merging import EvidenceMap
+
     if len(acquired) == 1 and len(estimate.placed) == 1:
         ((name, a),) = acquired.items()
         evidence = EvidenceMap(settings.acquisition.resolution_m, dict(estimate.placed))
