@@ -820,6 +820,12 @@ def test_ekf_drops_a_laser_step_that_jumps_where_the_wheels_roll_smoothly() -> N
     laser.relative[31, 0] = 0.04 + 0.34
     assert not laser_jumps(laser, at_scans, inside, 20).any()
     assert np.flatnonzero(laser_jumps(laser, at_scans, inside, 5)).tolist() == [25, 31]  # too far apart
+    # a spike the next step, no jump itself, takes back: kept too
+    laser.relative[40, 0], laser.relative[41, 0] = 0.04 + 0.08, 0.04 - 0.045
+    assert not laser_jumps(laser, at_scans, inside, 20).any()
+    laser.relative[41, 0] = 0.04
+    assert np.flatnonzero(laser_jumps(laser, at_scans, inside, 20)).tolist() == [40]
+    laser.relative[40, 0] = 0.04
     back = run_ekf(EkfSettings(), Counter(), wheels, laser)
     assert back.gated == 0 and back.poses[-1, 0] == pytest.approx(truth_t[-1, 0], abs=0.01)
 

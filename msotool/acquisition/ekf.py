@@ -17,7 +17,6 @@ two sensors that disagree, the one whose own motion jumps is the wrong one.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections import Counter, deque
 from dataclasses import dataclass, field
@@ -234,16 +233,19 @@ def laser_jumps(
 
 
 def _undone(jumps: np.ndarray, away: np.ndarray, horizon: int) -> np.ndarray:
-    """The jumps another jump within ``horizon`` steps undoes, or that undo one (bool [N]; ``away``: each
-    step's disagreement in the world frame, [N, 2]). A scan-to-map match errs in position against its
-    map, not in motion: where it jumps off and back, its steps between are still right, and dropping
-    one jump of the pair (or both, where the return also takes back the drift before) would keep the
-    excursion or the drift."""
-    out = np.zeros(len(jumps), dtype=bool)
-    at = np.flatnonzero(jumps)
-    for a, b in itertools.pairwise(at):
-        if b - a <= horizon and float(away[a] @ away[b]) < 0.0:
-            out[a] = out[b] = True
+    """The jumps that the laser's disagreement over the ``horizon`` steps before or after takes back by
+    half or more (bool [N]; ``away``: each step's disagreement in the world frame, [N, 2], NaN where
+    unknown). A scan-to-map match errs in position against its map, not in motion: where it jumps off
+    and comes back, in one step or in several, the steps between are right, and dropping the jump
+    alone would keep the way back as an error of its own."""
+    n = len(jumps)
+    run = np.vstack([np.zeros((1, 2)), np.cumsum(np.nan_to_num(away), axis=0)])  # run[k]: away[:k] summed
+    out = np.zeros(n, dtype=bool)
+    for a in np.flatnonzero(jumps):
+        after = run[a + 2 : min(a + 1 + horizon, n) + 1] - run[a + 1]  # away[a+1 : m] for each m
+        before = run[a] - run[max(a - horizon, 0) : a]  # away[m : a] for each m
+        taken_back = np.vstack([after, before]) @ away[a]
+        out[a] = len(taken_back) > 0 and float(taken_back.min()) <= -0.5 * float(away[a] @ away[a])
     return out
 
 
