@@ -242,7 +242,8 @@ def _undone(jumps: np.ndarray, away: np.ndarray, horizon: int) -> np.ndarray:
     run = np.vstack([np.zeros((1, 2)), np.cumsum(np.nan_to_num(away), axis=0)])  # run[k]: away[:k] summed
     out = np.zeros(n, dtype=bool)
     for a in np.flatnonzero(jumps):
-        after = run[a + 2 : min(a + 1 + horizon, n) + 1] - run[a + 1]  # away[a+1 : m] for each m
+        end = min(int(a) + 1 + horizon, n)
+        after = run[a + 2 : end + 1] - run[a + 1]  # away[a+1 : m] for each m
         before = run[a] - run[max(a - horizon, 0) : a]  # away[m : a] for each m
         taken_back = np.vstack([after, before]) @ away[a]
         out[a] = len(taken_back) > 0 and float(taken_back.min()) <= -0.5 * float(away[a] @ away[a])
