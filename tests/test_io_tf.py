@@ -12,6 +12,7 @@ from io_helpers import (
     T0_NS,
     TF_T,
     Rec,
+    odom_msg,
     robot_recs,
     scan_msg,
     tf_msg,
@@ -23,8 +24,10 @@ from io_helpers import (
 from msotool.acquisition.stage import kept_scans, laser_track
 from msotool.config import AcquisitionSettings, RobotSettings, Settings, TopicOverrides
 from msotool.io import inspect_paths, open_session
+from msotool.io.convert import quat_mul
 from msotool.io.recordings import read_recording, resolve_paths
 from msotool.se2 import compose
+from msotool.tools.split import SplitOptions, split_recording
 
 TF_PERIOD_NS = 30_000_000
 REAL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real"
@@ -133,13 +136,20 @@ def _room_range(base_angle: np.ndarray, mount_xy: tuple[float, float]) -> np.nda
     return np.minimum(np.abs(tx), np.abs(ty)).astype(np.float32)
 
 
-def _mounted(tmp_path: Path, name: str, chain: list[tuple[str, str, tuple, tuple]], flip: bool) -> Path:
+def _mounted(
+    tmp_path: Path, name: str, chain: list[tuple[str, str, tuple, tuple]], flip: bool, truth: bool = False
+) -> Path:
     """A recording of a robot standing still whose lidar sits at (0.2, -0.05, yaw 0.4) on its base,
-    upright or upside down (``flip``: its beam at angle a then looks along yaw - a)."""
+    upright or upside down (``flip``: its beam at angle a then looks along yaw - a); ``truth``: with
+    odometry and ground truth (standing at the origin), as ``split`` needs."""
     tf = _ts_msg(chain)
     a = ANGLE_MIN + INC * np.arange(BEAMS)
     ranges = _room_range(0.4 + (-a if flip else a), (0.2, -0.05))
     recs = [Rec("/tf_static", TF_T, T0_NS, tf)]
+    for i in range(6 if truth else 0):
+        t = T0_NS + i * 100_000_000
+        for topic in ("/odom", "/ground_truth"):
+            recs.append(Rec(topic, "nav_msgs/msg/Odometry", t, odom_msg(t, 0.0, 0.0, 0.0, 0.0, 0.0)))
     for i in range(5):
         t = T0_NS + 1_000_000 + i * 100_000_000
         recs.append(
@@ -190,6 +200,17 @@ def test_an_upside_down_lidar_gives_the_upright_ones_points(tmp_path: Path) -> N
     assert np.allclose(np.maximum(np.abs(got[:, 0]) / 3.0, np.abs(got[:, 1]) / 2.0), 1.0, atol=1e-4)
     (robot,) = inspect_paths([str(tmp_path / "flipped.mcap")])["robots"].values()
     assert "base_link -> laser (upside down)" in robot["tf_static"]
+
+
+def test_split_writes_an_upside_down_lidar_upright(tmp_path: Path) -> None:
+    """``split`` writes its stretches with a planar mount: a flipped lidar's scans must be turned upright
+    there, or every stretch (and the reference map) would be the room mirrored."""
+    turned = [("base_link", "laser", (0.2, -0.05, 0.3), quat_mul(ROLL_PI, yaw_quat(-0.4)))]
+    src = _mounted(tmp_path, "flipped", turned, flip=True, truth=True)
+    split_recording(str(src), tmp_path / "split", SplitOptions(segments=((0.0, 1.0),)))
+    got, warned = _base_points(tmp_path / "split" / "r0.mcap")
+    assert not warned  # written upright
+    assert np.allclose(np.maximum(np.abs(got[:, 0]) / 3.0, np.abs(got[:, 1]) / 2.0), 1.0, atol=1e-4)
 
 
 def test_a_tilted_lidar_is_warned_about(tmp_path: Path) -> None:

@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 
 from ..acquisition.mapping import LogOddsMap
-from ..acquisition.mount import sensor_offset
+from ..acquisition.mount import sensor_placement, upright
 from ..config import MappingSettings
 from ..errors import InputError, UsageError
 from ..io.atomic import write_text
@@ -189,7 +189,7 @@ def _stretch(
     pose, had_it = interpolate_pose(truth, first)
     exact = bool(np.any(np.abs(truth.stamps - first) <= 1e-3))
     warnings = [] if had_it else [f"{name}: first scan outside the ground truth; its nearest pose used"]
-    mount = _mount(log, scans)
+    mount, _ = _mount(log, scans)
     rec = RobotRecording(
         name,
         (Laser("scan", _scans_window(scans, first, last, shift), mount),),
@@ -211,10 +211,14 @@ def _from_first_truth(stamps: np.ndarray, truth_stamps: np.ndarray) -> np.ndarra
     return stamps[exact[0] :] if exact.size else stamps
 
 
-def _mount(log: RobotLog, scans: Scans) -> Pose2D:
+def _mount(log: RobotLog, scans: Scans) -> tuple[Pose2D, bool]:
+    """The lidar's planar pose on the base, and whether it is mounted upside down."""
     base = log.odom.child_frame_id if log.odom is not None else None
-    off = sensor_offset(log.static_tf, scans.frame_id, base) if scans.frame_id else None
-    return (0.0, 0.0, 0.0) if off is None else (float(off[0]), float(off[1]), float(off[2]))
+    placed = sensor_placement(log.static_tf, scans.frame_id, base) if scans.frame_id else None
+    if placed is None:
+        return (0.0, 0.0, 0.0), False
+    (x, y, yaw), flipped = placed
+    return (float(x), float(y), float(yaw)), flipped
 
 
 def split_recording(
@@ -224,6 +228,9 @@ def split_recording(
     and ``split.yaml`` (what was done). Returns the stretches and warnings."""
     out = check_out(out_dir, [path], force=force)
     log, scans, odom, gt = _the_robot(path)
+    mount, flipped = _mount(log, scans)
+    if flipped:  # the stretches are written with a planar mount: as an upright lidar there sees them
+        scans = upright(scans)
     stretches: list[Stretch] = []
     warnings: list[str] = []
 
@@ -236,9 +243,7 @@ def split_recording(
             stretches.append(info)
             warnings.extend(w)
         save_initial_poses(tmp / "initial_poses.yaml", {s.robot: s.initial_pose for s in stretches})
-        grid = reference_map(
-            scans, gt.trajectory(), _mount(log, scans), options.resolution_m, options.map_range_m
-        )
+        grid = reference_map(scans, gt.trajectory(), mount, options.resolution_m, options.map_range_m)
         save_map(grid, tmp / "reference.yaml")
         write_text(tmp / "split.yaml", split_yaml(path, options, stretches))
 
