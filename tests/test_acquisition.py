@@ -797,6 +797,26 @@ def test_ekf_follows_the_laser_through_a_wheel_slip() -> None:
     assert np.abs(res.poses[at, 0] - truth[:, 0]).max() < 0.01  # wheels alone: 0.2 m off
 
 
+def test_beams_recorded_clockwise_are_taken_as_the_same_scan() -> None:
+    """A driver that publishes its beams clockwise (a negative angle_increment, angle_min the first beam's)
+    gives the robot the same trajectory and map as the counter-clockwise recording of the same beams."""
+    log = synthetic_robot(seed=4, duration_s=20.0, beams=180)
+    sc = log.scans
+    assert sc is not None
+    last = sc.angle_min + sc.angle_increment * (sc.ranges.shape[1] - 1)
+    cw = replace(
+        sc,
+        ranges=np.ascontiguousarray(sc.ranges[:, ::-1]),
+        angle_min=last,
+        angle_increment=-sc.angle_increment,
+    )
+    ticks = np.arange(0.0, 20.0, 1.0)
+    a = acquire(log, AcquisitionSettings(), ticks, 1000.0)
+    b = acquire(replace(log, scans=cw), AcquisitionSettings(), ticks, 1000.0)
+    assert np.abs(b.ekf.x - a.ekf.x).max() < 1e-6 and np.abs(b.ekf.yaw - a.ekf.yaw).max() < 1e-6
+    assert a.grid is not None and b.grid is not None and np.array_equal(a.grid.cells, b.grid.cells)
+
+
 def test_ekf_drops_a_laser_step_that_jumps_where_the_wheels_roll_smoothly() -> None:
     """A match locks onto a passing robot for one scan: the laser jumps 0.3 m back and carries on from
     there; the drift-free wheels roll on at 0.2 m/s. Within the 10-sigma gate of wheels this noisy, the

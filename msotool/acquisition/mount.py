@@ -2,7 +2,9 @@
 
 A lidar mounted upside down (its z axis pointing down: ``Transform2D.flipped``) sees the world mirrored:
 its beam at angle ``a`` lies at ``yaw - a`` on the base. :func:`upright` turns its scans into those of an
-upright lidar at the same pose, so that every later step takes the mount as a plain planar offset.
+upright lidar at the same pose, so that every later step takes the mount as a plain planar offset; and
+:func:`ascending` puts a driver's beams recorded clockwise (a negative ``angle_increment``) in the
+counter-clockwise order every later step assumes.
 """
 
 from __future__ import annotations
@@ -92,5 +94,20 @@ def upright(scans: Scans) -> Scans:
         scans,
         ranges=np.ascontiguousarray(scans.ranges[:, ::-1]),
         angle_min=-last,
+        time_increment_s=-scans.time_increment_s,
+    )
+
+
+def ascending(scans: Scans) -> Scans:
+    """Scans recorded with a negative ``angle_increment`` as the same beams counter-clockwise: reversed,
+    from the last beam's angle up, taken in the reverse order of time."""
+    if scans.angle_increment >= 0:
+        return scans
+    beams = scans.ranges.shape[1]
+    return replace(
+        scans,
+        ranges=np.ascontiguousarray(scans.ranges[:, ::-1]),
+        angle_min=scans.angle_min + scans.angle_increment * (beams - 1),
+        angle_increment=-scans.angle_increment,
         time_increment_s=-scans.time_increment_s,
     )

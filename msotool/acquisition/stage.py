@@ -22,7 +22,7 @@ from .ekf import LaserMatches, Wheels, run_ekf, sane_variances
 from .laser_odometry import LaserOdometry, laser_odometry, plausible_increments, sweep_direction
 from .loop_closure import CLOUD_CACHE, ScanCloud, close_loops
 from .mapping import LogOddsMap, crop_grid
-from .mount import BASE_FRAMES, sensor_placement, upright
+from .mount import BASE_FRAMES, ascending, sensor_placement, upright
 from .submap import ScanPoints
 from .wheels import SLIP_LEVER_M, calibrate_odometry, measured_noise, scan_time_offset_s, twist_noise
 from .window import make_window, window_side_m
@@ -180,7 +180,8 @@ def kept_scans(log: RobotLog, settings: AcquisitionSettings, warnings: Counter[s
     if scans is None:
         return KeptScans(None, np.zeros(0, np.int64))
     mount, flipped = _mount_offset(log, scans, warnings)
-    if flipped:  # the one place the mount's flip is applied: from here on the lidar is upright
+    scans = ascending(scans)  # the one place the beams' order and the mount's flip are applied
+    if flipped:  # from here on the lidar is upright
         warnings["the lidar is mounted upside down: its scans mirrored"] += 1
         scans = upright(scans)
     return KeptScans(scans, monotonic_indices(scans.stamps, "scan", warnings), mount)
