@@ -1,9 +1,10 @@
-"""sensor_msgs/msg/LaserScan straight from its little-endian CDR bytes.
+"""sensor_msgs/msg/LaserScan straight from, and to, its little-endian CDR bytes.
 
 A scan is a header (stamp, frame id), seven float32s and two float32 arrays (ranges, intensities); the
 arrays are copied out with numpy in one call each, where rosbags' generic deserializer walks the nesting
 first. Anything else (big-endian CDR, a cut-off or padded message, a string without its NUL) is left to
 the generic deserializer, so every message decodes to the same values and every bad one fails the same way.
+:func:`encode` writes the bytes rosbags' ``serialize_cdr`` writes, without a message object.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ TYPE = "sensor_msgs/msg/LaserScan"
 _HEAD = struct.Struct("<iII")  # stamp.sec, stamp.nanosec, frame_id's length (with its NUL)
 _FLOATS = struct.Struct("<7fI")  # angle_min ... range_max, then the ranges' length
 _LEN = struct.Struct("<I")
+_CDR_LE = b"\x00\x01\x00\x00"  # CDR, little-endian, no options
 
 
 class LaserScanDecoder:
@@ -53,3 +55,28 @@ class LaserScanDecoder:
             return None
         header = self.header(stamp=self.time(sec=sec, nanosec=nanosec), frame_id=frame_id)
         return self.scan(header, *floats, ranges, intensities)
+
+
+def encode(
+    sec: int, nanosec: int, frame_id: str, floats: tuple[float, ...], ranges: np.ndarray, intensities: np.ndarray
+) -> bytes:
+    """The little-endian CDR bytes of a LaserScan, as rosbags' ``serialize_cdr`` makes them.
+
+    ``floats``: angle_min, angle_max, angle_increment, time_increment, scan_time, range_min, range_max,
+    packed as rosbags packs them (``struct``'s float32: a value beyond float32's range raises, as there).
+    """
+    fid = frame_id.encode()
+    n = len(fid) + 1
+    pad = -(12 + n) % 4  # the floats align to 4 from the start of the data, 4 bytes in
+    r = np.ascontiguousarray(ranges, dtype="<f4")
+    i = np.ascontiguousarray(intensities, dtype="<f4")
+    parts = (
+        _CDR_LE + _HEAD.pack(sec, nanosec, n),
+        fid,
+        bytes(1 + pad),
+        _FLOATS.pack(*floats, r.shape[0]),
+        r.tobytes(),
+        _LEN.pack(i.shape[0]),
+        i.tobytes(),
+    )
+    return b"".join(parts)

@@ -88,11 +88,16 @@ def base_frame(r: RobotResult) -> str:
     return f"{r.name}/{BASE_FRAMES[0]}"
 
 
-# (log time ns, topic, type, the message's maker, latched): what session.mcap holds, before it is sorted by
-# time. Each message is made only when it is written, then dropped: made all at once they were the largest
-# thing a run held (a path message holds every pose so far, so their poses grow with the square of the
-# session's length: 2.4 GB for a 30-minute 3-robot session).
-Item = tuple[int, str, str, Callable[[], Any], bool]
+# (log time ns, topic, type, the maker of the message's CDR bytes, latched): what session.mcap holds, before
+# it is sorted by time. Each message is made only when it is written, then dropped: made all at once they
+# were the largest thing a run held (a path message holds every pose so far, so their poses grow with the
+# square of the session's length: 2.4 GB for a 30-minute 3-robot session).
+Item = tuple[int, str, str, Callable[[], bytes], bool]
+
+
+def _cdr(m: Messages, msgtype: str, make: Callable[[], Any]) -> bytes:
+    """The CDR bytes of a message made by rosbags' message classes."""
+    return m.serialize(make(), msgtype)
 
 
 def _robot_blocks(m: Messages, r: RobotResult, end_s: float) -> list[Iterable[Item]]:
@@ -105,7 +110,7 @@ def _robot_blocks(m: Messages, r: RobotResult, end_s: float) -> list[Iterable[It
         ns_of_s(end_s),
         f"/{r.name}/map",
         GRID,
-        partial(m.grid, r.grid, ns_of_s(end_s), frame_id, grid_pose),
+        partial(_cdr, m, GRID, partial(m.grid, r.grid, ns_of_s(end_s), frame_id, grid_pose)),
         True,
     )
     blocks: list[Iterable[Item]] = [[map_item], _in_time_order(r.ekf.stamps, _tf_items(m, r))]
@@ -113,7 +118,10 @@ def _robot_blocks(m: Messages, r: RobotResult, end_s: float) -> list[Iterable[It
         cuts = [*np.arange(float(r.ekf.stamps[0]) + PATH_EVERY_S, float(r.ekf.stamps[-1]), PATH_EVERY_S)]
         paths = [*cuts, float(r.ekf.stamps[-1])]
         upto = _PathsUpTo(m, r.ekf, pose, frame_id)
-        items = ((ns_of_s(t_s), f"/{r.name}/path", PATH, partial(upto, t_s), False) for t_s in paths)
+        items = (
+            (ns_of_s(t_s), f"/{r.name}/path", PATH, partial(_cdr, m, PATH, partial(upto, t_s)), False)
+            for t_s in paths
+        )
         blocks.append(_in_time_order(np.asarray(paths), items))
     if r.scan_log is not None:
         blocks.append(_in_time_order(r.scan_log.stamps, _scan_items(m, r)))
@@ -124,7 +132,7 @@ def _tf_items(m: Messages, r: RobotResult) -> Iterator[Item]:
     base = base_frame(r)
     for t, x, y, yaw in zip(r.ekf.stamps, r.ekf.x, r.ekf.y, r.ekf.yaw, strict=True):
         k = ns_of_s(float(t))
-        yield k, "/tf", TF, partial(m.tf, k, f"{r.name}/map", base, x, y, yaw), False
+        yield k, "/tf", TF, partial(_cdr, m, TF, partial(m.tf, k, f"{r.name}/map", base, x, y, yaw)), False
 
 
 def _in_time_order(times_s: np.ndarray, items: Iterator[Item]) -> Iterable[Item]:
@@ -202,8 +210,8 @@ class _Forward:
         assert self._row is not None
         return self._row
 
-    def scan(self, m: Messages, i: int, k: int, frame: str, geometry: ScanGeometry) -> Any:
-        return m.scan(k, frame, self.row(i), geometry)
+    def scan(self, m: Messages, i: int, k: int, frame: str, geometry: ScanGeometry) -> bytes:
+        return m.scan_bytes(k, frame, self.row(i), geometry)
 
 
 def _scan_items(m: Messages, r: RobotResult) -> Iterator[Item]:
@@ -227,7 +235,7 @@ def _scan_items(m: Messages, r: RobotResult) -> Iterator[Item]:
             make = partial(forward.scan, m, i, k, frame, geometry)
         else:
             assert scans.ranges is not None
-            make = partial(m.scan, k, frame, scans.ranges[i], geometry)
+            make = partial(m.scan_bytes, k, frame, scans.ranges[i], geometry)
         yield k, f"/{r.name}/scan", SCAN, make, False
 
 
@@ -242,7 +250,7 @@ def _static_tf(m: Messages, result: RunResult, stamp_s: float) -> Item:
             transforms.append(
                 m.transform(k, _ns(name, t.parent), _ns(name, t.child), t.x, t.y, t.yaw, flipped=t.flipped)
             )
-    return k, "/tf_static", TF, partial(m.types[TF], transforms=transforms), True
+    return k, "/tf_static", TF, partial(_cdr, m, TF, partial(m.types[TF], transforms=transforms)), True
 
 
 def _event_items(m: Messages, result: RunResult) -> Iterator[Item]:
@@ -259,7 +267,7 @@ def _event_items(m: Messages, result: RunResult) -> Iterator[Item]:
             function="",
             line=0,
         )
-        yield k, "/rosout", LOG, msg, False
+        yield k, "/rosout", LOG, partial(_cdr, m, LOG, msg), False
 
 
 def _unpacked_grid(m: Messages, packed: PackedGrid, stamp_ns: int) -> Any:
@@ -284,13 +292,13 @@ def session_items(result: RunResult) -> Iterator[Item]:
             ns_of_s(result.start_s + t_s),
             "/map",
             GRID,
-            partial(_unpacked_grid, m, grid, ns_of_s(result.start_s + t_s)),
+            partial(_cdr, m, GRID, partial(_unpacked_grid, m, grid, ns_of_s(result.start_s + t_s))),
             True,
         )
         for t_s, grid in result.growth
     )
     growth_s = np.asarray([t_s for t_s, _ in result.growth], dtype=np.float64)
-    final = partial(m.grid, result.global_grid, ns_of_s(end_s), WORLD_FRAME)
+    final = partial(_cdr, m, GRID, partial(m.grid, result.global_grid, ns_of_s(end_s), WORLD_FRAME))
     blocks: list[Iterable[Item]] = [[_static_tf(m, result, start_s)], _in_time_order(growth_s, growth)]
     blocks.append([(ns_of_s(end_s), "/map", GRID, final, True)])
     for name in sorted(result.robots):
@@ -325,8 +333,7 @@ def _write_mcap(result: RunResult, stream: IO[bytes]) -> None:
         if topic not in channels:
             meta = {"offered_qos_profiles": qos_profiles(latched)}
             channels[topic] = writer.register_channel(topic, "cdr", schemas[msgtype], metadata=meta)
-        data = m.serialize(make(), msgtype)
-        writer.add_message(channels[topic], log_time=log_ns, data=data, publish_time=log_ns, sequence=seq)
+        writer.add_message(channels[topic], log_time=log_ns, data=make(), publish_time=log_ns, sequence=seq)
     writer.finish()
 
 

@@ -15,6 +15,7 @@ import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ..model import Grid, Pose2D
+from . import cdr_laserscan
 
 SCAN = "sensor_msgs/msg/LaserScan"
 ODOM = "nav_msgs/msg/Odometry"
@@ -26,6 +27,7 @@ BIG = 1e6  # covariance of the dimensions a planar robot does not estimate
 _POSE_COV = np.diag([1e-3, 1e-3, BIG, BIG, BIG, 1e-3]).ravel()
 _TWIST_COV = np.diag([1e-4, BIG, BIG, BIG, BIG, 1e-3]).ravel()
 _ZERO_COV = np.zeros(36)
+_NO_INTENSITIES = np.zeros(0, dtype=np.float32)
 
 # (angle_min rad, angle_increment rad, range_min m, range_max m, scan_time s, time_increment s) of a LaserScan
 ScanGeometry = tuple[float, float, float, float, float, float]
@@ -145,6 +147,22 @@ class Messages:
             ranges=np.ascontiguousarray(ranges, dtype=np.float32),
             intensities=np.zeros(0, dtype=np.float32),
         )
+
+    def scan_bytes(self, ns: int, frame: str, ranges: np.ndarray, geometry: ScanGeometry) -> bytes:
+        """:meth:`scan` serialized (ROS 2: encoded straight from the ranges, the same bytes)."""
+        if self.ros1:
+            return self.serialize(self.scan(ns, frame, ranges, geometry), SCAN)
+        angle_min, increment, range_min, range_max, scan_time, time_increment = geometry
+        floats = (
+            float(angle_min),
+            float(angle_min + increment * (len(ranges) - 1)),
+            float(increment),
+            float(time_increment),
+            float(scan_time),
+            float(range_min),
+            float(range_max),
+        )
+        return cdr_laserscan.encode(ns // 10**9, ns % 10**9, frame, floats, ranges, _NO_INTENSITIES)
 
 
 def ns_of_s(t_s: float) -> int:
