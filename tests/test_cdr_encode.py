@@ -67,3 +67,45 @@ def test_laserscan_encoder_decodes_back() -> None:
     msg = cdr_laserscan.LaserScanDecoder(TS).decode(raw)
     assert msg is not None and msg.header.frame_id == "laser" and msg.header.stamp.nanosec == 8
     assert msg.ranges.tobytes() == r.tobytes() and msg.intensities.tobytes() == r[:2].tobytes()
+
+
+@pytest.mark.parametrize("parent_len", range(8))
+@pytest.mark.parametrize("child_len", [0, 1, 3, 6, 13])
+def test_tf_encoder_is_rosbags_serializer(parent_len: int, child_len: int) -> None:
+    """Frame ids of every length mod 8 (the float64s' padding), odd poses (NaN, ±inf, -0, large yaws):
+    the bytes of Messages.tf serialized by rosbags."""
+    from msotool.io.cdr_poses import TfEncoder
+    from msotool.io.rosmsg import TF, Messages
+
+    m = Messages()
+    parent, child = "tb3_0/map"[:parent_len], "tb3_0/base_footprint"[:child_len]
+    enc = TfEncoder(parent, child)
+    poses = [(0.0, 0.0, 0.0), (1.5, -2.25, 3.0), (-0.0, 1e300, -7.5), (float("nan"), float("inf"), 1e9)]
+    poses += [(np.float64(0.1), np.float64(-0.2), np.float64(np.pi))]
+    for ns in [0, 1, 1_700_000_000_123_456_789]:
+        for x, y, yaw in poses:
+            assert enc.encode(ns, x, y, yaw) == bytes(m.serialize(m.tf(ns, parent, child, x, y, yaw), TF))
+
+
+@pytest.mark.parametrize("frame_len", range(9))
+def test_path_encoder_is_rosbags_serializer(frame_len: int) -> None:
+    """Every prefix of a trajectory (no pose, one, all), frame ids of every length mod 8: the bytes of
+    export.path_message serialized by rosbags."""
+    from msotool.io.cdr_poses import PathEncoder
+    from msotool.io.export import path_message
+    from msotool.io.rosmsg import PATH, Messages, ns_of_s
+    from msotool.model import Trajectory
+
+    m = Messages()
+    frame = "tb3_12/map"[:frame_len]
+    rng = np.random.default_rng(frame_len)
+    n = 23
+    traj = Trajectory(np.cumsum(rng.uniform(0.0, 0.5, n)) + 1.7e9, rng.normal(size=n), rng.normal(size=n), rng.uniform(-9, 9, n))
+    traj.yaw[3] = np.nan
+    enc = PathEncoder(frame, [ns_of_s(float(t)) for t in traj.stamps], traj.x, traj.y, traj.yaw)
+    assert len(enc) == n
+    for k in [0, 1, 2, 7, n]:
+        part = Trajectory(traj.stamps[:k], traj.x[:k], traj.y[:k], traj.yaw[:k])
+        ns = ns_of_s(1.7e9 + k)
+        want = m.serialize(path_message(m, part, (0.0, 0.0, 0.0), 1.7e9 + k, frame), PATH)
+        assert enc.encode(ns, k) == want

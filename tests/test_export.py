@@ -110,6 +110,5 @@ def test_paths_sharing_their_poses_serialize_as_each_made_whole(ros1: bool, shuf
     upto = _PathsUpTo(shared, traj, pose, "world")
     for t in cuts:
         a = whole.serialize(_path_upto(whole, traj, pose, t, "world"), PATH)
-        b = shared.serialize(upto(t), PATH)
-        assert a == b
-    assert bool(upto.made) == (not ros1 and not shuffled)  # the shared poses used where they can be
+        assert upto(t) == a
+    assert (upto.encoder is not None) == (not ros1 and not shuffled)  # the shared poses where they can be

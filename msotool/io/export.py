@@ -32,6 +32,7 @@ import numpy as np
 from ..model import EventKind, Grid, PackedGrid, Pose2D, RobotResult, RunResult, Trajectory
 from ..se2 import compose
 from .atomic import atomic_open
+from .cdr_poses import PathEncoder, TfEncoder
 from .rosmsg import GRID, PATH, SCAN, TF, Messages, ScanGeometry, ns_of_s
 
 WORLD_FRAME = "map"
@@ -118,10 +119,7 @@ def _robot_blocks(m: Messages, r: RobotResult, end_s: float) -> list[Iterable[It
         cuts = [*np.arange(float(r.ekf.stamps[0]) + PATH_EVERY_S, float(r.ekf.stamps[-1]), PATH_EVERY_S)]
         paths = [*cuts, float(r.ekf.stamps[-1])]
         upto = _PathsUpTo(m, r.ekf, pose, frame_id)
-        items = (
-            (ns_of_s(t_s), f"/{r.name}/path", PATH, partial(_cdr, m, PATH, partial(upto, t_s)), False)
-            for t_s in paths
-        )
+        items = ((ns_of_s(t_s), f"/{r.name}/path", PATH, partial(upto, t_s), False) for t_s in paths)
         blocks.append(_in_time_order(np.asarray(paths), items))
     if r.scan_log is not None:
         blocks.append(_in_time_order(r.scan_log.stamps, _scan_items(m, r)))
@@ -130,9 +128,15 @@ def _robot_blocks(m: Messages, r: RobotResult, end_s: float) -> list[Iterable[It
 
 def _tf_items(m: Messages, r: RobotResult) -> Iterator[Item]:
     base = base_frame(r)
+    if m.ros1:  # ROS 1 headers count up: each message's own
+        for t, x, y, yaw in zip(r.ekf.stamps, r.ekf.x, r.ekf.y, r.ekf.yaw, strict=True):
+            k = ns_of_s(float(t))
+            yield k, "/tf", TF, partial(_cdr, m, TF, partial(m.tf, k, f"{r.name}/map", base, x, y, yaw)), False
+        return
+    tf = TfEncoder(f"{r.name}/map", base)  # the bytes of m.tf's message, made straight
     for t, x, y, yaw in zip(r.ekf.stamps, r.ekf.x, r.ekf.y, r.ekf.yaw, strict=True):
         k = ns_of_s(float(t))
-        yield k, "/tf", TF, partial(_cdr, m, TF, partial(m.tf, k, f"{r.name}/map", base, x, y, yaw)), False
+        yield k, "/tf", TF, partial(tf.encode, k, x, y, yaw), False
 
 
 def _in_time_order(times_s: np.ndarray, items: Iterator[Item]) -> Iterable[Item]:
@@ -155,39 +159,30 @@ def _path_upto(m: Messages, ekf: Trajectory, pose: Pose2D, t_s: float, frame_id:
 
 
 class _PathsUpTo:
-    """A robot's path messages (:func:`_path_upto`), asked for in time order: each holds every pose so
-    far, so the poses' messages are made once and shared by the later paths (made anew for each path,
-    they cost the square of the session's length). The same messages: each pose's values are computed
-    element by element, over the whole trajectory as over its first part."""
+    """A robot's path messages (:func:`_path_upto`), serialized, asked for in time order: each holds every
+    pose so far, so the poses are encoded once and shared by the later paths (made anew for each path,
+    they cost the square of the session's length; :class:`cdr_poses.PathEncoder`, the same bytes). Each
+    pose's values are computed element by element, over the whole trajectory as over its first part."""
 
     def __init__(self, m: Messages, ekf: Trajectory, pose: Pose2D, frame_id: str) -> None:
         self.m, self.ekf, self.pose, self.frame_id = m, ekf, pose, frame_id
         # stamps ascending: the poses up to a time are a prefix (anything else: each path made whole)
         self.prefix = ekf.stamps.size < 2 or bool(np.all(np.diff(ekf.stamps) >= 0))
-        self.made: list[Any] = []
-        self.xyyaw: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.encoder: PathEncoder | None = None
 
-    def __call__(self, t_s: float) -> Any:
+    def __call__(self, t_s: float) -> bytes:
         m, ekf = self.m, self.ekf
         if not self.prefix or m.ros1:  # ROS 1 headers count up: each message's own
-            return _path_upto(m, ekf, self.pose, t_s, self.frame_id)
+            return m.serialize(_path_upto(m, ekf, self.pose, t_s, self.frame_id), PATH)
+        if self.encoder is None:
+            c, s = math.cos(self.pose[2]), math.sin(self.pose[2])
+            x = self.pose[0] + c * ekf.x - s * ekf.y
+            y = self.pose[1] + s * ekf.x + c * ekf.y
+            yaw = ekf.yaw + self.pose[2]  # not wrapped, as path_message's
+            stamps_ns = [ns_of_s(float(t)) for t in ekf.stamps]
+            self.encoder = PathEncoder(self.frame_id, stamps_ns, x, y, yaw)
         k = int(np.count_nonzero(ekf.stamps <= t_s + 1e-9))
-        if len(self.made) < k:
-            if self.xyyaw is None:
-                c, s = math.cos(self.pose[2]), math.sin(self.pose[2])
-                x = self.pose[0] + c * ekf.x - s * ekf.y
-                y = self.pose[1] + s * ekf.x + c * ekf.y
-                self.xyyaw = (x, y, ekf.yaw + self.pose[2])  # yaw not wrapped, as path_message's
-            x, y, yaw = self.xyyaw
-            pose_stamped = m.types["geometry_msgs/msg/PoseStamped"]
-            self.made += [
-                pose_stamped(
-                    header=m.header(ns_of_s(float(ekf.stamps[i])), self.frame_id),
-                    pose=m.pose(x[i], y[i], yaw[i]),
-                )
-                for i in range(len(self.made), k)
-            ]
-        return m.types[PATH](header=m.header(ns_of_s(t_s), self.frame_id), poses=self.made[:k])
+        return self.encoder.encode(ns_of_s(t_s), k)
 
 
 class _Forward:

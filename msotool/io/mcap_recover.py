@@ -28,6 +28,7 @@ MAX_CHUNK_BYTES = 512 << 20  # a chunk declaring more than this uncompressed is 
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
 _MAX_OPCODE = 0x0F  # the highest opcode of MCAP v0 (DataEnd)
 _COMPRESSIONS = ("", "zstd", "lz4")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 
 
 @dataclass
@@ -119,12 +120,23 @@ def _chunk_records(body: memoryview) -> list[Schema | Channel | Message]:
 
 def _parse(opcode: int, body: memoryview) -> Schema | Channel | Message | None:
     if opcode == _OP_MESSAGE:
-        return Message.read(_body_stream(body), len(body))
+        return _message(body)
     if opcode == _OP_CHANNEL:
         return Channel.read(_body_stream(body))
     if opcode == _OP_SCHEMA:
         return Schema.read(_body_stream(body))
     return None
+
+
+def _message(body: memoryview) -> Message:
+    """A message record, as ``Message.read`` reads it (most of a file's records: unpacked in one call)."""
+    if len(body) < _MESSAGE_HEAD.size:
+        raise ValueError("message record cut off")
+    channel_id, sequence, log_time, publish_time = _MESSAGE_HEAD.unpack_from(body)
+    data = bytes(body[_MESSAGE_HEAD.size :])
+    return Message(
+        channel_id=channel_id, log_time=log_time, data=data, publish_time=publish_time, sequence=sequence
+    )
 
 
 def _plausible_chunk(mm: mmap.mmap, pos: int) -> bool:

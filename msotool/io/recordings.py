@@ -8,6 +8,7 @@ no decoded message is kept.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import re
 from collections import Counter
@@ -334,12 +335,10 @@ class _Decoder:
     def register(self, msgtype: str, msgdef: str) -> None:
         if msgtype in self.registered:
             return
-        from rosbags.typesys import get_types_from_msg
-
         store = self.fallback
         if msgdef.strip():
             try:
-                types = get_types_from_msg(msgdef, msgtype)
+                types = dict(_types_from_msg(msgdef, msgtype))
                 # pre-2011 ROS 1 bags define the header as roslib/Header; "Header" means std_msgs/Header
                 if "roslib/msg/Header" in types:
                     types.setdefault("std_msgs/msg/Header", types["roslib/msg/Header"])
@@ -364,6 +363,15 @@ class _Decoder:
             # the file's own definition is unusable (e.g. refers to a type it does not define)
             self.registered[msgtype] = self.fallback
             return self.decode(raw, msgtype)
+
+
+@functools.lru_cache(maxsize=256)
+def _types_from_msg(msgdef: str, msgtype: str) -> Any:
+    """rosbags' parse of a definition (the same text each time a file is read: parsed once; not to be
+    changed in place)."""
+    from rosbags.typesys import get_types_from_msg
+
+    return get_types_from_msg(msgdef, msgtype)
 
 
 _FAST_DECODERS: dict[str, Any] = {
@@ -400,14 +408,16 @@ def _read_mcap_stream(path: Path, out: Collected) -> StreamState:
 def _mcap_messages(
     path: Path, out: Collected, state: StreamState, only: str | None = None
 ) -> Iterator[tuple[str, int, Any]]:
-    """An MCAP's wanted messages, decoded, in file order (``only``: decode that topic's alone); the
-    counts and span into ``out``. Every wanted type is registered as it comes whatever ``only``, so that
-    a topic is decoded with the same types on every read."""
+    """An MCAP's wanted messages, decoded, in file order; the counts and span into ``out``. ``only``: a
+    read again of that topic alone (the counts and span are the first read's: not counted again). Every
+    wanted type is registered as it comes whatever ``only``, so that a topic is decoded with the same
+    types on every read."""
     decoders: dict[bool, _Decoder] = {}
     wanted_cache: dict[int, bool] = {}
     for channel, schema, message in stream_messages(path, state):
-        out.messages += 1
-        out.span(int(message.log_time), channel.topic)
+        if only is None:
+            out.messages += 1
+            out.span(int(message.log_time), channel.topic)
         cid = channel.id
         if cid not in wanted_cache:
             msgtype = _ros2_type(schema.name) if schema is not None else ""
