@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from corpus import session, tiny_robot
+from corpus import chunked_mcap, session, tiny_robot
 from io_helpers import SCAN_T, T0_NS, Rec, ranges_for, scan_msg, write
 from mcap.reader import make_reader
 
@@ -42,6 +42,31 @@ def test_scans_read_again_are_those_read_first(tmp_path: Path) -> None:
     assert log.warnings["scan_empty_dropped"] == 1 and log.warnings["scan_stamp_far_dropped"] == 1
     again = list(reread_scans(log.scan_origin))
     assert np.stack(again).tobytes() == log.scans.ranges.tobytes()  # NaN and inf beams included
+
+
+def test_scans_read_again_from_many_chunks_one_damaged_are_those_read_first(tmp_path: Path) -> None:
+    """A second read parses only the scan topic's messages once each channel is known (other channels'
+    records are only checked), and gives the first read's scans, damaged chunks' lost alike."""
+    from msotool.io.mcap_recover import StreamState
+    from msotool.io.recordings import Collected, _mcap_messages
+
+    path = tmp_path / "r0.mcap"
+    offsets = chunked_mcap(path, tiny_robot("r0", scans=60), compression="none")
+    data = bytearray(path.read_bytes())
+    for at in offsets[3:7]:  # four chunks' records: their CRCs no longer match
+        data[at + 9 + 60] ^= 0xFF
+    path.write_bytes(bytes(data))
+    log = open_session([str(path)]).robots["r0"]
+    assert log.scans is not None and log.scan_origin is not None and 0 < len(log.scans) < 60
+    again = list(reread_scans(log.scan_origin))
+    assert np.stack(again).tobytes() == log.scans.ranges.tobytes()
+    state = StreamState()
+    scans = list(_mcap_messages(path, Collected(), state, only="/r0/scan"))
+    assert len(scans) == len(log.scans)  # tiny_robot's scans are all usable
+    assert state.damaged_chunks == 4
+    full = StreamState()
+    assert len(list(_mcap_messages(path, Collected(), full))) > len(scans)
+    assert state.messages <= len(scans) + len(full.channels) < full.messages  # the others not parsed
 
 
 def test_scans_read_again_from_a_changed_recording_are_refused(tmp_path: Path) -> None:

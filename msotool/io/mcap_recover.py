@@ -29,6 +29,7 @@ _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x01, 
 _MAX_OPCODE = 0x0F  # the highest opcode of MCAP v0 (DataEnd)
 _COMPRESSIONS = ("", "zstd", "lz4")
 _MESSAGE_HEAD = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_NONE: set[int] = set()  # no channel ignored (never added to)
 
 
 @dataclass
@@ -46,6 +47,10 @@ class StreamState:
     truncated_at: int | None = None  # where the last, incomplete record starts
     orphans: int = 0  # messages of a channel no readable record defines (its chunk was damaged)
     summary: bool = False  # the summary section was read: ``channels`` holds every channel from the start
+    # channel ids whose messages the caller does not want (a second read of one topic, filled as it goes):
+    # their records are checked as any (a cut-off one still damages its chunk) but not kept, yielded or
+    # counted; a channel record defining the id again takes it off
+    ignored: set[int] = field(default_factory=set)
 
 
 def is_mcap(path: str | Path) -> bool:
@@ -107,22 +112,26 @@ def _body_stream(body: memoryview) -> ReadDataStream:
     return ReadDataStream(BytesIO(body))
 
 
-def _chunk_records(body: memoryview) -> list[Schema | Channel | Message]:
+def _chunk_records(body: memoryview, ignored: set[int]) -> list[Schema | Channel | Message]:
     """The schema, channel and message records of one chunk (ValueError and others if it is damaged)."""
     chunk = Chunk.read(_body_stream(body))
     out: list[Schema | Channel | Message] = []
     for opcode, inner in _records(_decompress(chunk)):
-        rec = _parse(opcode, inner)
+        rec = _parse(opcode, inner, ignored)
         if rec is not None:
             out.append(rec)
     return out
 
 
-def _parse(opcode: int, body: memoryview) -> Schema | Channel | Message | None:
+def _parse(opcode: int, body: memoryview, ignored: set[int] = _NONE) -> Schema | Channel | Message | None:
     if opcode == _OP_MESSAGE:
+        if ignored and len(body) >= _MESSAGE_HEAD.size and body[0] | body[1] << 8 in ignored:
+            return None
         return _message(body)
     if opcode == _OP_CHANNEL:
-        return Channel.read(_body_stream(body))
+        channel = Channel.read(_body_stream(body))
+        ignored.discard(channel.id)
+        return channel
     if opcode == _OP_SCHEMA:
         return Schema.read(_body_stream(body))
     return None
@@ -228,7 +237,10 @@ def _emit(
 ) -> Iterator[tuple[Channel, Schema | None, Message]]:
     """The messages of one top-level record, registering its schemas and channels."""
     try:
-        recs = _chunk_records(body) if opcode == _OP_CHUNK else [r for r in (_parse(opcode, body),) if r]
+        if opcode == _OP_CHUNK:
+            recs = _chunk_records(body, state.ignored)
+        else:
+            recs = [r for r in (_parse(opcode, body, state.ignored),) if r]
     except Exception:  # any damage inside one record (CRC, decompression, parse): skip the record
         state.damaged_chunks += 1
         return

@@ -431,7 +431,10 @@ def _mcap_messages(
                 dec.register(
                     msgtype, schema.data.decode(errors="replace") if schema.encoding.endswith("msg") else ""
                 )
-        if not wanted_cache[cid] or schema is None or (only is not None and channel.topic != only):
+        if only is not None and channel.topic != only:
+            state.ignored.add(cid)  # registered as it came: its later messages are not even parsed
+            continue
+        if not wanted_cache[cid] or schema is None:
             continue
         dec = decoders[channel.message_encoding == "ros1"]
         msgtype = _ros2_type(schema.name)
