@@ -66,7 +66,8 @@ def test_scans_read_again_from_many_chunks_one_damaged_are_those_read_first(tmp_
     assert state.damaged_chunks == 4
     full = StreamState()
     assert len(list(_mcap_messages(path, Collected(), full))) > len(scans)
-    assert state.messages <= len(scans) + len(full.channels) < full.messages  # the others not parsed
+    # the other topics' messages parsed only until their channels were registered (the first chunk)
+    assert state.messages - len(scans) < 10 < full.messages - len(scans)
 
 
 def test_scans_read_again_from_a_changed_recording_are_refused(tmp_path: Path) -> None:
