@@ -16,20 +16,10 @@ from .atomic import write_text
 def tum_text(traj: Trajectory) -> str:
     """The trajectory as TUM text: planar, z = 0, the yaw as a quaternion about z."""
     half = 0.5 * np.asarray(traj.yaw, dtype=np.float64)
-    rows = np.column_stack(
-        [
-            traj.stamps,
-            traj.x,
-            traj.y,
-            np.zeros(len(traj)),
-            np.zeros(len(traj)),
-            np.zeros(len(traj)),
-            np.sin(half),
-            np.cos(half),
-        ]
-    )
-    # one %-format per row of Python floats: the text of f"{v:.9f}" per value, in half the time
-    fmt = " ".join(["%.9f"] * 8)
+    rows = np.column_stack([traj.stamps, traj.x, traj.y, np.sin(half), np.cos(half)])
+    # one %-format per row of Python floats: the text of f"{v:.9f}" per value, in half the time; z, qx
+    # and qy are always +0.0, whose text is written as it is
+    fmt = " ".join(["%.9f"] * 3 + [f"{0.0:.9f}"] * 3 + ["%.9f"] * 2)
     lines = ["# timestamp tx ty tz qx qy qz qw", *(fmt % tuple(row) for row in rows.tolist())]
     return "\n".join(lines) + "\n"
 
