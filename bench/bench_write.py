@@ -14,6 +14,8 @@ import hashlib
 import os
 import tempfile
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 from msotool import config, pipeline
@@ -21,9 +23,9 @@ from msotool.io.export import write_session_mcap
 from msotool.io.recordings import open_session
 
 
-def cpu(fn: object) -> float:
+def cpu(fn: Callable[[], object]) -> float:
     t0 = time.process_time()
-    fn()  # type: ignore[operator]
+    fn()
     return time.process_time() - t0
 
 
@@ -40,9 +42,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as d:
         mcap = Path(d) / "session.mcap"
         for i in range(args.repeats):
-            out = Path(d) / f"out{i}"
-            runs["write_run"].append(cpu(lambda: pipeline.write_run(result, out, figures=False)))
-            runs["session.mcap"].append(cpu(lambda: write_session_mcap(result, mcap)))
+            write = partial(pipeline.write_run, result, Path(d) / f"out{i}", figures=False)
+            runs["write_run"].append(cpu(write))
+            runs["session.mcap"].append(cpu(partial(write_session_mcap, result, mcap)))
         digest = hashlib.sha256(mcap.read_bytes()).hexdigest()
         if args.profile is not None:
             from pyinstrument import Profiler
@@ -54,7 +56,7 @@ def main() -> None:
     for name, ts in runs.items():
         print(f"{name:13s} CPU s: {', '.join(f'{t:.3f}' for t in ts)}   best {min(ts):.3f}")
     print(f"session.mcap sha256 {digest}")
-    print("load average %.2f %.2f %.2f" % os.getloadavg())
+    print("load average " + " ".join(f"{v:.2f}" for v in os.getloadavg()))
 
 
 if __name__ == "__main__":

@@ -14,8 +14,12 @@ TS = get_typestore(Stores.ROS2_HUMBLE)
 T = TS.types
 
 
-def _rosbags_scan(sec: int, nanosec: int, frame: str, floats: tuple[float, ...], r: np.ndarray, i: np.ndarray) -> bytes:
-    header = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=frame)
+def _rosbags_scan(
+    sec: int, nanosec: int, frame: str, floats: tuple[float, ...], r: np.ndarray, i: np.ndarray
+) -> bytes:
+    header = T["std_msgs/msg/Header"](
+        stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=nanosec), frame_id=frame
+    )
     msg = T[cdr_laserscan.TYPE](header, *floats, r, i)
     return bytes(TS.serialize_cdr(msg, cdr_laserscan.TYPE))
 
@@ -100,7 +104,12 @@ def test_path_encoder_is_rosbags_serializer(frame_len: int) -> None:
     frame = "tb3_12/map"[:frame_len]
     rng = np.random.default_rng(frame_len)
     n = 23
-    traj = Trajectory(np.cumsum(rng.uniform(0.0, 0.5, n)) + 1.7e9, rng.normal(size=n), rng.normal(size=n), rng.uniform(-9, 9, n))
+    traj = Trajectory(
+        np.cumsum(rng.uniform(0.0, 0.5, n)) + 1.7e9,
+        rng.normal(size=n),
+        rng.normal(size=n),
+        rng.uniform(-9, 9, n),
+    )
     traj.yaw[3] = np.nan
     enc = PathEncoder(frame, [ns_of_s(float(t)) for t in traj.stamps], traj.x, traj.y, traj.yaw)
     assert len(enc) == n

@@ -58,7 +58,12 @@ class LaserScanDecoder:
 
 
 def encode(
-    sec: int, nanosec: int, frame_id: str, floats: tuple[float, ...], ranges: np.ndarray, intensities: np.ndarray
+    sec: int,
+    nanosec: int,
+    frame_id: str,
+    floats: tuple[float, ...],
+    ranges: np.ndarray,
+    intensities: np.ndarray,
 ) -> bytes:
     """The little-endian CDR bytes of a LaserScan, as rosbags' ``serialize_cdr`` makes them.
 

@@ -131,7 +131,13 @@ def _tf_items(m: Messages, r: RobotResult) -> Iterator[Item]:
     if m.ros1:  # ROS 1 headers count up: each message's own
         for t, x, y, yaw in zip(r.ekf.stamps, r.ekf.x, r.ekf.y, r.ekf.yaw, strict=True):
             k = ns_of_s(float(t))
-            yield k, "/tf", TF, partial(_cdr, m, TF, partial(m.tf, k, f"{r.name}/map", base, x, y, yaw)), False
+            yield (
+                k,
+                "/tf",
+                TF,
+                partial(_cdr, m, TF, partial(m.tf, k, f"{r.name}/map", base, x, y, yaw)),
+                False,
+            )
         return
     tf = TfEncoder(f"{r.name}/map", base)  # the bytes of m.tf's message, made straight
     for t, x, y, yaw in zip(r.ekf.stamps, r.ekf.x, r.ekf.y, r.ekf.yaw, strict=True):
