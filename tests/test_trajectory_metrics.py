@@ -136,10 +136,12 @@ def test_tum_text_is_each_value_formatted_alone() -> None:
     traj = Trajectory(
         np.cumsum(rng.uniform(0, 1, 50)) + 1.7e9, rng.normal(size=50) * 1e3, -rng.normal(size=50), yaw
     )
-    qz, qw = np.sin(0.5 * yaw).tolist(), np.cos(0.5 * yaw).tolist()
+    with np.errstate(invalid="ignore"):  # sin and cos of inf: NaN, as the file says
+        qz, qw = np.sin(0.5 * yaw).tolist(), np.cos(0.5 * yaw).tolist()
+        text = tum_text(traj)
     cols = (traj.stamps.tolist(), traj.x.tolist(), traj.y.tolist(), qz, qw)
     rows = [(t, x, y, 0.0, 0.0, 0.0, z, w) for t, x, y, z, w in zip(*cols, strict=True)]
     want = "# timestamp tx ty tz qx qy qz qw\n" + "".join(
         " ".join(f"{v:.9f}" for v in r) + "\n" for r in rows
     )
-    assert tum_text(traj) == want
+    assert text == want
