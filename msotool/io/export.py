@@ -32,6 +32,7 @@ import numpy as np
 from ..model import EventKind, Grid, PackedGrid, Pose2D, RobotResult, RunResult, Trajectory
 from ..se2 import compose
 from .atomic import atomic_open
+from .cdr_poses import PathEncoder, TfEncoder
 from .rosmsg import GRID, PATH, SCAN, TF, Messages, ScanGeometry, ns_of_s
 
 WORLD_FRAME = "map"
@@ -88,11 +89,16 @@ def base_frame(r: RobotResult) -> str:
     return f"{r.name}/{BASE_FRAMES[0]}"
 
 
-# (log time ns, topic, type, the message's maker, latched): what session.mcap holds, before it is sorted by
-# time. Each message is made only when it is written, then dropped: made all at once they were the largest
-# thing a run held (a path message holds every pose so far, so their poses grow with the square of the
-# session's length: 2.4 GB for a 30-minute 3-robot session).
-Item = tuple[int, str, str, Callable[[], Any], bool]
+# (log time ns, topic, type, the maker of the message's CDR bytes, latched): what session.mcap holds, before
+# it is sorted by time. Each message is made only when it is written, then dropped: made all at once they
+# were the largest thing a run held (a path message holds every pose so far, so their poses grow with the
+# square of the session's length: 2.4 GB for a 30-minute 3-robot session).
+Item = tuple[int, str, str, Callable[[], bytes], bool]
+
+
+def _cdr(m: Messages, msgtype: str, make: Callable[[], Any]) -> bytes:
+    """The CDR bytes of a message made by rosbags' message classes."""
+    return m.serialize(make(), msgtype)
 
 
 def _robot_blocks(m: Messages, r: RobotResult, end_s: float) -> list[Iterable[Item]]:
@@ -105,7 +111,7 @@ def _robot_blocks(m: Messages, r: RobotResult, end_s: float) -> list[Iterable[It
         ns_of_s(end_s),
         f"/{r.name}/map",
         GRID,
-        partial(m.grid, r.grid, ns_of_s(end_s), frame_id, grid_pose),
+        partial(_cdr, m, GRID, partial(m.grid, r.grid, ns_of_s(end_s), frame_id, grid_pose)),
         True,
     )
     blocks: list[Iterable[Item]] = [[map_item], _in_time_order(r.ekf.stamps, _tf_items(m, r))]
@@ -122,9 +128,21 @@ def _robot_blocks(m: Messages, r: RobotResult, end_s: float) -> list[Iterable[It
 
 def _tf_items(m: Messages, r: RobotResult) -> Iterator[Item]:
     base = base_frame(r)
+    if m.ros1:  # ROS 1 headers count up: each message's own
+        for t, x, y, yaw in zip(r.ekf.stamps, r.ekf.x, r.ekf.y, r.ekf.yaw, strict=True):
+            k = ns_of_s(float(t))
+            yield (
+                k,
+                "/tf",
+                TF,
+                partial(_cdr, m, TF, partial(m.tf, k, f"{r.name}/map", base, x, y, yaw)),
+                False,
+            )
+        return
+    tf = TfEncoder(f"{r.name}/map", base)  # the bytes of m.tf's message, made straight
     for t, x, y, yaw in zip(r.ekf.stamps, r.ekf.x, r.ekf.y, r.ekf.yaw, strict=True):
         k = ns_of_s(float(t))
-        yield k, "/tf", TF, partial(m.tf, k, f"{r.name}/map", base, x, y, yaw), False
+        yield k, "/tf", TF, partial(tf.encode, k, x, y, yaw), False
 
 
 def _in_time_order(times_s: np.ndarray, items: Iterator[Item]) -> Iterable[Item]:
@@ -147,39 +165,30 @@ def _path_upto(m: Messages, ekf: Trajectory, pose: Pose2D, t_s: float, frame_id:
 
 
 class _PathsUpTo:
-    """A robot's path messages (:func:`_path_upto`), asked for in time order: each holds every pose so
-    far, so the poses' messages are made once and shared by the later paths (made anew for each path,
-    they cost the square of the session's length). The same messages: each pose's values are computed
-    element by element, over the whole trajectory as over its first part."""
+    """A robot's path messages (:func:`_path_upto`), serialized, asked for in time order: each holds every
+    pose so far, so the poses are encoded once and shared by the later paths (made anew for each path,
+    they cost the square of the session's length; :class:`cdr_poses.PathEncoder`, the same bytes). Each
+    pose's values are computed element by element, over the whole trajectory as over its first part."""
 
     def __init__(self, m: Messages, ekf: Trajectory, pose: Pose2D, frame_id: str) -> None:
         self.m, self.ekf, self.pose, self.frame_id = m, ekf, pose, frame_id
         # stamps ascending: the poses up to a time are a prefix (anything else: each path made whole)
         self.prefix = ekf.stamps.size < 2 or bool(np.all(np.diff(ekf.stamps) >= 0))
-        self.made: list[Any] = []
-        self.xyyaw: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.encoder: PathEncoder | None = None
 
-    def __call__(self, t_s: float) -> Any:
+    def __call__(self, t_s: float) -> bytes:
         m, ekf = self.m, self.ekf
         if not self.prefix or m.ros1:  # ROS 1 headers count up: each message's own
-            return _path_upto(m, ekf, self.pose, t_s, self.frame_id)
+            return m.serialize(_path_upto(m, ekf, self.pose, t_s, self.frame_id), PATH)
+        if self.encoder is None:
+            c, s = math.cos(self.pose[2]), math.sin(self.pose[2])
+            x = self.pose[0] + c * ekf.x - s * ekf.y
+            y = self.pose[1] + s * ekf.x + c * ekf.y
+            yaw = ekf.yaw + self.pose[2]  # not wrapped, as path_message's
+            stamps_ns = [ns_of_s(float(t)) for t in ekf.stamps]
+            self.encoder = PathEncoder(self.frame_id, stamps_ns, x, y, yaw)
         k = int(np.count_nonzero(ekf.stamps <= t_s + 1e-9))
-        if len(self.made) < k:
-            if self.xyyaw is None:
-                c, s = math.cos(self.pose[2]), math.sin(self.pose[2])
-                x = self.pose[0] + c * ekf.x - s * ekf.y
-                y = self.pose[1] + s * ekf.x + c * ekf.y
-                self.xyyaw = (x, y, ekf.yaw + self.pose[2])  # yaw not wrapped, as path_message's
-            x, y, yaw = self.xyyaw
-            pose_stamped = m.types["geometry_msgs/msg/PoseStamped"]
-            self.made += [
-                pose_stamped(
-                    header=m.header(ns_of_s(float(ekf.stamps[i])), self.frame_id),
-                    pose=m.pose(x[i], y[i], yaw[i]),
-                )
-                for i in range(len(self.made), k)
-            ]
-        return m.types[PATH](header=m.header(ns_of_s(t_s), self.frame_id), poses=self.made[:k])
+        return self.encoder.encode(ns_of_s(t_s), k)
 
 
 class _Forward:
@@ -202,8 +211,8 @@ class _Forward:
         assert self._row is not None
         return self._row
 
-    def scan(self, m: Messages, i: int, k: int, frame: str, geometry: ScanGeometry) -> Any:
-        return m.scan(k, frame, self.row(i), geometry)
+    def scan(self, m: Messages, i: int, k: int, frame: str, geometry: ScanGeometry) -> bytes:
+        return m.scan_bytes(k, frame, self.row(i), geometry)
 
 
 def _scan_items(m: Messages, r: RobotResult) -> Iterator[Item]:
@@ -227,7 +236,7 @@ def _scan_items(m: Messages, r: RobotResult) -> Iterator[Item]:
             make = partial(forward.scan, m, i, k, frame, geometry)
         else:
             assert scans.ranges is not None
-            make = partial(m.scan, k, frame, scans.ranges[i], geometry)
+            make = partial(m.scan_bytes, k, frame, scans.ranges[i], geometry)
         yield k, f"/{r.name}/scan", SCAN, make, False
 
 
@@ -242,7 +251,7 @@ def _static_tf(m: Messages, result: RunResult, stamp_s: float) -> Item:
             transforms.append(
                 m.transform(k, _ns(name, t.parent), _ns(name, t.child), t.x, t.y, t.yaw, flipped=t.flipped)
             )
-    return k, "/tf_static", TF, partial(m.types[TF], transforms=transforms), True
+    return k, "/tf_static", TF, partial(_cdr, m, TF, partial(m.types[TF], transforms=transforms)), True
 
 
 def _event_items(m: Messages, result: RunResult) -> Iterator[Item]:
@@ -259,7 +268,7 @@ def _event_items(m: Messages, result: RunResult) -> Iterator[Item]:
             function="",
             line=0,
         )
-        yield k, "/rosout", LOG, msg, False
+        yield k, "/rosout", LOG, partial(_cdr, m, LOG, msg), False
 
 
 def _unpacked_grid(m: Messages, packed: PackedGrid, stamp_ns: int) -> Any:
@@ -284,13 +293,13 @@ def session_items(result: RunResult) -> Iterator[Item]:
             ns_of_s(result.start_s + t_s),
             "/map",
             GRID,
-            partial(_unpacked_grid, m, grid, ns_of_s(result.start_s + t_s)),
+            partial(_cdr, m, GRID, partial(_unpacked_grid, m, grid, ns_of_s(result.start_s + t_s))),
             True,
         )
         for t_s, grid in result.growth
     )
     growth_s = np.asarray([t_s for t_s, _ in result.growth], dtype=np.float64)
-    final = partial(m.grid, result.global_grid, ns_of_s(end_s), WORLD_FRAME)
+    final = partial(_cdr, m, GRID, partial(m.grid, result.global_grid, ns_of_s(end_s), WORLD_FRAME))
     blocks: list[Iterable[Item]] = [[_static_tf(m, result, start_s)], _in_time_order(growth_s, growth)]
     blocks.append([(ns_of_s(end_s), "/map", GRID, final, True)])
     for name in sorted(result.robots):
@@ -325,8 +334,7 @@ def _write_mcap(result: RunResult, stream: IO[bytes]) -> None:
         if topic not in channels:
             meta = {"offered_qos_profiles": qos_profiles(latched)}
             channels[topic] = writer.register_channel(topic, "cdr", schemas[msgtype], metadata=meta)
-        data = m.serialize(make(), msgtype)
-        writer.add_message(channels[topic], log_time=log_ns, data=data, publish_time=log_ns, sequence=seq)
+        writer.add_message(channels[topic], log_time=log_ns, data=make(), publish_time=log_ns, sequence=seq)
     writer.finish()
 
 
