@@ -35,6 +35,7 @@ from msotool.cli import main
 from msotool.config import RobotSettings, Settings, TopicOverrides
 from msotool.errors import InputError
 from msotool.io import inspect_paths, open_session
+from msotool.io.convert import OdomAcc
 from msotool.io.mapfile import save_map
 from msotool.io.sidecars import save_dropouts, save_initial_poses
 from msotool.model import Grid, LinkOutage, NetworkEvents, PackedGrid, Scans
@@ -685,9 +686,24 @@ def test_odometry_straight_from_cdr_is_rosbags_own_decoding() -> None:
         msg = odom_msg(123_456_789, 1.5, -2.0, 0.3, 0.2, -0.1, frame=frame, child=child)
         raws.append(ts.serialize_cdr(msg, TYPE))
     assert len(raws) > 3000
-    for raw in raws:
-        assert _odometry_fields(fast.decode(raw)) == _odometry_fields(ts.deserialize_cdr(raw, TYPE))
+    quick, generic = OdomAcc("/odom"), OdomAcc("/odom")
+    for k, raw in enumerate(raws):
+        numbers = fast.decode(raw)
+        msg = ts.deserialize_cdr(raw, TYPE)
+        assert _odometry_numbers(numbers) == _odometry_fields(msg)
+        quick.add(k, numbers)
+        generic.add(k, msg)
+    # the accumulator makes the same rows of the numbers as of rosbags' messages, to the bit
+    assert quick.rows.array().tobytes() == generic.rows.array().tobytes()
+    assert (quick.frame_id, quick.child_frame_id) == (generic.frame_id, generic.child_frame_id)
     _assert_malformed_left_to_rosbags(fast, raws[0], 8)
+
+
+def _odometry_numbers(m: Any) -> tuple[Any, ...]:
+    """:func:`_odometry_fields` of the fast decoder's numbers."""
+    d = m.numbers
+    head = (m.sec, m.nanosec, m.frame_id, m.child_frame_id)
+    return (*head, *d[:7].tolist(), *d[43:49].tolist(), d[7:43].tolist(), d[49:85].tolist())
 
 
 def _scan_fields(m: object) -> tuple[object, ...]:

@@ -5,12 +5,14 @@ decodes, and rosbags' generic deserializer spends most of its time on the messag
 85 numbers. Its layout is fixed: the header (stamp, frame id), the child frame id, then 7 + 36 pose and
 6 + 36 twist float64s, 8-aligned. Anything else (big-endian CDR, a cut-off or padded message, a string
 without its NUL) is left to the generic deserializer, so every message decodes to the same values and
-every bad one fails the same way.
+every bad one fails the same way. The numbers go to the odometry accumulator as they are
+(:class:`OdometryCdr`), not through rosbags' message classes.
 """
 
 from __future__ import annotations
 
 import struct
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -21,23 +23,26 @@ _LEN = struct.Struct("<I")
 _DOUBLES = 7 + 36 + 6 + 36
 
 
+@dataclass(frozen=True, slots=True)
+class OdometryCdr:
+    """An Odometry as its numbers, what the odometry accumulator takes (building rosbags' ten nested
+    message objects per message cost more than decoding it)."""
+
+    sec: int
+    nanosec: int
+    frame_id: str
+    child_frame_id: str
+    numbers: np.ndarray  # the 85 float64s: pose (7), its covariance (36), twist (6), its covariance (36)
+
+
 class OdometryDecoder:
-    """Decodes Odometry CDR bytes into ``store``'s own message classes, or None where it cannot."""
+    """Decodes Odometry CDR bytes into an :class:`OdometryCdr`, or None where it cannot."""
 
     def __init__(self, store: Any) -> None:
-        t = store.types
-        self.odom, self.header, self.time = (
-            t[TYPE],
-            t["std_msgs/msg/Header"],
-            t["builtin_interfaces/msg/Time"],
-        )
-        self.pwc, self.pose = t["geometry_msgs/msg/PoseWithCovariance"], t["geometry_msgs/msg/Pose"]
-        self.point, self.quat = t["geometry_msgs/msg/Point"], t["geometry_msgs/msg/Quaternion"]
-        self.twc, self.twist = t["geometry_msgs/msg/TwistWithCovariance"], t["geometry_msgs/msg/Twist"]
-        self.vec = t["geometry_msgs/msg/Vector3"]
+        self.store = store  # the generic decoder it stands in for (the reader checks their definitions agree)
 
-    def decode(self, raw: bytes | memoryview) -> Any | None:
-        """The message, or None if ``raw`` is not a plain little-endian Odometry."""
+    def decode(self, raw: bytes | memoryview) -> OdometryCdr | None:
+        """The message's numbers, or None if ``raw`` is not a plain little-endian Odometry."""
         if len(raw) < 4 + 16 + 8 * _DOUBLES or raw[0] != 0 or raw[1] != 1:
             return None
         sec, nanosec, n = _HEAD.unpack_from(raw, 4)
@@ -57,13 +62,4 @@ class OdometryDecoder:
         at = 4 + ((end - 4 + 7) & ~7)
         if at + 8 * _DOUBLES != len(raw):
             return None
-        return self._message(sec, nanosec, frame_id, child, np.frombuffer(raw, np.float64, _DOUBLES, at))
-
-    def _message(self, sec: int, nanosec: int, frame_id: str, child: str, d: np.ndarray) -> Any:
-        p, t = d[:7].tolist(), d[43:49].tolist()  # scalars as Python floats, covariances as arrays
-        header = self.header(stamp=self.time(sec=sec, nanosec=nanosec), frame_id=frame_id)
-        position, orientation = self.point(x=p[0], y=p[1], z=p[2]), self.quat(x=p[3], y=p[4], z=p[5], w=p[6])
-        pose = self.pwc(pose=self.pose(position=position, orientation=orientation), covariance=d[7:43])
-        linear, angular = self.vec(x=t[0], y=t[1], z=t[2]), self.vec(x=t[3], y=t[4], z=t[5])
-        twist = self.twc(twist=self.twist(linear=linear, angular=angular), covariance=d[49:85])
-        return self.odom(header=header, child_frame_id=child, pose=pose, twist=twist)
+        return OdometryCdr(sec, nanosec, frame_id, child, np.frombuffer(raw, np.float64, _DOUBLES, at).copy())

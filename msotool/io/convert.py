@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from ..model import Odometry, PackedGrid, RecordedMap, Scans, Transform2D
+from .cdr_odometry import OdometryCdr
 from .topics import GRID, GROUND_TRUTH_NAMES, LASER_ODOM_NAMES, ODOM, SCAN, TF, is_static_tf
 
 # Covariance entries kept from the 6x6 ROS row-major matrices, over (x, y, yaw) and (vx, wz).
@@ -171,7 +172,9 @@ class Accumulator:
             self.last_ns = log_ns
 
     def _stamp(self, msg: Any, log_ns: int) -> float:
-        stamp = stamp_s(msg.header)
+        return self._checked_stamp(stamp_s(msg.header), log_ns)
+
+    def _checked_stamp(self, stamp: float, log_ns: int) -> float:
         if stamp <= 0.0:  # unset header stamp: the log time is the best we know
             self.warnings["stamp_zero_used_log_time"] += 1
             return log_ns * 1e-9
@@ -426,6 +429,9 @@ class OdomAcc(Accumulator):
         self.child_frame_id = ""
 
     def add(self, log_ns: int, msg: Any) -> None:
+        if isinstance(msg, OdometryCdr):
+            self._add_numbers(log_ns, msg)
+            return
         self._seen(log_ns)
         if not self.log_ns:
             self.frame_id = str(msg.header.frame_id).lstrip("/")
@@ -442,6 +448,21 @@ class OdomAcc(Accumulator):
         )
         row[6:15] = np.asarray(msg.pose.covariance, dtype=np.float64)[_POSE_IDX]
         row[15:] = np.asarray(msg.twist.covariance, dtype=np.float64)[_TWIST_IDX]
+        self.rows.append(row)
+        self.log_ns.append(int(log_ns))
+
+    def _add_numbers(self, log_ns: int, m: OdometryCdr) -> None:
+        """The fast decoder's Odometry: the row :meth:`add` makes of the message, from its numbers."""
+        self._seen(log_ns)
+        if not self.log_ns:
+            self.frame_id, self.child_frame_id = m.frame_id.lstrip("/"), m.child_frame_id.lstrip("/")
+        d = m.numbers
+        p, t = d[:7].tolist(), d[43:49].tolist()
+        stamp = self._checked_stamp(float(m.sec) + float(m.nanosec) * 1e-9, log_ns)
+        row = np.empty(_ODOM_COLS, dtype=np.float64)
+        row[:6] = (stamp, p[0], p[1], quat_yaw((p[3], p[4], p[5], p[6])), t[0], t[5])
+        row[6:15] = d[7:43][_POSE_IDX]
+        row[15:] = d[49:85][_TWIST_IDX]
         self.rows.append(row)
         self.log_ns.append(int(log_ns))
 
