@@ -125,6 +125,11 @@ def interpolate(t: ArrayLike, stamps: ArrayLike, poses: ArrayLike) -> np.ndarray
     )
 
 
+def mirror(a: Pose2D) -> Pose2D:
+    """The pose seen in a frame turned upside down (its y axis and its turns reversed): (x, -y, -yaw)."""
+    return (float(a[0]), -float(a[1]), wrap1(-float(a[2])))
+
+
 __all__ = [
     "IDENTITY",
     "Pose2D",
@@ -132,12 +137,8 @@ __all__ = [
     "compose",
     "interpolate",
     "invert",
+    "mirror",
     "transform_points",
     "wrap",
     "wrap1",
 ]
-
-
-def mirror(a: Pose2D) -> Pose2D:
-    """The pose seen in a frame turned upside down (its y axis and its turns reversed): (x, -y, -yaw)."""
-    return (float(a[0]), -float(a[1]), wrap1(-float(a[2])))

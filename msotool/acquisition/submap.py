@@ -271,15 +271,13 @@ def scan_points(
     if sweep is not None:
         xy = deskew(xy, sweep.beam_times_s, sweep.velocity)
     normals = _beam_normals(xy, ok, r)
-    step = float(angles_rad[1] - angles_rad[0]) if len(angles_rad) > 1 else 0.0
-    first_angle = float(angles_rad[0]) if len(angles_rad) else 0.0
+    spacing = float(angles_rad[1] - angles_rad[0]) if len(angles_rad) > 1 else 0.0
+    first_angle, step = (float(angles_rad[0]) if len(angles_rad) else 0.0), spacing
     if sweep is not None and len(angles_rad) > 1:  # the beams turned with the base over the sweep
         times, w = sweep.beam_times_s, float(sweep.velocity[2])
         first_angle, step = first_angle + w * float(times[0]), step + w * float(times[1] - times[0])
     # the beams beside, from the sensor's own spacing (a deskewed sweep's varies with the turn by a few %)
-    beside = (
-        int(CARVE_YAW_RAD / abs(float(angles_rad[1] - angles_rad[0])) + 1e-6) if len(angles_rad) > 1 else 0
-    )
+    beside = int(CARVE_YAW_RAD / abs(spacing) + 1e-6) if spacing else 0
     beams = Beams(np.asarray(offset, dtype=np.float64), first_angle, step, np.where(ok, r, np.nan), beside)
     xy, normals = xy[ok], normals[ok]
     if len(xy) == 0:

@@ -39,7 +39,7 @@ class OdometryDecoder:
     """Decodes Odometry CDR bytes into an :class:`OdometryCdr`, or None where it cannot."""
 
     def __init__(self, store: Any) -> None:
-        self.store = store  # the generic decoder it stands in for (the reader checks their definitions agree)
+        del store  # the fast decoders' common constructor; the numbers need none of its message classes
 
     def decode(self, raw: bytes | memoryview) -> OdometryCdr | None:
         """The message's numbers, or None if ``raw`` is not a plain little-endian Odometry."""
