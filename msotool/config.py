@@ -54,7 +54,7 @@ class ScanMatchSettings:
     max_speed_m_s: float = 2.0  # a wheel increment faster than this is a glitch, not a motion
     max_turn_rate_rad_s: float = 2.0
     max_unmatched_scans: int = 3  # after this many failed matches in a row, the robot is put at the guess
-    glitch_search: bool = False  # a match that does not fit is searched again over every turn (see docs)
+    glitch_search: bool = True  # a match that does not fit is searched again over every turn (see docs)
     refine_tolerance: float = 0.02  # ICP's pose is taken if the likelihood field scores it this close to
     # the correlative match's (as a share of it); lower, it slid into another minimum
     # a rotating lidar's sweep moved to one pose by the wheels' motion (where the recording gives the time

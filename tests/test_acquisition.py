@@ -485,7 +485,7 @@ def test_laser_odometry_through_wheels_that_stall_in_a_turn_and_catch_up() -> No
 def test_a_yaw_glitch_over_a_long_interval_is_searched_past() -> None:
     """Logged every 0.5 m, scans are 2 s apart, and a 45° wheel yaw glitch is a plausible turn for that
     long. The robot turns faster just then (so its steady motion predicts wrong too): nothing fits around
-    either prediction, so with ``glitch_search`` every turn the robot could make is searched."""
+    either prediction, so every turn the robot could make is searched."""
     n = 12
     yaw = np.cumsum(np.where(np.arange(n) == 7, 0.5, 0.05)) - 0.05
     truth = np.column_stack([1.5 + 0.4 * np.arange(n), 3.0 + np.cumsum(0.4 * np.sin(yaw)), yaw])
@@ -494,7 +494,7 @@ def test_a_yaw_glitch_over_a_long_interval_is_searched_past() -> None:
     glitch = np.array([0.0, 0.0, math.radians(45.0)])
     seed[7:] = compose(compose(seed[6], glitch), between(truth[6], truth[7:]))
     w: Counter[str] = Counter()
-    lo = laser_odometry(scans, np.arange(n), tuple(OFF), replace(ST, glitch_search=True), 0.05, seed, w)
+    lo = laser_odometry(scans, np.arange(n), tuple(OFF), ST, 0.05, seed, w)
     assert w["laser odometry: no match around the prediction, searched every turn"] == 1
     assert lo.ok.all()
     err = between(between(truth[0], truth), lo.poses)
@@ -518,12 +518,41 @@ def test_where_icp_finds_too_few_correspondences_a_search_that_scores_well_is_ta
         scan = _points(b)
         m = register_scan(tracker, scan, compose(b, np.array([0.08, -0.05, 0.04])), 1.0, picky, w)
         results.append((m, w, len(tracker.local_map)))
-    (taken, w_taken, grown), (failed, _, same) = results
+    (taken, w_taken, grown), (failed, w_failed, same) = results
     assert taken.ok and taken.pose == pytest.approx(b, abs=0.06) and taken.inliers == 0
     assert w_taken["laser odometry: ICP found too few correspondences, the search's match taken"] == 1
+    # a second is a long interval (every turn up to 2 rad is plausible), but a search that scored as usual
+    # held the pose: only the one that scored far below the usual is searched past a glitch
+    assert w_taken["laser odometry: no match around the prediction, searched every turn"] == 0
+    assert w_failed["laser odometry: no match around the prediction, searched every turn"] == 1
     assert np.sqrt(taken.cov[0, 0]) == pytest.approx(4 * 0.05, rel=0.01)
     assert grown > same  # the scan joined the local map
     assert not failed.ok
+
+
+def test_a_turn_past_a_glitch_is_taken_only_where_it_explains_the_scan_clearly_better() -> None:
+    """The wheels say the robot turned 45° less than it did. Searched over every turn, the right pose is
+    found; it replaces the window's match only where it scores 1.5 × that match's score (a wrong turn of
+    a corridor fits about as well as the window's best, a glitch's right turn several times better)."""
+    from msotool.acquisition.laser_odometry import GLITCH_EVIDENCE, Anchor, Hypothesis, Tracker, _past_glitch
+
+    a, b = np.array([4.0, 4.5, 0.3]), np.array([4.5, 4.3, 1.2])
+    wheels = np.array([b[0], b[1], b[2] - math.radians(45.0)])
+    window = Hypothesis(wheels, SearchWindow(0.3, 0.15))
+    kept = Match(wheels, np.eye(3), False, 0, False)
+
+    def past(window_score: float) -> tuple[Match, float, Counter[str]]:
+        tracker = Tracker(LocalMap(0.05, 30, 0.1), Anchor(a, a, 0.0), np.zeros(3), a)
+        tracker.local_map.add(_points(a).moved(a))
+        w: Counter[str] = Counter()
+        m, score = _past_glitch(tracker, _points(b), window, kept, window_score, 2.0, ST, w)
+        return m, score, w
+
+    wide, score, w = past(0.0)
+    assert w["laser odometry: no match around the prediction, searched every turn"] == 1
+    assert wide.ok and wide.pose == pytest.approx(b, abs=0.03) and score > 0.5
+    assert past(score / (GLITCH_EVIDENCE - 0.1))[0] is kept
+    assert past(score / (GLITCH_EVIDENCE + 0.1))[0].pose == pytest.approx(wide.pose)
 
 
 def test_the_laser_s_steady_motion_predicts_only_a_little_past_the_interval_it_was_measured_over() -> None:

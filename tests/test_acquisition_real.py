@@ -136,3 +136,24 @@ def test_sample_session_targets() -> None:
         else:
             assert ekf <= 0.6 * odom, name
         assert ekf <= laser + 0.005, name
+
+
+def test_radish_fhw_is_searched_past_its_wheels_yaw_glitches(tmp_path: Path) -> None:
+    """fhw (a real SICK in a Radish log of gmapping's keyed scans, ~1 m and up to 80° apart) with wheels made
+    from its corrected poses as the bench makes them: across the log's pauses (up to 229 s) a step's wheel
+    yaw is 47-107° off, a turn the plausibility test lets through. The search past a glitch finds the
+    right turns, and the fused path stays far under the wheels' error (it was 1.2 × the wheels')."""
+    from msotool.io.carmen import ConvertOptions, convert_file
+    from msotool.io.recordings import open_session
+
+    log = SHARED / "data" / "real" / "radish_corrected_logs" / "fhw-corrected.log.gz"
+    _need(log)
+    opts = ConvertOptions(poses_as="ground_truth", odom_noise=(0.03, 0.5), seed=0, rate_hz=0.5)
+    convert_file(log, tmp_path / "fhw.mcap", opts)
+    ses = open_session([str(tmp_path / "fhw.mcap")])
+    robot = ses.robots["r0"]
+    assert robot.ground_truth is not None
+    a = acquire(robot, AcquisitionSettings(), np.array([0.0]), ses.start_ns * 1e-9)
+    truth = robot.ground_truth.trajectory()
+    assert a.warnings["laser odometry: no match around the prediction, searched every turn"] > 0
+    assert ate_m(a.ekf, truth) <= 0.2 * ate_m(a.odom, truth)

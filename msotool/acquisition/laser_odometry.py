@@ -29,6 +29,7 @@ from .submap import LikelihoodField, LocalMap, ScanPoints, scan_points
 
 HUBER_M = 0.05
 RECOVERY_SHARE = 0.75  # of the recent matches' median score, that a match found past a glitch must reach
+GLITCH_EVIDENCE = 1.5  # ... and how many times the best score around the prediction it must reach
 UNREFINED_SHARE = 0.3  # ... and that the search's pose must reach to be taken where ICP finds too few points
 STEADY_HORIZON = 2.0  # the laser's steady motion predicts this many times the interval it was measured over
 MAX_PROBE_CELLS = 20  # how far the likelihood field is probed along an unmeasured direction
@@ -244,18 +245,8 @@ def _matched(
     """The scan's match around the predictions, or past a glitch over every turn the robot could make."""
     m, found = _match(tracker.local_map, scan, hyps, settings, warnings)
     score = found.score
-    turn = min(settings.max_turn_rate_rad_s * dt, math.pi)
-    if settings.glitch_search and not _credible(m, score, tracker) and turn > hyps[0].window.angular_rad:
-        # nothing fits around the prediction: a yaw glitch the plausibility test let through (over a long
-        # interval every glitch is plausible); every turn the robot could make is searched, and taken
-        # where it matches better, and as well as the robot's matches usually do (a corridor turned round
-        # matches too, but worse than the right pose would)
-        wide = Hypothesis(hyps[0].guess, SearchWindow(hyps[0].window.linear_m, turn))
-        m_wide, found_wide = _match(tracker.local_map, scan, [wide], settings, warnings)
-        score_wide = found_wide.score
-        warnings["laser odometry: no match around the prediction, searched every turn"] += 1
-        if _credible(m_wide, score_wide, tracker, RECOVERY_SHARE) and (score_wide > score or not m.ok):
-            m, score = m_wide, score_wide
+    if settings.glitch_search and _window_missed(m, score, tracker, hyps[0].window, dt, settings):
+        m, score = _past_glitch(tracker, scan, hyps[0], m, score, dt, settings, warnings)
     if not m.ok and _searched_well(score, tracker):
         # a big step into new ground leaves ICP too few correspondences, but the search scores the pose as
         # well as the robot's matches usually score: taken at the search's resolution, so that the scan
@@ -269,6 +260,44 @@ def _matched(
     else:
         warnings["laser odometry: match failed"] += 1
     return m
+
+
+def _window_missed(
+    m: Match, score: float, tracker: Tracker, window: SearchWindow, dt: float, settings: ScanMatchSettings
+) -> bool:
+    """Whether nothing fits around the prediction: a yaw glitch the plausibility test let through (over a
+    long interval every glitch is plausible). The evidence is the search's score, under half the robot's
+    usual, or ICP failing where the search scored under ``RECOVERY_SHARE`` of it; ICP failing after a
+    search that scored as usual is a step into new ground, not a missed window (on the MIT CSAIL log
+    kept at every 5th scan, the wide search then found a turn 62° off the right one)."""
+    turn = min(settings.max_turn_rate_rad_s * dt, math.pi)
+    if turn <= window.angular_rad or _credible(m, score, tracker):
+        return False
+    return not (len(tracker.scores) >= 5 and score >= RECOVERY_SHARE * float(np.median(tracker.scores)))
+
+
+def _past_glitch(
+    tracker: Tracker,
+    scan: ScanPoints,
+    first: Hypothesis,
+    m: Match,
+    score: float,
+    dt: float,
+    settings: ScanMatchSettings,
+    warnings: Counter[str],
+) -> tuple[Match, float]:
+    """Every turn the robot could have made, searched; taken where it scores as the robot's matches
+    usually do and ``GLITCH_EVIDENCE`` times the best pose around the prediction (a corridor turned round
+    fits too, but a wrong turn explains the scan about as well as the window's best, a glitch's right
+    turn several times better: 2-11 × on the Radish logs' glitches, 1.2 × for the wrong turn above)."""
+    turn = min(settings.max_turn_rate_rad_s * dt, math.pi)
+    wide = Hypothesis(first.guess, SearchWindow(first.window.linear_m, turn))
+    m_wide, found_wide = _match(tracker.local_map, scan, [wide], settings, warnings)
+    warnings["laser odometry: no match around the prediction, searched every turn"] += 1
+    clearly = found_wide.score >= GLITCH_EVIDENCE * score
+    if clearly and _credible(m_wide, found_wide.score, tracker, RECOVERY_SHARE):
+        return m_wide, found_wide.score
+    return m, score
 
 
 def _standing_still(m: Match, guess: np.ndarray, motion: np.ndarray | None) -> Match:
