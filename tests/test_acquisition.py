@@ -530,6 +530,52 @@ def test_where_icp_finds_too_few_correspondences_a_search_that_scores_well_is_ta
     assert not failed.ok
 
 
+def test_a_first_scan_with_too_few_normals_for_icp_still_places_the_next_by_the_search() -> None:
+    """The local map is one scan on which only 20 points lie on a line (fewer than a match needs): ICP has
+    nothing to refine against, and with no recent matches to compare with, the search's pose is the
+    match. Before, the match failed and the robot went where the wheels' guess (here 4° off) put it."""
+    from msotool.acquisition.laser_odometry import Anchor, Tracker, register_scan
+
+    a, b = np.array([4.0, 4.5, 0.3]), np.array([4.3, 4.6, 0.6])
+    first = _points(a)
+    lined = np.flatnonzero(np.isfinite(first.normals[:, 0]))
+    assert len(lined) > ST.min_inliers
+    sparse = first.normals.copy()
+    sparse[lined[20:]] = np.nan
+    tracker = Tracker(LocalMap(0.05, 30, 0.1), Anchor(a, a, 0.0), np.zeros(3), a)
+    tracker.local_map.add(ScanPoints(first.xy, sparse, first.beams).moved(a))
+    w: Counter[str] = Counter()
+    wheels = compose(b, np.array([0.0, 0.0, math.radians(4.0)]))
+    m = register_scan(tracker, _points(b), wheels, 0.2, ST, w)
+    assert m.ok and m.inliers == 0
+    assert m.pose[:2] == pytest.approx(b[:2], abs=0.06) and abs(m.pose[2] - b[2]) < math.radians(1.0)
+    assert w["laser odometry: ICP found too few correspondences, the search's match taken"] == 1
+
+
+def test_the_search_s_pose_is_climbed_to_the_field_s_peak_between_its_steps() -> None:
+    """From half a cell and half a yaw step off, as the search's grid leaves a pose, the climb reaches the
+    interpolated field's peak within the search's cell around it (half a step either way): as high as the
+    best of an exhaustive search there at a 16th of a cell and of a yaw step. (The peak lies up to half a
+    cell from the truth in this room, whose walls run along the field's rows and columns.)"""
+    from msotool.acquisition.laser_odometry import _climbed, field_score
+
+    b = np.array([4.3, 4.6, 0.6])
+    lm = _local_map([b, compose(b, np.array([0.3, 0.1, 0.2]))])
+    field, scan = lm.field(), _points(b)
+    grid = np.array([0.05, 0.05, yaw_step(scan.xy, 0.05)])
+    start = b + np.array([0.025, -0.025, 0.5 * grid[2]])
+    climbed = _climbed(field, scan.xy, start, grid)
+    steps = np.linspace(-0.5, 0.5, 17)
+    best = max(
+        field_score(field, scan.xy, start + grid * np.array([i, j, k]))
+        for i in steps
+        for j in steps
+        for k in steps
+    )
+    assert field_score(field, scan.xy, climbed) >= best - 1e-3
+    assert field_score(field, scan.xy, climbed) > field_score(field, scan.xy, start) + 0.01
+
+
 def test_a_turn_past_a_glitch_is_taken_only_where_it_explains_the_scan_clearly_better() -> None:
     """The wheels say the robot turned 45° less than it did. Searched over every turn, the right pose is
     found; it replaces the window's match only where it scores 1.5 × that match's score (a wrong turn of

@@ -247,11 +247,13 @@ def _matched(
     score = found.score
     if settings.glitch_search and _window_missed(m, score, tracker, hyps[0].window, dt, settings):
         m, score = _past_glitch(tracker, scan, hyps[0], m, score, dt, settings, warnings)
-    if not m.ok and _searched_well(score, tracker):
+    unrefinable = not m.ok and _unrefinable(tracker.local_map, settings)
+    if unrefinable or (not m.ok and _searched_well(score, tracker)):
         # a big step into new ground leaves ICP too few correspondences, but the search scores the pose as
-        # well as the robot's matches usually score: taken at the search's resolution, so that the scan
-        # joins the local map (else every next scan is matched against an ever staler one)
-        m = _unrefined(found, scan, tracker.local_map.resolution_m, settings)
+        # well as the robot's matches usually score (or ICP had nothing to refine against): taken at the
+        # search's resolution, so that the scan joins the local map (else every next scan is matched
+        # against an ever staler one)
+        m = _unrefined(found, scan, tracker.local_map.field(), settings, climb=unrefinable)
         warnings["laser odometry: ICP found too few correspondences, the search's match taken"] += 1
     if m.ok:
         tracker.scores.append(score)
@@ -365,11 +367,61 @@ def _searched_well(score: float, tracker: Tracker) -> bool:
     return len(recent) >= 5 and score >= UNREFINED_SHARE * float(np.median(recent))
 
 
-def _unrefined(found: Correlation, scan: ScanPoints, res: float, settings: ScanMatchSettings) -> Match:
-    """The search's pose as a match, as uncertain as a block of the search's grid (cells and yaw steps)."""
-    std = np.array([BLOCK * res, BLOCK * res, BLOCK * yaw_step(scan.xy, res)])
+def _unrefinable(local_map: LocalMap, settings: ScanMatchSettings) -> bool:
+    """Whether ICP cannot run against the local map at all: fewer of its points have a normal than a match
+    needs. It happens at the start, where the local map is one scan: the MIT CSAIL split's r0 starts
+    turning beside clutter, and 20 of its first scan's 177 points lie on a line. The search's pose is
+    then all the laser can tell; failing the match put the robot at the wheels' guess after three
+    scans, and the wheels' yaw error over that first turn (5.8°) stayed in its whole map."""
+    return len(local_map.tree()[1]) < settings.min_inliers
+
+
+def _unrefined(
+    found: Correlation, scan: ScanPoints, field: LikelihoodField, settings: ScanMatchSettings, climb: bool
+) -> Match:
+    """The search's pose as a match as uncertain as a block of the search's grid (cells and yaw steps);
+    with ``climb``, climbed to the field's peak between the grid's steps first. Only where ICP had nothing
+    to refine against: the scan then overlaps a map it was taken beside (the first scans). A scan 1-3 m
+    into new ground overlaps its map in a strip, along which the field is flat: climbed there, the Radish
+    infinite corridor's EKF went 0.50 -> 1.20 m."""
+    res = field.resolution_m
+    step = yaw_step(scan.xy, res)
+    std = np.array([BLOCK * res, BLOCK * res, BLOCK * step])
     floor = np.array([settings.std_xy_m, settings.std_xy_m, settings.std_yaw_rad])
-    return Match(np.array(found.pose, dtype=np.float64), np.diag(std**2 + floor**2), True, 0, False)
+    pose = np.array(found.pose, dtype=np.float64)
+    if climb:
+        pose = _climbed(field, scan.xy, pose, np.array([res, res, step]))
+    return Match(pose, np.diag(std**2 + floor**2), True, 0, False)
+
+
+CLIMB_HALVINGS = 4  # the climb's steps: half the search's, halved down to a 16th of a cell and yaw step
+
+
+def _climbed(field: LikelihoodField, xy: np.ndarray, pose: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """``pose`` moved uphill on the interpolated field, one coordinate at a time, from half the search's
+    ``grid`` steps (x, y, yaw) down. Without normals to fit lines to, ICP cannot refine the search's
+    pose; the field can (Hector SLAM matches scans on such a field alone): the search's pose is up to
+    half a cell and half a yaw step off, and on the MIT CSAIL split's r0, whose first scans are placed
+    this way, the unclimbed poses cost the EKF 1.4 cm of ATE, and 9 mm on a simulated robot whose wheels
+    are exact. The climb stays within the search's cell around its pose (half a step either way): it
+    refines, it does not search (unbounded, it slid 8 m down the Radish infinite corridor)."""
+    best, score = pose.copy(), field_score(field, xy, pose)
+    step = 0.5 * grid
+    for _ in range(CLIMB_HALVINGS):
+        moved = True
+        while moved:
+            moved = False
+            for axis in range(3):
+                for sign in (-1.0, 1.0):
+                    cand = best.copy()
+                    cand[axis] += sign * step[axis]
+                    if abs(cand[axis] - pose[axis]) > 0.5 * grid[axis] + 1e-12:
+                        continue  # beyond the search's cell: along a corridor the field is flat
+                    cand_score = field_score(field, xy, cand)
+                    if cand_score > score:
+                        best, score, moved = cand, cand_score, True
+        step = 0.5 * step
+    return best
 
 
 def _credible(m: Match, score: float, tracker: Tracker, share: float = 0.5) -> bool:
