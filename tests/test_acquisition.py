@@ -576,6 +576,25 @@ def test_the_search_s_pose_is_climbed_to_the_field_s_peak_between_its_steps() ->
     assert field_score(field, scan.xy, climbed) > field_score(field, scan.xy, start) + 0.01
 
 
+def test_what_is_usual_needs_a_history_to_search_past_a_glitch_but_one_match_to_take_a_search() -> None:
+    """Searching every turn departs from the wheels' plausible motion: it needs five recent matches to show
+    that a low score is unusual. Taking the search's pose inside the prediction's window needs only one
+    match to compare its score with."""
+    from msotool.acquisition.laser_odometry import Anchor, Tracker, _searched_well, _window_missed
+
+    failed = Match(np.zeros(3), np.eye(3), False, 0, False)
+    window = SearchWindow(0.3, 0.1)
+    tracker = Tracker(LocalMap(0.05, 30, 0.1), Anchor(np.zeros(3), None, 0.0), np.zeros(3), np.zeros(3))
+    assert not _searched_well(0.5, tracker)  # no match yet: nothing to compare with
+    tracker.scores.extend([0.8] * 4)
+    assert _searched_well(0.5, tracker) and not _searched_well(0.2, tracker)
+    assert not _window_missed(failed, 0.2, tracker, window, 2.0, ST)
+    tracker.scores.append(0.8)
+    assert _window_missed(failed, 0.2, tracker, window, 2.0, ST)
+    assert not _window_missed(failed, 0.7, tracker, window, 2.0, ST)  # ICP failed, the search scored as usual
+    assert not _window_missed(failed, 0.2, tracker, window, 0.05, ST)  # no turn beyond the window possible
+
+
 def test_a_turn_past_a_glitch_is_taken_only_where_it_explains_the_scan_clearly_better() -> None:
     """The wheels say the robot turned 45° less than it did. Searched over every turn, the right pose is
     found; it replaces the window's match only where it scores 1.5 × that match's score (a wrong turn of

@@ -271,11 +271,13 @@ def _window_missed(
     long interval every glitch is plausible). The evidence is the search's score, under half the robot's
     usual, or ICP failing where the search scored under ``RECOVERY_SHARE`` of it; ICP failing after a
     search that scored as usual is a step into new ground, not a missed window (on the MIT CSAIL log
-    kept at every 5th scan, the wide search then found a turn 62° off the right one)."""
+    kept at every 5th scan, the wide search then found a turn 62° off the right one). Before the robot
+    has five matches, nothing is usual yet: a first scan beside clutter scores low around the right pose
+    too, and searched past, one robot of a CSAIL split kept at every 4th scan turned round by 151°."""
     turn = min(settings.max_turn_rate_rad_s * dt, math.pi)
-    if turn <= window.angular_rad or _credible(m, score, tracker):
-        return False
-    return not (len(tracker.scores) >= 5 and score >= RECOVERY_SHARE * float(np.median(tracker.scores)))
+    if turn <= window.angular_rad or len(tracker.scores) < 5 or _credible(m, score, tracker):
+        return False  # without five recent matches there is no usual score to fall short of
+    return score < RECOVERY_SHARE * float(np.median(tracker.scores))
 
 
 def _past_glitch(
@@ -362,9 +364,11 @@ def _match(
 
 def _searched_well(score: float, tracker: Tracker) -> bool:
     """Whether the search's best scores at least ``UNREFINED_SHARE`` of the robot's recent matches' median
-    (a scan stepping into new ground overlaps the local map less, and scores less, than most)."""
+    (a scan stepping into new ground overlaps the local map less, and scores less, than most); from the
+    first match on, its score is what is usual. (Waiting for five let a robot of the MIT CSAIL log kept
+    at every 4th scan, turning 50° a scan in place at its start, fail six matches in a row.)"""
     recent = tracker.scores
-    return len(recent) >= 5 and score >= UNREFINED_SHARE * float(np.median(recent))
+    return len(recent) >= 1 and score >= UNREFINED_SHARE * float(np.median(recent))
 
 
 def _unrefinable(local_map: LocalMap, settings: ScanMatchSettings) -> bool:
