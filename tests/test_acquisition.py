@@ -554,9 +554,9 @@ def test_a_first_scan_with_too_few_normals_for_icp_still_places_the_next_by_the_
 
 def test_the_search_s_pose_is_climbed_to_the_field_s_peak_between_its_steps() -> None:
     """From half a cell and half a yaw step off, as the search's grid leaves a pose, the climb reaches the
-    interpolated field's peak within the search's cell around it (half a step either way): as high as the
-    best of an exhaustive search there at a 16th of a cell and of a yaw step. (The peak lies up to half a
-    cell from the truth in this room, whose walls run along the field's rows and columns.)"""
+    interpolated field's peak near it: at least as high as the best of an exhaustive search within half a
+    step at a 16th of a cell and of a yaw step. (The peak lies up to half a cell from the truth in this
+    room, whose walls run along the field's rows and columns.)"""
     from msotool.acquisition.laser_odometry import _climbed, field_score
 
     b = np.array([4.3, 4.6, 0.6])

@@ -164,8 +164,10 @@ def test_icp_iterations_are_the_python_loop(captured: dict[str, list]) -> None:
                     ref_sums = (np.mean(np.sum((pk - x[:2]) ** 2, axis=1)), np.sum(w * r * r), np.sum(w))
                     sums = kernels.residual_moments(pk, x, r, w)
                     assert np.array(sums).tobytes() == np.array(ref_sums).tobytes()
-    # both ends: converged, and too few matched (the first scans' local maps are small)
-    assert 0 < failed[True, sm.max_correspondence_m] < len(captured["icp"]) == failed[True, 0.04]
+    # both ends: converged, and too few matched (the first scan's local map is small; from 0.15 m off, a
+    # 4 cm bound matches too few points of most scans)
+    n = len(captured["icp"])
+    assert 0 < failed[True, sm.max_correspondence_m] < n and 0 < failed[True, 0.04] < failed[False, 0.04] < n
 
 
 def test_field_score_is_numpys(captured: dict[str, list]) -> None:

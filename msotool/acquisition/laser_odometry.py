@@ -407,8 +407,10 @@ def _climbed(field: LikelihoodField, xy: np.ndarray, pose: np.ndarray, grid: np.
     pose; the field can (Hector SLAM matches scans on such a field alone): the search's pose is up to
     half a cell and half a yaw step off, and on the MIT CSAIL split's r0, whose first scans are placed
     this way, the unclimbed poses cost the EKF 1.4 cm of ATE, and 9 mm on a simulated robot whose wheels
-    are exact. The climb stays within the search's cell around its pose (half a step either way): it
-    refines, it does not search (unbounded, it slid 8 m down the Radish infinite corridor)."""
+    are exact. The climb stays within a step of the search's pose either way (the search looks the
+    points' cells up, the climb interpolates between them, and their peaks can lie a cell apart; bound
+    to half a step, that robot's EKF ended at 2.1 cm): it refines, it does not search (unbounded, it
+    slid 8 m down the Radish infinite corridor)."""
     best, score = pose.copy(), field_score(field, xy, pose)
     step = 0.5 * grid
     for _ in range(CLIMB_HALVINGS):
@@ -419,8 +421,8 @@ def _climbed(field: LikelihoodField, xy: np.ndarray, pose: np.ndarray, grid: np.
                 for sign in (-1.0, 1.0):
                     cand = best.copy()
                     cand[axis] += sign * step[axis]
-                    if abs(cand[axis] - pose[axis]) > 0.5 * grid[axis] + 1e-12:
-                        continue  # beyond the search's cell: along a corridor the field is flat
+                    if abs(cand[axis] - pose[axis]) > grid[axis] + 1e-12:
+                        continue  # beyond the search's neighbours: along a corridor the field is flat
                     cand_score = field_score(field, xy, cand)
                     if cand_score > score:
                         best, score, moved = cand, cand_score, True
