@@ -272,8 +272,8 @@ def _window_missed(
     usual, or ICP failing where the search scored under ``RECOVERY_SHARE`` of it; ICP failing after a
     search that scored as usual is a step into new ground, not a missed window (on the MIT CSAIL log
     kept at every 5th scan, the wide search then found a turn 62° off the right one). Before the robot
-    has five matches, nothing is usual yet: a first scan beside clutter scores low around the right pose
-    too, and searched past, one robot of a CSAIL split kept at every 4th scan turned round by 151°."""
+    has five matches nothing is usual yet: its first scans score low around the right pose too, and a
+    turn that departs from the wheels' plausible one needs more evidence than that."""
     turn = min(settings.max_turn_rate_rad_s * dt, math.pi)
     if turn <= window.angular_rad or len(tracker.scores) < 5 or _credible(m, score, tracker):
         return False  # without five recent matches there is no usual score to fall short of
