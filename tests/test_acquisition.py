@@ -588,11 +588,11 @@ def test_what_is_usual_needs_a_history_to_search_past_a_glitch_but_one_match_to_
     assert not _searched_well(0.5, tracker)  # no match yet: nothing to compare with
     tracker.scores.extend([0.8] * 4)
     assert _searched_well(0.5, tracker) and not _searched_well(0.2, tracker)
-    assert not _window_missed(failed, 0.2, tracker, window, 2.0, ST)
+    assert not _window_missed(failed, 0.2, tracker, window, math.pi)
     tracker.scores.append(0.8)
-    assert _window_missed(failed, 0.2, tracker, window, 2.0, ST)
-    assert not _window_missed(failed, 0.7, tracker, window, 2.0, ST)  # ICP failed, the search scored as usual
-    assert not _window_missed(failed, 0.2, tracker, window, 0.05, ST)  # no turn beyond the window possible
+    assert _window_missed(failed, 0.2, tracker, window, math.pi)
+    assert not _window_missed(failed, 0.7, tracker, window, math.pi)  # ICP failed, the search scored as usual
+    assert not _window_missed(failed, 0.2, tracker, window, 0.1)  # no turn beyond the window possible
 
 
 def test_a_turn_past_a_glitch_is_taken_only_where_it_explains_the_scan_clearly_better() -> None:
@@ -610,7 +610,7 @@ def test_a_turn_past_a_glitch_is_taken_only_where_it_explains_the_scan_clearly_b
         tracker = Tracker(LocalMap(0.05, 30, 0.1), Anchor(a, a, 0.0), np.zeros(3), a)
         tracker.local_map.add(_points(a).moved(a))
         w: Counter[str] = Counter()
-        m, score = _past_glitch(tracker, _points(b), window, kept, window_score, 2.0, ST, w)
+        m, score = _past_glitch(tracker, _points(b), window, kept, window_score, math.pi, ST, w)
         return m, score, w
 
     wide, score, w = past(0.0)

@@ -245,8 +245,9 @@ def _matched(
     """The scan's match around the predictions, or past a glitch over every turn the robot could make."""
     m, found = _match(tracker.local_map, scan, hyps, settings, warnings)
     score = found.score
-    if settings.glitch_search and _window_missed(m, score, tracker, hyps[0].window, dt, settings):
-        m, score = _past_glitch(tracker, scan, hyps[0], m, score, dt, settings, warnings)
+    turn = min(settings.max_turn_rate_rad_s * dt, math.pi)  # the most the robot could have turned
+    if settings.glitch_search and _window_missed(m, score, tracker, hyps[0].window, turn):
+        m, score = _past_glitch(tracker, scan, hyps[0], m, score, turn, settings, warnings)
     unrefinable = not m.ok and _unrefinable(tracker.local_map, settings)
     if unrefinable or (not m.ok and _searched_well(score, tracker)):
         # a big step into new ground leaves ICP too few correspondences, but the search scores the pose as
@@ -264,17 +265,15 @@ def _matched(
     return m
 
 
-def _window_missed(
-    m: Match, score: float, tracker: Tracker, window: SearchWindow, dt: float, settings: ScanMatchSettings
-) -> bool:
+def _window_missed(m: Match, score: float, tracker: Tracker, window: SearchWindow, turn: float) -> bool:
     """Whether nothing fits around the prediction: a yaw glitch the plausibility test let through (over a
     long interval every glitch is plausible). The evidence is the search's score, under half the robot's
     usual, or ICP failing where the search scored under ``RECOVERY_SHARE`` of it; ICP failing after a
     search that scored as usual is a step into new ground, not a missed window (on the MIT CSAIL log
     kept at every 5th scan, the wide search then found a turn 62° off the right one). Before the robot
     has five matches nothing is usual yet: its first scans score low around the right pose too, and a
-    turn that departs from the wheels' plausible one needs more evidence than that."""
-    turn = min(settings.max_turn_rate_rad_s * dt, math.pi)
+    turn that departs from the wheels' plausible one needs more evidence than that. ``turn``: the most the
+    robot could have turned since the anchor."""
     if turn <= window.angular_rad or len(tracker.scores) < 5 or _credible(m, score, tracker):
         return False  # without five recent matches there is no usual score to fall short of
     return score < RECOVERY_SHARE * float(np.median(tracker.scores))
@@ -286,7 +285,7 @@ def _past_glitch(
     first: Hypothesis,
     m: Match,
     score: float,
-    dt: float,
+    turn: float,
     settings: ScanMatchSettings,
     warnings: Counter[str],
 ) -> tuple[Match, float]:
@@ -294,7 +293,6 @@ def _past_glitch(
     usually do and ``GLITCH_EVIDENCE`` times the best pose around the prediction (a corridor turned round
     fits too, but a wrong turn explains the scan about as well as the window's best, a glitch's right
     turn several times better: 2-11 × on the Radish logs' glitches, 1.2 × for the wrong turn above)."""
-    turn = min(settings.max_turn_rate_rad_s * dt, math.pi)
     wide = Hypothesis(first.guess, SearchWindow(first.window.linear_m, turn))
     m_wide, found_wide = _match(tracker.local_map, scan, [wide], settings, warnings)
     warnings["laser odometry: no match around the prediction, searched every turn"] += 1

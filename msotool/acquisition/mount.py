@@ -88,14 +88,8 @@ def sensor_offset(
 def upright(scans: Scans) -> Scans:
     """An upside-down lidar's scans as an upright one at the same pose sees them: the beams in reverse
     order at mirrored angles (still ascending), taken in the reverse order of time."""
-    beams = scans.ranges.shape[1]
-    last = scans.angle_min + scans.angle_increment * (beams - 1)
-    return replace(
-        scans,
-        ranges=np.ascontiguousarray(scans.ranges[:, ::-1]),
-        angle_min=-last,
-        time_increment_s=-scans.time_increment_s,
-    )
+    last = scans.angle_min + scans.angle_increment * (scans.ranges.shape[1] - 1)
+    return _reversed(scans, -last, scans.angle_increment)
 
 
 def ascending(scans: Scans) -> Scans:
@@ -103,11 +97,17 @@ def ascending(scans: Scans) -> Scans:
     from the last beam's angle up, taken in the reverse order of time."""
     if scans.angle_increment >= 0:
         return scans
-    beams = scans.ranges.shape[1]
+    last = scans.angle_min + scans.angle_increment * (scans.ranges.shape[1] - 1)
+    return _reversed(scans, last, -scans.angle_increment)
+
+
+def _reversed(scans: Scans, angle_min: float, angle_increment: float) -> Scans:
+    """The beams in reverse order, first at ``angle_min``, each ``angle_increment`` on, taken in the
+    reverse order of time."""
     return replace(
         scans,
         ranges=np.ascontiguousarray(scans.ranges[:, ::-1]),
-        angle_min=scans.angle_min + scans.angle_increment * (beams - 1),
-        angle_increment=-scans.angle_increment,
+        angle_min=angle_min,
+        angle_increment=angle_increment,
         time_increment_s=-scans.time_increment_s,
     )
