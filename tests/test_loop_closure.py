@@ -15,7 +15,7 @@ from msotool import config, se2
 from msotool.acquisition import acquire
 from msotool.acquisition.loop_closure import Nodes, consistent, select_nodes, travel
 from msotool.acquisition.pose_graph import Edge, agree, chi2_bound, solve
-from msotool.config import LoopClosureSettings
+from msotool.config import LoopClosureSettings, ScanMatchSettings
 from msotool.io.recordings import open_session
 from msotool.metrics.trajectory import ate_m
 from msotool.model import RobotLog
@@ -87,7 +87,8 @@ def test_loops_that_the_trajectory_already_meets_show_no_drift() -> None:
 def test_two_loops_confirm_each_other_only_around_a_consistent_cycle() -> None:
     truth = square()
     n = len(truth) - 1
-    nodes = Nodes(np.arange(len(truth)), travel(truth), travel(truth))
+    every = np.arange(len(truth))
+    nodes = Nodes(every, travel(truth), every, travel(truth))
     cov = np.diag([0.02**2, 0.02**2, 0.01**2])
     first = Edge(0, n, se2.between(truth[0], truth[n]), cov)
     second = Edge(1, n - 1, se2.between(truth[1], truth[n - 1]), cov)
@@ -99,10 +100,22 @@ def test_two_loops_confirm_each_other_only_around_a_consistent_cycle() -> None:
 
 def test_nodes_are_spaced_by_travel_and_turn() -> None:
     line = np.column_stack([np.linspace(0, 10, 101), np.zeros(101), np.zeros(101)])
-    nodes = select_nodes(line, LoopClosureSettings(node_spacing_m=0.5))
+    nodes = select_nodes(line, LoopClosureSettings(node_spacing_m=0.5), ScanMatchSettings())
     assert list(nodes.scan[:3]) == [0, 5, 10] and len(nodes.scan) == 21
     spin = np.column_stack([np.zeros(50), np.zeros(50), np.linspace(0, 3.0, 50)])
-    assert len(select_nodes(spin, LoopClosureSettings(node_spacing_rad=0.5)).scan) >= 6
+    assert len(select_nodes(spin, LoopClosureSettings(node_spacing_rad=0.5), ScanMatchSettings()).scan) >= 6
+
+
+def test_a_submap_is_bounded_by_travel_not_by_time_standing_still() -> None:
+    def near_last_node(stand: int) -> np.ndarray:
+        go = np.column_stack([np.linspace(0, 2, 41), np.zeros(41), np.zeros(41)])  # 5 cm per scan
+        still = np.tile(go[-1], (stand, 1))
+        nodes = select_nodes(np.vstack([go, still]), LoopClosureSettings(), ScanMatchSettings())
+        return nodes.near(len(nodes.scan) - 1, 1.0)
+
+    short, long = near_last_node(10), near_last_node(10_000)
+    # every moving scan of the metre behind the last node (at 2.0 m), and one of those standing there
+    assert list(long) == list(short) == list(range(20, 41))
 
 
 @pytest.fixture(scope="module")

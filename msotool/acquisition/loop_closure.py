@@ -33,19 +33,29 @@ LEVER_M = 1.0  # a turn counts as this much travel in a node edge's drift
 CONFIRM_NODES = 3  # a loop is confirmed by another found this few nodes later
 CLOUD_CACHE = 2000  # scans whose points are kept for the next nodes' matches
 DRIFT_SIGMAS = 3.0  # a loop is searched for this many standard deviations of the path's drift away
+# a scan taken within this share of laser odometry's keyframe spacing of the last one a submap holds adds
+# only its noise: the robot stood still (a share of it, not all: a submap denser than the local map matches
+# better; the sample sessions' ATE rose by up to 12 mm at the full spacing)
+STANDING = 0.1
 
 
 @dataclass(frozen=True)
 class Nodes:
-    """The pose-graph nodes: each one scan's index (into the scans given) and the travel up to it."""
+    """The pose-graph nodes: each one scan's index (into the scans given) and the travel up to it; and the
+    scans that submaps are made of, the robot's distinct poses (:data:`STANDING`): a robot standing still
+    for an hour adds one scan, so that a submap is bounded by the travel it spans, not by time."""
 
     scan: np.ndarray  # int [N]
     path_m: np.ndarray  # [N]
-    scan_path_m: np.ndarray  # [M] the travel up to every scan
+    distinct: np.ndarray  # int [K] ascending: the scans taken from distinct poses
+    distinct_path_m: np.ndarray  # [K] the travel up to each (non-decreasing)
 
     def near(self, k: int, span_m: float) -> np.ndarray:
-        """Indices of the scans within ``span_m`` of travel of node ``k``."""
-        return np.flatnonzero(np.abs(self.scan_path_m - self.path_m[k]) <= span_m)
+        """Indices of the distinct scans within ``span_m`` of travel of node ``k``."""
+        at = float(self.path_m[k])
+        lo = int(np.searchsorted(self.distinct_path_m, at - span_m, side="left"))
+        hi = int(np.searchsorted(self.distinct_path_m, at + span_m, side="right"))
+        return self.distinct[lo:hi]
 
 
 @dataclass(frozen=True)
@@ -82,16 +92,23 @@ def travel(poses: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(d)])
 
 
-def select_nodes(poses: np.ndarray, settings: LoopClosureSettings) -> Nodes:
-    """A node at the first pose, then at each one ``node_spacing_m`` or ``node_spacing_rad`` past the last."""
+def select_nodes(poses: np.ndarray, settings: LoopClosureSettings, sm: ScanMatchSettings) -> Nodes:
+    """A node at the first pose, then at each one ``node_spacing_m`` or ``node_spacing_rad`` past the
+    last; the distinct scans likewise, at :data:`STANDING` of laser odometry's keyframe spacing."""
     path = travel(poses)
+    idx = spaced(poses, settings.node_spacing_m, settings.node_spacing_rad)
+    distinct = spaced(poses, STANDING * sm.keyframe_distance_m, STANDING * sm.keyframe_angle_rad)
+    return Nodes(idx, path[idx], distinct, path[distinct])
+
+
+def spaced(poses: np.ndarray, distance_m: float, angle_rad: float) -> np.ndarray:
+    """int [K]: the first pose, then each one ``distance_m`` or ``angle_rad`` past the last one taken."""
     chosen = [0]
     for j in range(1, len(poses)):
         d = se2.between(poses[chosen[-1]], poses[j])
-        if math.hypot(d[0], d[1]) >= settings.node_spacing_m or abs(d[2]) >= settings.node_spacing_rad:
+        if math.hypot(d[0], d[1]) >= distance_m or abs(d[2]) >= angle_rad:
             chosen.append(j)
-    idx = np.array(chosen, dtype=np.int64)
-    return Nodes(idx, path[idx], path)
+    return np.array(chosen, dtype=np.int64)
 
 
 def odometry_edges(poses: np.ndarray, nodes: Nodes, settings: LoopClosureSettings) -> list[Edge]:
@@ -133,7 +150,7 @@ def close_loops(
     resolution_m: float,
 ) -> Correction:
     """The correction the loops found make to the scans' base poses ``poses`` (at ``stamps``)."""
-    nodes = select_nodes(poses, settings)
+    nodes = select_nodes(poses, settings, cloud.settings)
     initial = poses[nodes.scan]
     estimate = initial.copy()
     odometry = odometry_edges(poses, nodes, settings)
