@@ -25,6 +25,7 @@ from msotool.acquisition.ekf import (
     laser_jumps,
     run_ekf,
     sane_variances,
+    wheel_steps,
 )
 from msotool.acquisition.laser_odometry import (
     Anchor,
@@ -877,6 +878,51 @@ def test_ekf_leaves_out_an_implausible_wheel_increment() -> None:
     # taken as a motion, it would have turned the robot for good
     blind = run_ekf(EkfSettings(), Counter(), _wheels(t, odom, 0.01), laser)
     assert abs(blind.poses[-1, 2]) > 1.0
+
+
+def test_ekf_prediction_is_the_linearised_motion_model() -> None:
+    # P <- F P F^T + Q with F = d(pose ⊕ inc)/d(pose) and Q the body-frame variances turned to the world
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        f = Filter()
+        a = rng.normal(size=(6, 6))
+        f.P, f.x = a @ a.T, rng.normal(size=6)
+        inc, var = rng.normal(size=3) * 0.2, rng.random(3) * 0.01
+        yaw = f.x[2]
+        c, s = math.cos(yaw), math.sin(yaw)
+        F = np.eye(6)
+        F[0, 2], F[1, 2] = -s * inc[0] - c * inc[1], c * inc[0] - s * inc[1]
+        G = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        expected = F @ f.P @ F.T
+        expected[:3, :3] += G @ np.diag(var) @ G.T
+        pose, clone = compose(f.x[:3].copy(), inc), f.x[3:].copy()
+        f.predict(inc, var)
+        assert np.allclose(f.P, expected, rtol=1e-12, atol=1e-14)
+        assert np.allclose(f.x[:3], pose) and np.array_equal(f.x[3:], clone)
+
+
+def test_wheel_steps_flag_every_event_interval_that_spans_a_glitch() -> None:
+    # events at odometry and scan times, some before and after the wheels' span
+    rng = np.random.default_rng(4)
+    ws = np.cumsum(rng.uniform(0.02, 0.08, 60))
+    poses = np.column_stack([np.cumsum(rng.normal(0, 0.01, 60)), np.zeros(60), np.zeros(60)])
+    plausible = rng.random(59) > 0.1
+    inc_var = rng.random((59, 3))
+    wheels = Wheels(ws, poses, inc_var, plausible)
+    t = np.unique(np.concatenate([ws, rng.uniform(ws[0] - 0.2, ws[-1] + 0.2, 40)]))
+    at = np.array([np.interp(t, ws, poses[:, k]) for k in range(3)]).T
+    steps = wheel_steps(wheels, at, t)
+    for i in range(1, len(t)):
+        k0 = int(np.searchsorted(ws, t[i - 1], side="right")) - 1
+        k1 = int(np.searchsorted(ws, t[i], side="left"))
+        spanned = plausible[max(k0, 0) : max(k1, k0 + 1)]
+        assert steps.plausible[i] == bool(spanned.all()), i
+        assert steps.inside[i] == (ws[0] <= t[i - 1] and t[i] <= ws[-1])
+        k = min(max(int(np.searchsorted(ws, t[i], side="left")) - 1, 0), len(inc_var) - 1)
+        share = (t[i] - t[i - 1]) / (ws[k + 1] - ws[k])
+        assert np.allclose(steps.var[i], inc_var[k] * share)
+        assert np.allclose(steps.inc[i], between(at[i - 1], at[i]))
+    assert not steps.plausible.all() and steps.plausible[~steps.inside].any()
 
 
 def test_ekf_follows_the_laser_through_a_wheel_slip() -> None:

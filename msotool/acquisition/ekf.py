@@ -107,6 +107,9 @@ class Relative:
         return jac
 
 
+Innovation = tuple[np.ndarray, np.ndarray, np.ndarray]  # y, H, S: residual, Jacobian, its covariance
+
+
 @dataclass
 class Filter:
     """Mean and covariance over :data:`STATE`."""
@@ -118,23 +121,32 @@ class Filter:
         """Move the pose by a body-frame increment with variances (body x, body y, yaw)."""
         p = self.x[STATE.pose]
         c, s = math.cos(p[2]), math.sin(p[2])
-        F = np.eye(STATE.dim)
-        F[0, 2] = -s * inc[0] - c * inc[1]
-        F[1, 2] = c * inc[0] - s * inc[1]
-        G = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        Q = np.zeros((STATE.dim, STATE.dim))
-        Q[STATE.pose, STATE.pose] = G @ np.diag(inc_var) @ G.T
+        # P ← F P Fᵀ + Q written out: F is the identity but for d(x, y)/d(yaw), and Q = G diag(var) Gᵀ
+        # with G the yaw's rotation; as 6 × 6 matrix products this was most of the filter's time
+        a, b = -s * inc[0] - c * inc[1], c * inc[0] - s * inc[1]
+        P = self.P
+        P[0] += a * P[2]
+        P[1] += b * P[2]
+        P[:, 0] += a * P[:, 2]
+        P[:, 1] += b * P[:, 2]
+        vx, vy, vyaw = (float(v) for v in inc_var)
+        cross = c * s * (vx - vy)
+        P[0, 0] += c * c * vx + s * s * vy
+        P[1, 1] += s * s * vx + c * c * vy
+        P[0, 1] += cross
+        P[1, 0] += cross
+        P[2, 2] += vyaw
         self.x[STATE.pose] = se2.compose(p, inc)
-        self.P = F @ self.P @ F.T + Q
 
-    def innovation(self, m: Relative) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def innovation(self, m: Relative) -> Innovation:
         H = m.H(self.x)
         y = m.z - m.h(self.x)
         y[2] = float(se2.wrap(y[2]))
         return y, H, H @ self.P @ H.T + m.R
 
-    def update(self, m: Relative) -> None:
-        y, H, S = self.innovation(m)
+    def update(self, m: Relative, innovation: Innovation | None = None) -> None:
+        """Correct with ``m`` (its :meth:`innovation`, if already computed at this state)."""
+        y, H, S = innovation if innovation is not None else self.innovation(m)
         K = self.P @ H.T @ np.linalg.inv(S)
         self.x = self.x + K @ y
         self.x[2] = float(se2.wrap(self.x[2]))
@@ -143,11 +155,9 @@ class Filter:
 
     def clone(self) -> None:
         """The clone becomes the current pose (with its covariance and cross-covariances)."""
-        T = np.eye(STATE.dim)
-        T[STATE.clone, STATE.clone] = 0.0
-        T[STATE.clone, STATE.pose] = np.eye(3)
-        self.x = T @ self.x
-        self.P = T @ self.P @ T.T
+        self.x[STATE.clone] = self.x[STATE.pose]
+        self.P[STATE.clone, :] = self.P[STATE.pose, :]
+        self.P[:, STATE.clone] = self.P[:, STATE.pose]
 
     def widen(self, std: np.ndarray) -> None:
         self.P[STATE.pose, STATE.pose] += np.diag(np.asarray(std, dtype=np.float64) ** 2)
@@ -250,23 +260,37 @@ def _undone(jumps: np.ndarray, away: np.ndarray, horizon: int) -> np.ndarray:
     return out
 
 
-def _wheel_increment(wheels: Wheels, odom_at: np.ndarray, i: int, t: np.ndarray) -> tuple[np.ndarray, bool]:
-    """The wheels' increment over event interval i-1 → i, and whether it is one a robot can make."""
-    inc = se2.between(odom_at[i - 1], odom_at[i])
-    if wheels.plausible is None:
-        return inc, True
-    k0 = int(np.searchsorted(wheels.stamps, t[i - 1], side="right")) - 1
-    k1 = int(np.searchsorted(wheels.stamps, t[i], side="left"))
-    seg = wheels.plausible[max(k0, 0) : max(k1, k0 + 1)]
-    return inc, bool(seg.all()) if len(seg) else True
+@dataclass(frozen=True)
+class WheelSteps:
+    """The wheels' part of each prediction, per event interval i-1 → i (at index i; index 0 unused)."""
+
+    inc: np.ndarray  # [K, 3] the wheels' body-frame increment
+    var: np.ndarray  # [K, 3] its variance (body x, body y, yaw)
+    plausible: np.ndarray  # bool [K]: an increment a robot can make
+    inside: np.ndarray  # bool [K]: the interval lies within the wheels' span
 
 
-def _increment_var(wheels: Wheels, t: float, dt: float) -> np.ndarray:
-    """The variance (body x, body y, yaw) of the wheels' increment over the ``dt`` before ``t``."""
-    k = int(np.searchsorted(wheels.stamps, t, side="left")) - 1
-    k = min(max(k, 0), len(wheels.inc_var) - 1)
-    frac = dt / max(float(wheels.stamps[k + 1] - wheels.stamps[k]), 1e-9)
-    return np.asarray(wheels.inc_var[k] * frac)
+def wheel_steps(wheels: Wheels, odom_at: np.ndarray, t: np.ndarray) -> WheelSteps:
+    """Every interval's wheel increment, with its variance (the message interval's share of it) and
+    whether every message interval it spans is plausible."""
+    ws, n = wheels.stamps, len(t)
+    inc = np.zeros((n, 3))
+    inc[1:] = se2.between(odom_at[:-1], odom_at[1:])
+    k = np.clip(np.searchsorted(ws, t, side="left") - 1, 0, len(wheels.inc_var) - 1)
+    dt = np.diff(t, prepend=t[:1])
+    var = wheels.inc_var[k] * (dt / np.maximum(ws[k + 1] - ws[k], 1e-9))[:, None]
+    inside = np.zeros(n, dtype=bool)
+    inside[1:] = (ws[0] <= t[:-1]) & (t[1:] <= ws[-1])
+    plausible = np.ones(n, dtype=bool)
+    if wheels.plausible is not None and n > 1:
+        # the message intervals from the one holding t[i-1] to the one reaching t[i] (at least one)
+        k0 = np.searchsorted(ws, t[:-1], side="right") - 1
+        k1 = np.searchsorted(ws, t[1:], side="left")
+        lo = np.clip(k0, 0, None)
+        hi = np.clip(np.maximum(k1, k0 + 1), 0, len(wheels.plausible))
+        bad = np.concatenate([[0], np.cumsum(~wheels.plausible)])
+        plausible[1:] = (hi <= lo) | (bad[np.maximum(hi, lo)] == bad[lo])
+    return WheelSteps(inc, var, plausible, inside)
 
 
 def _laser_step(laser: LaserMatches, j: int, clone_of: int) -> Relative | None:
@@ -301,6 +325,7 @@ def run_ekf(
         inside = (laser.stamps >= wheels.stamps[0]) & (laser.stamps <= wheels.stamps[-1])
         at_scans = odom_at[np.searchsorted(t, laser.stamps)]
         jumps = laser_jumps(laser, at_scans, inside, settings.consistency_scans)
+    steps = wheel_steps(wheels, odom_at, t) if odom_at is not None and wheels is not None else None
     clone_of = -1
     f = Filter()
     judge = Consistency(settings.gate_chi2, settings.consistency_scans, settings.consistency_chi2)
@@ -308,7 +333,7 @@ def run_ekf(
     accepted = gated = 0
     for i in range(len(t)):
         if i > 0:
-            _predict(f, wheels, odom_at, t, i, settings, warnings)
+            _predict(f, steps, float(t[i] - t[i - 1]), i, settings, warnings)
         j = int(slot[i])
         m = _laser_step(laser, j, clone_of) if laser is not None and j > 0 else None
         if m is not None:
@@ -325,7 +350,7 @@ def run_ekf(
 def _correct(f: Filter, m: Relative, judge: Consistency | None, jumped: bool, warnings: Counter[str]) -> bool:
     """Update with one laser match unless the consistency rules drop it (no judge: no wheels to judge
     it against); whether it was taken."""
-    y, _, S = f.innovation(m)
+    y, H, S = f.innovation(m)
     verdict = judge.judge(float(y @ np.linalg.solve(S, y))) if judge is not None else "take"
     if verdict == "drop":
         warnings["ekf: laser match inconsistent with the wheels, dropped"] += 1
@@ -336,30 +361,22 @@ def _correct(f: Filter, m: Relative, judge: Consistency | None, jumped: bool, wa
     if verdict == "slip":
         warnings["ekf: laser kept disagreeing with the wheels: they slipped, prior widened"] += 1
         f.widen(np.abs(y))
-    f.update(m)
+    f.update(m, None if verdict == "slip" else (y, H, S))  # a widened prior has its own
     return True
 
 
 def _predict(
-    f: Filter,
-    wheels: Wheels | None,
-    odom_at: np.ndarray | None,
-    t: np.ndarray,
-    i: int,
-    settings: EkfSettings,
-    warnings: Counter[str],
+    f: Filter, steps: WheelSteps | None, dt: float, i: int, settings: EkfSettings, warnings: Counter[str]
 ) -> None:
-    dt = float(t[i] - t[i - 1])
-    if wheels is None or odom_at is None or not (wheels.stamps[0] <= t[i - 1] and t[i] <= wheels.stamps[-1]):
+    if steps is None or not steps.inside[i]:
         # no wheels here: stand still with a widening prior (the laser moves the pose)
         q = np.array(
             [settings.process_std_xy_m**2, settings.process_std_xy_m**2, settings.process_std_yaw_rad**2]
         )
         f.predict(np.zeros(3), q * max(dt, 0.0) + np.array([1.0, 1.0, 0.25]) * max(dt, 0.0))
         return
-    inc, ok = _wheel_increment(wheels, odom_at, i, t)
-    if ok:
-        f.predict(inc, _increment_var(wheels, float(t[i]), dt))
+    if steps.plausible[i]:
+        f.predict(steps.inc[i], steps.var[i])
     else:
         warnings["ekf: implausible wheel increment, not used"] += 1
         f.predict(np.zeros(3), np.asarray(GLITCH_STD) ** 2)
