@@ -23,8 +23,10 @@ def report_dict(result: RunResult) -> dict[str, Any]:
     return made(result)
 
 
-# the figures in two groups of about the same drawing time (office3: 46 / 54 %), one per drawing process
-GROUPS = (("maps", "timeline"), ("trajectories", "robots", "coverage", "layers"))
+# the figures in two groups of about the same drawing time, one per drawing process (CPU s, office3 /
+# building7 / the CSAIL split: maps 0.45 / 0.49 / 0.98, robots 0.30 / 1.05 / 0.65, timeline 0.14 / 0.18 /
+# 0.13; layers 0.60 / 0.51 / 0.86, trajectories 0.19 / 0.28 / 0.41, coverage 0.14 / 0.13 / 0.13)
+GROUPS = (("maps", "robots", "timeline"), ("layers", "trajectories", "coverage"))
 PAGE_ORDER = ("global", "reference", "compare", "trajectories", "robots", "coverage", "timeline", "layers")
 
 
