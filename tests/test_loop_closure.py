@@ -114,8 +114,11 @@ def test_a_submap_is_bounded_by_travel_not_by_time_standing_still() -> None:
         return nodes.near(len(nodes.scan) - 1, 1.0)
 
     short, long = near_last_node(10), near_last_node(10_000)
-    # every moving scan of the metre behind the last node (at 2.0 m), and one of those standing there
-    assert list(long) == list(short) == list(range(20, 41))
+    # every moving scan of the metre behind the last node (at 2.0 m), and of those standing there as many
+    # as the local map holds (the first of them is the last moving one)
+    kept = ScanMatchSettings().local_map_scans - 1
+    assert list(short) == list(range(20, 51))
+    assert list(long) == list(range(20, 41 + kept))
 
 
 @pytest.fixture(scope="module")

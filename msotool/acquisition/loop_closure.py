@@ -33,25 +33,27 @@ LEVER_M = 1.0  # a turn counts as this much travel in a node edge's drift
 CONFIRM_NODES = 3  # a loop is confirmed by another found this few nodes later
 CLOUD_CACHE = 2000  # scans whose points are kept for the next nodes' matches
 DRIFT_SIGMAS = 3.0  # a loop is searched for this many standard deviations of the path's drift away
-# a scan taken within this share of laser odometry's keyframe spacing of the last one a submap holds adds
-# only its noise: the robot stood still (a share of it, not all: a submap denser than the local map matches
-# better; the sample sessions' ATE rose by up to 12 mm at the full spacing)
+# a scan taken within this share of laser odometry's keyframe spacing of the last one kept was taken
+# standing still (a share of it, not all: a submap denser than the local map matches better; the sample
+# sessions' ATE rose by up to 12 mm at the full spacing) ...
 STANDING = 0.1
+# ... and of the scans a robot takes standing still in a row, a submap holds as many as laser odometry's
+# local map holds scans: they average the lidar's noise (with one, office3's merged map lost 0.006 StS)
 
 
 @dataclass(frozen=True)
 class Nodes:
     """The pose-graph nodes: each one scan's index (into the scans given) and the travel up to it; and the
-    scans that submaps are made of, the robot's distinct poses (:data:`STANDING`): a robot standing still
-    for an hour adds one scan, so that a submap is bounded by the travel it spans, not by time."""
+    scans that submaps are made of (:data:`STANDING`): a robot standing still for an hour adds as many
+    scans as for a few seconds, so that a submap is bounded by the travel it spans, not by time."""
 
     scan: np.ndarray  # int [N]
     path_m: np.ndarray  # [N]
-    distinct: np.ndarray  # int [K] ascending: the scans taken from distinct poses
+    distinct: np.ndarray  # int [K] ascending: the scans submaps are made of
     distinct_path_m: np.ndarray  # [K] the travel up to each (non-decreasing)
 
     def near(self, k: int, span_m: float) -> np.ndarray:
-        """Indices of the distinct scans within ``span_m`` of travel of node ``k``."""
+        """Indices of the submaps' scans within ``span_m`` of travel of node ``k``."""
         at = float(self.path_m[k])
         lo = int(np.searchsorted(self.distinct_path_m, at - span_m, side="left"))
         hi = int(np.searchsorted(self.distinct_path_m, at + span_m, side="right"))
@@ -94,20 +96,27 @@ def travel(poses: np.ndarray) -> np.ndarray:
 
 def select_nodes(poses: np.ndarray, settings: LoopClosureSettings, sm: ScanMatchSettings) -> Nodes:
     """A node at the first pose, then at each one ``node_spacing_m`` or ``node_spacing_rad`` past the
-    last; the distinct scans likewise, at :data:`STANDING` of laser odometry's keyframe spacing."""
+    last; the submaps' scans likewise, at :data:`STANDING` of laser odometry's keyframe spacing, with the
+    first ``local_map_scans`` of those taken standing still."""
     path = travel(poses)
     idx = spaced(poses, settings.node_spacing_m, settings.node_spacing_rad)
-    distinct = spaced(poses, STANDING * sm.keyframe_distance_m, STANDING * sm.keyframe_angle_rad)
+    step_m, step_rad = STANDING * sm.keyframe_distance_m, STANDING * sm.keyframe_angle_rad
+    distinct = spaced(poses, step_m, step_rad, standing=sm.local_map_scans)
     return Nodes(idx, path[idx], distinct, path[distinct])
 
 
-def spaced(poses: np.ndarray, distance_m: float, angle_rad: float) -> np.ndarray:
-    """int [K]: the first pose, then each one ``distance_m`` or ``angle_rad`` past the last one taken."""
-    chosen = [0]
+def spaced(poses: np.ndarray, distance_m: float, angle_rad: float, standing: int = 1) -> np.ndarray:
+    """int [K]: the first pose, then each one ``distance_m`` or ``angle_rad`` past the last one taken; of
+    the poses in a row that are not, the first ``standing - 1`` too."""
+    chosen, still = [0], 1
     for j in range(1, len(poses)):
         d = se2.between(poses[chosen[-1]], poses[j])
         if math.hypot(d[0], d[1]) >= distance_m or abs(d[2]) >= angle_rad:
             chosen.append(j)
+            still = 1
+        elif still < standing:
+            chosen.append(j)
+            still += 1
     return np.array(chosen, dtype=np.int64)
 
 
