@@ -49,15 +49,15 @@ class Nodes:
 
     scan: np.ndarray  # int [N]
     path_m: np.ndarray  # [N]
-    distinct: np.ndarray  # int [K] ascending: the scans submaps are made of
-    distinct_path_m: np.ndarray  # [K] the travel up to each (non-decreasing)
+    member: np.ndarray  # int [K] ascending: the scans submaps are made of
+    member_path_m: np.ndarray  # [K] the travel up to each (non-decreasing)
 
     def near(self, k: int, span_m: float) -> np.ndarray:
         """Indices of the submaps' scans within ``span_m`` of travel of node ``k``."""
         at = float(self.path_m[k])
-        lo = int(np.searchsorted(self.distinct_path_m, at - span_m, side="left"))
-        hi = int(np.searchsorted(self.distinct_path_m, at + span_m, side="right"))
-        return self.distinct[lo:hi]
+        lo = int(np.searchsorted(self.member_path_m, at - span_m, side="left"))
+        hi = int(np.searchsorted(self.member_path_m, at + span_m, side="right"))
+        return self.member[lo:hi]
 
 
 @dataclass(frozen=True)
@@ -101,8 +101,8 @@ def select_nodes(poses: np.ndarray, settings: LoopClosureSettings, sm: ScanMatch
     path = travel(poses)
     idx = spaced(poses, settings.node_spacing_m, settings.node_spacing_rad)
     step_m, step_rad = STANDING * sm.keyframe_distance_m, STANDING * sm.keyframe_angle_rad
-    distinct = spaced(poses, step_m, step_rad, standing=sm.local_map_scans)
-    return Nodes(idx, path[idx], distinct, path[distinct])
+    member = spaced(poses, step_m, step_rad, standing=sm.local_map_scans)
+    return Nodes(idx, path[idx], member, path[member])
 
 
 def spaced(poses: np.ndarray, distance_m: float, angle_rad: float, standing: int = 1) -> np.ndarray:
