@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from acquisition_helpers import synthetic_robot
+from real_helpers import csail_split_session
 
 from msotool import config, se2
 from msotool.acquisition import acquire
@@ -19,8 +20,6 @@ from msotool.config import LoopClosureSettings, ScanMatchSettings
 from msotool.io.recordings import open_session
 from msotool.metrics.trajectory import ate_m
 from msotool.model import RobotLog
-
-CSAIL_DIR = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "mit_csail"
 
 
 def square(n_side: int = 10, step: float = 1.0) -> np.ndarray:
@@ -123,22 +122,7 @@ def test_a_submap_is_bounded_by_travel_not_by_time_standing_still() -> None:
 
 @pytest.fixture(scope="module")
 def csail_split(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    if not CSAIL_DIR.is_dir():
-        pytest.skip("../shared/data/real/mit_csail is absent (a user's clone): no real CSAIL log to test on")
-    from click.testing import CliRunner
-
-    from msotool.cli import main
-
-    tmp = tmp_path_factory.mktemp("csail")
-    whole, split = tmp / "csail.mcap", tmp / "split"
-    clf, truth = CSAIL_DIR / "mit-csail.clf", CSAIL_DIR / "csail.corrected.log"
-    r = CliRunner().invoke(main, ["convert", "carmen", str(clf), "--truth", str(truth), "-o", str(whole)])
-    assert r.exit_code == 0, r.output
-    r = CliRunner().invoke(
-        main, ["split", str(whole), "--segments", "0:0.42,0.30:0.72,0.60:1.0", "-o", str(split)]
-    )
-    assert r.exit_code == 0, r.output
-    return split
+    return csail_split_session(tmp_path_factory.mktemp("csail"))
 
 
 def test_loop_closure_corrects_the_csail_robot_that_comes_back_most(csail_split: Path) -> None:

@@ -41,6 +41,7 @@ from .frames import (
     shortfalls,
     verify,
 )
+from .tolerant import UNIQUE_SHARE, coarse_fits
 
 _ADOPT_M = 0.2  # a refinement against the others this small is adopted; a larger one is a disagreement
 _ADOPT_DEG = 2.0
@@ -55,6 +56,7 @@ class Check:
     failures: tuple[str, ...]
     moved_m: float = 0.0  # how far the refinement against the others moved it
     moved_deg: float = 0.0
+    layout_ambiguity: float = 1.0  # the look-alike ratio at the coarse scale alone (tolerant.py)
 
 
 def check_robot(source: Grid, target: Grid, pose: Pose2D, settings: MergingSettings) -> Check:
@@ -74,10 +76,13 @@ def check_robot(source: Grid, target: Grid, pose: Pose2D, settings: MergingSetti
             f"its best pose against the others lies {moved_m:.2f} m / {moved_deg:.1f}° from its placement"
         )
     yaws = rotation_candidates(src, tgt, source.resolution)
-    amb = ambiguity(source, target, TargetSpectra(target, source), best, yaws, settings)
+    # unique at either scale: the maps' fine detail, or their layout where walls may miss by their drift
+    fine = ambiguity(source, target, TargetSpectra(target, source), best, yaws, settings)
+    layout = coarse_fits(source, target, yaws, [best.pose])[0].ambiguity
+    amb = min(fine, layout)
     if amb > settings.max_ambiguity:
         why.append(f"ambiguous against the others: a placement > 1 m away matches {amb:.2f} as many walls")
-    return Check(best, amb, tuple(why), moved_m, moved_deg)
+    return Check(best, amb, tuple(why), moved_m, moved_deg, layout)
 
 
 def _confident(
@@ -123,7 +128,14 @@ def cross_check(
         failing = [r for r in movable if checks[r].failures]
         if not failing and not checks[anchor].failures:
             kept = _confident(checks, movable, found)
-            doubtful = [r for r in movable if kept[r].confidence < settings.min_confidence]
+            # the confidence is that of a placement within 0.1 m / 2°: where the maps' layout makes it
+            # unique it is not wrong, only maybe as imprecise as the maps are consistent (real maps' walls
+            # miss by 0.2-0.3 m: the MIT CSAIL split's robots, 0.13 and 0.36 m off, have 0.01 and 0.11)
+            doubtful = [
+                r
+                for r in movable
+                if kept[r].confidence < settings.min_confidence and checks[r].layout_ambiguity > UNIQUE_SHARE
+            ]
             if not doubtful:
                 out.update(kept)
                 return out

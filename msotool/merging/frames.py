@@ -48,6 +48,7 @@ from .geometry import (
     pose_matrix,
     warp_cells,
 )
+from .tolerant import UNIQUE_SHARE, clearly_different, coarse_fits
 
 _HOUGH_BINS = 360  # 0.5° steps over [0, 180°)
 _RIVAL_SUPPRESS_CELLS = 10  # rival placements' correlation peaks lie at least this far apart
@@ -306,10 +307,22 @@ def estimate_pose(source: Grid, target: Grid, settings: MergingSettings) -> Plac
                 best = v
     if best is None:
         return None
-    best = local_search(source, target, best)
-    best = polish(source, target, best, src_pts, tree, tgt_pts)
-    amb = ambiguity(source, target, spectra, best, yaws, settings)
-    return replace(best, ambiguity=amb)
+    best = polish(source, target, local_search(source, target, best), src_pts, tree, tgt_pts)
+    fine = ambiguity(source, target, spectra, best, yaws, settings)
+    coarse = coarse_fits(source, target, yaws, [best.pose])[0]
+    placed = replace(best, ambiguity=min(fine, coarse.ambiguity))
+    if not clearly_different(coarse.best, best.pose) or coarse.at > UNIQUE_SHARE * coarse.top:
+        return placed
+    # the maps' layout fits clearly better elsewhere, by more than any look-alike may: where walls miss by
+    # the maps' drift, the fine score can prefer a wrong placement (the MIT CSAIL split's r2, 60 m off);
+    # the layout's placement, refined, is taken where it is unique at the coarse scale and passes at the
+    # fine one, else neither is trusted
+    alt = local_search(source, target, verify(source, target, coarse.best))
+    alt = polish(source, target, alt, src_pts, tree, tgt_pts)
+    layout = coarse_fits(source, target, yaws, [alt.pose])[0]
+    if layout.unique and not shortfalls(alt, settings, ambiguity=False):
+        return replace(alt, ambiguity=layout.ambiguity)
+    return replace(placed, ambiguity=max(1.0, placed.ambiguity))
 
 
 def _rank(p: Placement, settings: MergingSettings, raw: bool = False) -> tuple[bool, float]:

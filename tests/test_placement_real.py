@@ -1,0 +1,49 @@
+"""Robots without start poses on a real recording: the MIT CSAIL log split into three robots."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import yaml
+from click.testing import CliRunner
+from real_helpers import csail_split_session
+
+from msotool.cli import main
+from msotool.se2 import between
+
+
+def _run(session: Path, out: Path, *sets: str) -> dict:
+    args = ["run", str(session), "-o", str(out), "--no-report", "-q"]
+    for s in sets:
+        args += ["--set", s]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0, r.output
+    return json.loads((out / "report.json").read_text())
+
+
+def _poses(path: Path) -> dict[str, tuple[float, float, float]]:
+    doc = yaml.safe_load(path.read_text())["robots"]
+    return {n: tuple(float(v) for v in d["initial_pose"]) for n, d in doc.items()}  # type: ignore[misc]
+
+
+def test_csail_robots_are_placed_from_their_maps_as_well_as_their_maps_allow(tmp_path: Path) -> None:
+    """The split robots' maps disagree by 0.2-0.3 m where they overlap (real odometry, a real lidar): the
+    fine look-alike test alone called both estimated robots ambiguous (r2's best fine fit lay 60 m off),
+    and the merged map was r1's alone. Placed where the maps' layout is unique, each lands within
+    0.5 m / 3° of its true start relative to the anchor, and the merged map is nearly the known one's."""
+    session = csail_split_session(tmp_path)
+    known = _run(session, tmp_path / "known")
+    est = _run(session, tmp_path / "estimated", "merging.frames=estimated")
+    truth = _poses(session / "initial_poses.yaml")
+    frames = yaml.safe_load((tmp_path / "estimated" / "frames.yaml").read_text())["robots"]
+    placed = _poses(tmp_path / "estimated" / "frames.yaml")
+    assert sorted(frames) == ["r0", "r1", "r2"], "every robot placed"
+    # the anchor keeps its known start (it ties the estimate to the world); the others are estimated
+    anchor = next(n for n in placed if np.allclose(placed[n], truth[n], atol=1e-6))
+    for n in placed:
+        d = between(between(truth[anchor], truth[n]), between(placed[anchor], placed[n]))
+        assert math.hypot(d[0], d[1]) < 0.5 and abs(math.degrees(d[2])) < 3.0, (n, d)
+    assert est["metrics"]["sts"] >= 0.9 * known["metrics"]["sts"], (est["metrics"], known["metrics"])
