@@ -25,6 +25,7 @@ Estimation (better than m-explore's single AKAZE + RANSAC guess that silently fa
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 
@@ -84,6 +85,22 @@ def resolve_frames(
     pose is known (and, with ``refine_known``, nudges the known frames to fit the maps: source "refined").
     An unplaced robot's frame says why in ``reason`` where the estimation tried it (for the warnings).
     """
+    # the searches are FFTs of whole maps (a minute on the MIT CSAIL split) and run after acquisition, on
+    # cores nothing else uses: split over them (pocketfft's threads give the same bits)
+    with sfft.set_workers(_cores()):
+        return _resolve(grids, known, settings, found)
+
+
+def _cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+def _resolve(
+    grids: Mapping[str, Grid],
+    known: Mapping[str, Pose2D],
+    settings: MergingSettings,
+    found: dict[str, tuple[float, ...]] | None,
+) -> dict[str, Frame]:
     names = sorted(grids)
     if not names:
         return {}
