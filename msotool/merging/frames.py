@@ -53,6 +53,7 @@ from .tolerant import UNIQUE_SHARE, clearly_different, coarse_fits
 
 _HOUGH_BINS = 360  # 0.5° steps over [0, 180°)
 _RIVAL_SUPPRESS_CELLS = 10  # rival placements' correlation peaks lie at least this far apart
+_RIVALS_PER_HEADING = 8  # the look-alike test's translations per heading
 _RIVAL_ACCEPTANCE_GAP = 0.02  # a rival must be nearly as consistent (agr / (agr + dis)) as the best
 
 
@@ -306,8 +307,11 @@ def estimate_pose(source: Grid, target: Grid, settings: MergingSettings) -> Plac
     hyps: list[tuple[float, Pose2D]] = []
     spectra = TargetSpectra(target, source)
     yaws = rotation_candidates(src_pts, tgt_pts, source.resolution)
+    rivals: dict[float, list[tuple[float, Pose2D]]] = {}
     for yaw in yaws:
-        hyps.extend(translation_candidates(source, spectra, yaw, settings.hypotheses_per_rotation))
+        corr = Correlation(source, spectra, yaw)
+        hyps.extend(corr.peaks(settings.hypotheses_per_rotation))
+        rivals[yaw] = corr.peaks(_RIVALS_PER_HEADING, _RIVAL_SUPPRESS_CELLS)
     hyps.extend((0.0, p) for p in feature_candidates(source, target))
     if not hyps:
         return None
@@ -325,7 +329,7 @@ def estimate_pose(source: Grid, target: Grid, settings: MergingSettings) -> Plac
     if best is None:
         return None
     best = polish(source, target, local_search(source, target, best), src_pts, tree, tgt_pts)
-    fine = ambiguity(source, target, spectra, best, yaws, settings)
+    fine = ambiguity(source, target, spectra, best, yaws, settings, rivals)
     coarse = coarse_fits(source, target, yaws, [best.pose])[0]
     placed = replace(best, ambiguity=min(fine, coarse.ambiguity))
     if not clearly_different(coarse.best, best.pose) or coarse.at > UNIQUE_SHARE * coarse.top:
@@ -389,8 +393,10 @@ def ambiguity(
     best: Placement,
     yaws: list[float],
     settings: MergingSettings | None = None,
+    peaks: Mapping[float, list[tuple[float, Pose2D]]] | None = None,
 ) -> float:
-    """Wall agreement of the best clearly different placement (> 1 m or > 10° away) over the best's.
+    """Wall agreement of the best clearly different placement (> 1 m or > 10° away) over the best's
+    (``peaks``: the rival translations of headings already correlated, by heading).
 
     In a building of identical rooms (or a symmetric one) a map fits one room over, or turned half a
     turn, as well as over the right place, often better (more overlap), and the score alone cannot tell;
@@ -408,7 +414,10 @@ def ambiguity(
     min_acc = max(settings.min_acceptance, best.acceptance - _RIVAL_ACCEPTANCE_GAP)
     alts: list[Placement] = []
     for yaw in [byaw, *yaws]:
-        for _, p in translation_candidates(source, spectra, yaw, 8, _RIVAL_SUPPRESS_CELLS):
+        found = peaks.get(yaw) if peaks is not None else None
+        if found is None:
+            found = translation_candidates(source, spectra, yaw, _RIVALS_PER_HEADING, _RIVAL_SUPPRESS_CELLS)
+        for _, p in found:
             dyaw = abs(wrap1(p[2] - byaw))
             if math.hypot(p[0] - bx, p[1] - by) > 1.0 or dyaw > math.radians(10):
                 v = verify(source, target, p)
@@ -513,30 +522,44 @@ def translation_candidates(
     source: Grid, spectra: TargetSpectra, yaw: float, k: int, suppress_cells: int = 5
 ) -> list[tuple[float, Pose2D]]:
     """The ``k`` best translations for heading ``yaw`` by FFT correlation (walls on walls − walls on free)."""
-    rot = place_grid(source, (0.0, 0.0, yaw), spectra.resolution)
-    sb, tb, shape = grid_box(rot), spectra.box, spectra.shape
-    s_occ, s_free = (a.astype(np.float32) for a in _states(rot.cells))
-    spec = spectra.f_walls * np.conj(sfft.rfft2(s_occ, shape)) - 0.5 * spectra.f_occ * np.conj(
-        sfft.rfft2(s_free, shape)
-    )
-    work = sfft.irfft2(spec, shape)
-    out: list[tuple[float, Pose2D]] = []
-    th, tw = spectra.target_shape
-    for _ in range(k):
-        oi, oj = np.unravel_index(int(np.argmax(work)), work.shape)
-        val = float(work[oi, oj])
-        if val <= 0:
-            break
-        # suppress this peak's neighbourhood so the next one is a different alignment
-        r = suppress_cells
-        rr = np.arange(oi - r, oi + r + 1) % shape[0]
-        cc = np.arange(oj - r, oj + r + 1) % shape[1]
-        work[np.ix_(rr, cc)] = -np.inf
-        di = int(oi) if oi < th else int(oi) - shape[0]  # negative offsets wrap around
-        dj = int(oj) if oj < tw else int(oj) - shape[1]
-        res = spectra.resolution
-        out.append((val, ((tb.j0 - sb.j0 + dj) * res, (tb.i0 - sb.i0 + di) * res, yaw)))
-    return out
+    return Correlation(source, spectra, yaw).peaks(k, suppress_cells)
+
+
+class Correlation:
+    """The translation search's correlation of the source turned by ``yaw`` over the target, computed once
+    for the hypotheses and the look-alike test's rivals (the same array: two FFTs of the map each)."""
+
+    def __init__(self, source: Grid, spectra: TargetSpectra, yaw: float) -> None:
+        rot = place_grid(source, (0.0, 0.0, yaw), spectra.resolution)
+        self.yaw, self.spectra, self.box = yaw, spectra, grid_box(rot)
+        s_occ, s_free = (a.astype(np.float32) for a in _states(rot.cells))
+        shape = spectra.shape
+        spec = spectra.f_walls * np.conj(sfft.rfft2(s_occ, shape)) - 0.5 * spectra.f_occ * np.conj(
+            sfft.rfft2(s_free, shape)
+        )
+        self.work = sfft.irfft2(spec, shape)
+
+    def peaks(self, k: int, suppress_cells: int = 5) -> list[tuple[float, Pose2D]]:
+        """The ``k`` best translations, each ``suppress_cells`` from the others (the array is left as is)."""
+        work, spectra, sb = self.work.copy(), self.spectra, self.box
+        tb, shape = spectra.box, spectra.shape
+        out: list[tuple[float, Pose2D]] = []
+        th, tw = spectra.target_shape
+        for _ in range(k):
+            oi, oj = np.unravel_index(int(np.argmax(work)), work.shape)
+            val = float(work[oi, oj])
+            if val <= 0:
+                break
+            # suppress this peak's neighbourhood so the next one is a different alignment
+            r = suppress_cells
+            rr = np.arange(oi - r, oi + r + 1) % shape[0]
+            cc = np.arange(oj - r, oj + r + 1) % shape[1]
+            work[np.ix_(rr, cc)] = -np.inf
+            di = int(oi) if oi < th else int(oi) - shape[0]  # negative offsets wrap around
+            dj = int(oj) if oj < tw else int(oj) - shape[1]
+            res = spectra.resolution
+            out.append((val, ((tb.j0 - sb.j0 + dj) * res, (tb.i0 - sb.i0 + di) * res, self.yaw)))
+        return out
 
 
 def _feature_image(grid: Grid) -> np.ndarray:
