@@ -25,7 +25,6 @@ Estimation (better than m-explore's single AKAZE + RANSAC guess that silently fa
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 
@@ -37,10 +36,12 @@ from scipy.spatial import cKDTree
 from ..config import MergingSettings
 from ..model import Frame, Grid, Pose2D
 from ..se2 import between, compose, wrap1
+from ..workers import usable_cores
 from .baselines import max_merge
 from .evidence import FREE_MAX, OCCUPIED_MIN
 from .geometry import (
     WorldBox,
+    apart,
     box_of,
     grid_box,
     grid_pixel_matrix,
@@ -49,7 +50,7 @@ from .geometry import (
     pose_matrix,
     warp_cells,
 )
-from .tolerant import UNIQUE_SHARE, clearly_different, coarse_fits
+from .tolerant import UNIQUE_SHARE, coarse_fits
 
 _HOUGH_BINS = 360  # 0.5° steps over [0, 180°)
 _RIVAL_SUPPRESS_CELLS = 10  # rival placements' correlation peaks lie at least this far apart
@@ -88,12 +89,8 @@ def resolve_frames(
     """
     # the searches are FFTs of whole maps (a minute on the MIT CSAIL split) and run after acquisition, on
     # cores nothing else uses: split over them (pocketfft's threads give the same bits)
-    with sfft.set_workers(_cores()):
+    with sfft.set_workers(usable_cores()):
         return _resolve(grids, known, settings, found)
-
-
-def _cores() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def _resolve(
@@ -332,7 +329,7 @@ def estimate_pose(source: Grid, target: Grid, settings: MergingSettings) -> Plac
     fine = ambiguity(source, target, spectra, best, yaws, settings, rivals)
     coarse = coarse_fits(source, target, yaws, [best.pose])[0]
     placed = replace(best, ambiguity=min(fine, coarse.ambiguity))
-    if not clearly_different(coarse.best, best.pose) or coarse.at > UNIQUE_SHARE * coarse.top:
+    if not apart(coarse.best, best.pose) or coarse.at > UNIQUE_SHARE * coarse.top:
         return placed
     # the maps' layout fits clearly better elsewhere, by more than any look-alike may: where walls miss by
     # the maps' drift, the fine score can prefer a wrong placement (the MIT CSAIL split's r2, 60 m off);
@@ -409,7 +406,7 @@ def ambiguity(
     """
     if best.agr_occ <= 0:
         return 1.0
-    bx, by, byaw = best.pose
+    byaw = best.pose[2]
     settings = settings or MergingSettings()
     min_acc = max(settings.min_acceptance, best.acceptance - _RIVAL_ACCEPTANCE_GAP)
     alts: list[Placement] = []
@@ -418,8 +415,7 @@ def ambiguity(
         if found is None:
             found = translation_candidates(source, spectra, yaw, _RIVALS_PER_HEADING, _RIVAL_SUPPRESS_CELLS)
         for _, p in found:
-            dyaw = abs(wrap1(p[2] - byaw))
-            if math.hypot(p[0] - bx, p[1] - by) > 1.0 or dyaw > math.radians(10):
+            if apart(p, best.pose):
                 v = verify(source, target, p)
                 if (
                     v.acceptance >= min_acc

@@ -32,6 +32,15 @@ def pose_matrix(pose: Pose2D) -> np.ndarray:
     return np.array([[c, -s, x], [s, c, y], [0.0, 0.0, 1.0]])
 
 
+RIVAL_M = 1.0  # placements this far apart ...
+RIVAL_DEG = 10.0  # ... or turned this much from each other are different ones (rivals), not one
+
+
+def apart(a: Pose2D, b: Pose2D, m: float = RIVAL_M, deg: float = RIVAL_DEG) -> bool:
+    """Whether two poses lie more than ``m`` metres or ``deg`` degrees apart."""
+    return math.hypot(a[0] - b[0], a[1] - b[1]) > m or abs(math.degrees(wrap1(a[2] - b[2]))) > deg
+
+
 def matrix_pose(m: np.ndarray) -> Pose2D:
     """The pose of a 3x3 rigid (or similarity: the scale is dropped) matrix."""
     yaw = wrap1(math.atan2(float(m[1, 0]), float(m[0, 0])))

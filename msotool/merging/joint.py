@@ -29,7 +29,7 @@ from scipy.spatial import cKDTree
 
 from ..config import MergingSettings
 from ..model import Grid, Pose2D
-from ..se2 import between, compose, wrap1
+from ..se2 import between, compose
 from .baselines import max_merge
 from .evidence import FREE_MAX, OCCUPIED_MIN
 from .frames import (
@@ -46,20 +46,14 @@ from .frames import (
     translation_candidates,
     verify,
 )
-from .geometry import WorldBox, box_of, grid_box, warp_cells
+from .geometry import WorldBox, apart, box_of, grid_box, warp_cells
 
-_DISTINCT_M = 1.0  # hypotheses (and rival placements) this far apart, or _DISTINCT_DEG, are different
-_DISTINCT_DEG = 10.0
 _SAME_M = 0.3  # candidate poses this close (and _SAME_DEG) are the same one
 _SAME_DEG = 3.0
 _NEAR_M = 0.5  # an implied relative pose this close (and _NEAR_DEG) to a hypothesis is supported by it
 _NEAR_DEG = 5.0
 _CONFLICT_MARGIN_M = 0.25  # free cells this far from any wall or unknown cell make a wall on them a conflict
 CONFLICT_WEIGHT = 2.0
-
-
-def _distinct(a: Pose2D, b: Pose2D, m: float = _DISTINCT_M, deg: float = _DISTINCT_DEG) -> bool:
-    return math.hypot(a[0] - b[0], a[1] - b[1]) > m or abs(math.degrees(wrap1(a[2] - b[2]))) > deg
 
 
 def pair_hypotheses(source: Grid, target: Grid, settings: MergingSettings, k: int) -> list[Placement]:
@@ -82,11 +76,11 @@ def pair_hypotheses(source: Grid, target: Grid, settings: MergingSettings, k: in
     refined.sort(key=lambda v: -v.score)
     out: list[Placement] = []
     for v in refined:
-        if v.score <= 0 or not all(_distinct(v.pose, o.pose) for o in out):
+        if v.score <= 0 or not all(apart(v.pose, o.pose) for o in out):
             continue
         v = polish(source, target, local_search(source, target, v), src_pts, tree, tgt_pts)
         # a sliver of overlap at the maps' edges fits anything: only placements that would pass count
-        if _passes_joint(v, settings) and all(_distinct(v.pose, o.pose) for o in out):
+        if _passes_joint(v, settings) and all(apart(v.pose, o.pose) for o in out):
             out.append(v)
         if len(out) >= k:
             break
@@ -121,9 +115,7 @@ class PairScores:
         key = (a, b, round(rel[0] / res), round(rel[1] / res), round(math.degrees(rel[2]) * 4))
         v = self.cache.get(key)
         if v is None:
-            near = [
-                h.score for h in self.edges.get((a, b), []) if not _distinct(h.pose, rel, _NEAR_M, _NEAR_DEG)
-            ]
+            near = [h.score for h in self.edges.get((a, b), []) if not apart(h.pose, rel, _NEAR_M, _NEAR_DEG)]
             v = max(near, default=0.0) - CONFLICT_WEIGHT * conflicts(self.grids[b], self.grids[a], rel)
             self.cache[key] = v
         return v
@@ -170,7 +162,7 @@ def candidates(r: str, poses: Mapping[str, Pose2D], edges: Edges) -> list[Pose2D
             continue
         for h in edges.get((o, r), []):
             p = compose(po, h.pose)
-            if all(_distinct(p, q, _SAME_M, _SAME_DEG) for q in out):
+            if all(apart(p, q, _SAME_M, _SAME_DEG) for q in out):
                 out.append(p)
     return out
 
@@ -245,7 +237,7 @@ def rival(
     best: tuple[float, dict[str, Pose2D]] = (-math.inf, {})
     others = {o: p for o, p in poses.items() if o != r}
     for p in candidates(r, others, edges):
-        if not _distinct(p, poses[r]):
+        if not apart(p, poses[r]):
             continue
         forced = {anchor_name: poses[anchor_name], r: p}
         cand = grow(forced, names, edges, scores, {anchor_name, r})
@@ -269,7 +261,7 @@ def cut(poses: Mapping[str, Pose2D], moved: set[str], scores: PairScores) -> flo
 
 def moved_by(best: Mapping[str, Pose2D], other: Mapping[str, Pose2D]) -> set[str]:
     """The robots ``other`` puts clearly elsewhere than ``best`` (or leaves out)."""
-    return {r for r in best if r not in other or _distinct(best[r], other[r])}
+    return {r for r in best if r not in other or apart(best[r], other[r])}
 
 
 def pair_edges(grids: Mapping[str, Grid], settings: MergingSettings, k: int = 4) -> Edges:
@@ -383,7 +375,7 @@ def _refine(source: Grid, target: Grid, start: Placement) -> Placement:
     if len(pts) < 10 or len(tgt) < 10:
         return start
     v = polish(source, target, local_search(source, target, start), pts, cKDTree(tgt), tgt)
-    return v if v.score >= start.score and not _distinct(v.pose, start.pose, 0.5, 5.0) else start
+    return v if v.score >= start.score and not apart(v.pose, start.pose, 0.5, 5.0) else start
 
 
 def _passes_joint(p: Placement, settings: MergingSettings) -> bool:

@@ -26,7 +26,7 @@ import scipy.fft as sfft
 from ..model import Grid, Pose2D
 from ..se2 import between
 from .evidence import FREE_MAX, OCCUPIED_MIN
-from .geometry import grid_box, place_grid
+from .geometry import RIVAL_DEG, RIVAL_M, grid_box, place_grid
 
 COARSE_M = 0.2  # the coarse cells: the CSAIL split's walls disagree by 0.2-0.3 m at 0.05 m
 DEEP_FREE_M = 0.4  # walls on free count against a fit only this far from any wall or unknown cell
@@ -35,8 +35,6 @@ YAW_SPAN_DEG = 2  # each candidate heading is searched this many whole degrees e
 # its fit (the default look-alike tolerance, fixed: this is evidence the matching weighs, not a user's
 # tolerance); on the CSAIL split the robots' true placements have rivals at 0.02-0.42 of them, while the
 # simulated offices' LDS-01 maps, whose detail a coarse cell blurs, have 0.55 or more
-_RIVAL_M = 1.0  # a rival lies this far from the placement ...
-_RIVAL_DEG = 10.0  # ... or is turned this much from it
 UNIQUE_SHARE = 0.45
 _AT_CELLS = 1.5  # the fit at the placement: the best within this many coarse cells of it
 
@@ -59,12 +57,6 @@ class CoarseFit:
     def ambiguity(self) -> float:
         """The rival's fit over the placement's (0: unique; 1 or more: something else fits as well)."""
         return self.rival / self.at if self.at > 0 else 1.0
-
-
-def clearly_different(a: Pose2D, b: Pose2D) -> bool:
-    """Whether two placements are rivals rather than one placement: > 1 m or > 10° apart."""
-    d = between(a, b)
-    return math.hypot(d[0], d[1]) > _RIVAL_M or abs(math.degrees(d[2])) > _RIVAL_DEG
 
 
 def _thick(grid: Grid) -> Grid:
@@ -123,11 +115,11 @@ def coarse_fits(
             best, best_val = (float(xs[j]), float(ys[i]), yaw), float(work.flat[k])
         for n, pose in enumerate(poses):
             turn = abs(math.degrees(between(pose, (0.0, 0.0, yaw))[2]))
-            if turn > _RIVAL_DEG:
+            if turn > RIVAL_DEG:
                 rival[n] = max(rival[n], float(work.flat[k]))
                 continue
             dist = np.hypot(ys[:, None] - pose[1], xs[None, :] - pose[0])
-            far = dist > _RIVAL_M
+            far = dist > RIVAL_M
             if far.any():
                 rival[n] = max(rival[n], float(work[far].max()))
             if turn <= 0.5 + 1e-9:
