@@ -33,7 +33,7 @@ DEEP_FREE_M = 0.4  # walls on free count against a fit only this far from any wa
 YAW_SPAN_DEG = 2  # each candidate heading is searched this many whole degrees either side
 # a placement is unique at the coarse scale where no clearly different one fits more than this share of
 # its fit (the default look-alike tolerance, fixed: this is evidence the matching weighs, not a user's
-# tolerance); on the CSAIL split the robots' true placements have rivals at 0.02-0.42 of them, while the
+# tolerance); on the CSAIL split the robots' true placements have rivals at 0-0.42 of them, while the
 # simulated offices' LDS-01 maps, whose detail a coarse cell blurs, have 0.55 or more
 UNIQUE_SHARE = 0.45
 _AT_CELLS = 1.5  # the fit at the placement: the best within this many coarse cells of it
