@@ -19,7 +19,9 @@ from msotool.merging import (
     resolve_frames,
     uipm,
 )
-from msotool.merging.geometry import box_of
+from msotool.merging.frames import occupied_points, rotation_candidates, verify
+from msotool.merging.geometry import apart, box_of
+from msotool.merging.tolerant import coarse_fits
 from msotool.model import FREE, OCCUPIED, UNKNOWN, Frame, Grid, Window
 from msotool.se2 import compose, invert
 
@@ -397,6 +399,34 @@ def test_frame_estimation_refuses_an_ambiguous_placement_among_identical_rooms()
     assert "ambiguous" in fr["b"].reason
     loose = resolve_frames({"a": a, "b": b}, {}, MergingSettings(max_ambiguity=1.0))
     assert loose["b"].source == "estimated"  # without the check it would have placed it somewhere
+
+
+def _layout_fit(source: Grid, target: Grid, pose: tuple[float, float, float]):
+    yaws = rotation_candidates(occupied_points(source), occupied_points(target), RES)
+    return coarse_fits(source, target, yaws, [pose])[0]
+
+
+def test_the_layout_fit_forgives_a_maps_drift_but_finds_a_look_alike_room_as_good() -> None:
+    """At 0.2 m cells a map bent by 0.2 m (half of it shifted by its drift) still fits where it belongs
+    nearly as well as unbent, where the 0.05 m score loses two thirds; and one of a row of identical
+    rooms fits the room next door as well as its own, at that scale too."""
+    plan = office_plan()
+    world = robot_map(plan, (0.0, 0.0, 0.0), 0.4, 0.4, 15.6, 11.6)
+    truth = (8.5, 6.3, math.radians(90))
+    straight = robot_map(plan, truth, 5.0, 4.0, 15.6, 11.6)
+    cells = straight.cells.copy()
+    half = cells.shape[1] // 2
+    cells[:, half:] = np.roll(cells[:, half:], 4, axis=0)  # 4 cells, 0.2 m
+    bent = Grid(cells, straight.resolution, straight.origin)
+    fit, bent_fit = _layout_fit(straight, world, truth), _layout_fit(bent, world, truth)
+    assert bent_fit.at >= 0.9 * fit.at, (bent_fit.at, fit.at)
+    assert verify(bent, world, truth).score <= 0.5 * verify(straight, world, truth).score
+    assert not apart(bent_fit.best, truth, 0.3, 3.0), bent_fit.best  # a step or two of the coarse search
+    rooms = identical_rooms(4)
+    pose = (4.5, 1.5, 0.4)
+    one_room = robot_map(rooms, pose, 3.4, 2.6, 6.6, 6.2)
+    look_alike = _layout_fit(one_room, robot_map(rooms, (0.0, 0.0, 0.0), 0.3, 0.3, 12.8, 6.2), pose)
+    assert not look_alike.unique and look_alike.ambiguity >= 0.9, look_alike
 
 
 def test_box_of_covers_the_rotated_grid() -> None:
