@@ -6,8 +6,9 @@ Takes a run's output folder (``msotool run SESSION -o OUT``: ``OUT/robots/<r>/ma
 1. each robot's map turned from its start: the rotation of the SE(2) alignment of its EKF trajectory onto
    its ground truth, both starting at the identity (ATE aligns this away, so a map built turned from its
    start can have a small ATE);
-2. a tolerant search of each robot's map against the anchor's map placed at its known start (0.2 m cells,
-   blurred walls against walls and free cells at least 0.4 m from any wall, every 1°), its best pose
+2. a tolerant search of each robot's map against the anchor's map placed at its known start (the layout
+   fit of ``msotool/merging/tolerant.py``: 0.2 m cells, blurred walls against walls and free cells at
+   least 0.4 m from any wall, every 1°) and the layout ratio at its best, its best pose
    refined at 0.05 m as ``frames.py`` refines (hill-climb, sub-cell ICP), its error against
    ``initial_poses.yaml`` and the placement tests' values there, with every robot as the anchor in turn;
 3. StS of ``msotool merge`` at the known poses, at the fitted ones for each anchor, and of the anchor
@@ -26,9 +27,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-import cv2
 import numpy as np
-import scipy.fft as sfft
 import yaml
 from scipy.spatial import cKDTree
 
@@ -36,12 +35,11 @@ from msotool.io.mapfile import load_map
 from msotool.io.tum import load_tum
 from msotool.merging import frames as fr
 from msotool.merging.baselines import max_merge
-from msotool.merging.geometry import grid_box, place_grid
+from msotool.merging.tolerant import YAW_SPAN_DEG, coarse_fits
 from msotool.model import Grid, Pose2D
 from msotool.se2 import between
 
-COARSE_M = 0.2  # cells of the tolerant search: the robots' walls disagree by 0.2-0.3 m at 0.05 m
-DEEP_FREE_CELLS = 2  # walls on free count against only this far (0.4 m) from any non-free cell
+EVERY_DEGREE = [math.radians(d) for d in range(0, 360, 2 * YAW_SPAN_DEG + 1)]  # spans cover the circle
 
 
 def map_turn_deg(run: Path, robot: str) -> float:
@@ -54,53 +52,12 @@ def map_turn_deg(run: Path, robot: str) -> float:
     return math.degrees(math.atan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1]))
 
 
-def _thick(grid: Grid) -> Grid:
-    """``grid`` with its walls thickened to one coarse cell, so that nearest resampling keeps them."""
-    k = max(1, round(COARSE_M / grid.resolution))
-    occ = cv2.dilate((grid.cells >= fr.OCCUPIED_MIN).astype(np.uint8), np.ones((k, k), np.uint8))
-    return Grid(np.where(occ > 0, np.int8(100), grid.cells), grid.resolution, grid.origin)
-
-
-def _coarse_target(target: Grid) -> tuple[np.ndarray, Grid]:
-    """The target at ``COARSE_M``: blurred walls minus deep free, and the coarse grid (for its box)."""
-    coarse = place_grid(_thick(target), (0.0, 0.0, 0.0), COARSE_M)
-    occ = (coarse.cells >= fr.OCCUPIED_MIN).astype(np.float32)
-    free = ((coarse.cells >= 0) & (coarse.cells <= fr.FREE_MAX)).astype(np.uint8)
-    blur = cv2.GaussianBlur(occ, (0, 0), 1.0)
-    k = 2 * DEEP_FREE_CELLS + 1
-    deep = cv2.erode(free, np.ones((k, k), np.uint8)).astype(np.float32)
-    return blur / max(float(blur.max()), 1e-9) - deep, coarse
-
-
 def tolerant_search(source: Grid, target: Grid) -> tuple[Pose2D, float, float]:
-    """Best coarse pose of ``source`` over ``target`` (every 1°), its score and the best score > 1 m /
-    10° away from it over it."""
-    field, coarse = _coarse_target(target)
-    diag = math.ceil(math.hypot(*source.cells.shape) * source.resolution / COARSE_M) + 2
-    shape = tuple(sfft.next_fast_len(n + diag, real=True) for n in field.shape)
-    f_field = sfft.rfft2(field, shape)
-    tb = grid_box(coarse)
-    peaks: list[tuple[float, Pose2D]] = []
-    thick = _thick(source)
-    for deg in range(360):
-        rot = place_grid(thick, (0.0, 0.0, math.radians(deg)), COARSE_M)
-        work = sfft.irfft2(
-            f_field * np.conj(sfft.rfft2((rot.cells >= fr.OCCUPIED_MIN).astype(np.float32), shape)), shape
-        )
-        oi, oj = np.unravel_index(int(np.argmax(work)), work.shape)
-        di = int(oi) if oi < field.shape[0] else int(oi) - shape[0]  # negative offsets wrap around
-        dj = int(oj) if oj < field.shape[1] else int(oj) - shape[1]
-        sb = grid_box(rot)
-        pose = ((tb.j0 - sb.j0 + dj) * COARSE_M, (tb.i0 - sb.i0 + di) * COARSE_M, math.radians(deg))
-        peaks.append((float(work[oi, oj]), pose))
-    best_val, best = max(peaks, key=lambda v: v[0])
-    rivals = [v for v, p in peaks if _far(p, best)]
-    return best, best_val, max(rivals, default=0.0) / max(best_val, 1e-9)
-
-
-def _far(a: Pose2D, b: Pose2D) -> bool:
-    d = between(a, b)
-    return math.hypot(d[0], d[1]) > 1.0 or abs(math.degrees(d[2])) > 10.0
+    """Best layout fit of ``source`` over ``target`` (``merging/tolerant.py``, every whole degree), its
+    fit and the layout ratio there (the best fit > 1 m / 10° away over it)."""
+    first = coarse_fits(source, target, EVERY_DEGREE, [(0.0, 0.0, 0.0)])[0]
+    at_best = coarse_fits(source, target, EVERY_DEGREE, [first.best])[0]
+    return first.best, first.top, at_best.ambiguity
 
 
 def refine(source: Grid, target: Grid, pose: Pose2D) -> fr.Placement:

@@ -24,7 +24,7 @@ import numpy as np
 import scipy.fft as sfft
 
 from ..model import Grid, Pose2D
-from ..se2 import between
+from ..se2 import wrap1
 from .evidence import FREE_MAX, OCCUPIED_MIN
 from .geometry import RIVAL_DEG, RIVAL_M, grid_box, place_grid
 
@@ -114,7 +114,7 @@ def coarse_fits(
             i, j = np.unravel_index(k, work.shape)
             best, best_val = (float(xs[j]), float(ys[i]), yaw), float(work.flat[k])
         for n, pose in enumerate(poses):
-            turn = abs(math.degrees(between(pose, (0.0, 0.0, yaw))[2]))
+            turn = abs(math.degrees(wrap1(yaw - pose[2])))
             if turn > RIVAL_DEG:
                 rival[n] = max(rival[n], float(work.flat[k]))
                 continue
