@@ -254,12 +254,16 @@ def run(
     say("merging: frames")
     estimate = estimate_frames(session, settings, acquired, initial_poses, warnings)
     clock.lap("frames")
+    sent, paths_world = acquired, {n: acquired[n].ekf.in_frame(p).xy for n, p in estimate.placed.items()}
+    if settings.method == "mso" and settings.merging.correct_drift and len(estimate.placed) > 1:
+        say("merging: drift")
+        sent, paths_world = drift_corrected(session, settings, acquired, estimate.placed, warnings)
+        clock.lap("drift")
     say("transmission")
-    rep = transmit(session, settings, acquired, estimate.placed, kept)
+    rep = transmit(session, settings, sent, estimate.placed, kept)
     clock.lap("transmission")
     say("merging")
-    paths_world = {n: acquired[n].ekf.in_frame(p).xy for n, p in estimate.placed.items()}
-    global_grid, layers = merge(settings, acquired, estimate, rep, paths_world)
+    global_grid, layers = merge(settings, sent, estimate, rep, paths_world)
     clock.lap("merging")
     warnings.update(_reference_overlap(session.reference, global_grid))
     robots = robot_results(session, acquired, estimate.frames, kept)
@@ -285,6 +289,36 @@ def run(
     per_robot = {n: robot_metrics(r, settings.metrics) for n, r in sorted(robots.items())}
     clock.lap("metrics")
     return replace(result, metrics=metrics, robot_metrics=per_robot, timings_s=clock.timings())
+
+
+def drift_corrected(
+    session: Session,
+    settings: Settings,
+    acquired: Mapping[str, Acquired],
+    placed: Mapping[str, Pose2D],
+    warnings: Counter[str],
+) -> tuple[dict[str, Acquired], dict[str, np.ndarray]]:
+    """The placed robots' windows and world paths with the drift across robots corrected
+    (:func:`merging.drift.correct_drift`); the others' as they were."""
+    from .merging.drift import RobotPath, correct_drift, corrected_windows
+
+    paths = {
+        n: RobotPath(a.ekf.stamps, a.ekf.in_frame(placed[n]).poses, a.grid, placed[n], 0.5 * a.window_m)
+        for n, a in acquired.items()
+        if n in placed
+    }
+    corrections, links = correct_drift(paths, settings.acquisition.loop_closure)
+    if links and any(c.moved for c in corrections.values()):
+        warnings["merging: drift corrected where the robots' maps meet (links)"] += links
+    start_s = session.start_ns * 1e-9
+    sent = {
+        n: replace(a, windows=corrected_windows(a.windows, placed[n], corrections[n], start_s))
+        if n in corrections
+        else a
+        for n, a in acquired.items()
+    }
+    world = {n: corrections[n].apply(p.stamps, p.poses)[:, :2] for n, p in paths.items()}
+    return sent, world
 
 
 def tick_times_s(session: Session, settings: Settings) -> np.ndarray:

@@ -197,7 +197,7 @@ def test_numba_and_gtsam_are_loaded_only_where_used() -> None:
     code = (
         "import sys, numpy as np, msotool.pipeline\n"
         "print('numba' in sys.modules, 'gtsam' in sys.modules)\n"
-        "from msotool.acquisition import kernels, pose_graph\n"
+        "from msotool import pose_graph\nfrom msotool.acquisition import kernels\n"
         "kernels.beam_normals\n"
         "pose_graph.solve(np.zeros((1, 3)), [], [])\n"
         "print('numba' in sys.modules, 'gtsam' in sys.modules)\n"

@@ -14,12 +14,12 @@ from real_helpers import csail_split_session
 
 from msotool import config, se2
 from msotool.acquisition import acquire
-from msotool.acquisition.loop_closure import Nodes, consistent, select_nodes, travel
-from msotool.acquisition.pose_graph import Edge, agree, chi2_bound, solve
+from msotool.acquisition.loop_closure import Nodes, consistent, select_nodes
 from msotool.config import LoopClosureSettings, ScanMatchSettings
 from msotool.io.recordings import open_session
 from msotool.metrics.trajectory import ate_m
 from msotool.model import RobotLog
+from msotool.pose_graph import Edge, agree, chi2_bound, solve, travel
 
 
 def square(n_side: int = 10, step: float = 1.0) -> np.ndarray:

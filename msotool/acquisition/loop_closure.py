@@ -23,13 +23,12 @@ import numpy as np
 from .. import se2
 from ..config import LoopClosureSettings, ScanMatchSettings
 from ..model import Scans
+from ..pose_graph import CHI2_3DOF_99, Correction, Edge, agree, drift_cov, solve, spaced, travel
 from .correlative import SearchWindow, search
 from .deskew import Deskewing
 from .laser_odometry import Match, field_score, icp
-from .pose_graph import CHI2_3DOF_99, Edge, agree, solve
 from .submap import LocalMap, ScanPoints, one_per_voxel, scan_points
 
-LEVER_M = 1.0  # a turn counts as this much travel in a node edge's drift
 CONFIRM_NODES = 3  # a loop is confirmed by another found this few nodes later
 CLOUD_CACHE = 2000  # scans whose points are kept for the next nodes' matches
 DRIFT_SIGMAS = 3.0  # a loop is searched for this many standard deviations of the path's drift away
@@ -87,13 +86,6 @@ class ScanCloud:
         return pts
 
 
-def travel(poses: np.ndarray) -> np.ndarray:
-    """[M] the path length from the first pose to each (a turn counting as LEVER_M per radian)."""
-    step = se2.between(poses[:-1], poses[1:])
-    d = np.hypot(step[:, 0], step[:, 1]) + LEVER_M * np.abs(step[:, 2])
-    return np.concatenate([[0.0], np.cumsum(d)])
-
-
 def select_nodes(poses: np.ndarray, settings: LoopClosureSettings, sm: ScanMatchSettings) -> Nodes:
     """A node at the first pose, then at each one ``node_spacing_m`` or ``node_spacing_rad`` past the
     last; the submaps' scans likewise, at :data:`STANDING` of laser odometry's keyframe spacing, with the
@@ -105,21 +97,6 @@ def select_nodes(poses: np.ndarray, settings: LoopClosureSettings, sm: ScanMatch
     return Nodes(idx, path[idx], member, path[member])
 
 
-def spaced(poses: np.ndarray, distance_m: float, angle_rad: float, standing: int = 1) -> np.ndarray:
-    """int [K]: the first pose, then each one ``distance_m`` or ``angle_rad`` past the last one taken; of
-    the poses in a row that are not, the first ``standing - 1`` too."""
-    chosen, still = [0], 1
-    for j in range(1, len(poses)):
-        d = se2.between(poses[chosen[-1]], poses[j])
-        if math.hypot(d[0], d[1]) >= distance_m or abs(d[2]) >= angle_rad:
-            chosen.append(j)
-            still = 1
-        elif still < standing:
-            chosen.append(j)
-            still += 1
-    return np.array(chosen, dtype=np.int64)
-
-
 def odometry_edges(poses: np.ndarray, nodes: Nodes, settings: LoopClosureSettings) -> list[Edge]:
     """Consecutive nodes linked by the fused motion between them, uncertain in proportion to its length."""
     edges = []
@@ -128,27 +105,6 @@ def odometry_edges(poses: np.ndarray, nodes: Nodes, settings: LoopClosureSetting
         d = max(float(nodes.path_m[k] - nodes.path_m[k - 1]), 1e-3)
         edges.append(Edge(k - 1, k, z, drift_cov(d, settings)))
     return edges
-
-
-def drift_cov(path_m: float, settings: LoopClosureSettings) -> np.ndarray:
-    """[3, 3] the fused odometry's drift over ``path_m`` of travel, as the graph models it."""
-    s, y = settings.odometry_std_m_per_m, settings.drift_yaw_rad_per_m
-    return np.diag([s * s * path_m, s * s * path_m, y * y * path_m])
-
-
-@dataclass(frozen=True)
-class Correction:
-    """What the loops moved each node by: ``estimate ⊖ initial``, at the nodes' stamps."""
-
-    stamps: np.ndarray  # [N]
-    delta: np.ndarray  # [N, 3] world-frame motion of each node
-    loops: int
-    moved: bool  # False where the loops only confirm the fused trajectory (then ``delta`` is zero)
-
-    def apply(self, stamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
-        """``poses`` at ``stamps`` moved by the correction interpolated between the nodes (held before the
-        first and after the last)."""
-        return se2.compose(se2.interpolate(stamps, self.stamps, self.delta), poses)
 
 
 def close_loops(

@@ -1,0 +1,206 @@
+"""Drift correction across robots (beyond the paper): one pose graph over every placed robot's path.
+
+Each robot draws its map at its fused poses, which drift away from its start: on the MIT CSAIL split, by
+0.1-0.6 m over 150-200 m paths, loop closure included. Where two robots mapped the same walls, they draw
+them that far apart, and the merged map holds both. The misfit is measured where the robots' maps meet,
+and spread over all the robots' paths at once:
+
+- **nodes** every ``NODE_SPACING_M`` of travel (or ``NODE_SPACING_RAD`` of turn) along each robot's fused
+  path in the world;
+- **links**: at each node, the robot's walls within half its window (what it sends from there) are
+  matched by ICP onto each other robot's walls. A match that fits (``MIN_FIT`` of the walls within
+  ``FIT_CELLS``) links the node to the other robot's nearest node, as certain as the walls' directions
+  make it (a corridor fixes nothing along itself);
+- **the graph**: each robot's nodes chained by its fused motion, uncertain as loop closure's drift model
+  says (``acquisition.loop_closure.odometry_std_m_per_m``, ``drift_yaw_rad_per_m``); each robot's first
+  node fixed where its frame puts it; the links. Solved; links it disagrees with are dropped (χ² 99 %).
+
+A robot far along its path, whose drift the model lets grow, moves onto robots whose walls there were
+drawn closer to their starts. Where the links already agree with the placement, nothing moves. The
+correction is interpolated over each robot's windows and path by time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+from skimage.morphology import skeletonize
+
+from .. import se2
+from ..config import LoopClosureSettings
+from ..model import Grid, PackedGrid, Pose2D, Window
+from ..pose_graph import Correction, Edge, agree, drift_cov, solve, spaced, travel
+from .evidence import OCCUPIED_MIN
+from .frames import icp, line_normals
+from .geometry import grid_pixel_matrix, pose_matrix
+
+NODE_SPACING_M = 3.0
+NODE_SPACING_RAD = 0.5
+GATE_M = 0.3  # ICP's first correspondence gate
+MIN_OVERLAP = 0.3  # share of a node's walls within GATE_M of the other robot's, for a match to be tried
+MIN_FIT = 0.5  # share of them within FIT_CELLS of the other's after ICP, for a link
+FIT_CELLS = 1.5
+MIN_WALLS = 100  # wall cells a node needs to be matched
+LINK_REACH_M = 3.0  # the other robot's node a link ties to lies this close to the node
+WALL_STD_M = 0.05  # a wall cell's position
+WALL_LINES = 10.0  # a window's walls count as about this many independent measurements, not one per cell
+
+
+@dataclass(frozen=True)
+class RobotPath:
+    """What the correction needs of one placed robot."""
+
+    stamps: np.ndarray  # [N] s
+    poses: np.ndarray  # [N, 3] fused, in the world
+    grid: Grid  # its map, in its own frame
+    frame: Pose2D  # where its map frame sits in the world
+    half_m: float  # half its window's side
+
+
+@dataclass(frozen=True)
+class _Walls:
+    xy: np.ndarray  # [M, 2] in the world
+    tree: cKDTree
+    normals: np.ndarray  # [M, 2], NaN where not on a line
+
+
+def correct_drift(
+    robots: Mapping[str, RobotPath], settings: LoopClosureSettings
+) -> tuple[dict[str, Correction], int]:
+    """Per robot, what the graph moves its path by (a world-frame correction at its nodes' stamps), and
+    the links the solution kept."""
+    names = sorted(robots)
+    idx = {r: spaced(robots[r].poses, NODE_SPACING_M, NODE_SPACING_RAD) for r in names}
+    base = dict(zip(names, np.cumsum([0] + [len(idx[r]) for r in names[:-1]]), strict=True))
+    initial = np.vstack([robots[r].poses[idx[r]] for r in names])
+    chain = [e for r in names for e in _chain(robots[r].poses[idx[r]], int(base[r]), settings)]
+    walls = {r: _walls(robots[r]) for r in names}
+    links = [
+        link
+        for r in names
+        for k in range(len(idx[r]))
+        for o in names
+        if o > r  # a pair once: its links either way measure the same offset
+        for link in _link(r, k, o, robots, idx, base, initial, walls)
+    ]
+    anchors = tuple(int(base[r]) for r in names)
+    solution = solve(initial, chain, links, anchors) if links else None
+    moved = solution is not None and bool(solution.kept) and not agree(initial, list(solution.kept))
+    delta = (
+        se2.compose(solution.poses, se2.invert(initial))
+        if moved and solution is not None
+        else np.zeros_like(initial)
+    )
+    kept = len(solution.kept) if solution is not None else 0
+    out = {}
+    for r in names:
+        rows = slice(int(base[r]), int(base[r]) + len(idx[r]))
+        out[r] = Correction(robots[r].stamps[idx[r]], delta[rows], kept, moved)
+    return out, kept
+
+
+def _chain(poses: np.ndarray, first: int, settings: LoopClosureSettings) -> list[Edge]:
+    """One robot's nodes linked by its fused motion, as uncertain as the drift model allows."""
+    path = travel(poses)
+    return [
+        Edge(
+            first + k - 1,
+            first + k,
+            se2.between(poses[k - 1], poses[k]),
+            drift_cov(max(float(path[k] - path[k - 1]), 1e-3), settings),
+        )
+        for k in range(1, len(poses))
+    ]
+
+
+def _walls(robot: RobotPath) -> _Walls:
+    """The robot's walls as their centre lines, in the world: a map draws a wall two to four cells thick
+    (the beams' spread, passes a little apart), and ICP between thick walls stops where their bands first
+    overlap (half of a 0.2 m offset, between walls 3 cells thick)."""
+    rows, cols = np.nonzero(skeletonize(robot.grid.cells >= OCCUPIED_MIN))
+    pix = np.vstack([cols, rows, np.ones_like(cols)]).astype(np.float64)
+    xy = ((pose_matrix(robot.frame) @ grid_pixel_matrix(robot.grid)) @ pix)[:2].T
+    tree = cKDTree(xy)
+    return _Walls(xy, tree, line_normals(xy, tree) if len(xy) else np.zeros((0, 2)))
+
+
+def _link(
+    r: str,
+    k: int,
+    o: str,
+    robots: Mapping[str, RobotPath],
+    idx: Mapping[str, np.ndarray],
+    base: Mapping[str, int],
+    initial: np.ndarray,
+    walls: Mapping[str, _Walls],
+) -> list[Edge]:
+    """Node ``k`` of robot ``r`` tied to robot ``o``'s nearest node by matching ``r``'s walls around it
+    onto ``o``'s (none, or one edge)."""
+    node = initial[base[r] + k]
+    own, other = walls[r], walls[o]
+    tile = own.xy[np.max(np.abs(own.xy - node[:2]), axis=1) <= robots[r].half_m]
+    if len(tile) < MIN_WALLS or len(other.xy) < MIN_WALLS:
+        return []
+    near, _ = other.tree.query(tile, distance_upper_bound=GATE_M)
+    if np.isfinite(near).mean() < MIN_OVERLAP:
+        return []
+    # every other point of the centre lines (0.1 m apart along a wall): half of ICP's queries, same links
+    shift = np.asarray(icp(tile[::2], other.tree, other.xy, se2.IDENTITY), dtype=np.float64)
+    moved = se2.transform_points(shift, tile)
+    cell = robots[r].grid.resolution
+    dist, match = other.tree.query(moved, distance_upper_bound=FIT_CELLS * cell)
+    if np.isfinite(dist).mean() < MIN_FIT:
+        return []
+    others = initial[base[o] : base[o] + len(idx[o])]
+    nearest = int(np.argmin(np.hypot(*(others[:, :2] - node[:2]).T)))
+    if float(np.hypot(*(others[nearest, :2] - node[:2]))) > LINK_REACH_M:
+        return []
+    corrected = se2.compose(shift, node)
+    cov = _covariance(moved[np.isfinite(dist)], other.normals[match[np.isfinite(dist)]], corrected, cell)
+    z = se2.between(others[nearest], corrected)
+    return [Edge(base[o] + nearest, base[r] + k, z, cov)]
+
+
+def _covariance(pts: np.ndarray, normals: np.ndarray, node: np.ndarray, cell_m: float) -> np.ndarray:
+    """[3, 3] a link's covariance in its node's frame: point-to-line information of the matched walls
+    about the node, as WALL_LINES measurements of WALL_STD_M; wide along what no wall constrains."""
+    ok = np.isfinite(normals[:, 0])
+    p, n = pts[ok] - node[:2], normals[ok]
+    jac = np.column_stack([n[:, 0], n[:, 1], n[:, 1] * p[:, 0] - n[:, 0] * p[:, 1]])
+    info = WALL_LINES * (jac.T @ jac) / max(len(p), 1) / WALL_STD_M**2
+    cov_world = np.linalg.inv(info + np.diag([1.0, 1.0, 1.0]) * 1e-3)  # 30 m / 30 rad where unconstrained
+    c, s = float(np.cos(node[2])), float(np.sin(node[2]))
+    rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world → node frame
+    return rot @ cov_world @ rot.T + np.diag([cell_m**2, cell_m**2, (cell_m / 10.0) ** 2])
+
+
+def corrected_windows(
+    windows: tuple[Window, ...], frame: Pose2D, correction: Correction, start_s: float
+) -> tuple[Window, ...]:
+    """The robot's windows, each placed by the correction at its time (its grid's origin and the robot's
+    pose moved in the robot's map frame, so that the frame places them where the correction says)."""
+    if not correction.moved:
+        return windows
+    f = np.asarray(frame, dtype=np.float64)
+    out = []
+    for w in windows:
+        stamp = np.array([w.t_s + start_s])
+        to_map = se2.compose(se2.invert(f), correction.apply(stamp, f[None, :])[0])  # F⁻¹ ∘ c ∘ F
+        grid = w.grid
+        origin = _pose(se2.compose(to_map, np.asarray(grid.origin, dtype=np.float64)))
+        moved_grid = (
+            PackedGrid(grid.data, grid.shape, grid.resolution, origin)
+            if isinstance(grid, PackedGrid)
+            else dataclasses.replace(grid, origin=origin)
+        )
+        pose = _pose(se2.compose(to_map, np.asarray(w.pose, dtype=np.float64)))
+        out.append(dataclasses.replace(w, grid=moved_grid, pose=pose))
+    return tuple(out)
+
+
+def _pose(p: np.ndarray) -> Pose2D:
+    return (float(p[0]), float(p[1]), float(p[2]))

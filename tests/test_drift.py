@@ -1,0 +1,85 @@
+"""Drift correction across robots (merging/drift.py): one pose graph over the robots' paths, linked where
+their maps meet, on hand-built office maps."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from merging_helpers import office_plan, robot_map
+
+from msotool.config import LoopClosureSettings
+from msotool.merging.drift import RobotPath, correct_drift, corrected_windows
+from msotool.merging.geometry import box_of, warp_cells
+from msotool.model import Grid, Window
+from msotool.se2 import compose
+
+WORLD = (0.0, 0.0, 0.0)
+
+
+def _corridor(x0: float, x1: float, shift_from_x: float = math.inf, shift_y: float = 0.0) -> np.ndarray:
+    """Poses along the corridor (y = 6 m) from x0 to x1 every 0.1 m, heading along it; beyond
+    ``shift_from_x`` the robot believes itself ``shift_y`` further up than it is."""
+    x = np.linspace(x0, x1, round(abs(x1 - x0) / 0.1) + 1)
+    y = 6.0 + np.where(x >= shift_from_x, shift_y, 0.0)
+    return np.column_stack([x, y, np.full_like(x, 0.0 if x1 > x0 else math.pi)])
+
+
+def _bent(grid: Grid, from_x: float, shift_y: float) -> Grid:
+    """A world-frame map whose part beyond ``from_x`` is drawn ``shift_y`` further up (its robot's drift)."""
+    cells = grid.cells.copy()
+    col = round((from_x - grid.origin[0]) / grid.resolution)
+    cells[:, col:] = np.roll(cells[:, col:], round(shift_y / grid.resolution), axis=0)
+    return Grid(cells, grid.resolution, grid.origin)
+
+
+def _robot(poses: np.ndarray, grid: Grid) -> RobotPath:
+    return RobotPath(np.arange(len(poses), dtype=np.float64), poses, grid, WORLD, 4.0)
+
+
+def test_a_robot_drifted_far_from_its_start_moves_onto_the_map_of_a_robot_near_its_own() -> None:
+    """b drives the corridor east from x = 1.5 m and, past x = 8 m, believes itself (and draws its walls)
+    0.2 m further up than it is; a starts at the east end and drives west to x = 8.5 m. Where their maps
+    meet, most of the 0.2 m between them closes (the links pull against the drift model); where b is
+    further along its path than a, it takes the larger share (the drift model lets it have drifted
+    more), and the starts stay."""
+    plan = office_plan()
+    a = _robot(_corridor(14.5, 8.5), robot_map(plan, WORLD, 8.0, 0.4, 15.6, 11.6))
+    b = _robot(_corridor(1.5, 14.5, 8.0, 0.2), _bent(robot_map(plan, WORLD, 0.4, 0.4, 15.6, 11.6), 8.0, 0.2))
+    corrections, links = correct_drift({"a": a, "b": b}, LoopClosureSettings())
+    assert links > 0 and corrections["b"].moved
+    da, db = corrections["a"].delta, corrections["b"].delta
+    assert np.allclose(da[0], 0.0, atol=1e-3) and np.allclose(db[0], 0.0, atol=1e-3)
+    gap = db[-1, 1] - da[0, 1]  # b's last node beside a's first (x = 13.5 and 14.5 m)
+    assert -0.22 < gap < -0.14, gap
+    # at x = 10.5-11.5 m, b is 9 m along its path and a 3 m: b moves more
+    assert abs(da[1, 1]) < abs(db[3, 1]), (da, db)
+    assert abs(db[-1, 0]) < 0.03 and abs(db[-1, 2]) < math.radians(1.0), db[-1]
+
+
+def test_robots_whose_maps_do_not_meet_are_left_as_they_are() -> None:
+    plan = office_plan()
+    a = _robot(_corridor(14.5, 9.5), robot_map(plan, WORLD, 9.0, 0.4, 15.6, 11.6))
+    b = _robot(_corridor(1.5, 6.0), robot_map(plan, WORLD, 0.4, 0.4, 7.0, 11.6))
+    corrections, links = correct_drift({"a": a, "b": b}, LoopClosureSettings())
+    assert links == 0
+    assert not any(c.moved for c in corrections.values())
+    assert all(not c.delta.any() for c in corrections.values())
+
+
+def test_a_window_is_placed_where_the_correction_at_its_time_puts_it() -> None:
+    """The window's cells land in the world as if its robot's frame had been moved by the correction
+    interpolated at the window's time."""
+    plan = office_plan()
+    a = _robot(_corridor(14.5, 8.5), robot_map(plan, WORLD, 8.0, 0.4, 15.6, 11.6))
+    b = _robot(_corridor(1.5, 14.5, 8.0, 0.2), _bent(robot_map(plan, WORLD, 0.4, 0.4, 15.6, 11.6), 8.0, 0.2))
+    frame = (0.5, -0.3, math.radians(10.0))
+    b = RobotPath(b.stamps, b.poses, b.grid, frame, b.half_m)
+    a = RobotPath(a.stamps, a.poses, a.grid, frame, a.half_m)
+    correction = correct_drift({"a": a, "b": b}, LoopClosureSettings())[0]["b"]
+    window = Window("b", 120.0, b.grid, (1.0, 2.0, 0.3), 0, 0)
+    (moved,) = corrected_windows((window,), frame, correction, start_s=0.0)
+    delta = correction.apply(np.array([120.0]), np.array([frame]))[0]  # the moved frame: c ∘ F
+    box = box_of(b.grid, tuple(delta), b.grid.resolution)
+    assert np.array_equal(warp_cells(moved.unpacked(), frame, box), warp_cells(b.grid, tuple(delta), box))
+    assert np.allclose(compose(frame, moved.pose), compose(delta, (1.0, 2.0, 0.3)))
