@@ -33,28 +33,42 @@ def _bent(grid: Grid, from_x: float, shift_y: float) -> Grid:
     return Grid(cells, grid.resolution, grid.origin)
 
 
+def _drifted(plan: Grid, shift_y: float) -> RobotPath:
+    """A robot driving the corridor east from x = 1.5 m that, past x = 8 m, believes itself (and draws
+    its walls) ``shift_y`` further up than it is."""
+    grid = _bent(robot_map(plan, WORLD, 0.4, 0.4, 15.6, 11.6), 8.0, shift_y)
+    return _robot(_corridor(1.5, 14.5, 8.0, shift_y), grid)
+
+
 def _robot(poses: np.ndarray, grid: Grid) -> RobotPath:
     return RobotPath(np.arange(len(poses), dtype=np.float64), poses, grid, WORLD, 4.0)
 
 
 def test_a_robot_drifted_far_from_its_start_moves_onto_the_map_of_a_robot_near_its_own() -> None:
     """b drives the corridor east from x = 1.5 m and, past x = 8 m, believes itself (and draws its walls)
-    0.2 m further up than it is; a starts at the east end and drives west to x = 8.5 m. Where their maps
-    meet, most of the 0.2 m between them closes (the links pull against the drift model); where b is
-    further along its path than a, it takes the larger share (the drift model lets it have drifted
-    more), and the starts stay."""
+    0.3 m further up than it is; a starts at the east end and drives west to x = 8.5 m. Where their maps
+    meet, the offset closes (the links pull against the drift model); where b is further along its path
+    than a, it takes the larger share (the drift model lets it have drifted more); the starts stay."""
     plan = office_plan()
     a = _robot(_corridor(14.5, 8.5), robot_map(plan, WORLD, 8.0, 0.4, 15.6, 11.6))
-    b = _robot(_corridor(1.5, 14.5, 8.0, 0.2), _bent(robot_map(plan, WORLD, 0.4, 0.4, 15.6, 11.6), 8.0, 0.2))
+    b = _drifted(plan, 0.3)
     corrections, links = correct_drift({"a": a, "b": b}, LoopClosureSettings())
     assert links > 0 and corrections["b"].moved
     da, db = corrections["a"].delta, corrections["b"].delta
     assert np.allclose(da[0], 0.0, atol=1e-3) and np.allclose(db[0], 0.0, atol=1e-3)
-    gap = db[-1, 1] - da[0, 1]  # b's last node beside a's first (x = 13.5 and 14.5 m)
-    assert -0.22 < gap < -0.14, gap
+    assert -0.32 < db[-1, 1] < -0.12, db  # b's last node, beside a's first (x = 13.5 and 14.5 m)
     # at x = 10.5-11.5 m, b is 9 m along its path and a 3 m: b moves more
     assert abs(da[1, 1]) < abs(db[3, 1]), (da, db)
     assert abs(db[-1, 0]) < 0.03 and abs(db[-1, 2]) < math.radians(1.0), db[-1]
+
+
+def test_an_offset_the_links_cannot_tell_from_their_noise_moves_nothing() -> None:
+    """0.15 m over three links, each no more precise than two cells: the robots are left as they were."""
+    plan = office_plan()
+    a = _robot(_corridor(14.5, 8.5), robot_map(plan, WORLD, 8.0, 0.4, 15.6, 11.6))
+    corrections, links = correct_drift({"a": a, "b": _drifted(plan, 0.15)}, LoopClosureSettings())
+    assert links > 0
+    assert not any(c.moved for c in corrections.values())
 
 
 def test_robots_whose_maps_do_not_meet_are_left_as_they_are() -> None:
@@ -72,7 +86,7 @@ def test_a_window_is_placed_where_the_correction_at_its_time_puts_it() -> None:
     interpolated at the window's time."""
     plan = office_plan()
     a = _robot(_corridor(14.5, 8.5), robot_map(plan, WORLD, 8.0, 0.4, 15.6, 11.6))
-    b = _robot(_corridor(1.5, 14.5, 8.0, 0.2), _bent(robot_map(plan, WORLD, 0.4, 0.4, 15.6, 11.6), 8.0, 0.2))
+    b = _drifted(plan, 0.3)
     frame = (0.5, -0.3, math.radians(10.0))
     b = RobotPath(b.stamps, b.poses, b.grid, frame, b.half_m)
     a = RobotPath(a.stamps, a.poses, a.grid, frame, a.half_m)

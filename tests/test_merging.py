@@ -151,6 +151,17 @@ def test_connectivity_turns_free_cells_behind_a_wall_unknown() -> None:
     assert changes[0].changed[1:4, 6:11].all() and not changes[0].changed[:, :6].any()
 
 
+def test_connectivity_does_not_bridge_a_gap_in_a_wall() -> None:
+    """An unknown cell in a wall's line, free on both sides (a window the beams went through), is no
+    pinhole of free space: the room behind the wall stays cut off."""
+    rows = [*ROOM[:2], "#.... .....#", *ROOM[3:]]
+    ev = evidence_of(("a", grid_from(rows)))
+    path = {"a": np.array([xy_of(2, 2), xy_of(3, 2)])}
+    grid, changes = apply_mlif(ev, path, LayerSettings(path_clearing=False, voting=False, smoothing=False))
+    assert changes[0].cells_changed == 15
+    assert (grid.cells[1:4, 6:11] == UNKNOWN).all() and (grid.cells[1:4, 1:5] == FREE).all()
+
+
 def test_connectivity_is_4_connected_so_a_diagonal_wall_seals() -> None:
     rows = [
         "      ",

@@ -1,4 +1,5 @@
-"""Robots without start poses on a real recording: the MIT CSAIL log split into three robots."""
+"""The MIT CSAIL log split into three robots: robots without start poses, and their drift corrected against
+each other, on a real recording."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 from click.testing import CliRunner
 from real_helpers import csail_split_session
@@ -29,13 +31,22 @@ def _poses(path: Path) -> dict[str, tuple[float, float, float]]:
     return {n: tuple(float(v) for v in d["initial_pose"]) for n, d in doc.items()}  # type: ignore[misc]
 
 
-def test_csail_robots_are_placed_from_their_maps_as_well_as_their_maps_allow(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def csail(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    """The split session and its run with the known start poses (the defaults)."""
+    tmp = tmp_path_factory.mktemp("csail")
+    session = csail_split_session(tmp)
+    return session, _run(session, tmp / "known")
+
+
+def test_csail_robots_are_placed_from_their_maps_as_well_as_their_maps_allow(
+    csail: tuple[Path, dict], tmp_path: Path
+) -> None:
     """The split robots' maps disagree by 0.2-0.3 m where they overlap (real odometry, a real lidar): the
     fine look-alike test alone called both estimated robots ambiguous (r2's best fine fit lay 60 m off),
     and the merged map was r1's alone. Placed where the maps' layout is unique, each lands within
     0.5 m / 3° of its true start relative to the anchor, and the merged map is nearly the known one's."""
-    session = csail_split_session(tmp_path)
-    known = _run(session, tmp_path / "known")
+    session, known = csail
     est = _run(session, tmp_path / "estimated", "merging.frames=estimated")
     truth = _poses(session / "initial_poses.yaml")
     frames = yaml.safe_load((tmp_path / "estimated" / "frames.yaml").read_text())["robots"]
@@ -47,3 +58,19 @@ def test_csail_robots_are_placed_from_their_maps_as_well_as_their_maps_allow(tmp
         d = between(between(truth[anchor], truth[n]), between(placed[anchor], placed[n]))
         assert math.hypot(d[0], d[1]) < 0.5 and abs(math.degrees(d[2])) < 3.0, (n, d)
     assert est["metrics"]["sts"] >= 0.9 * known["metrics"]["sts"], (est["metrics"], known["metrics"])
+
+
+def test_csail_robots_drift_is_corrected_where_their_maps_meet(
+    csail: tuple[Path, dict], tmp_path: Path
+) -> None:
+    """Each robot drew the walls where its own drift put it (0.17-0.35 m RMS off in the world): the merged
+    map held each wall two or three times. Corrected against each other, the walls meet: fewer of them
+    lie off the reference's, more of the reference's are found, and the map is closer to it."""
+    session, corrected = csail
+    plain = _run(session, tmp_path / "plain", "merging.correct_drift=false")
+    c, p = corrected["metrics"], plain["metrics"]
+    assert c["sts"] >= p["sts"] + 0.015, (c, p)
+    assert c["occupied_precision"] >= p["occupied_precision"] + 0.03, (c, p)
+    assert c["occupied_recall"] >= p["occupied_recall"], (c, p)
+    assert c["occupied_off_reference"] <= 0.8 * p["occupied_off_reference"], (c, p)
+    assert corrected["timings_s"]["drift"] > 0 and "drift" not in plain["timings_s"]

@@ -48,6 +48,10 @@ MIN_WALLS = 100  # wall cells a node needs to be matched
 LINK_REACH_M = 3.0  # the other robot's node a link ties to lies this close to the node
 WALL_STD_M = 0.05  # a wall cell's position
 WALL_LINES = 10.0  # a window's walls count as about this many independent measurements, not one per cell
+# a link is no more precise than this: the other robot's walls there are a blend of its passes, and a
+# window is moved as one piece (at one cell, office5's simulated robots, 0.01-0.05 m off, were pulled
+# 0.07-0.10 m onto a slipped robot's map; at four, the MIT CSAIL split's 0.2-0.5 m went uncorrected)
+LINK_FLOOR_CELLS = 2.0
 
 
 @dataclass(frozen=True)
@@ -167,7 +171,8 @@ def _link(
 
 def _covariance(pts: np.ndarray, normals: np.ndarray, node: np.ndarray, cell_m: float) -> np.ndarray:
     """[3, 3] a link's covariance in its node's frame: point-to-line information of the matched walls
-    about the node, as WALL_LINES measurements of WALL_STD_M; wide along what no wall constrains."""
+    about the node, as WALL_LINES measurements of WALL_STD_M, wide along what no wall constrains; and at
+    least LINK_FLOOR_CELLS in position, a tenth of that over a metre in turn."""
     ok = np.isfinite(normals[:, 0])
     p, n = pts[ok] - node[:2], normals[ok]
     jac = np.column_stack([n[:, 0], n[:, 1], n[:, 1] * p[:, 0] - n[:, 0] * p[:, 1]])
@@ -175,7 +180,8 @@ def _covariance(pts: np.ndarray, normals: np.ndarray, node: np.ndarray, cell_m: 
     cov_world = np.linalg.inv(info + np.diag([1.0, 1.0, 1.0]) * 1e-3)  # 30 m / 30 rad where unconstrained
     c, s = float(np.cos(node[2])), float(np.sin(node[2]))
     rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world → node frame
-    return rot @ cov_world @ rot.T + np.diag([cell_m**2, cell_m**2, (cell_m / 10.0) ** 2])
+    floor = LINK_FLOOR_CELLS * cell_m
+    return rot @ cov_world @ rot.T + np.diag([floor**2, floor**2, (floor / 10.0) ** 2])
 
 
 def corrected_windows(

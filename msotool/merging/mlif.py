@@ -96,15 +96,19 @@ def connectivity_layer(cells: np.ndarray, path: np.ndarray) -> np.ndarray:
     """Rule 1: free cells not 4-connected to a robot's path become unknown.
 
     Unknown pinholes among free cells (sparse far rays) are bridged, so that a room seen through a sparse
-    fan of rays is not cut into pieces; obstacles and frontiers (unknown cells mostly next to unknown) are
-    never bridged.
+    fan of rays is not cut into pieces; obstacles, the gaps in their lines (unknown cells beside an
+    obstacle) and frontiers (unknown cells mostly next to unknown) are never bridged.
     If no path cell touches the passable region, the layer cannot judge and changes nothing.
     """
     free = cells == FREE
     kernel = np.ones((3, 3), np.uint8)
     # an unknown cell with at least 5 free neighbours (of 8) is a pinhole, not a frontier
     free_nb = cv2.filter2D(free.astype(np.uint8), -1, kernel, borderType=cv2.BORDER_CONSTANT) - free
-    passable = free | ((free_nb >= 5) & (cells == UNKNOWN))
+    # ... and not beside an obstacle: there it is a gap in a wall's line, and bridged, the free space on
+    # both sides of the wall would be one region (a room seen through a window, on the MIT CSAIL log)
+    occ = (cells == OCCUPIED).astype(np.uint8)
+    beside = cv2.filter2D(occ, -1, kernel, borderType=cv2.BORDER_CONSTANT) > 0
+    passable = free | ((free_nb >= 5) & (cells == UNKNOWN) & ~beside)
     n, labels = cv2.connectedComponents(passable.astype(np.uint8), connectivity=4)
     # a path point may sit on an obstacle cell (a person, a graze): seed from its 3x3 neighbourhood
     seeds = cv2.dilate(path.astype(np.uint8), kernel).astype(bool) & passable
