@@ -197,7 +197,8 @@ def print_run(label: str, run: dict[str, Any], floor: float) -> None:
         f"  {'(outside)':14s} {wall - t['total']:7.3f} s  {100 * (wall - t['total']) / wall:5.1f} %"
         "  interpreter start and exit, report.json/html, folder swap"
     )
-    pipe = sum(t.get(k, 0.0) for k in ("read", "acquisition", "frames", "transmission", "merging", "metrics"))
+    stages = ("read", "acquisition", "frames", "drift", "transmission", "merging", "metrics")
+    pipe = sum(t.get(k, 0.0) for k in stages)
     rt = run["robots"] * run["duration"] / wall
     print(
         f"  wall / floor {wall / floor:.1f} ×; pipeline (read to metrics) {pipe:.2f} s = {pipe / floor:.1f} ×"

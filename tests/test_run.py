@@ -116,7 +116,7 @@ def test_one_acquisition_worker_gives_the_same_bytes(office3_run: Path, tmp_path
 
 def test_timings_add_up_to_the_whole_command(office3_run: Path) -> None:
     t = json.loads((office3_run / "report.json").read_text())["timings_s"]
-    stages = ["import", "read", "acquisition", "frames", "transmission", "merging", "metrics"]
+    stages = ["import", "read", "acquisition", "frames", "drift", "transmission", "merging", "metrics"]
     assert list(t) == [*stages, "writing", "figures", "total"]
     assert all(v >= 0 for v in t.values())
     assert sum(v for k, v in t.items() if k != "total") == pytest.approx(t["total"], abs=1e-6)
