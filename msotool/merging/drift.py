@@ -8,9 +8,10 @@ and spread over all the robots' paths at once:
 - **nodes** every ``NODE_SPACING_M`` of travel (or ``NODE_SPACING_RAD`` of turn) along each robot's fused
   path in the world;
 - **links**: at each node, the robot's walls within half its window (what it sends from there) are
-  matched by ICP onto each other robot's walls. A match that fits (``MIN_FIT`` of the walls within
+  matched by ICP onto another robot's walls (each pair of robots once, the first's nodes onto the
+  second's walls; the other way round measures the same offset). A match that fits (``MIN_FIT`` of the walls within
   ``FIT_CELLS``) links the node to the other robot's nearest node, as certain as the walls' directions
-  make it (a corridor fixes nothing along itself);
+  make it (a corridor fixes nothing along itself) and no more certain than ``LINK_FLOOR_CELLS``;
 - **the graph**: each robot's nodes chained by its fused motion, uncertain as loop closure's drift model
   says (``acquisition.loop_closure.odometry_std_m_per_m``, ``drift_yaw_rad_per_m``); each robot's first
   node fixed where its frame puts it; the links. Solved; links it disagrees with are dropped (χ² 99 %).
@@ -171,8 +172,8 @@ def _link(
 
 def _covariance(pts: np.ndarray, normals: np.ndarray, node: np.ndarray, cell_m: float) -> np.ndarray:
     """[3, 3] a link's covariance in its node's frame: point-to-line information of the matched walls
-    about the node, as WALL_LINES measurements of WALL_STD_M, wide along what no wall constrains; and at
-    least LINK_FLOOR_CELLS in position, a tenth of that over a metre in turn."""
+    about the node, as WALL_LINES measurements of WALL_STD_M, wide along what no wall constrains; plus
+    LINK_FLOOR_CELLS in position and a tenth of that, in radians, in turn."""
     ok = np.isfinite(normals[:, 0])
     p, n = pts[ok] - node[:2], normals[ok]
     jac = np.column_stack([n[:, 0], n[:, 1], n[:, 1] * p[:, 0] - n[:, 0] * p[:, 1]])
