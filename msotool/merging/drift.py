@@ -9,9 +9,9 @@ and spread over all the robots' paths at once:
   path in the world;
 - **links**: at each node, the robot's walls within half its window (what it sends from there) are
   matched by ICP onto another robot's walls (each pair of robots once, the first's nodes onto the
-  second's walls; the other way round measures the same offset). A match that fits (``MIN_FIT`` of the walls within
-  ``FIT_CELLS``) links the node to the other robot's nearest node, as certain as the walls' directions
-  make it (a corridor fixes nothing along itself) and no more certain than ``LINK_FLOOR_CELLS``;
+  second's walls; the other way round measures the same offset). A match that fits (``MIN_FIT`` of
+  the walls within ``FIT_CELLS``) links the node to the other robot's nearest node, as certain as the
+  walls' directions make it (a corridor fixes nothing along itself), no more than ``LINK_FLOOR_CELLS``;
 - **the graph**: each robot's nodes chained by its fused motion, uncertain as loop closure's drift model
   says (``acquisition.loop_closure.odometry_std_m_per_m``, ``drift_yaw_rad_per_m``); each robot's first
   node fixed where its frame puts it; the links. Solved; links it disagrees with are dropped (χ² 99 %).
