@@ -400,6 +400,7 @@ class RobotResult:
     scan_log: ScanPlayback | None = None  # the recording's scans, for session.mcap's playback
     static_tf: tuple[Transform2D, ...] = ()  # the recording's static transforms (its base → laser)
     window_m: float | None = None  # the side of the windows it sent (acquisition.window_m, resolved)
+    drift_shift_m: float | None = None  # how far the drift correction across robots moved its path at most
 
 
 @dataclass(frozen=True)

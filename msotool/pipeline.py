@@ -255,9 +255,12 @@ def run(
     estimate = estimate_frames(session, settings, acquired, initial_poses, warnings)
     clock.lap("frames")
     sent, paths_world = acquired, {n: acquired[n].ekf.in_frame(p).xy for n, p in estimate.placed.items()}
+    shifts: dict[str, float] = {}
     if settings.method == "mso" and settings.merging.correct_drift and len(estimate.placed) > 1:
         say("merging: drift")
+        before = paths_world
         sent, paths_world = drift_corrected(session, settings, acquired, estimate.placed, warnings)
+        shifts = {n: float(np.hypot(*(paths_world[n] - before[n]).T).max(initial=0.0)) for n in before}
         clock.lap("drift")
     say("transmission")
     rep = transmit(session, settings, sent, estimate.placed, kept)
@@ -266,7 +269,7 @@ def run(
     global_grid, layers = merge(settings, sent, estimate, rep, paths_world)
     clock.lap("merging")
     warnings.update(_reference_overlap(session.reference, global_grid))
-    robots = robot_results(session, acquired, estimate.frames, kept)
+    robots = robot_results(session, acquired, estimate.frames, kept, shifts)
     say("metrics")
     result = RunResult(
         method=settings.method,
@@ -568,9 +571,14 @@ def _evidence(
 
 
 def robot_results(
-    session: Session, acquired: Mapping[str, Acquired], frames: Mapping[str, Frame], kept: Mapping[str, Kept]
+    session: Session,
+    acquired: Mapping[str, Acquired],
+    frames: Mapping[str, Frame],
+    kept: Mapping[str, Kept],
+    drift_shifts: Mapping[str, float] | None = None,
 ) -> dict[str, RobotResult]:
-    """What the run made of each robot, with its ground truth (world frame) where it has one."""
+    """What the run made of each robot, with its ground truth (world frame) where it has one, and how far
+    the drift correction moved its path (where it ran)."""
     robots: dict[str, RobotResult] = {}
     for n, a in acquired.items():
         robots[n] = RobotResult(
@@ -586,6 +594,7 @@ def robot_results(
             scan_log=kept[n].scans,
             static_tf=session.robots[n].static_tf,
             window_m=a.window_m,
+            drift_shift_m=(drift_shifts or {}).get(n),
         )
     return robots
 

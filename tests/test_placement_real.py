@@ -74,3 +74,6 @@ def test_csail_robots_drift_is_corrected_where_their_maps_meet(
     assert c["occupied_recall"] >= p["occupied_recall"], (c, p)
     assert c["occupied_off_reference"] <= 0.8 * p["occupied_off_reference"], (c, p)
     assert corrected["timings_s"]["drift"] > 0 and "drift" not in plain["timings_s"]
+    shifts = {n: r["drift_shift_m"] for n, r in corrected["robots"].items()}
+    assert max(shifts.values()) > 0.1 and all(v >= 0 for v in shifts.values()), shifts
+    assert all("drift_shift_m" not in r for r in plain["robots"].values())

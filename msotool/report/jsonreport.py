@@ -57,6 +57,8 @@ def robots_block(result: RunResult) -> dict[str, Any]:
         entry["ground_truth"] = r.ground_truth is not None
         if r.window_m is not None:
             entry["window_m"] = r.window_m
+        if r.drift_shift_m is not None:
+            entry["drift_shift_m"] = r.drift_shift_m
         entry["map"] = {"width": r.grid.width, "height": r.grid.height, **cell_counts(r.grid)}
         entry["warnings"] = dict(sorted(r.warnings.items()))
         out[name] = entry
