@@ -51,7 +51,7 @@ WALL_STD_M = 0.05  # a wall cell's position
 WALL_LINES = 10.0  # a window's walls count as about this many independent measurements, not one per cell
 # a link is no more precise than this: the other robot's walls there are a blend of its passes, and a
 # window is moved as one piece (at one cell, office5's simulated robots, 0.01-0.05 m off, were pulled
-# 0.07-0.10 m onto a slipped robot's map; at four, the MIT CSAIL split's 0.2-0.5 m went uncorrected)
+# 0.07-0.15 m toward a slipped robot's map; at four, the MIT CSAIL split's 0.2-0.5 m went uncorrected)
 LINK_FLOOR_CELLS = 2.0
 
 
