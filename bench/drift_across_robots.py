@@ -40,17 +40,16 @@ def _paths(path: str, settings: config.Settings) -> list[str]:
     kept = {n: pipeline.keep(log, session.start_ns) for n, log in session.robots.items()}
     acquired = pipeline.acquire_all(session, settings, warnings)
     placed = pipeline.estimate_frames(session, settings, acquired, None, warnings).placed
-    _, corrected = pipeline.drift_corrected(session, settings, acquired, placed, warnings)
+    _, corrected, shifts = pipeline.drift_corrected(session, settings, acquired, placed, warnings)
     rows = []
     for n in sorted(placed):
         truth = kept[n].ground_truth
         if truth is None:
             continue
         before = acquired[n].ekf.in_frame(placed[n])
-        shift = np.hypot(*(corrected[n] - np.column_stack([before.x, before.y])).T).max()
         a = _rms(before.stamps, np.column_stack([before.x, before.y]), truth)
         b = _rms(before.stamps, corrected[n], truth)
-        rows.append(f"{n} {a:.3f} -> {b:.3f} m (largest shift {shift:.3f} m)")
+        rows.append(f"{n} {a:.3f} -> {b:.3f} m (largest shift {shifts[n]:.3f} m)")
     return rows
 
 

@@ -258,9 +258,7 @@ def run(
     shifts: dict[str, float] = {}
     if settings.method == "mso" and settings.merging.correct_drift and len(estimate.placed) > 1:
         say("merging: drift")
-        before = paths_world
-        sent, paths_world = drift_corrected(session, settings, acquired, estimate.placed, warnings)
-        shifts = {n: float(np.hypot(*(paths_world[n] - before[n]).T).max(initial=0.0)) for n in before}
+        sent, paths_world, shifts = drift_corrected(session, settings, acquired, estimate.placed, warnings)
         clock.lap("drift")
     say("transmission")
     rep = transmit(session, settings, sent, estimate.placed, kept)
@@ -300,9 +298,10 @@ def drift_corrected(
     acquired: Mapping[str, Acquired],
     placed: Mapping[str, Pose2D],
     warnings: Counter[str],
-) -> tuple[dict[str, Acquired], dict[str, np.ndarray]]:
+) -> tuple[dict[str, Acquired], dict[str, np.ndarray], dict[str, float]]:
     """The placed robots' windows and world paths with the drift across robots corrected
-    (:func:`merging.drift.correct_drift`); the others' as they were."""
+    (:func:`merging.drift.correct_drift`; the others' as they were), and how far it moved each path at
+    most, m."""
     from .merging.drift import RobotPath, correct_drift, corrected_windows
 
     paths = {
@@ -321,7 +320,8 @@ def drift_corrected(
         for n, a in acquired.items()
     }
     world = {n: corrections[n].apply(p.stamps, p.poses)[:, :2] for n, p in paths.items()}
-    return sent, world
+    shifts = {n: float(np.hypot(*(world[n] - p.poses[:, :2]).T).max(initial=0.0)) for n, p in paths.items()}
+    return sent, world, shifts
 
 
 def tick_times_s(session: Session, settings: Settings) -> np.ndarray:

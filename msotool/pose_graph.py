@@ -143,6 +143,14 @@ def spaced(poses: np.ndarray, distance_m: float, angle_rad: float, standing: int
     return np.array(chosen, dtype=np.int64)
 
 
+def in_node_frame(cov_world: np.ndarray, yaw: float) -> np.ndarray:
+    """[3, 3] a covariance of a node's world-frame motion (x, y, yaw) in the node's own frame, where its
+    edges' noise is expressed."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world → node frame
+    return rot @ cov_world @ rot.T
+
+
 def drift_cov(path_m: float, settings: LoopClosureSettings) -> np.ndarray:
     """[3, 3] the fused odometry's drift over ``path_m`` of travel, as the graph models it."""
     s, y = settings.odometry_std_m_per_m, settings.drift_yaw_rad_per_m

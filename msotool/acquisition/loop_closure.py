@@ -23,7 +23,17 @@ import numpy as np
 from .. import se2
 from ..config import LoopClosureSettings, ScanMatchSettings
 from ..model import Scans
-from ..pose_graph import CHI2_3DOF_99, Correction, Edge, agree, drift_cov, solve, spaced, travel
+from ..pose_graph import (
+    CHI2_3DOF_99,
+    Correction,
+    Edge,
+    agree,
+    drift_cov,
+    in_node_frame,
+    solve,
+    spaced,
+    travel,
+)
 from .correlative import SearchWindow, search
 from .deskew import Deskewing
 from .laser_odometry import Match, field_score, icp
@@ -224,9 +234,7 @@ def _loop_edge(
     m = icp(submap, query, found.pose, estimate[i], sm)
     if not _refined(m, found.pose, sm) or field_score(field, query.xy, m.pose) < settings.min_score:
         return None
-    c, s = math.cos(float(m.pose[2])), math.sin(float(m.pose[2]))
-    rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world → node i's frame
-    return Edge(j, i, se2.between(estimate[j], m.pose), rot @ m.cov @ rot.T)
+    return Edge(j, i, se2.between(estimate[j], m.pose), in_node_frame(m.cov, float(m.pose[2])))
 
 
 def _refined(m: Match, searched: np.ndarray, sm: ScanMatchSettings) -> bool:

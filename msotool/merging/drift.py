@@ -34,7 +34,7 @@ from skimage.morphology import skeletonize
 from .. import se2
 from ..config import LoopClosureSettings
 from ..model import Grid, PackedGrid, Pose2D, Window
-from ..pose_graph import Correction, Edge, agree, drift_cov, solve, spaced, travel
+from ..pose_graph import Correction, Edge, agree, drift_cov, in_node_frame, solve, spaced, travel
 from .evidence import OCCUPIED_MIN
 from .frames import icp, line_normals
 from .geometry import grid_pixel_matrix, pose_matrix
@@ -94,18 +94,16 @@ def correct_drift(
     ]
     anchors = tuple(int(base[r]) for r in names)
     solution = solve(initial, chain, links, anchors) if links else None
-    moved = solution is not None and bool(solution.kept) and not agree(initial, list(solution.kept))
-    delta = (
-        se2.compose(solution.poses, se2.invert(initial))
-        if moved and solution is not None
-        else np.zeros_like(initial)
-    )
-    kept = len(solution.kept) if solution is not None else 0
+    kept = list(solution.kept) if solution is not None else []
+    moved = solution is not None and bool(kept) and not agree(initial, kept)
+    delta = np.zeros_like(initial)
+    if solution is not None and moved:
+        delta = se2.compose(solution.poses, se2.invert(initial))
     out = {}
     for r in names:
         rows = slice(int(base[r]), int(base[r]) + len(idx[r]))
-        out[r] = Correction(robots[r].stamps[idx[r]], delta[rows], kept, moved)
-    return out, kept
+        out[r] = Correction(robots[r].stamps[idx[r]], delta[rows], len(kept), moved)
+    return out, len(kept)
 
 
 def _chain(poses: np.ndarray, first: int, settings: LoopClosureSettings) -> list[Edge]:
@@ -179,10 +177,8 @@ def _covariance(pts: np.ndarray, normals: np.ndarray, node: np.ndarray, cell_m: 
     jac = np.column_stack([n[:, 0], n[:, 1], n[:, 1] * p[:, 0] - n[:, 0] * p[:, 1]])
     info = WALL_LINES * (jac.T @ jac) / max(len(p), 1) / WALL_STD_M**2
     cov_world = np.linalg.inv(info + np.diag([1.0, 1.0, 1.0]) * 1e-3)  # 30 m / 30 rad where unconstrained
-    c, s = float(np.cos(node[2])), float(np.sin(node[2]))
-    rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world → node frame
     floor = LINK_FLOOR_CELLS * cell_m
-    return rot @ cov_world @ rot.T + np.diag([floor**2, floor**2, (floor / 10.0) ** 2])
+    return in_node_frame(cov_world, float(node[2])) + np.diag([floor**2, floor**2, (floor / 10.0) ** 2])
 
 
 def corrected_windows(
@@ -190,13 +186,14 @@ def corrected_windows(
 ) -> tuple[Window, ...]:
     """The robot's windows, each placed by the correction at its time (its grid's origin and the robot's
     pose moved in the robot's map frame, so that the frame places them where the correction says)."""
-    if not correction.moved:
+    if not correction.moved or not windows:
         return windows
     f = np.asarray(frame, dtype=np.float64)
+    stamps = np.array([w.t_s + start_s for w in windows])
+    moved_frames = correction.apply(stamps, np.tile(f, (len(windows), 1)))  # c ∘ F at each window's time
     out = []
-    for w in windows:
-        stamp = np.array([w.t_s + start_s])
-        to_map = se2.compose(se2.invert(f), correction.apply(stamp, f[None, :])[0])  # F⁻¹ ∘ c ∘ F
+    for w, moved_frame in zip(windows, moved_frames, strict=True):
+        to_map = se2.compose(se2.invert(f), moved_frame)  # F⁻¹ ∘ c ∘ F
         grid = w.grid
         origin = _pose(se2.compose(to_map, np.asarray(grid.origin, dtype=np.float64)))
         moved_grid = (
