@@ -305,7 +305,9 @@ def drift_corrected(
     from .merging.drift import RobotPath, correct_drift, corrected_windows
 
     paths = {
-        n: RobotPath(a.ekf.stamps, a.ekf.in_frame(placed[n]).poses, a.grid, placed[n], 0.5 * a.window_m)
+        n: RobotPath(
+            a.ekf.stamps, a.ekf.in_frame(placed[n]).poses, a.grid, placed[n], 0.5 * a.window_m, a.loops
+        )
         for n, a in acquired.items()
         if n in placed
     }

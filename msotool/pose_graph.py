@@ -157,6 +157,16 @@ def drift_cov(path_m: float, settings: LoopClosureSettings) -> np.ndarray:
     return np.diag([s * s * path_m, s * s * path_m, y * y * path_m])
 
 
+@dataclass(frozen=True, eq=False)
+class Tie:
+    """A loop a robot closed on its own path: the motion between two of its times was measured (as the
+    corrected path has it, within ``cov``, in the first time's frame)."""
+
+    stamp_a: float
+    stamp_b: float
+    cov: np.ndarray  # [3, 3]
+
+
 @dataclass(frozen=True)
 class Correction:
     """What the loops moved each node by: ``estimate ⊖ initial``, at the nodes' stamps."""
@@ -165,6 +175,7 @@ class Correction:
     delta: np.ndarray  # [N, 3] world-frame motion of each node
     loops: int
     moved: bool  # False where the loops only confirm the fused trajectory (then ``delta`` is zero)
+    ties: tuple[Tie, ...] = ()  # the loops kept, by their nodes' stamps
 
     def apply(self, stamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """``poses`` at ``stamps`` moved by the correction interpolated between the nodes (held before the

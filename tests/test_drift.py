@@ -3,6 +3,7 @@ their maps meet, on hand-built office maps."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -12,6 +13,7 @@ from msotool.config import LoopClosureSettings
 from msotool.merging.drift import RobotPath, correct_drift, corrected_windows
 from msotool.merging.geometry import box_of, warp_cells
 from msotool.model import Grid, Window
+from msotool.pose_graph import Tie
 from msotool.se2 import compose
 
 WORLD = (0.0, 0.0, 0.0)
@@ -60,6 +62,27 @@ def test_a_robot_drifted_far_from_its_start_moves_onto_the_map_of_a_robot_near_i
     # at x = 10.5-11.5 m, b is 9 m along its path and a 3 m: b moves more
     assert abs(da[1, 1]) < abs(db[3, 1]), (da, db)
     assert abs(db[-1, 0]) < 0.03 and abs(db[-1, 2]) < math.radians(1.0), db[-1]
+
+
+def test_a_robots_own_loop_holds_its_shape_against_the_links() -> None:
+    """As above, but b closed a loop between its start and its east end, as if it had seen one from the
+    other: its own loop says its path's shape is right, so b bends far less where the maps meet, and a
+    (its short path stiff too) takes up no less than before."""
+    plan = office_plan()
+    a = _robot(_corridor(14.5, 8.5), robot_map(plan, WORLD, 8.0, 0.4, 15.6, 11.6))
+    b = _drifted(plan, 0.3)
+    tie = Tie(float(b.stamps[0]), float(b.stamps[-1]), np.diag([0.02**2, 0.02**2, math.radians(0.2) ** 2]))
+    looped = dataclasses.replace(b, loops=(tie,))
+    free, _ = correct_drift({"a": a, "b": b}, LoopClosureSettings())
+    held, links = correct_drift({"a": a, "b": looped}, LoopClosureSettings())
+    assert links > 0 and held["a"].moved
+    assert abs(held["b"].delta[-1, 1]) < 0.05 < abs(free["b"].delta[-1, 1]), (
+        held["b"].delta,
+        free["b"].delta,
+    )
+    assert np.abs(held["b"].delta[:, :2]).max() < 0.6 * np.abs(free["b"].delta[:, :2]).max()
+    assert abs(held["a"].delta[1:, 1]).max() >= abs(free["a"].delta[1:, 1]).max()
+    assert np.allclose(held["a"].delta[0], 0.0, atol=1e-3)  # a's start stays where its frame puts it
 
 
 def test_an_offset_the_links_cannot_tell_from_their_noise_moves_nothing() -> None:

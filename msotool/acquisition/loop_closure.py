@@ -27,6 +27,7 @@ from ..pose_graph import (
     CHI2_3DOF_99,
     Correction,
     Edge,
+    Tie,
     agree,
     drift_cov,
     in_node_frame,
@@ -154,7 +155,9 @@ def close_loops(
     # where the loops only confirm the fused trajectory, moving it would add nothing but their noise
     moved = bool(loops) and not agree(initial, loops)
     delta = se2.compose(estimate, se2.invert(initial)) if moved else np.zeros_like(initial)
-    return Correction(stamps[nodes.scan], delta, len(loops), moved)
+    at = stamps[nodes.scan]
+    ties = tuple(Tie(float(at[e.a]), float(at[e.b]), e.cov) for e in loops)
+    return Correction(at, delta, len(loops), moved, ties)
 
 
 def consistent(

@@ -8,7 +8,7 @@ counter, in the order the phases run.
 from __future__ import annotations
 
 from collections import Counter, OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -16,6 +16,7 @@ from .. import se2
 from ..config import AcquisitionSettings
 from ..errors import InputError
 from ..model import Grid, Odometry, Pose2D, RecordedMap, RobotLog, Scans, Trajectory, Window, wrap_angle
+from ..pose_graph import Tie
 from ..se2 import between, compose
 from .deskew import Deskewing, beam_times, sweep_velocities
 from .ekf import LaserMatches, Wheels, run_ekf, sane_variances
@@ -45,6 +46,7 @@ class Acquired:
     scans: int
     warnings: Counter[str] = field(default_factory=Counter)
     window_m: float = 0.0  # the side of its windows (acquisition.window_m, resolved)
+    loops: tuple[Tie, ...] = ()  # the loops it closed on its own path (acquisition.loop_closure)
 
 
 @dataclass(frozen=True)
@@ -91,6 +93,7 @@ class Fused:
     stamps: np.ndarray  # [K]
     poses: np.ndarray  # [K, 3]
     trajectory: Trajectory  # at the laser measurements (all events without a laser)
+    loops: tuple[Tie, ...] = ()  # the loops closed on it (which it meets)
 
 
 def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarray, t0_s: float) -> Acquired:
@@ -115,7 +118,9 @@ def acquire(log: RobotLog, settings: AcquisitionSettings, tick_times_s: np.ndarr
     # wheel and laser odometry start at (0, 0, 0) too (their first stamps are within a message of it)
     odom = _trajectory(wheels.stamps, wheels.poses) if wheels is not None else None
     laser = _from_first(_trajectory(track.matches.stamps, track.poses)) if track is not None else None
-    return Acquired(log.name, fused.trajectory, odom, laser, grid, windows, len(kept.order), warnings, side)
+    return Acquired(
+        log.name, fused.trajectory, odom, laser, grid, windows, len(kept.order), warnings, side, fused.loops
+    )
 
 
 # --- wheels ----------------------------------------------------------------------------------------
@@ -399,10 +404,11 @@ def closed_loops(
     if not correction.moved:
         if correction.loops:
             warnings["loop closure: the loops agree with the fused trajectory, not moved"] += 1
-        return fused
+        return replace(fused, loops=correction.ties)
     poses = correction.apply(fused.stamps, fused.poses)
     reported = fused.trajectory.stamps  # some of the event stamps
-    return Fused(fused.stamps, poses, _trajectory(reported, poses[np.isin(fused.stamps, reported)]))
+    trajectory = _trajectory(reported, poses[np.isin(fused.stamps, reported)])
+    return Fused(fused.stamps, poses, trajectory, correction.ties)
 
 
 # --- map and windows -------------------------------------------------------------------------------

@@ -13,11 +13,13 @@ and spread over all the robots' paths at once:
   the walls within ``FIT_CELLS``) links the node to the other robot's nearest node, as certain as the
   walls' directions make it (a corridor fixes nothing along itself), no more than ``LINK_FLOOR_CELLS``;
 - **the graph**: each robot's nodes chained by its fused motion, uncertain as loop closure's drift model
-  says (``acquisition.loop_closure.odometry_std_m_per_m``, ``drift_yaw_rad_per_m``); each robot's first
-  node fixed where its frame puts it; the links. Solved; links it disagrees with are dropped (χ² 99 %).
+  says (``acquisition.loop_closure.odometry_std_m_per_m``, ``drift_yaw_rad_per_m``); the loops it closed
+  on its own path; each robot's first node fixed where its frame puts it; the links. Solved; links it
+  disagrees with are dropped (χ² 99 %).
 
 A robot far along its path, whose drift the model lets grow, moves onto robots whose walls there were
-drawn closer to their starts. Where the links already agree with the placement, nothing moves. The
+drawn closer to their starts, unless its own loops hold its shape. Where the links already agree with
+the placement, nothing moves. The
 correction is interpolated over each robot's windows and path by time.
 """
 
@@ -34,7 +36,7 @@ from skimage.morphology import skeletonize
 from .. import se2
 from ..config import LoopClosureSettings
 from ..model import Grid, PackedGrid, Pose2D, Window
-from ..pose_graph import Correction, Edge, agree, drift_cov, in_node_frame, solve, spaced, travel
+from ..pose_graph import Correction, Edge, Tie, agree, drift_cov, in_node_frame, solve, spaced, travel
 from .evidence import OCCUPIED_MIN
 from .frames import icp, line_normals
 from .geometry import grid_pixel_matrix, pose_matrix
@@ -64,6 +66,7 @@ class RobotPath:
     grid: Grid  # its map, in its own frame
     frame: Pose2D  # where its map frame sits in the world
     half_m: float  # half its window's side
+    loops: tuple[Tie, ...] = ()  # the loops it closed on its own path
 
 
 @dataclass(frozen=True)
@@ -83,6 +86,7 @@ def correct_drift(
     base = dict(zip(names, np.cumsum([0] + [len(idx[r]) for r in names[:-1]]), strict=True))
     initial = np.vstack([robots[r].poses[idx[r]] for r in names])
     chain = [e for r in names for e in _chain(robots[r].poses[idx[r]], int(base[r]), settings)]
+    chain += [e for r in names for e in _own_loops(robots[r], idx[r], int(base[r]), settings)]
     walls = {r: _walls(robots[r]) for r in names}
     links = [
         link
@@ -118,6 +122,26 @@ def _chain(poses: np.ndarray, first: int, settings: LoopClosureSettings) -> list
         )
         for k in range(1, len(poses))
     ]
+
+
+def _own_loops(robot: RobotPath, idx: np.ndarray, first: int, settings: LoopClosureSettings) -> list[Edge]:
+    """The loops the robot closed on its own path, between the nodes nearest their ends: its path meets
+    them already, and without them the graph would bend a loop-closed robot as freely as one that drifted
+    (a robot's own loops measure its map's shape better than other robots' walls do)."""
+    stamps, path = robot.stamps, travel(robot.poses)
+    at = stamps[idx]
+    edges = []
+    for tie in robot.loops:
+        ends = np.searchsorted(stamps, [tie.stamp_a, tie.stamp_b]).clip(0, len(stamps) - 1)
+        nodes = np.abs(at[:, None] - stamps[ends][None, :]).argmin(axis=0)
+        if nodes[0] == nodes[1]:
+            continue
+        gap = float(np.abs(path[idx[nodes]] - path[ends]).sum())  # from each end to its node
+        z = se2.between(robot.poses[idx[nodes[0]]], robot.poses[idx[nodes[1]]])
+        edges.append(
+            Edge(first + int(nodes[0]), first + int(nodes[1]), z, tie.cov + drift_cov(gap, settings))
+        )
+    return edges
 
 
 def _walls(robot: RobotPath) -> _Walls:
