@@ -19,8 +19,7 @@ and spread over all the robots' paths at once:
 
 A robot far along its path, whose drift the model lets grow, moves onto robots whose walls there were
 drawn closer to their starts, unless its own loops hold its shape. Where the links already agree with
-the placement, nothing moves. The
-correction is interpolated over each robot's windows and path by time.
+the placement, nothing moves. The correction is interpolated over each robot's windows and path by time.
 """
 
 from __future__ import annotations
