@@ -85,6 +85,21 @@ def test_a_robots_own_loop_holds_its_shape_against_the_links() -> None:
     assert np.allclose(held["a"].delta[0], 0.0, atol=1e-3)  # a's start stays where its frame puts it
 
 
+def test_maps_drifted_apart_beyond_icps_reach_are_matched_by_a_search_within_the_drift() -> None:
+    """b's walls past x = 8 m lie 0.7 m up, beyond ICP's 0.3 m gate. Where the drift model lets the two
+    paths drift that far apart (0.06 m per √m: 3 σ ≈ 0.8 m), a correlative search finds the offset and
+    the graph closes most of it; where it does not (0.03 m per √m: 3 σ ≈ 0.4 m), nothing moves."""
+    plan = office_plan()
+    a = _robot(_corridor(14.5, 8.5), robot_map(plan, WORLD, 8.0, 0.4, 15.6, 11.6))
+    b = _drifted(plan, 0.7)
+    wide, links = correct_drift({"a": a, "b": b}, LoopClosureSettings(odometry_std_m_per_m=0.06))
+    assert links > 0 and wide["b"].moved
+    closed = wide["a"].delta[:, 1].max() - wide["b"].delta[:, 1].min()  # a moved up, b down
+    assert 0.5 < closed < 0.8, (wide["a"].delta, wide["b"].delta)
+    narrow, _ = correct_drift({"a": a, "b": b}, LoopClosureSettings(odometry_std_m_per_m=0.03))
+    assert not any(c.moved for c in narrow.values())
+
+
 def test_an_offset_the_links_cannot_tell_from_their_noise_moves_nothing() -> None:
     """0.15 m over three links, each no more precise than two cells: the robots are left as they were."""
     plan = office_plan()

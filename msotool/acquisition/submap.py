@@ -170,7 +170,7 @@ class LocalMap:
 
     def field(self) -> LikelihoodField:
         if self._field is None:
-            self._field = _likelihood_field(self.points()[0], self.resolution_m, self.field_sigma_m)
+            self._field = likelihood_field(self.points()[0], self.resolution_m, self.field_sigma_m)
         return self._field
 
     def tree(self) -> tuple[PointIndex, np.ndarray, np.ndarray]:
@@ -182,7 +182,8 @@ class LocalMap:
         return self._tree
 
 
-def _likelihood_field(xy: np.ndarray, res: float, sigma_m: float) -> LikelihoodField:
+def likelihood_field(xy: np.ndarray, res: float, sigma_m: float) -> LikelihoodField:
+    """The likelihood field of points ``xy`` [N, 2] (non-empty) at ``res``, peaks ``sigma_m`` wide."""
     # per column: numpy's reduction along axis 0 of an [N, 2] array is 8 × slower (the same values)
     lo = np.array([xy[:, 0].min(), xy[:, 1].min()]) - FIELD_MARGIN_M
     hi = np.array([xy[:, 0].max(), xy[:, 1].max()]) + FIELD_MARGIN_M

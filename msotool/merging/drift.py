@@ -27,12 +27,15 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
 from skimage.morphology import skeletonize
 
 from .. import se2
+from ..acquisition.correlative import SearchWindow, search
+from ..acquisition.submap import LikelihoodField, likelihood_field
 from ..config import LoopClosureSettings
 from ..model import Grid, PackedGrid, Pose2D, Window
 from ..pose_graph import Correction, Edge, Tie, agree, drift_cov, in_node_frame, solve, spaced, travel
@@ -48,6 +51,11 @@ MIN_FIT = 0.5  # share of them within FIT_CELLS of the other's after ICP, for a 
 FIT_CELLS = 1.5
 MIN_WALLS = 100  # wall cells a node needs to be matched
 LINK_REACH_M = 3.0  # the other robot's node a link ties to lies this close to the node
+SEARCH_SIGMAS = 3.0  # a link is searched for this many standard deviations of the two paths' drift
+# that search runs at twice the map's cells, on every fourth point of the walls' centre lines (ICP then
+# refines it at the map's): on the Radish acapulco split, 55 s at the map's cells and every other point
+SEARCH_CELLS = 2
+FIELD_SIGMA_CELLS = 2.0  # the walls' likelihood field's peaks, in the search's cells
 WALL_STD_M = 0.05  # a wall cell's position
 WALL_LINES = 10.0  # a window's walls count as about this many independent measurements, not one per cell
 # a link is no more precise than this: the other robot's walls there are a blend of its passes, and a
@@ -73,6 +81,13 @@ class _Walls:
     xy: np.ndarray  # [M, 2] in the world
     tree: cKDTree
     normals: np.ndarray  # [M, 2], NaN where not on a line
+    cell_m: float
+
+    @cached_property
+    def field(self) -> LikelihoodField:
+        """The walls' likelihood field, for the correlative search (made where one is needed)."""
+        res = SEARCH_CELLS * self.cell_m
+        return likelihood_field(self.xy, res, FIELD_SIGMA_CELLS * res)
 
 
 def correct_drift(
@@ -86,14 +101,15 @@ def correct_drift(
     initial = np.vstack([robots[r].poses[idx[r]] for r in names])
     chain = [e for r in names for e in _chain(robots[r].poses[idx[r]], int(base[r]), settings)]
     chain += [e for r in names for e in _own_loops(robots[r], idx[r], int(base[r]), settings)]
-    walls = {r: _walls(robots[r]) for r in names}
+    along = {r: travel(robots[r].poses)[idx[r]] for r in names}
+    g = _Nodes(robots, idx, base, initial, along, {r: _walls(robots[r]) for r in names}, settings)
     links = [
         link
         for r in names
         for k in range(len(idx[r]))
         for o in names
         if o > r  # a pair once: its links either way measure the same offset
-        for link in _link(r, k, o, robots, idx, base, initial, walls)
+        for link in _link(r, k, o, g)
     ]
     anchors = tuple(int(base[r]) for r in names)
     solution = solve(initial, chain, links, anchors) if links else None
@@ -151,44 +167,86 @@ def _walls(robot: RobotPath) -> _Walls:
     pix = np.vstack([cols, rows, np.ones_like(cols)]).astype(np.float64)
     xy = ((pose_matrix(robot.frame) @ grid_pixel_matrix(robot.grid)) @ pix)[:2].T
     tree = cKDTree(xy)
-    return _Walls(xy, tree, line_normals(xy, tree) if len(xy) else np.zeros((0, 2)))
+    normals = line_normals(xy, tree) if len(xy) else np.zeros((0, 2))
+    return _Walls(xy, tree, normals, robot.grid.resolution)
 
 
-def _link(
-    r: str,
-    k: int,
-    o: str,
-    robots: Mapping[str, RobotPath],
-    idx: Mapping[str, np.ndarray],
-    base: Mapping[str, int],
-    initial: np.ndarray,
-    walls: Mapping[str, _Walls],
-) -> list[Edge]:
+@dataclass(frozen=True)
+class _Nodes:
+    """The graph's nodes and what the links are found from."""
+
+    robots: Mapping[str, RobotPath]
+    idx: Mapping[str, np.ndarray]  # each robot's nodes, by index into its poses
+    base: Mapping[str, int]  # each robot's first node's number in the graph
+    initial: np.ndarray  # [N, 3] every node's pose, in the world
+    along: Mapping[str, np.ndarray]  # each robot's travel up to each of its nodes
+    walls: Mapping[str, _Walls]
+    settings: LoopClosureSettings
+
+    def of(self, r: str) -> np.ndarray:
+        return self.initial[self.base[r] : self.base[r] + len(self.idx[r])]
+
+
+def _link(r: str, k: int, o: str, g: _Nodes) -> list[Edge]:
     """Node ``k`` of robot ``r`` tied to robot ``o``'s nearest node by matching ``r``'s walls around it
     onto ``o``'s (none, or one edge)."""
-    node = initial[base[r] + k]
-    own, other = walls[r], walls[o]
-    tile = own.xy[np.max(np.abs(own.xy - node[:2]), axis=1) <= robots[r].half_m]
+    node = g.initial[g.base[r] + k]
+    own, other = g.walls[r], g.walls[o]
+    tile = own.xy[np.max(np.abs(own.xy - node[:2]), axis=1) <= g.robots[r].half_m]
     if len(tile) < MIN_WALLS or len(other.xy) < MIN_WALLS:
         return []
-    near, _ = other.tree.query(tile, distance_upper_bound=GATE_M)
-    if np.isfinite(near).mean() < MIN_OVERLAP:
-        return []
-    # every other point of the centre lines (0.1 m apart along a wall): half of ICP's queries, same links
-    shift = np.asarray(icp(tile[::2], other.tree, other.xy, se2.IDENTITY), dtype=np.float64)
-    moved = se2.transform_points(shift, tile)
-    cell = robots[r].grid.resolution
-    dist, match = other.tree.query(moved, distance_upper_bound=FIT_CELLS * cell)
-    if np.isfinite(dist).mean() < MIN_FIT:
-        return []
-    others = initial[base[o] : base[o] + len(idx[o])]
+    others = g.of(o)
     nearest = int(np.argmin(np.hypot(*(others[:, :2] - node[:2]).T)))
     if float(np.hypot(*(others[nearest, :2] - node[:2]))) > LINK_REACH_M:
         return []
+    # how far apart the two robots' maps can have drifted here: both paths' drift since their starts
+    sigma = np.sqrt(np.diag(drift_cov(float(g.along[r][k] + g.along[o][nearest]), g.settings)))
+    window = SearchWindow(
+        float(np.clip(SEARCH_SIGMAS * sigma[0], GATE_M, g.settings.max_search_m)),
+        float(np.clip(SEARCH_SIGMAS * sigma[2], 0.0, g.settings.max_search_rad)),
+    )
+    fit = _fit(tile, node, other, window, g.robots[r].grid.resolution)
+    if fit is None:
+        return []
+    shift, pts, match = fit
     corrected = se2.compose(shift, node)
-    cov = _covariance(moved[np.isfinite(dist)], other.normals[match[np.isfinite(dist)]], corrected, cell)
+    cov = _covariance(pts, other.normals[match], corrected, g.robots[r].grid.resolution)
     z = se2.between(others[nearest], corrected)
-    return [Edge(base[o] + nearest, base[r] + k, z, cov)]
+    return [Edge(g.base[o] + nearest, g.base[r] + k, z, cov)]
+
+
+def _fit(
+    tile: np.ndarray, node: np.ndarray, other: _Walls, window: SearchWindow, cell_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """(the world-frame shift that fits the walls ``tile`` onto ``other``'s, the points that fit there,
+    their matches), or None. ICP from where the maps put them; where that finds no fit and the robots
+    may have drifted further apart, from the best pose of a correlative search over ``window`` (ICP's
+    gate is 0.3 m: on the Radish acapulco split the robots' maps lie 0.3-1.6 m apart)."""
+    near, _ = other.tree.query(tile, distance_upper_bound=GATE_M)
+    if np.isfinite(near).mean() >= MIN_OVERLAP:
+        fit = _icp_fit(tile, other, np.asarray(se2.IDENTITY, dtype=np.float64), cell_m)
+        if fit is not None:
+            return fit
+    if window.linear_m <= GATE_M:
+        return None
+    reach, _ = other.tree.query(tile, distance_upper_bound=window.linear_m)
+    if np.isfinite(reach).mean() < MIN_OVERLAP:
+        return None
+    local = se2.transform_points(se2.invert(node), tile[:: 2 * SEARCH_CELLS])
+    found = search(other.field, local, node, window)
+    return _icp_fit(tile, other, se2.compose(found.pose, se2.invert(node)), cell_m)
+
+
+def _icp_fit(
+    tile: np.ndarray, other: _Walls, start: np.ndarray, cell_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """ICP of ``tile`` onto ``other`` from the shift ``start``, kept where MIN_FIT of it fits."""
+    # every other point of the centre lines (0.1 m apart along a wall): half of ICP's queries, same links
+    shift = np.asarray(icp(tile[::2], other.tree, other.xy, _pose(start)), dtype=np.float64)
+    moved = se2.transform_points(shift, tile)
+    dist, match = other.tree.query(moved, distance_upper_bound=FIT_CELLS * cell_m)
+    ok = np.isfinite(dist)
+    return (shift, moved[ok], match[ok]) if ok.mean() >= MIN_FIT else None
 
 
 def _covariance(pts: np.ndarray, normals: np.ndarray, node: np.ndarray, cell_m: float) -> np.ndarray:
