@@ -10,6 +10,7 @@ import contextlib
 import ctypes
 import dataclasses
 import hashlib
+import importlib
 import json
 import time
 from collections import Counter
@@ -418,10 +419,14 @@ def acquire_all(
 
 def _when_idle(on_idle: Callable[[], None] | None) -> None:
     """A core has no acquisition left to run: the caller's work there first (another process's), then
-    this process's imports of the later stages (with both cores busy they would slow a worker down)."""
+    this process's imports of the later stages (with both cores busy they would slow a worker down),
+    and the compiled kernels, which the drift correction's search for links uses (1-2 s to load)."""
     if on_idle is not None:
         on_idle()
     import_later_stages()
+    from .acquisition.kernels import COMPILED
+
+    importlib.import_module(COMPILED)
 
 
 class _Queue:
