@@ -40,7 +40,7 @@ def _paths(path: str, settings: config.Settings) -> list[str]:
     kept = {n: pipeline.keep(log, session.start_ns) for n, log in session.robots.items()}
     acquired = pipeline.acquire_all(session, settings, warnings)
     placed = pipeline.estimate_frames(session, settings, acquired, None, warnings).placed
-    _, corrected, shifts = pipeline.drift_corrected(session, settings, acquired, placed, warnings)
+    _, corrected = pipeline.drift_corrected(session, settings, acquired, placed, warnings)
     rows = []
     for n in sorted(placed):
         truth = kept[n].ground_truth
@@ -48,8 +48,9 @@ def _paths(path: str, settings: config.Settings) -> list[str]:
             continue
         before = acquired[n].ekf.in_frame(placed[n])
         a = _rms(before.stamps, np.column_stack([before.x, before.y]), truth)
-        b = _rms(before.stamps, corrected[n], truth)
-        rows.append(f"{n} {a:.3f} -> {b:.3f} m (largest shift {shifts[n]:.3f} m)")
+        b = _rms(before.stamps, corrected[n].xy, truth)
+        shift = float(np.hypot(*(corrected[n].xy - before.xy).T).max(initial=0.0))
+        rows.append(f"{n} {a:.3f} -> {b:.3f} m (largest shift {shift:.3f} m)")
     return rows
 
 

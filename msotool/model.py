@@ -400,7 +400,16 @@ class RobotResult:
     scan_log: ScanPlayback | None = None  # the recording's scans, for session.mcap's playback
     static_tf: tuple[Transform2D, ...] = ()  # the recording's static transforms (its base → laser)
     window_m: float | None = None  # the side of the windows it sent (acquisition.window_m, resolved)
-    drift_shift_m: float | None = None  # how far the drift correction across robots moved its path at most
+    corrected: Trajectory | None = None  # its fused path in the world after the drift correction, if it ran
+
+    @property
+    def drift_shift_m(self) -> float | None:
+        """How far the drift correction across robots moved its path at most, m (None where it did not
+        run)."""
+        if self.corrected is None or not self.frame.placed:
+            return None
+        placed = self.ekf.in_frame(self.frame.pose)
+        return float(np.hypot(*(self.corrected.xy - placed.xy).T).max(initial=0.0))
 
 
 @dataclass(frozen=True)

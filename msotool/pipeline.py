@@ -256,10 +256,11 @@ def run(
     estimate = estimate_frames(session, settings, acquired, initial_poses, warnings)
     clock.lap("frames")
     sent, paths_world = acquired, {n: acquired[n].ekf.in_frame(p).xy for n, p in estimate.placed.items()}
-    shifts: dict[str, float] = {}
+    corrected: dict[str, Trajectory] = {}
     if settings.method == "mso" and settings.merging.correct_drift and len(estimate.placed) > 1:
         say("merging: drift")
-        sent, paths_world, shifts = drift_corrected(session, settings, acquired, estimate.placed, warnings)
+        sent, corrected = drift_corrected(session, settings, acquired, estimate.placed, warnings)
+        paths_world = {n: t.xy for n, t in corrected.items()}
         clock.lap("drift")
     say("transmission")
     rep = transmit(session, settings, sent, estimate.placed, kept)
@@ -268,7 +269,7 @@ def run(
     global_grid, layers = merge(settings, sent, estimate, rep, paths_world)
     clock.lap("merging")
     warnings.update(_reference_overlap(session.reference, global_grid))
-    robots = robot_results(session, acquired, estimate.frames, kept, shifts)
+    robots = robot_results(session, acquired, estimate.frames, kept, corrected)
     say("metrics")
     result = RunResult(
         method=settings.method,
@@ -299,10 +300,9 @@ def drift_corrected(
     acquired: Mapping[str, Acquired],
     placed: Mapping[str, Pose2D],
     warnings: Counter[str],
-) -> tuple[dict[str, Acquired], dict[str, np.ndarray], dict[str, float]]:
-    """The placed robots' windows and world paths with the drift across robots corrected
-    (:func:`merging.drift.correct_drift`; the others' as they were), and how far it moved each path at
-    most, m."""
+) -> tuple[dict[str, Acquired], dict[str, Trajectory]]:
+    """The robots' windows with the drift across robots corrected (:func:`merging.drift.correct_drift`;
+    the unplaced robots' as they were), and the placed robots' fused paths in the world, corrected."""
     from .merging.drift import RobotPath, correct_drift, corrected_windows
 
     paths = {
@@ -322,9 +322,8 @@ def drift_corrected(
         else a
         for n, a in acquired.items()
     }
-    world = {n: corrections[n].apply(p.stamps, p.poses)[:, :2] for n, p in paths.items()}
-    shifts = {n: float(np.hypot(*(world[n] - p.poses[:, :2]).T).max(initial=0.0)) for n, p in paths.items()}
-    return sent, world, shifts
+    world = {n: corrections[n].apply(p.stamps, p.poses) for n, p in paths.items()}
+    return sent, {n: Trajectory(p.stamps, *world[n].T) for n, p in paths.items()}
 
 
 def tick_times_s(session: Session, settings: Settings) -> np.ndarray:
@@ -582,12 +581,13 @@ def robot_results(
     acquired: Mapping[str, Acquired],
     frames: Mapping[str, Frame],
     kept: Mapping[str, Kept],
-    drift_shifts: Mapping[str, float] | None = None,
+    corrected: Mapping[str, Trajectory] | None = None,
 ) -> dict[str, RobotResult]:
-    """What the run made of each robot, with its ground truth (world frame) where it has one, and how far
-    the drift correction moved its path (where it ran)."""
+    """What the run made of each robot, with its ground truth (world frame) where it has one, and its
+    path in the world as the drift correction left it (where it ran)."""
     robots: dict[str, RobotResult] = {}
     for n, a in acquired.items():
+        path = (corrected or {}).get(n)
         robots[n] = RobotResult(
             name=n,
             ekf=a.ekf,
@@ -601,7 +601,7 @@ def robot_results(
             scan_log=kept[n].scans,
             static_tf=session.robots[n].static_tf,
             window_m=a.window_m,
-            drift_shift_m=(drift_shifts or {}).get(n),
+            corrected=path,
         )
     return robots
 

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import yaml
 from click.testing import CliRunner
+from evo_helpers import evo_ape_rmse
 from real_helpers import csail_split_session
 
 from msotool.cli import main
@@ -77,3 +78,9 @@ def test_csail_robots_drift_is_corrected_where_their_maps_meet(
     shifts = {n: r["drift_shift_m"] for n, r in corrected["robots"].items()}
     assert max(shifts.values()) > 0.1 and all(v >= 0 for v in shifts.values()), shifts
     assert all("drift_shift_m" not in r for r in plain["robots"].values())
+    # the corrected paths, for evo: every robot closer to the corrected poses of the log than as placed
+    for n in ("r0", "r1", "r2"):
+        d = session.parent / "known" / "robots" / n
+        before, after = (evo_ape_rmse(d / "world_gt.tum", d / f"world_{k}.tum") for k in ("ekf", "corrected"))
+        assert after < 0.8 * before, (n, before, after)
+        assert not (tmp_path / "plain" / "robots" / n / "world_corrected.tum").exists()

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from evo_helpers import evo_ape_rmse
 
 from msotool.io.mapfile import load_map
 from msotool.io.tum import load_tum
@@ -203,28 +204,15 @@ def test_the_docs_evo_commands_run_as_written_on_office3(office3_run: Path) -> N
             assert _rmse(proc.stdout) < 0.1
 
 
-def _evo_ape_rmse(ref: Path, est: Path) -> float:
-    """evo's APE (translation, no alignment) of two TUM files, through its Python API."""
-    from evo.core import metrics, sync
-    from evo.tools import file_interface
-
-    a = file_interface.read_tum_trajectory_file(str(ref))
-    b = file_interface.read_tum_trajectory_file(str(est))
-    a, b = sync.associate_trajectories(a, b, max_diff=0.01)
-    ape = metrics.APE(metrics.PoseRelation.translation_part)
-    ape.process_data((a, b))
-    return float(ape.get_statistic(metrics.StatisticsType.rmse))
-
-
 def test_world_trajectories_need_no_alignment_in_evo(office3_run: Path) -> None:
     report = json.loads((office3_run / "report.json").read_text())
     for name in ("tb3_0", "tb3_1", "tb3_2"):
         d = office3_run / "robots" / name
         for own in ("gt", "ekf", "odom", "laser"):
             assert (d / f"{own}.tum").is_file() and (d / f"world_{own}.tum").is_file()
-        world = _evo_ape_rmse(d / "world_gt.tum", d / "world_ekf.tum")
-        local = _evo_ape_rmse(d / "gt.tum", d / "ekf.tum")
-        mixed = _evo_ape_rmse(d / "world_gt.tum", d / "ekf.tum")  # what evo said before: metres off
+        world = evo_ape_rmse(d / "world_gt.tum", d / "world_ekf.tum")
+        local = evo_ape_rmse(d / "gt.tum", d / "ekf.tum")
+        mixed = evo_ape_rmse(d / "world_gt.tum", d / "ekf.tum")  # what evo said before: metres off
         aligned = report["robots"][name]["ate_m"]["ekf"]
         # the known frame is the truth's start: both pairs are one rigid motion apart, the same error
         assert world == pytest.approx(local, abs=1e-3), name

@@ -65,7 +65,8 @@ def start_frame(truth: Trajectory, at_s: float) -> Trajectory:
 
 def robot_trajectories(robot: RobotResult) -> dict[str, Trajectory]:
     """A robot's TUM files by name: ``odom``, ``laser``, ``ekf`` and ``gt`` in the robot's map frame, and,
-    when it was placed, ``world_<each>`` in the world frame (``world_gt``: the ground truth as recorded)."""
+    when it was placed, ``world_<each>`` in the world frame (``world_gt``: the ground truth as recorded)
+    and ``world_corrected``, the fused path after the drift correction across robots, where it ran."""
     own = {"odom": robot.odom, "laser": robot.laser, "ekf": robot.ekf}
     trajs = {k: t for k, t in own.items() if t is not None and len(t)}
     gt = robot.ground_truth
@@ -77,4 +78,6 @@ def robot_trajectories(robot: RobotResult) -> dict[str, Trajectory]:
         )
         if "gt" in trajs and gt is not None:
             trajs["world_gt"] = gt
+        if robot.corrected is not None:
+            trajs["world_corrected"] = robot.corrected
     return trajs
