@@ -302,8 +302,14 @@ def drift_corrected(
     warnings: Counter[str],
 ) -> tuple[dict[str, Acquired], dict[str, Trajectory]]:
     """The robots' windows with the drift across robots corrected (:func:`merging.drift.correct_drift`;
-    the unplaced robots' as they were), and the placed robots' fused paths in the world, corrected."""
-    from .merging.drift import RobotPath, correct_drift, corrected_windows
+    the unplaced robots' as they were), and the placed robots' fused paths in the world, corrected.
+
+    A correction after which the robots' windows disagree on more cells (one robot's wall, another's free
+    space) than before is not applied: its links agreed with each other but not with the maps (on the
+    Radish infinite-corridor split, robots 4-8 m off their truth: 42 % more such cells, and a worse map;
+    18-54 % fewer on every other real split and simulated session it moved).
+    """
+    from .merging.drift import RobotPath, correct_drift, corrected_windows, disagreeing_cells
 
     paths = {
         n: RobotPath(
@@ -313,8 +319,9 @@ def drift_corrected(
         if n in placed
     }
     corrections, links = correct_drift(paths, settings.acquisition.loop_closure)
-    if links and any(c.moved for c in corrections.values()):
-        warnings["merging: drift corrected where the robots' maps meet (links)"] += links
+    as_placed = {n: Trajectory(p.stamps, *p.poses.T) for n, p in paths.items()}
+    if not any(c.moved for c in corrections.values()):
+        return dict(acquired), as_placed
     start_s = session.start_ns * 1e-9
     sent = {
         n: replace(a, windows=corrected_windows(a.windows, placed[n], corrections[n], start_s))
@@ -322,6 +329,15 @@ def drift_corrected(
         else a
         for n, a in acquired.items()
     }
+    res = settings.acquisition.resolution_m
+    before = disagreeing_cells({n: a.windows for n, a in acquired.items()}, placed, res)
+    after = disagreeing_cells({n: a.windows for n, a in sent.items()}, placed, res)
+    if after >= before:
+        warnings["merging: drift correction not applied: the robots' maps disagree more with it (cells)"] += (
+            after - before
+        )
+        return dict(acquired), as_placed
+    warnings["merging: drift corrected where the robots' maps meet (links)"] += links
     world = {n: corrections[n].apply(p.stamps, p.poses) for n, p in paths.items()}
     return sent, {n: Trajectory(p.stamps, *world[n].T) for n, p in paths.items()}
 

@@ -10,7 +10,7 @@ import numpy as np
 from merging_helpers import office_plan, robot_map
 
 from msotool.config import LoopClosureSettings
-from msotool.merging.drift import RobotPath, correct_drift, corrected_windows
+from msotool.merging.drift import RobotPath, correct_drift, corrected_windows, disagreeing_cells
 from msotool.merging.geometry import box_of, warp_cells
 from msotool.model import Grid, Window
 from msotool.pose_graph import Tie
@@ -135,3 +135,20 @@ def test_a_window_is_placed_where_the_correction_at_its_time_puts_it() -> None:
     box = box_of(b.grid, tuple(delta), b.grid.resolution)
     assert np.array_equal(warp_cells(moved.unpacked(), frame, box), warp_cells(b.grid, tuple(delta), box))
     assert np.allclose(compose(frame, moved.pose), compose(delta, (1.0, 2.0, 0.3)))
+
+
+def test_disagreeing_cells_are_one_robots_wall_on_anothers_free_space() -> None:
+    """What decides whether a correction is applied: cells one robot's windows hold occupied and another's
+    free, each robot by the majority of its own windows; none where the maps do not overlap."""
+    free = np.zeros((10, 10), dtype=np.int8)
+    wall = free.copy()
+    wall[:, 4] = 100
+    a = Window("a", 0.0, Grid(wall, 0.05, WORLD), WORLD, 0, 0)
+    b = Window("b", 0.0, Grid(free, 0.05, WORLD), WORLD, 0, 0)
+    frames = {"a": WORLD, "b": WORLD}
+    assert disagreeing_cells({"a": (a,), "b": (b,)}, frames, 0.05) == 10
+    # a's own later window sees the wall free: by a's majority (1 : 2) it is free, and nobody disagrees
+    again = Window("a", 1.0, Grid(free, 0.05, WORLD), WORLD, 0, 0)
+    assert disagreeing_cells({"a": (a, again, again), "b": (b,)}, frames, 0.05) == 0
+    apart = {"a": WORLD, "b": (5.0, 0.0, 0.0)}
+    assert disagreeing_cells({"a": (a,), "b": (b,)}, apart, 0.05) == 0

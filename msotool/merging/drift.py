@@ -39,7 +39,7 @@ from ..acquisition.submap import LikelihoodField, likelihood_field
 from ..config import LoopClosureSettings
 from ..model import Grid, PackedGrid, Pose2D, Window
 from ..pose_graph import Correction, Edge, Tie, agree, drift_cov, in_node_frame, solve, spaced, travel
-from .evidence import OCCUPIED_MIN
+from .evidence import OCCUPIED_MIN, EvidenceMap, disagreements
 from .frames import icp, line_normals
 from .geometry import grid_pixel_matrix, pose_matrix
 
@@ -51,6 +51,7 @@ MIN_FIT = 0.5  # share of them within FIT_CELLS of the other's after ICP, for a 
 FIT_CELLS = 1.5
 MIN_WALLS = 100  # wall cells a node needs to be matched
 LINK_REACH_M = 3.0  # the other robot's node a link ties to lies this close to the node
+CHECKED_WINDOWS = 100  # per robot, to tell whether the correction makes the maps disagree less
 SEARCH_SIGMAS = 3.0  # a link is searched for this many standard deviations of the two paths' drift
 # that search runs at twice the map's cells, on every fourth point of the walls' centre lines (ICP then
 # refines it at the map's): on the Radish acapulco split, 55 s at the map's cells and every other point
@@ -260,6 +261,21 @@ def _covariance(pts: np.ndarray, normals: np.ndarray, node: np.ndarray, cell_m: 
     cov_world = np.linalg.inv(info + np.diag([1.0, 1.0, 1.0]) * 1e-3)  # 30 m / 30 rad where unconstrained
     floor = LINK_FLOOR_CELLS * cell_m
     return in_node_frame(cov_world, float(node[2])) + np.diag([floor**2, floor**2, (floor / 10.0) ** 2])
+
+
+def disagreeing_cells(
+    windows: Mapping[str, tuple[Window, ...]], frames: Mapping[str, Pose2D], resolution_m: float
+) -> int:
+    """Cells of the world that one robot's windows hold occupied and another's free (each robot by the
+    majority of its own windows' judgments): what the correction is for making fewer."""
+    evidence = EvidenceMap(resolution_m, frames)
+    for robot in sorted(windows):
+        # a robot's windows one tick apart hold nearly the same cells: CHECKED_WINDOWS of them, evenly
+        # spread, judge as all do (merging all of a 30-minute log's took a minute)
+        ws = windows[robot]
+        for k in np.unique(np.linspace(0, len(ws) - 1, min(len(ws), CHECKED_WINDOWS)).round().astype(int)):
+            evidence.merge(ws[int(k)])
+    return disagreements(evidence.judgments()[1])
 
 
 def corrected_windows(

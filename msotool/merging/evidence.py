@@ -179,6 +179,12 @@ def robot_judgments(counts: np.ndarray) -> np.ndarray:
     return out
 
 
+def disagreements(judgments: np.ndarray) -> int:
+    """Cells one robot judges occupied and another free (each by its own majority), of judgments
+    [robot, H, W] as :meth:`EvidenceMap.judgments` gives them."""
+    return int(np.count_nonzero((judgments == 1).any(axis=0) & (judgments == 0).any(axis=0)))
+
+
 def map_growth(
     delivered: Sequence[Window], resolution_m: float, frames: Mapping[str, Pose2D], every_s: float
 ) -> tuple[tuple[float, PackedGrid], ...]:
