@@ -307,7 +307,7 @@ def drift_corrected(
     A correction after which the robots' windows disagree on more cells (one robot's wall, another's free
     space) than before is not applied: its links agreed with each other but not with the maps (on the
     Radish infinite-corridor split, robots 4-8 m off their truth: 42 % more such cells, and a worse map;
-    18-54 % fewer on every other real split and simulated session it moved).
+    18-54 % fewer on the seven other sessions measured, where it stays applied).
     """
     from .merging.drift import RobotPath, correct_drift, corrected_windows, disagreeing_cells
 
