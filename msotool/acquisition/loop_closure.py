@@ -176,21 +176,21 @@ def consistent(
     return float(cycle @ np.linalg.solve(cov, cycle)) <= CHI2_3DOF_99
 
 
-def drift_window(gap_m: float, settings: LoopClosureSettings, sm: ScanMatchSettings) -> SearchWindow:
-    """The search window for a loop ``gap_m`` along the path: DRIFT_SIGMAS of the drift the graph's own
-    node edges allow over that path, between the scan matcher's window and ``max_search_*``. A match
-    outside it would be an outlier to the graph anyway: in look-alike rooms it is the next room."""
+def drift_window(gap_m: float, settings: LoopClosureSettings, floor: SearchWindow) -> SearchWindow:
+    """The search window for a match ``gap_m`` of travel apart: DRIFT_SIGMAS of the drift the graph's
+    own node edges allow over that path, between ``floor`` and ``max_search_*``. A match outside it
+    would be an outlier to the graph anyway: in look-alike rooms it is the next room."""
     ang = DRIFT_SIGMAS * settings.drift_yaw_rad_per_m * math.sqrt(max(gap_m, 0.0))
     return SearchWindow(
-        float(drift_reach_m(np.array([gap_m]), settings, sm)[0]),
-        float(np.clip(ang, sm.search_angular_rad, settings.max_search_rad)),
+        float(drift_reach_m(np.array([gap_m]), settings, floor.linear_m)[0]),
+        float(np.clip(ang, floor.angular_rad, settings.max_search_rad)),
     )
 
 
-def drift_reach_m(gap_m: np.ndarray, settings: LoopClosureSettings, sm: ScanMatchSettings) -> np.ndarray:
+def drift_reach_m(gap_m: np.ndarray, settings: LoopClosureSettings, floor_m: float) -> np.ndarray:
     """:func:`drift_window`'s half-width for each of the gaps ``gap_m`` along the path."""
     lin = DRIFT_SIGMAS * settings.odometry_std_m_per_m * np.sqrt(np.maximum(gap_m, 0.0))
-    return np.clip(lin, sm.search_linear_m, settings.max_search_m)
+    return np.clip(lin, floor_m, settings.max_search_m)
 
 
 def _candidate(
@@ -202,7 +202,7 @@ def _candidate(
     if not len(older):
         return None
     dist = np.hypot(*(estimate[older, :2] - estimate[i, :2]).T)
-    near = dist <= drift_reach_m(gap[older], settings, sm)
+    near = dist <= drift_reach_m(gap[older], settings, sm.search_linear_m)
     if not near.any():
         return None
     return int(older[near][np.argmin(dist[near])])
@@ -224,11 +224,12 @@ def _loop_edge(
     submap = _submap(j, poses, nodes, estimate, cloud, settings.submap_m, resolution_m)
     if len(query) < sm.min_inliers or len(submap) < sm.min_inliers:
         return None
-    widest = drift_window(float(nodes.path_m[i] - nodes.path_m[j]), settings, sm)
+    own = SearchWindow(sm.search_linear_m, sm.search_angular_rad)
+    widest = drift_window(float(nodes.path_m[i] - nodes.path_m[j]), settings, own)
     # the scan matcher's own window first, the drift's only where nothing fits there: a corridor's next door
     # metres away can score as well as the true place, and the smaller correction is the likelier one
     field = submap.field()
-    for window in (SearchWindow(sm.search_linear_m, sm.search_angular_rad), widest):
+    for window in (own, widest):
         found = search(field, query.xy, estimate[i], window)
         if field_score(field, query.xy, found.pose) >= settings.min_score:
             break

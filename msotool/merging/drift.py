@@ -35,6 +35,7 @@ from skimage.morphology import skeletonize
 
 from .. import se2
 from ..acquisition.correlative import SearchWindow, search
+from ..acquisition.loop_closure import drift_window
 from ..acquisition.submap import LikelihoodField, likelihood_field
 from ..config import LoopClosureSettings
 from ..model import Grid, PackedGrid, Pose2D, Window
@@ -52,7 +53,6 @@ FIT_CELLS = 1.5
 MIN_WALLS = 100  # wall cells a node needs to be matched
 LINK_REACH_M = 3.0  # the other robot's node a link ties to lies this close to the node
 CHECKED_WINDOWS = 100  # per robot, to tell whether the correction makes the maps disagree less
-SEARCH_SIGMAS = 3.0  # a link is searched for this many standard deviations of the two paths' drift
 # that search runs at twice the map's cells, on every fourth point of the walls' centre lines (ICP then
 # refines it at the map's): on the Radish acapulco split, 55 s at the map's cells and every other point
 SEARCH_CELLS = 2
@@ -200,12 +200,10 @@ def _link(r: str, k: int, o: str, g: _Nodes) -> list[Edge]:
     nearest = int(np.argmin(np.hypot(*(others[:, :2] - node[:2]).T)))
     if float(np.hypot(*(others[nearest, :2] - node[:2]))) > LINK_REACH_M:
         return []
-    # how far apart the two robots' maps can have drifted here: both paths' drift since their starts
-    sigma = np.sqrt(np.diag(drift_cov(float(g.along[r][k] + g.along[o][nearest]), g.settings)))
-    window = SearchWindow(
-        float(np.clip(SEARCH_SIGMAS * sigma[0], GATE_M, g.settings.max_search_m)),
-        float(np.clip(SEARCH_SIGMAS * sigma[2], 0.0, g.settings.max_search_rad)),
-    )
+    # how far apart the two robots' maps can have drifted here: both paths' drift since their starts,
+    # as loop closure bounds its search
+    apart_m = float(g.along[r][k] + g.along[o][nearest])
+    window = drift_window(apart_m, g.settings, SearchWindow(GATE_M, 0.0))
     fit = _fit(tile, node, other, window, g.robots[r].grid.resolution)
     if fit is None:
         return []
