@@ -101,8 +101,9 @@ def correct_drift(
     base = dict(zip(names, np.cumsum([0] + [len(idx[r]) for r in names[:-1]]), strict=True))
     initial = np.vstack([robots[r].poses[idx[r]] for r in names])
     chain = [e for r in names for e in _chain(robots[r].poses[idx[r]], int(base[r]), settings)]
-    chain += [e for r in names for e in _own_loops(robots[r], idx[r], int(base[r]), settings)]
-    along = {r: travel(robots[r].poses)[idx[r]] for r in names}
+    path = {r: travel(robots[r].poses) for r in names}
+    chain += [e for r in names for e in _own_loops(robots[r], path[r], idx[r], int(base[r]), settings)]
+    along = {r: path[r][idx[r]] for r in names}
     g = _Nodes(robots, idx, base, initial, along, {r: _walls(robots[r]) for r in names}, settings)
     links = [
         link
@@ -140,11 +141,14 @@ def _chain(poses: np.ndarray, first: int, settings: LoopClosureSettings) -> list
     ]
 
 
-def _own_loops(robot: RobotPath, idx: np.ndarray, first: int, settings: LoopClosureSettings) -> list[Edge]:
+def _own_loops(
+    robot: RobotPath, path: np.ndarray, idx: np.ndarray, first: int, settings: LoopClosureSettings
+) -> list[Edge]:
     """The loops the robot closed on its own path, between the nodes nearest their ends: its path meets
     them already, and without them the graph would bend a loop-closed robot as freely as one that drifted
-    (a robot's own loops measure its map's shape better than other robots' walls do)."""
-    stamps, path = robot.stamps, travel(robot.poses)
+    (a robot's own loops measure its map's shape better than other robots' walls do). ``path``: its
+    travel up to each of its poses."""
+    stamps = robot.stamps
     at = stamps[idx]
     edges = []
     for tie in robot.loops:
