@@ -596,14 +596,23 @@ def test_what_is_usual_needs_a_history_to_search_past_a_glitch_but_one_match_to_
     assert not _window_missed(failed, 0.2, tracker, window, 0.1)  # no turn beyond the window possible
 
 
-def test_a_turn_past_a_glitch_is_taken_only_where_it_explains_the_scan_clearly_better() -> None:
-    """The wheels say the robot turned 45° less than it did. Searched over every turn, the right pose is
-    found; it replaces the window's match only where it scores 1.5 × that match's score (a wrong turn of
-    a corridor fits about as well as the window's best, a glitch's right turn several times better)."""
-    from msotool.acquisition.laser_odometry import GLITCH_EVIDENCE, Anchor, Hypothesis, Tracker, _past_glitch
+@pytest.mark.parametrize("glitch_deg", [15.0, 45.0, 150.0])
+def test_a_turn_past_a_glitch_is_taken_only_where_it_explains_the_scan_clearly_better(glitch_deg: float) -> None:
+    """The wheels say the robot turned ``glitch_deg`` less than it did. Searched over every turn, the
+    right pose is found; it replaces the window's match only where it scores 1.5 × that match's score,
+    times e per 180° it departs from the wheels' turn (a wrong turn of a corridor fits about as well as
+    the window's best, a glitch's right turn several times better; a large wheel error is rarer)."""
+    from msotool.acquisition.laser_odometry import (
+        GLITCH_EVIDENCE,
+        GLITCH_SCALE_RAD,
+        Anchor,
+        Hypothesis,
+        Tracker,
+        _past_glitch,
+    )
 
     a, b = np.array([4.0, 4.5, 0.3]), np.array([4.5, 4.3, 1.2])
-    wheels = np.array([b[0], b[1], b[2] - math.radians(45.0)])
+    wheels = np.array([b[0], b[1], b[2] - math.radians(glitch_deg)])
     window = Hypothesis(wheels, SearchWindow(0.3, 0.15))
     kept = Match(wheels, np.eye(3), False, 0, False)
 
@@ -617,8 +626,11 @@ def test_a_turn_past_a_glitch_is_taken_only_where_it_explains_the_scan_clearly_b
     wide, score, w = past(0.0)
     assert w["laser odometry: no match around the prediction, searched every turn"] == 1
     assert wide.ok and wide.pose == pytest.approx(b, abs=0.03) and score > 0.5
-    assert past(score / (GLITCH_EVIDENCE - 0.1))[0] is kept
-    assert past(score / (GLITCH_EVIDENCE + 0.1))[0].pose == pytest.approx(wide.pose)
+    needed = GLITCH_EVIDENCE * math.exp(math.radians(glitch_deg) / GLITCH_SCALE_RAD)
+    assert past(score / (needed * 0.95))[0] is kept
+    assert past(score / (needed * 1.05))[0].pose == pytest.approx(wide.pose)
+    # the same evidence that takes a turn 15° off the wheels' does not take one 150° off
+    assert (past(score / 2.5)[0] is kept) == (glitch_deg > 90.0)
 
 
 def test_the_laser_s_steady_motion_predicts_only_a_little_past_the_interval_it_was_measured_over() -> None:

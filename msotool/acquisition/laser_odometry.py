@@ -29,7 +29,8 @@ from .submap import LikelihoodField, LocalMap, ScanPoints, scan_points
 
 HUBER_M = 0.05
 RECOVERY_SHARE = 0.75  # of the recent matches' median score, that a match found past a glitch must reach
-GLITCH_EVIDENCE = 1.5  # ... and how many times the best score around the prediction it must reach
+GLITCH_EVIDENCE = 1.5  # ... and how many times the best score around the prediction it must reach,
+GLITCH_SCALE_RAD = math.pi  # ... e times more for every this much it departs from the wheels' turn
 UNREFINED_SHARE = 0.3  # ... and that the search's pose must reach to be taken where ICP finds too few points
 STEADY_HORIZON = 2.0  # the laser's steady motion predicts this many times the interval it was measured over
 MAX_PROBE_CELLS = 20  # how far the likelihood field is probed along an unmeasured direction
@@ -290,13 +291,21 @@ def _past_glitch(
     warnings: Counter[str],
 ) -> tuple[Match, float]:
     """Every turn the robot could have made, searched; taken where it scores as the robot's matches
-    usually do and ``GLITCH_EVIDENCE`` times the best pose around the prediction (a corridor turned round
-    fits too, but a wrong turn explains the scan about as well as the window's best, a glitch's right
-    turn several times better: 2-11 × on the Radish logs' glitches, 1.2 × for the wrong turn above)."""
+    usually do and clearly better than the best pose around the prediction: ``GLITCH_EVIDENCE`` times
+    its score, times e for every ``GLITCH_SCALE_RAD`` the turn departs from the wheels' (a corridor
+    turned round fits too, but a wrong turn explains the scan about as well as the window's best, a
+    glitch's right turn several times better).
+
+    The evidence grows with the departure because a wheel yaw error is the less likely the larger it
+    is (a Laplace prior on it: the log of the score ratio needed grows linearly). On the Radish logs
+    (made-up wheels) and the MIT CSAIL split kept at every 3rd and 5th scan, the right turns taken were
+    8-34° off the wheels' at 2.0-4.5 ×, and 41-107° off at 2.6-8.5 ×; the wrong ones 76° off at 2.1 ×
+    (Radish fhw) and 179° at 1.6 × (the Radish infinite corridor turned round: 100 m of EKF ATE)."""
     wide = Hypothesis(first.guess, SearchWindow(first.window.linear_m, turn))
     m_wide, found_wide = _match(tracker.local_map, scan, [wide], settings, warnings)
     warnings["laser odometry: no match around the prediction, searched every turn"] += 1
-    clearly = found_wide.score >= GLITCH_EVIDENCE * score
+    departure = abs(float(se2.wrap(found_wide.pose[2] - first.guess[2])))
+    clearly = found_wide.score >= GLITCH_EVIDENCE * math.exp(departure / GLITCH_SCALE_RAD) * score
     if clearly and _credible(m_wide, found_wide.score, tracker, RECOVERY_SHARE):
         return m_wide, found_wide.score
     return m, score
