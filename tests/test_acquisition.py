@@ -597,7 +597,9 @@ def test_what_is_usual_needs_a_history_to_search_past_a_glitch_but_one_match_to_
 
 
 @pytest.mark.parametrize("glitch_deg", [15.0, 45.0, 150.0])
-def test_a_turn_past_a_glitch_is_taken_only_where_it_explains_the_scan_clearly_better(glitch_deg: float) -> None:
+def test_a_turn_past_a_glitch_is_taken_only_where_it_explains_the_scan_clearly_better(
+    glitch_deg: float,
+) -> None:
     """The wheels say the robot turned ``glitch_deg`` less than it did. Searched over every turn, the
     right pose is found; it replaces the window's match only where it scores 1.5 × that match's score,
     times e per 180° it departs from the wheels' turn (a wrong turn of a corridor fits about as well as
