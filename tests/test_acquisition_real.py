@@ -157,3 +157,28 @@ def test_radish_fhw_is_searched_past_its_wheels_yaw_glitches(tmp_path: Path) -> 
     truth = robot.ground_truth.trajectory()
     assert a.warnings["laser odometry: no match around the prediction, searched every turn"] > 0
     assert ate_m(a.ekf, truth) <= 0.2 * ate_m(a.odom, truth)
+
+
+def test_radish_infinite_corridor_is_never_turned_round(tmp_path: Path) -> None:
+    """The Radish MIT infinite corridor (1.9 km, a 180° SICK, mostly corridor), wheels made from its
+    corrected poses as the bench makes them. Three quarters of the way through, the window around the
+    wheels' prediction scored low and the search over every turn found the corridor turned round (1.6 ×
+    the window's score), which the search past a glitch took: the rest of the path ran backwards
+    (EKF ATE 100 m, 0.78 × the wheels'). A turn that far from the wheels' needs more evidence than that."""
+    from msotool.io.carmen import ConvertOptions, convert_file
+    from msotool.io.recordings import open_session
+
+    log = SHARED / "data" / "real" / "radish_corrected_logs" / "infinite-corridor-corrected.log.gz"
+    _need(log)
+    opts = ConvertOptions(poses_as="ground_truth", odom_noise=(0.03, 0.5), seed=0, rate_hz=0.5)
+    convert_file(log, tmp_path / "ic.mcap", opts)
+    ses = open_session([str(tmp_path / "ic.mcap")])
+    robot = ses.robots["r0"]
+    assert robot.ground_truth is not None
+    a = acquire(robot, AcquisitionSettings(), np.array([0.0]), ses.start_ns * 1e-9)
+    truth = robot.ground_truth.trajectory()
+    assert a.laser is not None and a.odom is not None
+    at = np.searchsorted(truth.stamps, a.laser.stamps).clip(0, len(truth) - 1)
+    turned = np.diff(np.unwrap(a.laser.yaw)) - np.diff(np.unwrap(truth.yaw[at]))
+    assert np.degrees(np.abs(turned)).max() < 45.0
+    assert ate_m(a.ekf, truth) <= 0.1 * ate_m(a.odom, truth)
