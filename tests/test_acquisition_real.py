@@ -138,23 +138,29 @@ def test_sample_session_targets() -> None:
         assert ekf <= laser + 0.005, name
 
 
+def _radish_acquired(name: str, tmp_path: Path) -> tuple[Acquired, Trajectory]:
+    """A Radish log acquired with wheels made from its corrected poses as the bench makes them (3 % scale,
+    0.5°/s of yaw drift, seed 0; broken stamps at 0.5 Hz), and its corrected poses."""
+    from msotool.io.carmen import ConvertOptions, convert_file
+    from msotool.io.recordings import open_session
+
+    log = SHARED / "data" / "real" / "radish_corrected_logs" / f"{name}-corrected.log.gz"
+    _need(log)
+    opts = ConvertOptions(poses_as="ground_truth", odom_noise=(0.03, 0.5), seed=0, rate_hz=0.5)
+    convert_file(log, tmp_path / f"{name}.mcap", opts)
+    ses = open_session([str(tmp_path / f"{name}.mcap")])
+    robot = ses.robots["r0"]
+    assert robot.ground_truth is not None
+    a = acquire(robot, AcquisitionSettings(), np.array([0.0]), ses.start_ns * 1e-9)
+    return a, robot.ground_truth.trajectory()
+
+
 def test_radish_fhw_is_searched_past_its_wheels_yaw_glitches(tmp_path: Path) -> None:
     """fhw (a real SICK in a Radish log of gmapping's keyed scans, ~1 m and up to 80° apart) with wheels made
     from its corrected poses as the bench makes them: across the log's pauses (up to 229 s) a step's wheel
     yaw is 47-107° off, a turn the plausibility test lets through. The search past a glitch finds the
     right turns, and the fused path stays far under the wheels' error (it was 1.2 × the wheels')."""
-    from msotool.io.carmen import ConvertOptions, convert_file
-    from msotool.io.recordings import open_session
-
-    log = SHARED / "data" / "real" / "radish_corrected_logs" / "fhw-corrected.log.gz"
-    _need(log)
-    opts = ConvertOptions(poses_as="ground_truth", odom_noise=(0.03, 0.5), seed=0, rate_hz=0.5)
-    convert_file(log, tmp_path / "fhw.mcap", opts)
-    ses = open_session([str(tmp_path / "fhw.mcap")])
-    robot = ses.robots["r0"]
-    assert robot.ground_truth is not None
-    a = acquire(robot, AcquisitionSettings(), np.array([0.0]), ses.start_ns * 1e-9)
-    truth = robot.ground_truth.trajectory()
+    a, truth = _radish_acquired("fhw", tmp_path)
     assert a.warnings["laser odometry: no match around the prediction, searched every turn"] > 0
     assert ate_m(a.ekf, truth) <= 0.2 * ate_m(a.odom, truth)
 
@@ -165,18 +171,7 @@ def test_radish_infinite_corridor_is_never_turned_round(tmp_path: Path) -> None:
     wheels' prediction scored low and the search over every turn found the corridor turned round (1.6 ×
     the window's score), which the search past a glitch took: the rest of the path ran backwards
     (EKF ATE 100 m, 0.78 × the wheels'). A turn that far from the wheels' needs more evidence than that."""
-    from msotool.io.carmen import ConvertOptions, convert_file
-    from msotool.io.recordings import open_session
-
-    log = SHARED / "data" / "real" / "radish_corrected_logs" / "infinite-corridor-corrected.log.gz"
-    _need(log)
-    opts = ConvertOptions(poses_as="ground_truth", odom_noise=(0.03, 0.5), seed=0, rate_hz=0.5)
-    convert_file(log, tmp_path / "ic.mcap", opts)
-    ses = open_session([str(tmp_path / "ic.mcap")])
-    robot = ses.robots["r0"]
-    assert robot.ground_truth is not None
-    a = acquire(robot, AcquisitionSettings(), np.array([0.0]), ses.start_ns * 1e-9)
-    truth = robot.ground_truth.trajectory()
+    a, truth = _radish_acquired("infinite-corridor", tmp_path)
     assert a.laser is not None and a.odom is not None
     at = np.searchsorted(truth.stamps, a.laser.stamps).clip(0, len(truth) - 1)
     turned = np.diff(np.unwrap(a.laser.yaw)) - np.diff(np.unwrap(truth.yaw[at]))
