@@ -468,9 +468,10 @@ class _Queue:
         self._idle()
 
     def _idle(self) -> None:
-        """Call ``on_idle`` (once) when no robot waits and a worker has nothing to do."""
+        """Call ``on_idle`` (once) when no robot waits and a core has nothing to do (with more workers
+        than cores, the cores are shared until fewer robots are left than cores)."""
         idle, running = self.on_idle, sum(not f.done() for f in self.futures.values())
-        if idle is not None and not self.waiting and running < self.workers:
+        if idle is not None and not self.waiting and running < min(self.workers, usable_cores()):
             self.on_idle = None
             idle()
 

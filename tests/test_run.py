@@ -364,6 +364,16 @@ def test_an_error_in_a_worker_process_comes_back_whole() -> None:
     assert str(err) == "tb3_0.mcap: no usable scans"
 
 
+def test_every_robot_has_a_worker_up_to_two_per_core() -> None:
+    """Three robots on two cores share both to the end instead of leaving one idle for a robot's length;
+    past two robots per core, one worker per core (the idle tail is then a small share)."""
+    from msotool.workers import default_workers
+
+    assert [default_workers(n, cores=2) for n in (1, 2, 3, 4, 5, 7)] == [1, 2, 3, 4, 2, 2]
+    assert default_workers(3, cores=1) == 1 and default_workers(2, cores=1) == 1
+    assert default_workers(0, cores=2) == 1
+
+
 def test_workers_must_be_positive() -> None:
     proc = msotool("run", str(OFFICE3), "-o", "/nonexistent/never", "--workers", "0")
     assert proc.returncode == 2 and proc.stderr.startswith("error: ") and "--workers" in proc.stderr
