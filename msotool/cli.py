@@ -244,7 +244,9 @@ def simulate(
 @click.option("--force", is_flag=True, help="Replace an existing output folder.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 @click.option(
-    "--workers", type=click.IntRange(min=1), help="Acquisition processes (default: one per robot up to two per core, else one per core)."
+    "--workers",
+    type=click.IntRange(min=1),
+    help="Acquisition processes (default: one per robot up to two per core, else one per core).",
 )
 @click.option("--no-report", is_flag=True, help="Skip the figures and report.html (report.json is written).")
 @click.pass_context

@@ -38,7 +38,7 @@ def default_workers(robots: int, cores: int | None = None) -> int:
     the tail is a small share of the run and each process would only add its memory; on one core there
     is nothing to share."""
     cores = usable_cores() if cores is None else cores
-    return max(1, robots if 1 < cores and robots <= OVERSUBSCRIBE * cores else cores)
+    return max(1, robots if cores > 1 and robots <= OVERSUBSCRIBE * cores else cores)
 
 
 def one_thread() -> None:
