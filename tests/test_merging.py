@@ -19,6 +19,7 @@ from msotool.merging import (
     resolve_frames,
     uipm,
 )
+from msotool.merging.evidence import plain_cells
 from msotool.merging.frames import occupied_points, rotation_candidates, verify
 from msotool.merging.geometry import apart, box_of
 from msotool.merging.tolerant import coarse_fits
@@ -95,6 +96,25 @@ def test_evidence_counts_judgments_and_copy_is_independent() -> None:
     assert snap.known_cells() == 5 and ev.known_cells() == 6
     plain = ev.to_grid()
     assert plain.cells[1, 0] == OCCUPIED and plain.cells[1, 1] == OCCUPIED  # occupied wins
+
+
+def test_the_plain_merge_is_occupied_wins_over_every_robots_counts() -> None:
+    """to_grid reads what merging kept of the counts; it must be plain_cells of the counts themselves,
+    on a copy and after the map grew, with robots turned and off the lattice."""
+    rng = np.random.default_rng(3)
+    frames = {"a": (0.0, 0.0, 0.0), "b": (0.31, -0.2, 0.4), "c": (-1.0, 2.0, -2.0)}
+    ev = EvidenceMap(RES, frames)
+    for k in range(12):
+        cells = rng.choice(np.array([UNKNOWN, FREE, OCCUPIED, 50], np.int8), size=(9, 7))
+        origin = (float(rng.uniform(-4, 4)), float(rng.uniform(-4, 4)), 0.0)
+        ev.merge(window("abc"[k % 3], Grid(cells, RES, origin)))
+        box, counts = ev.counts()
+        plain = ev.to_grid()
+        assert plain.origin == box.origin and np.array_equal(plain.cells, plain_cells(counts))
+        if k == 6:
+            snap, at_snap = ev.copy(), plain.cells
+    assert np.array_equal(snap.to_grid().cells, at_snap)  # the later windows left the copy alone
+    assert (plain.cells == OCCUPIED).any() and (plain.cells == FREE).any() and (plain.cells == UNKNOWN).any()
 
 
 def test_evidence_grows_by_padding_and_keeps_world_cells() -> None:

@@ -36,7 +36,7 @@ from skimage.morphology import skeletonize
 from .. import se2
 from ..acquisition.correlative import SearchWindow, search
 from ..acquisition.loop_closure import drift_window
-from ..acquisition.submap import LikelihoodField, likelihood_field
+from ..acquisition.submap import LikelihoodField, PointIndex, likelihood_field
 from ..config import LoopClosureSettings
 from ..model import Grid, PackedGrid, Pose2D, Window
 from ..pose_graph import Correction, Edge, Tie, agree, drift_cov, in_node_frame, solve, spaced, travel
@@ -50,6 +50,7 @@ GATE_M = 0.3  # ICP's first correspondence gate
 MIN_OVERLAP = 0.3  # share of a node's walls within GATE_M of the other robot's, for a match to be tried
 MIN_FIT = 0.5  # share of them within FIT_CELLS of the other's after ICP, for a link
 FIT_CELLS = 1.5
+INDEX_CELLS = 3  # the bucket side of ICP's nearest-neighbour index, in map cells (half its first gate)
 MIN_WALLS = 100  # wall cells a node needs to be matched
 LINK_REACH_M = 3.0  # the other robot's node a link ties to lies this close to the node
 CHECKED_WINDOWS = 100  # per robot, to tell whether the correction makes the maps disagree less
@@ -83,6 +84,12 @@ class _Walls:
     tree: cKDTree
     normals: np.ndarray  # [M, 2], NaN where not on a line
     cell_m: float
+
+    @cached_property
+    def index(self) -> PointIndex:
+        """The walls in a bucket grid for ICP's queries (the compiled search answers as the tree does,
+        in a fraction of its time over ICP's short gates)."""
+        return PointIndex(self.xy, INDEX_CELLS * self.cell_m)
 
     @cached_property
     def field(self) -> LikelihoodField:
@@ -245,9 +252,9 @@ def _icp_fit(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """ICP of ``tile`` onto ``other`` from the shift ``start``, kept where MIN_FIT of it fits."""
     # every other point of the centre lines (0.1 m apart along a wall): half of ICP's queries, same links
-    shift = np.asarray(icp(tile[::2], other.tree, other.xy, _pose(start)), dtype=np.float64)
+    shift = np.asarray(icp(tile[::2], other.index, other.xy, _pose(start)), dtype=np.float64)
     moved = se2.transform_points(shift, tile)
-    dist, match = other.tree.query(moved, distance_upper_bound=FIT_CELLS * cell_m)
+    dist, match = other.index.query(moved, distance_upper_bound=FIT_CELLS * cell_m)
     ok = np.isfinite(dist)
     return (shift, moved[ok], match[ok]) if ok.mean() >= MIN_FIT else None
 

@@ -39,6 +39,7 @@ class EvidenceMap:
         self._box: WorldBox | None = None  # the allocated block (with margins)
         self._counts = np.zeros((len(self.robots), 2, 0, 0), dtype=np.uint16)  # [robot, free/occ, H, W]
         self._known = np.zeros((0, 0), dtype=bool)
+        self._occupied = np.zeros((0, 0), dtype=bool)  # judged occupied by some robot (the plain merge's)
         self._known_count = 0
         self._lo: tuple[int, int] | None = None  # world (i, j) of the lowest known cell corner
         self._hi: tuple[int, int] | None = None  # world (i, j) one past the highest known cell
@@ -60,6 +61,7 @@ class EvidenceMap:
         out._box = self._box
         out._counts = self._counts.copy()
         out._known = self._known.copy()
+        out._occupied = self._occupied.copy()
         out._known_count = self._known_count
         out._lo, out._hi = self._lo, self._hi
         out.windows = Counter(self.windows)
@@ -85,21 +87,26 @@ class EvidenceMap:
         free = (patch >= 0) & (patch <= FREE_MAX)
         occ = patch >= OCCUPIED_MIN
         known = free | occ
-        if not known.any():
+        rows = np.flatnonzero(known.any(axis=1))
+        if not len(rows):
             return
+        cols = np.flatnonzero(known.any(axis=0))
         self.windows[robot] += 1
         if self._counts.dtype == np.uint16 and self.windows[robot] >= np.iinfo(np.uint16).max:
             self._counts = self._counts.astype(np.uint32)  # a count can grow by at most one per window
-        rs, cs = box.slices_in(self._box)
+        # only the known cells' box is counted: most of a long-range lidar's window is unknown
+        lo = (box.i0 + int(rows[0]), box.j0 + int(cols[0]))
+        hi = (box.i0 + int(rows[-1]) + 1, box.j0 + int(cols[-1]) + 1)
+        inner = WorldBox(lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1], self.resolution_m)
+        rs, cs = inner.slices_in(self._box)
+        ks, ls = inner.slices_in(box)
+        free, occ, known = free[ks, ls], occ[ks, ls], known[ks, ls]
         self._counts[k, 0, rs, cs] += free
         self._counts[k, 1, rs, cs] += occ
         region = self._known[rs, cs]
         self._known_count += int(np.count_nonzero(known & ~region))
         region |= known
-        rows = np.flatnonzero(known.any(axis=1))
-        cols = np.flatnonzero(known.any(axis=0))
-        lo = (box.i0 + int(rows[0]), box.j0 + int(cols[0]))
-        hi = (box.i0 + int(rows[-1]) + 1, box.j0 + int(cols[-1]) + 1)
+        self._occupied[rs, cs] |= occ
         if self._lo is None or self._hi is None:
             self._lo, self._hi = lo, hi
         else:
@@ -121,11 +128,13 @@ class EvidenceMap:
         new = want if cur is None else cur.union(want)
         counts = np.zeros((len(self.robots), 2, new.height, new.width), dtype=self._counts.dtype)
         known = np.zeros((new.height, new.width), dtype=bool)
+        occupied = np.zeros((new.height, new.width), dtype=bool)
         if cur is not None:
             rs, cs = cur.slices_in(new)
             counts[:, :, rs, cs] = self._counts
             known[rs, cs] = self._known
-        self._box, self._counts, self._known = new, counts, known
+            occupied[rs, cs] = self._occupied
+        self._box, self._counts, self._known, self._occupied = new, counts, known, occupied
 
     # --- reading -------------------------------------------------------------------------------------
     def box(self) -> WorldBox | None:
@@ -147,8 +156,16 @@ class EvidenceMap:
     def to_grid(self) -> Grid:
         """The plain merged map over the known box: occupied if any robot ever judged the cell occupied,
         else free if any judged it free, else unknown (what a naive merge does: occupied wins)."""
-        box, c = self.counts()
-        return Grid(plain_cells(c), box.resolution, box.origin)
+        box = self.box()
+        if box is None or self._box is None:
+            box, c = self.counts()
+            return Grid(plain_cells(c), box.resolution, box.origin)
+        # plain_cells of the counts, from what merging kept of them (every robot's counts, copied and
+        # reduced per snapshot, were most of map_growth's time)
+        rs, cs = box.slices_in(self._box)
+        cells = np.where(self._known[rs, cs], np.int8(FREE), np.int8(UNKNOWN))
+        cells[self._occupied[rs, cs]] = OCCUPIED
+        return Grid(cells, box.resolution, box.origin)
 
     def judgments(self) -> tuple[WorldBox, np.ndarray]:
         """Each robot's own judgment of each cell, int8 [robot, H, W]: 1 occupied, 0 free, -1 none.

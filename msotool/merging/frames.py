@@ -33,6 +33,7 @@ import numpy as np
 import scipy.fft as sfft
 from scipy.spatial import cKDTree
 
+from ..acquisition.submap import PointIndex
 from ..config import MergingSettings
 from ..model import Frame, Grid, Pose2D
 from ..se2 import between, compose, wrap1
@@ -595,7 +596,7 @@ def feature_candidates(source: Grid, target: Grid) -> list[Pose2D]:
 
 def icp(
     src_pts: np.ndarray,
-    tree: cKDTree,
+    tree: cKDTree | PointIndex,
     tgt_pts: np.ndarray,
     pose: Pose2D,
     iterations: int = 25,

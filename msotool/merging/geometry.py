@@ -120,8 +120,9 @@ def warp_cells(grid: Grid, pose: Pose2D, box: WorldBox) -> np.ndarray:
     inv = np.linalg.inv(m) @ box.pixel_matrix()
     if _is_integer_shift(inv):
         return _shift_cells(grid.cells, inv, box)
-    # cv2 has no int8 warp: shift -1..100 to 0..101 in uint8 so the border value 0 means unknown
-    src = (grid.cells.astype(np.int16) + 1).astype(np.uint8)
+    # cv2 has no int8 warp: shift -1..100 to 0..101 in uint8 so the border value 0 means unknown (the
+    # bytes viewed as uint8, -1 is 255 and wraps to 0: one pass, not a round trip through int16)
+    src = np.ascontiguousarray(grid.cells).view(np.uint8) + np.uint8(1)
     out = cv2.warpAffine(
         src,
         inv[:2],
@@ -130,7 +131,7 @@ def warp_cells(grid: Grid, pose: Pose2D, box: WorldBox) -> np.ndarray:
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=0,
     )
-    return (out.astype(np.int16) - 1).astype(np.int8)
+    return (out - np.uint8(1)).view(np.int8)
 
 
 def _is_integer_shift(inv: np.ndarray) -> bool:
