@@ -99,8 +99,8 @@ class EvidenceMap:
         hi = (box.i0 + int(rows[-1]) + 1, box.j0 + int(cols[-1]) + 1)
         inner = WorldBox(lo[0], lo[1], hi[0] - lo[0], hi[1] - lo[1], self.resolution_m)
         rs, cs = inner.slices_in(self._box)
-        ks, ls = inner.slices_in(box)
-        free, occ, known = free[ks, ls], occ[ks, ls], known[ks, ls]
+        in_patch = inner.slices_in(box)
+        free, occ, known = free[in_patch], occ[in_patch], known[in_patch]
         self._counts[k, 0, rs, cs] += free
         self._counts[k, 1, rs, cs] += occ
         region = self._known[rs, cs]

@@ -122,7 +122,7 @@ def warp_cells(grid: Grid, pose: Pose2D, box: WorldBox) -> np.ndarray:
         return _shift_cells(grid.cells, inv, box)
     # cv2 has no int8 warp: shift -1..100 to 0..101 in uint8 so the border value 0 means unknown (the
     # bytes viewed as uint8, -1 is 255 and wraps to 0: one pass, not a round trip through int16)
-    src = np.ascontiguousarray(grid.cells).view(np.uint8) + np.uint8(1)
+    src = np.ascontiguousarray(grid.cells, dtype=np.int8).view(np.uint8) + np.uint8(1)
     out = cv2.warpAffine(
         src,
         inv[:2],
