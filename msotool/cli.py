@@ -120,18 +120,24 @@ def inspect(ctx: click.Context, paths: tuple[str, ...], as_json: bool) -> None:
 @click.option("--reference", "reference", required=True, type=click.Path(), help="Reference map YAML.")
 @click.option("--align", is_flag=True, help="Estimate the built map's pose in the reference first.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+@click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE", help="Override one setting.")
 @click.pass_context
 @handle_errors
-def evaluate(ctx: click.Context, map_yaml: str, reference: str, align: bool, as_json: bool) -> None:
+def evaluate(
+    ctx: click.Context, map_yaml: str, reference: str, align: bool, as_json: bool, overrides: tuple[str, ...]
+) -> None:
     """Score any nav2 map (MAP.yaml) against a reference map: StS, SSIM, coverage, wall precision/recall."""
+    from . import config
     from .io.mapfile import load_map
     from .metrics import evaluate_maps
 
+    max_cells = config.for_run([], overrides=list(overrides)).limits.max_cells  # e.g. limits.max_cells=N
     _require_files(map_yaml, reference)
     built_warnings: list[str] = []
     ref_warnings: list[str] = []
     with _stage_status(ctx, "reading maps") as status:
-        built, ref = load_map(map_yaml, warnings=built_warnings), load_map(reference, warnings=ref_warnings)
+        built = load_map(map_yaml, max_cells, warnings=built_warnings)
+        ref = load_map(reference, max_cells, warnings=ref_warnings)
         status("aligning and scoring" if align else "scoring")
         result = evaluate_maps(built, ref, align=align)
     warnings = [f"{map_yaml}: {w}" for w in built_warnings] + [f"{reference}: {w}" for w in ref_warnings]

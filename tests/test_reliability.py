@@ -543,6 +543,25 @@ def test_a_reference_map_is_checked_against_limits_max_cells(tmp_path: Path) -> 
         mapfile.load_map(tmp_path / "m.yaml", max_cells=39_999)
 
 
+def test_merge_and_evaluate_read_maps_up_to_the_limit_set_and_say_how_to_raise_it(tmp_path: Path) -> None:
+    """A real campus's robot map (6162 x 6169 cells, the Radish freiburg-campus split) is over the default
+    limit: ``merge`` and ``evaluate`` must honour ``--set limits.max_cells`` as ``run`` does, and the error
+    must say what to set."""
+    from corpus import big_png
+
+    big_png(tmp_path / "m.png", side=200)
+    (tmp_path / "m.yaml").write_text("image: m.png\nresolution: 0.05\norigin: [0, 0, 0]\n")
+    m = str(tmp_path / "m.yaml")
+    merge = ["merge", f"a={m}", f"b={m}", "-o", str(tmp_path / "out")]
+    for args in (merge, ["evaluate", m, "--reference", m]):
+        refused = run_bounded(*args, "--set", "limits.max_cells=39999")
+        assert refused.code == 3, refused.stderr
+        assert refused.stderr.startswith("error: ")
+        assert "--set limits.max_cells=40000 reads it" in refused.stderr
+        allowed = run_bounded(*args, "--set", "limits.max_cells=40000")
+        assert allowed.code == 0, allowed.stderr
+
+
 def test_a_recordings_hash_covers_its_own_files_only(tmp_path: Path) -> None:
     bag = write(tmp_path / "sess" / "r0", "rosbag2", tiny_robot("r0"))
     (tmp_path / "sess" / "msotool.yaml").write_text("seed: 1\n")

@@ -59,7 +59,11 @@ def _num(v: float) -> str:
 
 def _check_cells(w: int, h: int, max_cells: int, path: Path) -> None:
     if w * h > max_cells:
-        raise InputError(f"map image of {w} x {h} pixels is over limits.max_cells ({max_cells})", str(path))
+        raise InputError(
+            f"map image of {w} x {h} pixels is over limits.max_cells ({max_cells}); "
+            f"--set limits.max_cells={w * h} reads it",
+            str(path),
+        )
 
 
 def _header_size(data: bytes, path: Path) -> tuple[int, int] | None:

@@ -88,7 +88,7 @@ def merge_files(
 
     paths = named_maps(maps)
     out = check_out(out, [*paths.values(), *([poses_file] if poses_file else [])], force=force)
-    grids = {n: load_map(p) for n, p in paths.items()}
+    grids = {n: load_map(p, settings.limits.max_cells) for n, p in paths.items()}
     known: dict[str, Pose2D] = {}
     world = "map"
     if poses_file:
