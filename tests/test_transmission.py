@@ -19,6 +19,7 @@ from msotool.transmission import (
     merge_intervals,
     numbering,
     replay,
+    silence_s,
     stream_gaps,
 )
 
@@ -83,6 +84,19 @@ def test_links_stream_gaps_become_outages() -> None:
     times = {"a": np.array([0.0, 1.0, 2.0, 8.0, 9.0, 10.0])}
     links = build_links(None, {"a": (0.0, 10.0)}, S, message_times_s=times)
     assert links.down_s["a"].tolist() == [[2.0, 8.0]]
+
+
+def test_a_robot_recording_slowly_is_silent_only_after_missing_its_own_messages() -> None:
+    """The timeout holds three DSCT periods (3 s at 1 s); a robot recording every 5 s is silent after
+    three of its own intervals, 15 s, not after 3 s; a fast recording keeps the timeout."""
+    slow = np.concatenate([np.arange(0.0, 50.0, 5.0), np.arange(70.0, 100.0, 5.0)])  # a 25 s pause
+    links = build_links(None, {"a": (0.0, 95.0)}, S, message_times_s={"a": slow})
+    assert silence_s(slow, S) == pytest.approx(15.0)
+    assert links.down_s["a"].tolist() == [[45.0, 70.0]]
+    fast = np.concatenate([np.arange(0.0, 10.0, 0.05), np.arange(14.0, 20.0, 0.05)])
+    assert silence_s(fast, S) == S.heartbeat_timeout_s
+    down = build_links(None, {"a": (0.0, 20.0)}, S, message_times_s={"a": fast}).down_s["a"]
+    assert down.shape == (1, 2) and down[0, 1] == pytest.approx(14.0)
 
 
 def test_links_reject_outage_ending_before_it_starts() -> None:

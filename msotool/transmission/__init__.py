@@ -4,7 +4,7 @@ Public API: :func:`replay` (→ :class:`Replay`), :func:`build_links` (→ :clas
 """
 
 from .dsct import Replay, RobotEntry, check_settings, numbering, replay, robot_address
-from .links import Links, SenderQueues, build_links, merge_intervals, stream_gaps
+from .links import Links, SenderQueues, build_links, merge_intervals, silence_s, stream_gaps
 
 __all__ = [
     "Links",
@@ -17,5 +17,6 @@ __all__ = [
     "numbering",
     "replay",
     "robot_address",
+    "silence_s",
     "stream_gaps",
 ]

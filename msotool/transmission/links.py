@@ -2,7 +2,8 @@
 
 A robot is *alive* from its join to its failure and *up* while alive and its link is not down. Down periods
 come from ``dropouts.yaml`` (``NetworkEvents.outages``) and from gaps in a robot's recorded stream longer
-than the heartbeat timeout. All intervals are half-open ``[start, end)`` in seconds from the session start.
+than the heartbeat timeout (or than as many of its own message intervals, for a robot that records
+slowly). All intervals are half-open ``[start, end)`` in seconds from the session start.
 """
 
 from __future__ import annotations
@@ -46,6 +47,19 @@ def stream_gaps(times_s: np.ndarray, timeout_s: float) -> np.ndarray:
         return _EMPTY.copy()
     gap = np.diff(t) > timeout_s
     return np.column_stack([t[:-1][gap], t[1:][gap]])
+
+
+def silence_s(times_s: np.ndarray, settings: TransmissionSettings) -> float:
+    """How long a robot's recording must hold no message for the gap to count as a link outage: the
+    heartbeat timeout, or as many of the recording's own message intervals (its median) as the timeout
+    holds DSCT periods, whichever is longer. A robot that records every 5 s (a log kept by distance, as
+    the Radish seattle log is) is not silent after 3 s: it has missed no message of its own. With the
+    timeout alone, its three robots were down 95 % of the time and 1 of 24 windows reached a master."""
+    t = np.unique(np.asarray(times_s, dtype=np.float64).ravel())
+    if t.size < 2:
+        return float(settings.heartbeat_timeout_s)
+    beats = settings.heartbeat_timeout_s / settings.period_s
+    return float(max(settings.heartbeat_timeout_s, beats * float(np.median(np.diff(t)))))
 
 
 @dataclass(frozen=True)
@@ -134,7 +148,8 @@ def build_links(
     ``network`` (dropouts.yaml) gives outages, failures and joins; a robot's join defaults to its first
     message and a recording that ends before the session does is a failure at its last message unless
     ``network`` gives that robot's failure. ``message_times_s`` (optional, per robot) adds the gaps longer
-    than ``settings.heartbeat_timeout_s`` as outages. Events about robots not in ``spans_s`` are ignored.
+    than :func:`silence_s` (the heartbeat timeout, longer for a robot that records slowly) as outages.
+    Events about robots not in ``spans_s`` are ignored.
     """
     net = network or NetworkEvents()
     session_end = float(end_s) if end_s is not None else max((s[1] for s in spans_s.values()), default=0.0)
@@ -161,7 +176,8 @@ def build_links(
             rows.append((o.start_s, o.end_s))
         iv = np.asarray(rows, dtype=np.float64).reshape(-1, 2)
         if message_times_s is not None and robot in message_times_s:
-            iv = np.vstack([iv, stream_gaps(message_times_s[robot], settings.heartbeat_timeout_s)])
+            times = message_times_s[robot]
+            iv = np.vstack([iv, stream_gaps(times, silence_s(times, settings))])
         down[robot] = merge_intervals(iv)
     return Links(
         join_s=join,
