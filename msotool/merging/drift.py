@@ -87,8 +87,9 @@ class _Walls:
 
     @cached_property
     def index(self) -> PointIndex:
-        """The walls in a bucket grid for ICP's queries (the compiled search answers as the tree does,
-        in a fraction of its time over ICP's short gates)."""
+        """The walls in a bucket grid for the queries within ICP's gate (the overlap test, ICP, the fit):
+        the compiled search answers as the tree does, in a fraction of its time over short bounds; the
+        tree stays for the search's reach (metres) and the normals' k nearest."""
         return PointIndex(self.xy, INDEX_CELLS * self.cell_m)
 
     @cached_property
@@ -232,7 +233,7 @@ def _fit(
     their matches), or None. ICP from where the maps put them; where that finds no fit and the robots
     may have drifted further apart, from the best pose of a correlative search over ``window`` (ICP's
     gate is 0.3 m: on the Radish acapulco split the robots' maps lie 0.3-1.6 m apart)."""
-    near, _ = other.tree.query(tile, distance_upper_bound=GATE_M)
+    near, _ = other.index.query(tile, distance_upper_bound=GATE_M)
     if np.isfinite(near).mean() >= MIN_OVERLAP:
         fit = _icp_fit(tile, other, np.asarray(se2.IDENTITY, dtype=np.float64), cell_m)
         if fit is not None:
