@@ -238,6 +238,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     rows = []
     samples: list[tuple[tuple[float, ...], bool, float]] = []  # features, good, reported confidence
+    where: list[dict[str, object]] = []  # each sample's session, robot and error, for the dump
     outcomes: list[tuple[float, bool, bool]] = []  # reported confidence, good, wrong
     for s in sessions:
         grids, truth = session_grids(s, args.cache)
@@ -267,6 +268,7 @@ def main() -> None:
                 good = e_m <= GOOD_M and e_deg <= GOOD_DEG
                 if n in found:
                     samples.append((found[n], good, f.confidence))
+                    where.append({"session": s.name, "robot": n, "error": [round(e_m, 4), round(e_deg, 3)]})
                 wrong = e_m > WRONG_M or e_deg > WRONG_DEG
                 outcomes.append((f.confidence, good, wrong))
                 c["good"] += good
@@ -286,7 +288,10 @@ def main() -> None:
         share = c["good"] / max(c["robots"], 1)
         print(f"| {m} | {c['robots']} | {c['good']} ({share:.0%}) | {c['wrong']} | {c['unplaced']} |")
     # kept to refit or re-bin without placing again: features, good, reported confidence
-    dump = [{"features": list(f), "good": g, "confidence": c} for f, g, c in samples]
+    dump = [
+        {**w, "features": list(f), "good": g, "confidence": c}
+        for w, (f, g, c) in zip(where, samples, strict=True)
+    ]
     (args.cache / "confidence-samples.json").write_text(json.dumps(dump, indent=0) + "\n")
     if args.fit_confidence:
         print_fit(samples)

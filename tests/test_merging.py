@@ -19,12 +19,13 @@ from msotool.merging import (
     resolve_frames,
     uipm,
 )
+from msotool.merging import frames as frames_module
 from msotool.merging.evidence import plain_cells
 from msotool.merging.frames import occupied_points, rotation_candidates, verify
 from msotool.merging.geometry import apart, box_of
 from msotool.merging.tolerant import coarse_fits
 from msotool.model import FREE, OCCUPIED, UNKNOWN, Frame, Grid, Window
-from msotool.se2 import compose, invert
+from msotool.se2 import between, compose, invert
 
 RES = 0.05
 ALL_OFF = LayerSettings(connectivity=False, path_clearing=False, voting=False, smoothing=False)
@@ -348,6 +349,36 @@ def test_frame_estimation_recovers_rotation_and_translation(yaw_deg: float) -> N
     assert err_m < 0.1 and err_deg < 2.0
     assert fr["b"].confidence > 0.5  # the calibrated probability of lying within 0.1 m / 2°
     assert fr["b"].pose[:2] == pytest.approx(truth["b"][:2], abs=0.1)
+
+
+def test_maps_beyond_the_correlation_budget_are_searched_on_coarser_cells_and_placed_as_finely(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # a real building's maps are thousands of cells across; here the budget shrinks to the office's size
+    plan = office_plan()
+    truth = {"a": (1.0, 1.0, 0.0), "b": (8.5, 6.3, math.radians(37.0))}
+    grids = {
+        "a": robot_map(plan, truth["a"], 0.4, 0.4, 9.5, 11.6),
+        "b": robot_map(plan, truth["b"], 5.0, 4.0, 15.6, 11.6),
+    }
+    fine = resolve_frames(grids, {"a": truth["a"]}, MergingSettings(frames="auto"))
+    yaw = truth["b"][2]
+    spectra = frames_module.TargetSpectra(grids["a"], grids["b"])
+    assert spectra.factor == 1
+    on_cells = frames_module.Correlation(grids["b"], spectra, yaw).peaks(1)[0]
+    monkeypatch.setattr(frames_module, "CORRELATION_CELLS", 150 * 150)
+    spectra = frames_module.TargetSpectra(grids["a"], grids["b"])
+    assert spectra.factor >= 3 and spectra.resolution == pytest.approx(spectra.factor * RES)
+    # the coarse peak, moved within its coarse cell, is the peak of the correlation on the maps' cells
+    peak = frames_module.Correlation(grids["b"], spectra, yaw).peaks(1)[0]
+    assert peak[1] == pytest.approx(on_cells[1], abs=1e-9)
+    assert peak[0] == pytest.approx(on_cells[0], rel=1e-4)
+    coarse = resolve_frames(grids, {"a": truth["a"]}, MergingSettings(frames="auto"))
+    assert coarse["b"].source == "estimated"
+    err_m, err_deg = frame_errors(coarse, truth, "a")["b"]
+    assert err_m < 0.05 and err_deg < 0.5  # refined on the maps' own cells, not the correlation's
+    d = between(fine["b"].pose, coarse["b"].pose)
+    assert math.hypot(d[0], d[1]) < 0.03, (fine["b"], coarse["b"])
 
 
 def walls_one_cell_off(g: Grid, seed: int) -> Grid:

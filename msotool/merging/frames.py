@@ -49,6 +49,7 @@ from .geometry import (
     matrix_pose,
     place_grid,
     pose_matrix,
+    thick_walls,
     warp_cells,
 )
 from .tolerant import UNIQUE_SHARE, coarse_fits
@@ -57,6 +58,7 @@ _HOUGH_BINS = 360  # 0.5° steps over [0, 180°)
 _RIVAL_SUPPRESS_CELLS = 10  # rival placements' correlation peaks lie at least this far apart
 _RIVALS_PER_HEADING = 8  # the look-alike test's translations per heading
 _RIVAL_ACCEPTANCE_GAP = 0.02  # a rival must be nearly as consistent (agr / (agr + dis)) as the best
+CORRELATION_CELLS = 2048 * 2048  # the translation search's FFTs on at most this many cells (TargetSpectra)
 
 
 @dataclass(frozen=True)
@@ -496,23 +498,46 @@ def _states(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 class TargetSpectra:
-    """The target's FFTs for the translation search, computed once per target and source size."""
+    """The target's FFTs for the translation search, computed once per target and source size.
+
+    The correlation runs on the maps' own cells up to ``CORRELATION_CELLS``; larger maps (a real campus:
+    two maps 3000 cells across correlate over 6400², 0.7 s per FFT, dozens of them per robot) on whole
+    multiples of them, walls thickened so that none falls between the coarse cells. Its peaks are then
+    only guesses a coarse cell apart: each is moved to the best fine offset within a coarse cell or so
+    (:class:`FineTarget`), where the correlation on the maps' own cells would have put it.
+    """
 
     def __init__(self, target: Grid, source: Grid) -> None:
+        # any rotation of the source fits in a square of its diagonal
+        diag = math.hypot(*source.cells.shape) * source.resolution / target.resolution
+        cells = (target.cells.shape[0] + diag) * (target.cells.shape[1] + diag)
+        self.factor = max(1, math.ceil(math.sqrt(cells / CORRELATION_CELLS)))
+        self.resolution = target.resolution * self.factor
+        self.fine: FineTarget | None = None
+        if self.factor > 1:
+            self.fine = FineTarget(target)
+            target = self.coarse(target)
         t_occ, t_free = (a.astype(np.float32) for a in _states(target.cells))
         t_soft = cv2.GaussianBlur(t_occ, (0, 0), 1.0)  # a one-cell miss still counts for most of a hit
-        # any rotation of the source fits in a square of its diagonal
-        diag = math.ceil(math.hypot(*source.cells.shape) * source.resolution / target.resolution) + 2
+        size = math.ceil(math.hypot(*source.cells.shape) * source.resolution / self.resolution) + 2
         self.shape = (
-            sfft.next_fast_len(t_occ.shape[0] + diag, real=True),
-            sfft.next_fast_len(t_occ.shape[1] + diag, real=True),
+            sfft.next_fast_len(t_occ.shape[0] + size, real=True),
+            sfft.next_fast_len(t_occ.shape[1] + size, real=True),
         )
         self.target_shape = t_occ.shape
         self.box = grid_box(target)
-        self.resolution = target.resolution
         # score = Σ (soft walls − ½ free)·source walls − ½ Σ walls·source free
         self.f_walls = sfft.rfft2(t_soft - 0.5 * t_free, self.shape)
         self.f_occ = sfft.rfft2(t_occ, self.shape)
+
+    def coarse(self, grid: Grid, pose: Pose2D = (0.0, 0.0, 0.0)) -> Grid:
+        """``grid`` placed at ``pose`` on the correlation's cells."""
+        thick = grid if self.factor == 1 else thick_walls(grid, self.resolution)
+        return place_grid(thick, pose, self.resolution)
+
+    def cells(self, fine_cells: int) -> int:
+        """A distance of ``fine_cells`` of the maps' cells in the correlation's (at least one)."""
+        return max(1, round(fine_cells / self.factor))
 
 
 def translation_candidates(
@@ -527,7 +552,7 @@ class Correlation:
     for the hypotheses and the look-alike test's rivals (the same array: two FFTs of the map each)."""
 
     def __init__(self, source: Grid, spectra: TargetSpectra, yaw: float) -> None:
-        rot = place_grid(source, (0.0, 0.0, yaw), spectra.resolution)
+        rot = spectra.coarse(source, (0.0, 0.0, yaw))
         self.yaw, self.spectra, self.box = yaw, spectra, grid_box(rot)
         s_occ, s_free = (a.astype(np.float32) for a in _states(rot.cells))
         shape = spectra.shape
@@ -535,6 +560,9 @@ class Correlation:
             sfft.rfft2(s_free, shape)
         )
         self.work = sfft.irfft2(spec, shape)
+        fine = spectra.fine
+        turned = None if fine is None else place_grid(source, (0.0, 0.0, yaw), fine.box.resolution)
+        self.fine = None if turned is None else FineSource(turned)
 
     def peaks(self, k: int, suppress_cells: int = 5) -> list[tuple[float, Pose2D]]:
         """The ``k`` best translations, each ``suppress_cells`` from the others (the array is left as is)."""
@@ -548,15 +576,74 @@ class Correlation:
             if val <= 0:
                 break
             # suppress this peak's neighbourhood so the next one is a different alignment
-            r = suppress_cells
+            r = spectra.cells(suppress_cells)
             rr = np.arange(oi - r, oi + r + 1) % shape[0]
             cc = np.arange(oj - r, oj + r + 1) % shape[1]
             work[np.ix_(rr, cc)] = -np.inf
             di = int(oi) if oi < th else int(oi) - shape[0]  # negative offsets wrap around
             dj = int(oj) if oj < tw else int(oj) - shape[1]
             res = spectra.resolution
-            out.append((val, ((tb.j0 - sb.j0 + dj) * res, (tb.i0 - sb.i0 + di) * res, self.yaw)))
+            pose = ((tb.j0 - sb.j0 + dj) * res, (tb.i0 - sb.i0 + di) * res, self.yaw)
+            if spectra.fine is not None and self.fine is not None:
+                val, pose = spectra.fine.refine(self.fine, pose, spectra.factor)
+            out.append((val, pose))
         return out
+
+
+class FineSource:
+    """The source turned by a heading on the target's own cells, for :meth:`FineTarget.refine`."""
+
+    def __init__(self, rot: Grid) -> None:
+        occ, self.free = _states(rot.cells)
+        self.walls = np.nonzero(occ)
+        self.box = grid_box(rot)
+
+
+class FineTarget:
+    """The target on its own cells, to move a coarse correlation peak to the best offset near it: the
+    correlation of :class:`TargetSpectra` (walls on soft walls minus half of walls on free and of free on
+    walls), summed directly over the walls for each offset of a small window instead of by FFT."""
+
+    def __init__(self, target: Grid) -> None:
+        occ, free = _states(target.cells)
+        soft = cv2.GaussianBlur(occ.astype(np.float32), (0, 0), 1.0)
+        self.field = soft - 0.5 * free.astype(np.float32)
+        self.walls = np.nonzero(occ)
+        self.box = grid_box(target)
+
+    def refine(self, source: FineSource, pose: Pose2D, reach: int) -> tuple[float, Pose2D]:
+        """The best offset within ``reach`` cells of ``pose`` for ``source`` (placed at ``pose``'s
+        translation), and its correlation."""
+        res, tb, sb = self.box.resolution, self.box, source.box
+        si, sj = source.walls
+        # source cell (i, j) lands on target cell (i + di, j + dj)
+        di0 = round(pose[1] / res) + sb.i0 - tb.i0
+        dj0 = round(pose[0] / res) + sb.j0 - tb.j0
+        # the target's field over every cell the source can land on, zero beyond the target
+        h, w = sb.height + 2 * reach, sb.width + 2 * reach
+        field = np.zeros((h, w), np.float32)
+        i0, j0 = di0 - reach, dj0 - reach
+        rows = slice(max(i0, 0), min(i0 + h, self.field.shape[0]))
+        cols = slice(max(j0, 0), min(j0 + w, self.field.shape[1]))
+        if rows.start < rows.stop and cols.start < cols.stop:
+            field[rows.start - i0 : rows.stop - i0, cols.start - j0 : cols.stop - j0] = self.field[rows, cols]
+        # and the target's walls there, in the same window
+        ti, tj = self.walls[0] - i0, self.walls[1] - j0
+        near = (ti >= 0) & (ti < h) & (tj >= 0) & (tj < w)
+        ti, tj = ti[near], tj[near]
+        free = np.zeros((h + 2 * reach, w + 2 * reach), bool)  # the source's free cells, padded by reach
+        free[2 * reach : 2 * reach + sb.height, 2 * reach : 2 * reach + sb.width] = source.free
+        best = (-math.inf, 0, 0)
+        for a in range(2 * reach + 1):
+            for b in range(2 * reach + 1):
+                # offset (di0 - reach + a, dj0 - reach + b): source cell (i, j) on window cell (i + a, j + b)
+                val = float(field[si + a, sj + b].sum())
+                val -= 0.5 * float(np.count_nonzero(free[ti + 2 * reach - a, tj + 2 * reach - b]))
+                if val > best[0]:
+                    best = (val, a, b)
+        val, a, b = best
+        di, dj = di0 - reach + a, dj0 - reach + b
+        return val, ((tb.j0 - sb.j0 + dj) * res, (tb.i0 - sb.i0 + di) * res, pose[2])
 
 
 def _feature_image(grid: Grid) -> np.ndarray:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ..model import UNKNOWN, Grid, Pose2D
+from ..model import OCCUPIED_MIN_PCT, UNKNOWN, Grid, Pose2D
 from ..se2 import wrap1
 
 _EPS = 1e-6  # cells: tolerance when snapping bounds to the grid (float noise must not add a column)
@@ -166,6 +166,14 @@ def place_grid(
     if box is None:
         box = box_of(grid, pose, res)
     return Grid(warp_cells(grid, pose, box), box.resolution, box.origin)
+
+
+def thick_walls(grid: Grid, cell_m: float) -> Grid:
+    """``grid`` with its walls thickened to ``cell_m``, so that resampling it to cells that large (nearest)
+    keeps every wall: a one-cell wall would fall between the coarse cells' centres."""
+    k = max(1, round(cell_m / grid.resolution))
+    walls = cv2.dilate((grid.cells >= OCCUPIED_MIN_PCT).astype(np.uint8), np.ones((k, k), np.uint8))
+    return Grid(np.where(walls > 0, np.int8(100), grid.cells), grid.resolution, grid.origin)
 
 
 def grid_box(grid: Grid) -> WorldBox:

@@ -26,7 +26,7 @@ import scipy.fft as sfft
 from ..model import Grid, Pose2D
 from ..se2 import wrap1
 from .evidence import FREE_MAX, OCCUPIED_MIN
-from .geometry import RIVAL_DEG, RIVAL_M, grid_box, place_grid
+from .geometry import RIVAL_DEG, RIVAL_M, grid_box, place_grid, thick_walls
 
 COARSE_M = 0.2  # the coarse cells: the CSAIL split's walls disagree by 0.2-0.3 m at 0.05 m
 DEEP_FREE_M = 0.4  # walls on free count against a fit only this far from any wall or unknown cell
@@ -59,16 +59,9 @@ class CoarseFit:
         return self.rival / self.at if self.at > 0 else 1.0
 
 
-def _thick(grid: Grid) -> Grid:
-    """``grid`` with its walls thickened to one coarse cell, so that resampling to coarse cells keeps them."""
-    k = max(1, round(COARSE_M / grid.resolution))
-    walls = cv2.dilate((grid.cells >= OCCUPIED_MIN).astype(np.uint8), np.ones((k, k), np.uint8))
-    return Grid(np.where(walls > 0, np.int8(100), grid.cells), grid.resolution, grid.origin)
-
-
 def _field(target: Grid) -> tuple[np.ndarray, Grid]:
     """The target at coarse cells as a fit field (blurred walls minus deep free), and its coarse grid."""
-    coarse = place_grid(_thick(target), (0.0, 0.0, 0.0), COARSE_M)
+    coarse = place_grid(thick_walls(target, COARSE_M), (0.0, 0.0, 0.0), COARSE_M)
     walls = (coarse.cells >= OCCUPIED_MIN).astype(np.float32)
     free = ((coarse.cells >= 0) & (coarse.cells <= FREE_MAX)).astype(np.uint8)
     blur = cv2.GaussianBlur(walls, (0, 0), 1.0)
@@ -98,7 +91,7 @@ def coarse_fits(
     rows = np.where(rows < field.shape[0], rows, rows - shape[0])
     cols = np.arange(shape[1])
     cols = np.where(cols < field.shape[1], cols, cols - shape[1])
-    thick = _thick(source)
+    thick = thick_walls(source, COARSE_M)
     at = [0.0] * len(poses)
     rival = [0.0] * len(poses)
     best, best_val = (0.0, 0.0, 0.0), -math.inf
