@@ -522,6 +522,11 @@ def estimate_frames(
         if not f.placed:
             reason = f" ({f.reason})" if f.reason else ""
             warnings[f"{n}: could not be placed in the world{reason}; left out of the global map"] += 1
+        elif f.source == "estimated" and f.confidence < 0.5:  # more likely off than within 0.1 m / 2°
+            warnings[
+                f"{n}: placed from the maps with confidence {f.confidence:.2f} (the probability that it lies "
+                "within 0.1 m / 2° of its true place): its map and the others' disagree, or it is off"
+            ] += 1
     return FrameEstimate(frames, {n: f.pose for n, f in frames.items() if f.placed}, baseline)
 
 

@@ -59,6 +59,12 @@ def test_csail_robots_are_placed_from_their_maps_as_well_as_their_maps_allow(
         d = between(between(truth[anchor], truth[n]), between(placed[anchor], placed[n]))
         assert math.hypot(d[0], d[1]) < 0.5 and abs(math.degrees(d[2])) < 3.0, (n, d)
     assert est["metrics"]["sts"] >= 0.9 * known["metrics"]["sts"], (est["metrics"], known["metrics"])
+    # placed, and said to be imprecise: real maps disagree by more than 0.1 m, and the confidence says so
+    for n, f in est["merging"]["frames"].items():
+        if f["source"] == "estimated" and f["confidence"] < 0.5:
+            said = f"{n}: placed from the maps with confidence {f['confidence']:.2f}"
+            assert any(w.startswith(said) for w in est["warnings"]), (said, est["warnings"])
+    assert any("placed from the maps with confidence" in w for w in est["warnings"])
 
 
 def test_csail_robots_drift_is_corrected_where_their_maps_meet(
