@@ -522,7 +522,8 @@ def estimate_frames(
         if not f.placed:
             reason = f" ({f.reason})" if f.reason else ""
             warnings[f"{n}: could not be placed in the world{reason}; left out of the global map"] += 1
-        elif f.source == "estimated" and f.confidence < 0.5:  # more likely off than within 0.1 m / 2°
+        elif baseline is None and f.source == "estimated" and f.confidence < 0.5:
+            # MSO's confidence is a probability (UIPM's is m-explore's inlier ratio): more likely off
             warnings[
                 f"{n}: placed from the maps with confidence {f.confidence:.2f} (the probability that it lies "
                 "within 0.1 m / 2° of its true place): its map and the others' disagree, or it is off"

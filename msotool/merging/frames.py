@@ -500,9 +500,10 @@ def _states(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 class TargetSpectra:
     """The target's FFTs for the translation search, computed once per target and source size.
 
-    The correlation runs on the maps' own cells up to ``CORRELATION_CELLS``; larger maps (a real campus:
-    two maps 3000 cells across correlate over 6400², 0.7 s per FFT, dozens of them per robot) on whole
-    multiples of them, walls thickened so that none falls between the coarse cells. Its peaks are then
+    The correlation runs on the maps' own cells up to ``CORRELATION_CELLS``; larger maps (a real
+    building's: the Radish acapulco split's, 3000 cells across, correlate over 6500², 0.7 s per FFT and
+    dozens of them per robot) on whole multiples of them, walls thickened so that none falls between the
+    coarse cells. Its peaks are then
     only guesses a coarse cell apart: each is moved to the best fine offset within a coarse cell or so
     (:class:`FineTarget`), where the correlation on the maps' own cells would have put it.
     """
