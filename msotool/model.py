@@ -371,7 +371,8 @@ class Frame:
 
     pose: Pose2D
     source: str  # "known" | "estimated" | "refined" | "unplaced"
-    confidence: float  # 1.0 for known poses; the acceptance index for estimated ones
+    # 1.0 for known poses; estimated by MSO: P(within 0.1 m / 2°); refined: ω; UIPM: m-explore's confidence
+    confidence: float
     reason: str = field(default="", compare=False)  # why an unplaced robot could not be placed, if known
 
     @classmethod

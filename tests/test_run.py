@@ -343,10 +343,12 @@ def test_a_placement_below_min_confidence_is_reported_unplaced_with_the_reason(
     assert strict.returncode == 0, strict.stderr
     frames = json.loads((tmp_path / "strict" / "merge.json").read_text())["frames"]
     assert frames[anchor]["source"] == "estimated" and "reason" not in frames[anchor]
+    assert frames[anchor]["confidence"] == 1.0  # the anchor defines the world
     notes = (tmp_path / "strict" / "frames.yaml").read_text()
     for n in placed:
         assert frames[n]["source"] == "unplaced"
         assert re.fullmatch(rf"confidence 0\.\d\d < {bar}", frames[n]["reason"]), frames[n]
+        assert frames[n]["reason"] == f"confidence {frames[n]['confidence']:.2f} < {bar}"
         assert f'# "{n}": could not be placed: {frames[n]["reason"]}\n' in notes
         assert n not in yaml.safe_load(notes)["robots"]
     bad = msotool("merge", *maps, "-o", str(tmp_path / "bad"), "--set", "merging.min_confidence=1.5")

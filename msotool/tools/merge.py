@@ -110,7 +110,12 @@ def merge_files(
             "world_frame": merged.world_frame,
             "maps": {n: paths[n] for n in sorted(paths)},
             "frames": {
-                n: {"source": f.source, "pose": list(f.pose), **({"reason": f.reason} if f.reason else {})}
+                n: {
+                    "source": f.source,
+                    "pose": list(f.pose),
+                    "confidence": f.confidence,
+                    **({"reason": f.reason} if f.reason else {}),
+                }
                 for n, f in sorted(merged.frames.items())
             },
             "layers": {c.name: c.cells_changed for c in merged.layers},
