@@ -381,6 +381,24 @@ def test_maps_beyond_the_correlation_budget_are_searched_on_coarser_cells_and_pl
     assert math.hypot(d[0], d[1]) < 0.03, (fine["b"], coarse["b"])
 
 
+def test_sift_looks_at_maps_beyond_the_budget_smaller_and_maps_its_guess_back_onto_their_cells(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    rng = np.random.default_rng(3)
+    cells = np.zeros((400, 400), np.int8)  # rubble: SIFT needs texture the hand-built offices lack
+    for _ in range(60):
+        i, j = rng.integers(10, 380, 2)
+        h, w = rng.integers(3, 25, 2)
+        cells[i : i + h, j : j + w] = OCCUPIED
+    world = Grid(cells, RES, (0.0, 0.0, 0.0))
+    truth = (3.1, -2.4, math.radians(23.0))
+    source = place_grid(world, invert(truth), RES)
+    monkeypatch.setattr(frames_module, "CORRELATION_CELLS", 150 * 150)  # 4 × smaller
+    (guess,) = frames_module.feature_candidates(source, world)
+    d = between(truth, guess)
+    assert math.hypot(d[0], d[1]) < 0.1 and abs(math.degrees(d[2])) < 0.5, d
+
+
 def walls_one_cell_off(g: Grid, seed: int) -> Grid:
     """``g`` with every wall cell moved one cell in a random direction (a map drawn with 0.05 m noise)."""
     rng = np.random.default_rng(seed)

@@ -647,22 +647,38 @@ class FineTarget:
         return val, ((tb.j0 - sb.j0 + dj) * res, (tb.i0 - sb.i0 + di) * res, pose[2])
 
 
-def _feature_image(grid: Grid) -> np.ndarray:
+def _feature_image(grid: Grid, factor: int) -> np.ndarray:
+    """The map as an image for SIFT (walls black, free white, unknown grey), ``factor`` times smaller."""
     img = np.full(grid.cells.shape, 128, np.uint8)
     occ, free = _states(grid.cells)
     img[free] = 255
     img[occ] = 0
-    return img
+    if factor == 1:
+        return img
+    # whole blocks of factor² pixels, so the small image's pixel centres are _pixel_scale's
+    rows, cols = (max(factor, n - n % factor) for n in grid.cells.shape)
+    return cv2.resize(img[:rows, :cols], None, fx=1 / factor, fy=1 / factor, interpolation=cv2.INTER_AREA)
+
+
+def _pixel_scale(factor: int) -> np.ndarray:
+    """3x3 matrix from a map's pixels to those of its image ``factor`` times smaller (centres at integers)."""
+    f = float(factor)
+    return np.array([[1 / f, 0.0, 0.5 / f - 0.5], [0.0, 1 / f, 0.5 / f - 0.5], [0.0, 0.0, 1.0]])
 
 
 def feature_candidates(source: Grid, target: Grid) -> list[Pose2D]:
-    """SIFT + ratio test + RANSAC similarity guesses (the scale is dropped; ICP refines)."""
+    """SIFT + ratio test + RANSAC similarity guesses (the scale is dropped; ICP refines).
+
+    SIFT's time grows with the images: maps beyond ``CORRELATION_CELLS`` are looked at that many times
+    smaller, as the translation search is (a real campus's two 6000² maps took 60 s of detection)."""
     if not math.isclose(source.resolution, target.resolution, rel_tol=0.01):
         return []
+    cells = max(source.cells.size, target.cells.size)
+    factor = max(1, math.ceil(math.sqrt(cells / CORRELATION_CELLS)))
     sift = cv2.SIFT.create()
     out: list[Pose2D] = []
-    ks, ds = sift.detectAndCompute(_feature_image(source), None)
-    kt, dt = sift.detectAndCompute(_feature_image(target), None)
+    ks, ds = sift.detectAndCompute(_feature_image(source, factor), None)
+    kt, dt = sift.detectAndCompute(_feature_image(target, factor), None)
     if ds is None or dt is None or len(ks) < 3 or len(kt) < 3:
         return out
     matcher = cv2.BFMatcher(cv2.NORM_L2)
@@ -677,7 +693,8 @@ def feature_candidates(source: Grid, target: Grid) -> list[Pose2D]:
     h, _ = cv2.estimateAffinePartial2D(p_s, p_t, method=cv2.RANSAC, ransacReprojThreshold=3.0)
     if h is None:
         return out
-    m = grid_pixel_matrix(target) @ np.vstack([h, [0, 0, 1]]) @ np.linalg.inv(grid_pixel_matrix(source))
+    h = np.linalg.inv(_pixel_scale(factor)) @ np.vstack([h, [0, 0, 1]]) @ _pixel_scale(factor)
+    m = grid_pixel_matrix(target) @ h @ np.linalg.inv(grid_pixel_matrix(source))
     out.append(matrix_pose(m))
     return out
 
