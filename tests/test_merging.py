@@ -399,6 +399,22 @@ def test_sift_looks_at_maps_beyond_the_budget_smaller_and_maps_its_guess_back_on
     assert math.hypot(d[0], d[1]) < 0.1 and abs(math.degrees(d[2])) < 0.5, d
 
 
+def test_the_hill_climbs_shared_resampling_verifies_as_resampling_each_pose_does() -> None:
+    plan = office_plan()
+    a = robot_map(plan, (1.0, 1.0, 0.0), 0.4, 0.4, 9.5, 11.6)
+    b = robot_map(plan, (8.5, 6.3, math.radians(37.0)), 5.0, 4.0, 15.6, 11.6)
+    rng = np.random.default_rng(0)
+    for k in range(12):
+        x, y = (round(v / RES) * RES for v in rng.uniform(-3.0, 9.0, 2))  # on the lattice, and off it
+        centre = (x, y, 0.0) if k < 3 else (x + 0.013 * k, y - 0.007 * k, float(rng.uniform(-3.1, 3.1)))
+        shared = frames_module._ShiftedSource(b, centre, RES)
+        for dx in (-RES, 0.0, RES):
+            for dy in (-RES, 0.0, RES):
+                pose = (centre[0] + dx, centre[1] + dy, centre[2])
+                assert verify(b, a, pose, shared) == verify(b, a, pose), (k, pose)
+                assert shared.cells_at(pose, box_of(b, pose, RES)) is not None  # sliced, not resampled
+
+
 def walls_one_cell_off(g: Grid, seed: int) -> Grid:
     """``g`` with every wall cell moved one cell in a random direction (a map drawn with 0.05 m noise)."""
     rng = np.random.default_rng(seed)

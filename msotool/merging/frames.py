@@ -441,16 +441,38 @@ def local_search(source: Grid, target: Grid, start: Placement, max_rounds: int =
         x, y, yaw = best.pose
         improved = False
         for dyaw in (-step_rad, 0.0, step_rad):
+            # the eight whole-cell shifts of one heading resample the source as the centre does, one cell
+            # over: one warp for all of them (a real map's warp is most of its verification)
+            shifted = _ShiftedSource(source, (x, y, yaw + dyaw), target.resolution)
             for dx in (-step_m, 0.0, step_m):
                 for dy in (-step_m, 0.0, step_m):
                     if dx == dy == dyaw == 0.0:
                         continue
-                    v = verify(source, target, (x + dx, y + dy, yaw + dyaw))
+                    v = verify(source, target, (x + dx, y + dy, yaw + dyaw), shifted)
                     if v.score > best.score:
                         best, improved = v, True
         if not improved:
             break
     return best
+
+
+class _ShiftedSource:
+    """``source`` resampled once at ``pose`` over its whole box, for poses a whole number of cells away."""
+
+    def __init__(self, source: Grid, pose: Pose2D, resolution_m: float) -> None:
+        self.pose, self.box = pose, box_of(source, pose, resolution_m)
+        self.cells = warp_cells(source, pose, self.box)
+
+    def cells_at(self, pose: Pose2D, box: WorldBox) -> np.ndarray | None:
+        """The source at ``pose`` over ``box``, sliced from the resampled one (None where it cannot be)."""
+        res = box.resolution
+        sx, sy = (pose[0] - self.pose[0]) / res, (pose[1] - self.pose[1]) / res
+        if pose[2] != self.pose[2] or abs(sx - round(sx)) > 1e-6 or abs(sy - round(sy)) > 1e-6:
+            return None
+        i0, j0 = box.i0 - round(sy) - self.box.i0, box.j0 - round(sx) - self.box.j0
+        if i0 < 0 or j0 < 0 or i0 + box.height > self.box.height or j0 + box.width > self.box.width:
+            return None
+        return self.cells[i0 : i0 + box.height, j0 : j0 + box.width]
 
 
 def occupied_points(grid: Grid) -> np.ndarray:
@@ -786,8 +808,9 @@ def icp_point_to_line(
     return matrix_pose(m)
 
 
-def verify(source: Grid, target: Grid, pose: Pose2D) -> Placement:
-    """Birk & Carpin's acceptance index of ``source`` placed at ``pose`` over ``target``."""
+def verify(source: Grid, target: Grid, pose: Pose2D, shifted: _ShiftedSource | None = None) -> Placement:
+    """Birk & Carpin's acceptance index of ``source`` placed at ``pose`` over ``target`` (``shifted``: the
+    source already resampled at a pose whole cells away, sliced instead of resampled again)."""
     tb = grid_box(target)
     sb = box_of(source, pose, target.resolution)
     # only the part of the target under the placed source matters
@@ -796,7 +819,9 @@ def verify(source: Grid, target: Grid, pose: Pose2D) -> Placement:
     if i1 <= i0 or j1 <= j0:
         return Placement(pose, 0.0, 0, 0.0, 0.0)
     box = WorldBox(i0, j0, i1 - i0, j1 - j0, target.resolution)
-    warped = warp_cells(source, pose, box)
+    warped = None if shifted is None else shifted.cells_at(pose, box)
+    if warped is None:
+        warped = warp_cells(source, pose, box)
     rs, cs = box.slices_in(tb)
     s_occ, s_free = _states(warped)
     t_occ, t_free = _states(target.cells[rs, cs])
