@@ -157,7 +157,7 @@ class MergingSettings:
     hypotheses_per_rotation: int = 3  # translations tried per candidate heading
     refine_hypotheses: int = 8  # best raw hypotheses refined by ICP and verified
     max_ambiguity: float = 0.45  # MSO frame estimation: share of walls a placement > 1 m away may match
-    min_confidence: float = 0.0  # MSO frame estimation: calibrated P(within 0.1 m / 2°) a robot needs
+    min_confidence: float = 0.0  # MSO frame estimation: P(within 0.1 m / 2°) a robot needs (0: only reported)
     placement: Literal["joint", "sequential"] = "sequential"  # one by one; joint: experimental (issue 20)
     correct_drift: bool = True  # one pose graph over all robots' paths where their maps meet
     refine_known: bool = False  # nudge known frames to fit the maps (within refine_max_m / refine_max_deg)

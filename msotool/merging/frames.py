@@ -61,6 +61,11 @@ _RIVAL_ACCEPTANCE_GAP = 0.02  # a rival must be nearly as consistent (agr / (agr
 CORRELATION_CELLS = 2048 * 2048  # the translation search's FFTs on at most this many cells (TargetSpectra)
 
 
+def coarsening(cells: float) -> int:
+    """How many times coarser than its own cells an image of ``cells`` cells is searched (1: as it is)."""
+    return max(1, math.ceil(math.sqrt(cells / CORRELATION_CELLS)))
+
+
 @dataclass(frozen=True)
 class Placement:
     """One verified hypothesis: the pose of a robot's map frame in the world and how well it fits."""
@@ -525,16 +530,16 @@ class TargetSpectra:
     The correlation runs on the maps' own cells up to ``CORRELATION_CELLS``; larger maps (a real
     building's: the Radish acapulco split's, 3000 cells across, correlate over 6500², 0.7 s per FFT and
     dozens of them per robot) on whole multiples of them, walls thickened so that none falls between the
-    coarse cells. Its peaks are then
-    only guesses a coarse cell apart: each is moved to the best fine offset within a coarse cell or so
-    (:class:`FineTarget`), where the correlation on the maps' own cells would have put it.
+    coarse cells. Its peaks are then only guesses a coarse cell apart: each is moved to the best fine
+    offset within a coarse cell or so (:class:`FineTarget`), where the correlation on the maps' own cells
+    would have put it.
     """
 
     def __init__(self, target: Grid, source: Grid) -> None:
         # any rotation of the source fits in a square of its diagonal
         diag = math.hypot(*source.cells.shape) * source.resolution / target.resolution
         cells = (target.cells.shape[0] + diag) * (target.cells.shape[1] + diag)
-        self.factor = max(1, math.ceil(math.sqrt(cells / CORRELATION_CELLS)))
+        self.factor = coarsening(cells)
         self.resolution = target.resolution * self.factor
         self.fine: FineTarget | None = None
         if self.factor > 1:
@@ -583,9 +588,10 @@ class Correlation:
             sfft.rfft2(s_free, shape)
         )
         self.work = sfft.irfft2(spec, shape)
-        fine = spectra.fine
-        turned = None if fine is None else place_grid(source, (0.0, 0.0, yaw), fine.box.resolution)
-        self.fine = None if turned is None else FineSource(turned)
+        self.fine = None
+        if spectra.fine is not None:
+            turned = place_grid(source, (0.0, 0.0, yaw), spectra.fine.box.resolution)
+            self.fine = FineSource(turned, spectra.factor)
 
     def peaks(self, k: int, suppress_cells: int = 5) -> list[tuple[float, Pose2D]]:
         """The ``k`` best translations, each ``suppress_cells`` from the others (the array is left as is)."""
@@ -608,18 +614,21 @@ class Correlation:
             res = spectra.resolution
             pose = ((tb.j0 - sb.j0 + dj) * res, (tb.i0 - sb.i0 + di) * res, self.yaw)
             if spectra.fine is not None and self.fine is not None:
-                val, pose = spectra.fine.refine(self.fine, pose, spectra.factor)
+                val, pose = spectra.fine.refine(self.fine, pose)
             out.append((val, pose))
         return out
 
 
 class FineSource:
-    """The source turned by a heading on the target's own cells, for :meth:`FineTarget.refine`."""
+    """The source turned by a heading on the target's own cells, for :meth:`FineTarget.refine` to move
+    peaks up to ``reach`` cells: its walls, and its free cells padded by twice that (once per heading,
+    not once per peak)."""
 
-    def __init__(self, rot: Grid) -> None:
-        occ, self.free = _states(rot.cells)
-        self.walls = np.nonzero(occ)
-        self.box = grid_box(rot)
+    def __init__(self, rot: Grid, reach: int) -> None:
+        occ, free = _states(rot.cells)
+        self.walls, self.box, self.reach = np.nonzero(occ), grid_box(rot), reach
+        self.free = np.zeros((free.shape[0] + 4 * reach, free.shape[1] + 4 * reach), bool)
+        self.free[2 * reach : 2 * reach + free.shape[0], 2 * reach : 2 * reach + free.shape[1]] = free
 
 
 class FineTarget:
@@ -634,10 +643,10 @@ class FineTarget:
         self.walls = np.nonzero(occ)
         self.box = grid_box(target)
 
-    def refine(self, source: FineSource, pose: Pose2D, reach: int) -> tuple[float, Pose2D]:
-        """The best offset within ``reach`` cells of ``pose`` for ``source`` (placed at ``pose``'s
+    def refine(self, source: FineSource, pose: Pose2D) -> tuple[float, Pose2D]:
+        """The best offset within ``source.reach`` cells of ``pose`` for ``source`` (placed at ``pose``'s
         translation), and its correlation."""
-        res, tb, sb = self.box.resolution, self.box, source.box
+        res, tb, sb, reach = self.box.resolution, self.box, source.box, source.reach
         si, sj = source.walls
         # source cell (i, j) lands on target cell (i + di, j + dj)
         di0 = round(pose[1] / res) + sb.i0 - tb.i0
@@ -654,8 +663,7 @@ class FineTarget:
         ti, tj = self.walls[0] - i0, self.walls[1] - j0
         near = (ti >= 0) & (ti < h) & (tj >= 0) & (tj < w)
         ti, tj = ti[near], tj[near]
-        free = np.zeros((h + 2 * reach, w + 2 * reach), bool)  # the source's free cells, padded by reach
-        free[2 * reach : 2 * reach + sb.height, 2 * reach : 2 * reach + sb.width] = source.free
+        free = source.free
         best = (-math.inf, 0, 0)
         for a in range(2 * reach + 1):
             for b in range(2 * reach + 1):
@@ -695,8 +703,7 @@ def feature_candidates(source: Grid, target: Grid) -> list[Pose2D]:
     smaller, as the translation search is (a real campus's two 6000² maps took 60 s of detection)."""
     if not math.isclose(source.resolution, target.resolution, rel_tol=0.01):
         return []
-    cells = max(source.cells.size, target.cells.size)
-    factor = max(1, math.ceil(math.sqrt(cells / CORRELATION_CELLS)))
+    factor = coarsening(max(source.cells.size, target.cells.size))
     sift = cv2.SIFT.create()
     out: list[Pose2D] = []
     ks, ds = sift.detectAndCompute(_feature_image(source, factor), None)
